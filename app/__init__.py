@@ -1,0 +1,1 @@
+"""The viser web app and the ``heart-tracker`` command line."""

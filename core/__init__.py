@@ -1,0 +1,1 @@
+"""Core tracking package: data, vision, model, estimation, tracking (see DESIGN in README)."""
