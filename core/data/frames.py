@@ -114,7 +114,8 @@ class ImageFolderFrames(FrameSource):
         self._files = sorted(p for p in path.iterdir()
                              if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
         if not self._files:
-            raise RecordingError(path, f"image folder holds no images ({', '.join(IMAGE_SUFFIXES)})")
+            kinds = ", ".join(IMAGE_SUFFIXES)
+            raise RecordingError(path, f"image folder holds no images ({kinds})")
 
     @property
     def frame_count(self) -> int:

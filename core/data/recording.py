@@ -329,16 +329,6 @@ def load_recording(path: Path | str, *, check_frames: bool = True) -> Recording:
         raise RecordingError(meta_path, f"camera names must be unique, found {names}")
 
     markers = _parse_markers(meta.get("markers"), meta_path)
-    signals_rel = meta.get("signals", DEFAULT_SIGNALS)
-    signals_path = _inside(folder, signals_rel, meta_path, "signals")
-    signals = read_signals(signals_path, frame_count)
-
-    gt: GroundTruth | None = None
-    gt_rel = meta.get("ground_truth")
-    if gt_rel is not None:
-        gt_path = _inside(folder, gt_rel, meta_path, "ground_truth")
-        gt = read_ground_truth(gt_path, frame_count, len(cameras))
-
     sources: list[FrameSource] = []
     try:
         for cam in cameras:
@@ -347,6 +337,14 @@ def load_recording(path: Path | str, *, check_frames: bool = True) -> Recording:
             sources.append(src)
             if check_frames:
                 _check_source(src, fpath, cam, frame_count)
+        signals_rel = meta.get("signals", DEFAULT_SIGNALS)
+        signals_path = _inside(folder, signals_rel, meta_path, "signals")
+        signals = read_signals(signals_path, frame_count)
+        gt: GroundTruth | None = None
+        gt_rel = meta.get("ground_truth")
+        if gt_rel is not None:
+            gt_path = _inside(folder, gt_rel, meta_path, "ground_truth")
+            gt = read_ground_truth(gt_path, frame_count, len(cameras))
     except BaseException:
         for s in sources:
             s.close()
