@@ -1,0 +1,153 @@
+"""Evaluation of a tracking run against ground truth, with the errors DESIGN.md defines.
+
+All errors are 3D Euclidean norms in mm. Landmarks are matched to true markers by position,
+not by order: for each landmark, the mean of its measurements (or estimates, if it was never
+measured) over the frames where it has them is compared with the true marker positions
+averaged over the same frames, and the assignment minimizing the total distance is taken
+(Hungarian method). A landmark further than ``match_tol_mm`` from its assigned marker is a
+false landmark.
+
+- reconstruction error: accepted measurement vs truth;
+- one-step prediction error: prediction for frame k made at k-1 vs truth at k (tracking
+  phase);
+- estimate error: filtered estimate vs truth (tracking phase);
+- occlusion-bridging error: estimate (= prediction, no update) vs truth over frames whose
+  measurements were withheld;
+- consistency: share of landmark-frames of the tracking phase where the truth lies inside the
+  estimate's 3-sigma ellipsoid (chi-square, 3 dof, probability 0.9973).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from core.data.estimates import TrackerEstimates
+from core.data.recording import GroundTruth
+
+#: chi-square quantile of the 3-sigma probability for 3 degrees of freedom (~14.16)
+CHI2_3SIGMA_3DOF = float(chi2.ppf(0.9973002039367398, 3))
+
+
+@dataclass(frozen=True)
+class LandmarkMatch:
+    """Landmark -> true marker assignment.
+
+    Attributes
+    ----------
+    marker_of_landmark : (L,) int64
+        Index of the true marker for each landmark, -1 for a false landmark.
+    distance_mm : (L,) float64
+        Distance between the landmark's mean position and its marker's, mm (inf if none).
+    """
+
+    marker_of_landmark: np.ndarray
+    distance_mm: np.ndarray
+
+
+def match_landmarks(est: TrackerEstimates, truth: GroundTruth, *,
+                    match_tol_mm: float = 2.0) -> LandmarkMatch:
+    """Match tracked landmarks to true markers (see the module docstring)."""
+    gt = truth.positions
+    T, L = est.estimate.shape[:2]
+    M = gt.shape[1]
+    cost = np.full((L, M), 1e6)
+    for j in range(L):
+        src = est.measurement[:, j]
+        have = np.isfinite(src).all(axis=1)
+        if not have.any():
+            src = est.estimate[:, j]
+            have = np.isfinite(src).all(axis=1)
+        if not have.any():
+            continue
+        mean_l = src[have].mean(axis=0)
+        with np.errstate(invalid="ignore"):
+            tr = gt[have]  # (F, M, 3)
+            ok = np.isfinite(tr).all(axis=2).all(axis=0)  # markers existing on all those frames
+            mean_t = np.nanmean(tr, axis=0)
+        d = np.linalg.norm(mean_t - mean_l, axis=1)
+        cost[j, ok] = d[ok]
+    rows, cols = linear_sum_assignment(cost)
+    marker = np.full(L, -1, np.int64)
+    dist = np.full(L, np.inf)
+    for r, c in zip(rows, cols, strict=True):
+        if cost[r, c] <= match_tol_mm:
+            marker[r] = c
+            dist[r] = cost[r, c]
+    return LandmarkMatch(marker, dist)
+
+
+def _stats(err: np.ndarray) -> dict[str, float | int]:
+    err = err[np.isfinite(err)]
+    if err.size == 0:
+        return {"n": 0, "mean": float("nan"), "rms": float("nan"), "p95": float("nan"),
+                "max": float("nan")}
+    return {
+        "n": int(err.size),
+        "mean": float(err.mean()),
+        "rms": float(np.sqrt(np.mean(err**2))),
+        "p95": float(np.percentile(err, 95)),
+        "max": float(err.max()),
+    }
+
+
+def truth_for_landmarks(est: TrackerEstimates, truth: GroundTruth,
+                        match: LandmarkMatch) -> np.ndarray:
+    """(T, L, 3) float64, mm: each matched landmark's true position; NaN for false ones."""
+    T, L = est.estimate.shape[:2]
+    out = np.full((T, L, 3), np.nan)
+    ok = match.marker_of_landmark >= 0
+    out[:, ok] = truth.positions[:, match.marker_of_landmark[ok]]
+    return out
+
+
+def evaluate(est: TrackerEstimates, truth: GroundTruth, *,
+             match_tol_mm: float = 2.0) -> dict[str, Any]:
+    """All metrics of a run, as a JSON-ready dict (what ``metrics.json`` holds)."""
+    match = match_landmarks(est, truth, match_tol_mm=match_tol_mm)
+    tru = truth_for_landmarks(est, truth, match)
+    tracking = est.phase == 1
+    norm = lambda a: np.linalg.norm(a - tru, axis=2)  # noqa: E731  (T, L)
+
+    recon = norm(est.measurement)
+    pred = norm(est.prediction)
+    estim = norm(est.estimate)
+    track_mask = tracking[:, None] & np.ones_like(estim, bool)
+    occl_mask = (tracking & est.occluded)[:, None] & np.ones_like(estim, bool)
+
+    # consistency: truth inside the 3-sigma ellipsoid of the estimate
+    d = est.estimate - tru
+    inside = np.full(estim.shape, np.nan)
+    valid = np.isfinite(d).all(axis=2) & np.isfinite(est.estimate_cov).all(axis=(2, 3))
+    if valid.any():
+        cov = est.estimate_cov[valid]
+        sol = np.linalg.solve(cov, d[valid][..., None])[..., 0]
+        m2 = np.einsum("ni,ni->n", d[valid], sol)
+        inside[valid] = m2 <= CHI2_3SIGMA_3DOF
+    cons_vals = inside[track_mask & valid]
+
+    # recall: true markers that exist during tracking, and how many got a landmark
+    exists = np.isfinite(truth.positions).all(axis=2)  # (T, M)
+    present = exists[tracking].any(axis=0) if tracking.any() else exists.any(axis=0)
+    matched = np.zeros(truth.positions.shape[1], bool)
+    matched[match.marker_of_landmark[match.marker_of_landmark >= 0]] = True
+    n_present = int(present.sum())
+    out: dict[str, Any] = {
+        "landmarks": int(est.landmark_id.size),
+        "true_markers": n_present,
+        "matched_landmarks": int((match.marker_of_landmark >= 0).sum()),
+        "false_landmarks": int((match.marker_of_landmark < 0).sum()),
+        "marker_recall": float((matched & present).sum() / n_present) if n_present else 0.0,
+        "reconstruction_error_mm": _stats(recon[np.isfinite(recon)]),
+        "one_step_prediction_error_mm": _stats(pred[track_mask]),
+        "estimate_error_mm": _stats(estim[track_mask]),
+        "occlusion_bridging_error_mm": _stats(estim[occl_mask]),
+        "consistency_3sigma": float(np.mean(cons_vals)) if cons_vals.size else float("nan"),
+        "tracking_frames": int(tracking.sum()),
+        "occluded_frames": int((tracking & est.occluded).sum()),
+    }
+    return out
