@@ -1,0 +1,93 @@
+"""Heartbeats found in the measured pressure signal.
+
+Initialization observes the heart for a whole number of beats (two by default, as in the
+paper's Section 7.2.2). A beat starts at the systolic upstroke: the pressure rises fastest
+there. The detector smooths the pressure, takes its time derivative, and keeps the peaks of
+the derivative that stand clearly above the rest (a fraction of the largest rise) and are at
+least a minimal beat period apart (a heart rate below 220 bpm). It works on any frame rate
+and tolerates missing samples (interpolated in time) and sensor noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.signal import find_peaks
+
+from core.errors import TrackingError
+
+MAX_HEART_RATE_BPM = 220.0
+#: the smallest pulse pressure (kPa) counted as a heartbeat; cardiac pulses are ~5 kPa
+MIN_PULSE_KPA = 0.2
+
+
+def beat_onsets(time_s: np.ndarray, pressure_kpa: np.ndarray, *,
+                min_rise_fraction: float = 0.4) -> np.ndarray:
+    """Frame indices of systolic upstrokes (the start of each beat).
+
+    Parameters
+    ----------
+    time_s : (T,) float64, s
+        Frame times, increasing.
+    pressure_kpa : (T,) float64, kPa
+        Measured pressure; NaN for a missing sample.
+    min_rise_fraction : float
+        A candidate upstroke must rise at least this fraction as fast as the fastest one.
+
+    Returns
+    -------
+    (B,) int64
+        Frame index of each detected upstroke, increasing.
+    """
+    t = np.asarray(time_s, np.float64)
+    p = np.asarray(pressure_kpa, np.float64)
+    if t.ndim != 1 or t.shape != p.shape:
+        raise ValueError(f"time_s and pressure_kpa must be 1-D of the same length, got {t.shape}"
+                         f" and {p.shape}")
+    ok = np.isfinite(p)
+    if ok.sum() < 4:
+        return np.zeros(0, np.int64)
+    p = np.interp(t, t[ok], p[ok])
+    dt = float(np.median(np.diff(t)))
+    sigma_frames = max(0.5, 0.015 / dt)  # ~15 ms smoothing: keeps the sharp upstroke
+    ps = gaussian_filter1d(p, sigma_frames)
+    if np.percentile(ps, 99) - np.percentile(ps, 1) < MIN_PULSE_KPA:
+        return np.zeros(0, np.int64)  # no pulsation at all
+    dp = np.gradient(ps, t)
+    min_gap = max(1, int(np.floor(60.0 / MAX_HEART_RATE_BPM / dt)))
+    height = min_rise_fraction * float(np.percentile(dp, 99.5))
+    peaks, _ = find_peaks(dp, height=height, distance=min_gap)
+    # step back from the steepest point to the foot of the upstroke
+    onsets = []
+    for k in peaks:
+        j = k
+        while j > 0 and dp[j - 1] > 0.1 * dp[k]:
+            j -= 1
+        onsets.append(j)
+    return np.unique(np.asarray(onsets, np.int64))
+
+
+def initialization_window(time_s: np.ndarray, pressure_kpa: np.ndarray, *, beats: int = 2,
+                          start_frame: int = 0) -> tuple[int, int]:
+    """The frames ``[first, stop)`` covering ``beats`` whole heartbeats after ``start_frame``.
+
+    The window runs from the first beat onset after ``start_frame`` to the onset ``beats``
+    beats later, so it spans whole periods: the mean position over it is then the mean over
+    the cardiac cycle, not biased towards one phase.
+
+    Raises
+    ------
+    TrackingError
+        When the pressure does not show enough beats after ``start_frame``.
+    """
+    if beats < 1:
+        raise ValueError(f"beats must be >= 1, got {beats}")
+    onsets = beat_onsets(time_s, pressure_kpa)
+    onsets = onsets[onsets > start_frame]
+    if onsets.size < beats + 1:
+        raise TrackingError(
+            f"the pressure signal shows {max(0, onsets.size - 1)} whole heartbeat(s) after "
+            f"frame {start_frame}; initialization needs {beats}. Record longer, check the "
+            "pressure column of signals.csv, or set the initialization window in frames"
+        )
+    return int(onsets[0]), int(onsets[beats])
