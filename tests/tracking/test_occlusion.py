@@ -16,7 +16,7 @@ def test_parse_and_membership() -> None:
 
 @pytest.mark.parametrize("text", ["10-90", "a:b", "90:10", "5:5", "-3:4", "1:2:3"])
 def test_bad_ranges_are_clear_errors(text: str) -> None:
-    with pytest.raises(TrackingError, match="A:B|empty"):
+    with pytest.raises(TrackingError, match="A:B|empty|integers"):
         FrameRange.parse(text)
 
 
