@@ -1,0 +1,772 @@
+"""The linear Kalman filter: pure predict/update steps, and a filter over changing landmarks.
+
+The system is
+
+    x_{k+1} = A x_k + B (u_k + w_k),   w_k ~ N(0, Cw)      (process noise through the input)
+    y_k     = H x_k + v_k,             v_k ~ N(0, R)
+
+so that the process-noise covariance of the state is ``Q = B Cw B^T``; an optional state noise
+``q`` (mm^2) is added on selected states (``Q += q diag(mask)``, the displacement part of the
+heart state) to absorb model mismatch: without it a model that is only driven by one scalar
+input trusts its own response shape completely and cannot follow motion outside it.
+
+Choices made here (the paper gives only the textbook equations):
+
+- Joseph form, evaluated in O(n^2 m): ``(I - K H) P (I - K H)^T + K R K^T`` is expanded to
+  ``P - K (P H^T)^T - (P H^T) K^T + (K S) K^T``; the two are the same matrix for *any* K,
+  so the form keeps its first-order insensitivity to errors in K, without the two n^3
+  products of the factored form. The result is symmetrized. S is factored by Cholesky (no
+  explicit inverse); a non-positive-definite S raises :class:`EstimationError`.
+- Measurements come per landmark: landmark ``j`` owns three rows of H (x, y, z in mm). A
+  frame measures any subset; a frame without measurements is prediction only.
+- Steady-state gains: with a spectral radius of A near 0.25 the Riccati recursion converges
+  in a few tens of steps, so for each visibility pattern (the set of landmarks measured) the
+  filter detects convergence of the posterior covariance (relative Frobenius change below
+  ``FilterConfig.convergence_tol`` between two consecutive frames of the same pattern), stores
+  the gain and the covariances, and from then on skips the covariance recursion while the
+  pattern stays the same. A different pattern (or an occlusion) falls back to the full
+  recursion, which runs until the covariance reaches a stored steady state again.
+- Optionally the filter runs on a reduced model (:mod:`core.estimation.reduced`): the state
+  is projected on k states at construction, landmark rows are projected when added, and the
+  state is lifted back in :attr:`KalmanFilter.x` and :attr:`KalmanFilter.P`.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.linalg import solve_triangular
+
+from core.errors import EstimationError
+from core.estimation._checks import FloatArray, as_covariance, as_float_array, check_spd
+
+if TYPE_CHECKING:
+    from core.estimation.reduced import ReducedModel
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+# --------------------------------------------------------------------------------------------
+# Pure steps
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """The outcome of one measurement update, kept for diagnostics.
+
+    Attributes
+    ----------
+    x : (n,) float64
+        Posterior state mean.
+    P : (n, n) float64
+        Posterior state covariance.
+    innovation : (m,) float64
+        Measurement residual ``y - H x_prior`` (mm).
+    S : (m, m) float64
+        Innovation covariance ``H P_prior H^T + R`` (mm^2).
+    gain : (n, m) float64
+        Kalman gain K.
+    log_likelihood : float
+        ``log N(innovation; 0, S)``.
+    nis : float
+        Normalized innovation squared ``innovation^T S^-1 innovation`` (chi-square, m dof).
+    """
+
+    x: FloatArray
+    P: FloatArray
+    innovation: FloatArray
+    S: FloatArray
+    gain: FloatArray
+    log_likelihood: float
+    nis: float
+
+
+def _predict_core(
+    x: FloatArray, P: FloatArray, A: FloatArray, Bu: FloatArray | None, Q: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    # x⁻ = A x + B u
+    x_prior = A @ x if Bu is None else A @ x + Bu
+    # P⁻ = A P Aᵀ + Q
+    P_prior = (A @ P) @ A.T
+    P_prior += Q
+    return x_prior, 0.5 * (P_prior + P_prior.T)
+
+
+def _update_core(
+    x: FloatArray, P: FloatArray, y: FloatArray, H: FloatArray, R: FloatArray
+) -> UpdateResult:
+    PHt = P @ H.T
+    # S = H P Hᵀ + R
+    S = H @ PHt + R
+    S = 0.5 * (S + S.T)
+    try:
+        L = np.linalg.cholesky(S)
+    except np.linalg.LinAlgError as exc:
+        raise EstimationError(
+            "innovation covariance S = H P H^T + R is not positive definite; check that the "
+            "measurement covariance R is positive definite"
+        ) from exc
+    # K = P Hᵀ S⁻¹  (two triangular solves: Kᵀ = L⁻ᵀ L⁻¹ H P)
+    K = solve_triangular(L, solve_triangular(L, PHt.T, lower=True), lower=True, trans="T").T
+    # r = y - H x⁻
+    r = y - H @ x
+    # x⁺ = x⁻ + K r
+    x_post = x + K @ r
+    # P⁺ = (I - K H) P (I - K H)ᵀ + K R Kᵀ, expanded (exact for any K)
+    G = K @ PHt.T
+    P_post = P - G - G.T + (K @ S) @ K.T
+    P_post = 0.5 * (P_post + P_post.T)
+    z = solve_triangular(L, r, lower=True)
+    nis = float(z @ z)
+    log_det = 2.0 * float(np.sum(np.log(np.diag(L))))
+    log_likelihood = -0.5 * (nis + log_det + r.size * _LOG_2PI)
+    return UpdateResult(x_post, P_post, r, S, K, log_likelihood, nis)
+
+
+def predict(
+    x: ArrayLike,
+    P: ArrayLike,
+    A: ArrayLike,
+    B: ArrayLike | None = None,
+    u: ArrayLike | float | None = None,
+    Q: ArrayLike | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Time update: ``x⁻ = A x + B u``, ``P⁻ = A P Aᵀ + Q``.
+
+    Parameters
+    ----------
+    x : (n,) float64
+        State mean.
+    P : (n, n) float64
+        State covariance.
+    A : (n, n) float64
+        Transition matrix.
+    B : (n, p) or (n,) float64, optional
+        Input matrix (a 1-D B is one input).
+    u : (p,) float64 or float, optional
+        Known input (e.g. pressure, kPa).
+    Q : (n, n) float64, optional
+        Process-noise covariance of the state, e.g. ``B Cw Bᵀ``; zero when omitted.
+
+    Returns
+    -------
+    x_prior : (n,) float64
+    P_prior : (n, n) float64
+    """
+    x_arr = np.asarray(x, dtype=np.float64)
+    if x_arr.ndim != 1:
+        raise EstimationError(f"x must be a 1-D state vector, got shape {x_arr.shape}")
+    n = x_arr.size
+    P_arr = as_float_array(P, "P", (n, n))
+    A_arr = as_float_array(A, "A", (n, n))
+    Bu: FloatArray | None = None
+    if B is not None and u is not None:
+        B_arr = _as_input_matrix(B, n)
+        u_arr = _as_input(u, B_arr.shape[1])
+        Bu = B_arr @ u_arr
+    Q_arr = np.zeros((n, n)) if Q is None else as_float_array(Q, "Q", (n, n))
+    return _predict_core(x_arr, P_arr, A_arr, Bu, Q_arr)
+
+
+def update(x: ArrayLike, P: ArrayLike, y: ArrayLike, H: ArrayLike, R: ArrayLike) -> UpdateResult:
+    """Measurement update in Joseph form.
+
+    Parameters
+    ----------
+    x : (n,) float64
+        Prior state mean.
+    P : (n, n) float64
+        Prior state covariance.
+    y : (m,) float64
+        Measurement (mm).
+    H : (m, n) float64
+        Measurement matrix.
+    R : (m, m) float64
+        Measurement-noise covariance (mm^2), positive definite.
+
+    Returns
+    -------
+    UpdateResult
+        Posterior, innovation, S, gain, log-likelihood and NIS.
+    """
+    x_arr = np.asarray(x, dtype=np.float64)
+    if x_arr.ndim != 1:
+        raise EstimationError(f"x must be a 1-D state vector, got shape {x_arr.shape}")
+    n = x_arr.size
+    y_arr = np.asarray(y, dtype=np.float64)
+    if y_arr.ndim != 1:
+        raise EstimationError(f"y must be a 1-D measurement vector, got shape {y_arr.shape}")
+    m = y_arr.size
+    y_arr = as_float_array(y_arr, "y", (m,))
+    P_arr = as_float_array(P, "P", (n, n))
+    H_arr = as_float_array(H, "H", (m, n))
+    R_arr = as_covariance(R, "R", m)
+    return _update_core(x_arr, P_arr, y_arr, H_arr, R_arr)
+
+
+def _as_input_matrix(B: ArrayLike, n: int) -> FloatArray:
+    B_arr = np.asarray(B, dtype=np.float64)
+    if B_arr.ndim == 1:
+        B_arr = B_arr[:, None]
+    return as_float_array(B_arr, "B", (n, None))
+
+
+def _as_input(u: ArrayLike | float, p: int) -> FloatArray:
+    u_arr = np.asarray(u, dtype=np.float64).reshape(-1)
+    if u_arr.size != p:
+        raise EstimationError(f"u must have {p} entries (one per input), got {u_arr.size}")
+    if not np.all(np.isfinite(u_arr)):
+        raise EstimationError("u contains NaN or infinite values")
+    return u_arr
+
+
+# --------------------------------------------------------------------------------------------
+# The filter over changing landmarks
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Options of :class:`KalmanFilter`.
+
+    Attributes
+    ----------
+    state_noise_mm2 : float
+        Extra process noise ``q`` (mm^2 per step) added to the diagonal of Q on the states in
+        ``state_noise_mask`` (the displacement part): covers model mismatch. 0 = off.
+    cache_gains : bool
+        Use stored steady-state gains per visibility pattern once the covariance converged.
+    convergence_tol : float
+        Relative Frobenius change of the posterior covariance between two consecutive frames
+        of one pattern below which the recursion counts as converged.
+    max_cached_patterns : int
+        How many visibility patterns keep a stored gain (least recently used are dropped);
+        each costs two n x n matrices.
+    """
+
+    state_noise_mm2: float = 0.0
+    cache_gains: bool = True
+    convergence_tol: float = 1e-10
+    max_cached_patterns: int = 16
+
+
+@dataclass
+class _GainEntry:
+    """A converged visibility pattern: gain and covariances that no longer change."""
+
+    pattern: tuple[int, ...]
+    H: FloatArray  # (3m, n)
+    P_prior: FloatArray
+    P_post: FloatArray
+    K: FloatArray  # (n, 3m)
+    S: FloatArray  # (3m, 3m)
+    L_inv: FloatArray  # (3m, 3m) inverse Cholesky factor of S
+    log_det_S: float
+    covs_memo: dict[tuple[str, int], FloatArray] = field(default_factory=dict)
+
+
+class KalmanFilter:
+    """Kalman filter for a landmark-measured linear system with a known input.
+
+    Parameters
+    ----------
+    A : (n, n) float64
+        Transition matrix.
+    B : (n, p) or (n,) float64
+        Input matrix (input e.g. pressure in kPa).
+    process_cov : float or (p, p) float64
+        Covariance Cw of the input noise (kPa^2); ``Q = B Cw Bᵀ``.
+    measurement_cov : float or (3, 3) float64
+        Covariance of one landmark's 3D measurement (mm^2), used when an update gives none.
+    x0 : (n,) float64
+        Initial state mean (the prior of the first frame).
+    P0 : (n, n) float64
+        Initial state covariance, positive definite.
+    landmark_rows : mapping of int to (3, n) float64, optional
+        Initial landmarks: id -> its three rows of H (x, y, z).
+    state_noise_mask : (n,) bool, optional
+        States that get the extra state noise ``config.state_noise_mm2``; all when omitted.
+    config : FilterConfig
+        Options.
+    reduction : ReducedModel, optional
+        Run on this reduced model of (A, B) instead; arguments stay in full coordinates.
+    """
+
+    def __init__(
+        self,
+        A: ArrayLike,
+        B: ArrayLike,
+        process_cov: ArrayLike | float,
+        measurement_cov: ArrayLike | float,
+        x0: ArrayLike,
+        P0: ArrayLike,
+        *,
+        landmark_rows: Mapping[int, ArrayLike] | None = None,
+        state_noise_mask: ArrayLike | None = None,
+        config: FilterConfig = FilterConfig(),
+        reduction: ReducedModel | None = None,
+    ) -> None:
+        x0_arr = np.asarray(x0, dtype=np.float64)
+        if x0_arr.ndim != 1:
+            raise EstimationError(f"x0 must be a 1-D state vector, got shape {x0_arr.shape}")
+        n = x0_arr.size
+        x0_arr = as_float_array(x0_arr, "x0", (n,))
+        A_full = as_float_array(A, "A", (n, n))
+        B_full = _as_input_matrix(B, n)
+        p = B_full.shape[1]
+        P0_arr = as_float_array(P0, "P0", (n, n))
+        check_spd(P0_arr, "P0")
+        if config.state_noise_mm2 < 0:
+            raise EstimationError("config.state_noise_mm2 must be >= 0")
+        if state_noise_mask is None:
+            mask = np.ones(n, dtype=bool)
+        else:
+            mask = np.asarray(state_noise_mask, dtype=bool)
+            if mask.shape != (n,):
+                raise EstimationError(f"state_noise_mask must have shape ({n},), got {mask.shape}")
+        self.config = config
+        self.n_full = n
+        self.n_inputs = p
+        self._reduction = reduction
+        self._mask = mask
+        if reduction is None:
+            self._A, self._B = A_full, B_full
+            self._x, self._P = x0_arr.copy(), P0_arr.copy()
+        else:
+            if reduction.V.shape[0] != n:
+                raise EstimationError(
+                    f"reduction was built for {reduction.V.shape[0]} states, the system has {n}"
+                )
+            self._A, self._B = reduction.A, reduction.B
+            self._x, self._P = reduction.reduce_state(x0_arr, P0_arr)
+        self.n = self._A.shape[0]
+        self.A = self._A
+        self._set_noise_matrices(process_cov, measurement_cov)
+        # landmarks
+        self._ids: list[int] = []
+        self._index: dict[int, int] = {}
+        self._H = np.zeros((0, 3, self.n))
+        self._dropped: set[int] = set()
+        self._version = 0
+        # the phase: "prior" (predicted, not yet updated) or "posterior"
+        self._phase = "prior"
+        self._entry: _GainEntry | None = None
+        self._cache: OrderedDict[tuple[int, ...], _GainEntry] = OrderedDict()
+        self._last_pattern: tuple[int, ...] | None = None
+        self._last_P_post: FloatArray | None = None
+        self.x_prior: FloatArray = self._x
+        self.P_prior: FloatArray = self._P
+        self.last_update: UpdateResult | None = None
+        self.used_cached_gain = False
+        self.cached_steps = 0
+        self.full_steps = 0
+        for landmark_id, rows in (landmark_rows or {}).items():
+            self.add_landmark(landmark_id, rows)
+
+    # ---- configuration ----------------------------------------------------------------------
+
+    def _set_noise_matrices(
+        self, process_cov: ArrayLike | float, measurement_cov: ArrayLike | float
+    ) -> None:
+        self.process_cov = as_covariance(
+            process_cov, "process_cov", self.n_inputs, semidefinite=True
+        )
+        self.measurement_cov = as_covariance(measurement_cov, "measurement_cov", 3)
+        # Q = B Cw Bᵀ (+ q diag(mask)), precomputed once
+        Q = self._B @ self.process_cov @ self._B.T
+        q = self.config.state_noise_mm2
+        if q > 0:
+            if self._reduction is None:
+                Q[np.diag_indices(self.n)] += q * self._mask
+            else:
+                W = self._reduction.W
+                Q += q * (W.T * self._mask) @ W
+        self.Q = 0.5 * (Q + Q.T)
+
+    def set_noise(
+        self,
+        process_cov: ArrayLike | float | None = None,
+        measurement_cov: ArrayLike | float | None = None,
+    ) -> None:
+        """Change the process (kPa^2) and/or measurement (mm^2) covariance; clears stored gains."""
+        self._set_noise_matrices(
+            self.process_cov if process_cov is None else process_cov,
+            self.measurement_cov if measurement_cov is None else measurement_cov,
+        )
+        self._clear_cache()
+
+    def _clear_cache(self) -> None:
+        self._cache.clear()
+        self._entry = None
+        self._last_pattern = None
+        self._last_P_post = None
+
+    @property
+    def landmark_ids(self) -> list[int]:
+        """Ids of the current landmarks, in the order of :meth:`landmark_means`."""
+        return list(self._ids)
+
+    def add_landmark(self, landmark_id: int, rows: ArrayLike) -> None:
+        """Add a landmark with its three rows of H.
+
+        Parameters
+        ----------
+        landmark_id : int
+            A new id (ids are never reused, also not after :meth:`drop_landmark`).
+        rows : (3, n) float64
+            The landmark's rows of H (x, y, z), in full state coordinates.
+        """
+        landmark_id = int(landmark_id)
+        if landmark_id in self._index or landmark_id in self._dropped:
+            raise EstimationError(
+                f"landmark id {landmark_id} is already used; ids are never reused"
+            )
+        rows_arr = as_float_array(rows, f"rows of landmark {landmark_id}", (3, self.n_full))
+        if self._reduction is not None:
+            rows_arr = self._reduction.reduce_rows(rows_arr)
+        self._index[landmark_id] = len(self._ids)
+        self._ids.append(landmark_id)
+        self._H = np.concatenate([self._H, rows_arr[None]], axis=0)
+        self._version += 1
+
+    def drop_landmark(self, landmark_id: int) -> None:
+        """Remove a landmark; its id cannot be used again."""
+        if landmark_id not in self._index:
+            raise EstimationError(f"no landmark with id {landmark_id}")
+        i = self._index.pop(landmark_id)
+        self._ids.pop(i)
+        self._H = np.delete(self._H, i, axis=0)
+        self._index = {lid: j for j, lid in enumerate(self._ids)}
+        self._dropped.add(landmark_id)
+        self._version += 1
+        for pattern in [p for p in self._cache if landmark_id in p]:
+            del self._cache[pattern]
+
+    # ---- state -------------------------------------------------------------------------------
+
+    @property
+    def x(self) -> FloatArray:
+        """(n,) float64: current state mean (prior after predict, posterior after update)."""
+        return self._x if self._reduction is None else self._reduction.V @ self._x
+
+    @property
+    def P(self) -> FloatArray:
+        """(n, n) float64: current state covariance (singular when run on a reduced model)."""
+        if self._reduction is None:
+            return self._P
+        V = self._reduction.V
+        return V @ self._P @ V.T
+
+    @property
+    def x_internal(self) -> FloatArray:
+        """(k,) float64: the state in the filter's own coordinates (reduced if reduced)."""
+        return self._x
+
+    @property
+    def P_internal(self) -> FloatArray:
+        """(k, k) float64: the covariance in the filter's own coordinates."""
+        return self._P
+
+    @property
+    def phase(self) -> str:
+        """``"prior"`` after :meth:`predict` (or at the start), ``"posterior"`` after update."""
+        return self._phase
+
+    # ---- steps -------------------------------------------------------------------------------
+
+    def predict(self, u: ArrayLike | float = 0.0) -> FloatArray:
+        """Time update to the next frame, driven by the known input.
+
+        A frame without an :meth:`update` counts as a frame without measurements (occlusion):
+        its estimate is its prediction.
+
+        Parameters
+        ----------
+        u : float or (p,) float64
+            Input over the step (e.g. pressure, kPa).
+
+        Returns
+        -------
+        (L, 3) float64, mm
+            Predicted positions of all landmarks for the new frame (before its update), in
+            :attr:`landmark_ids` order: the one-step prediction made at the previous frame.
+        """
+        if self._phase == "prior":
+            self._P = self._finish_frame((), self._P)
+            self._phase = "posterior"
+        Bu = self._B @ _as_input(u, self.n_inputs)
+        if self._entry is not None:
+            # steady state: P⁻ is stored
+            self._x = self._A @ self._x + Bu
+            self._P = self._entry.P_prior
+        else:
+            self._x, self._P = _predict_core(self._x, self._P, self._A, Bu, self.Q)
+        self._phase = "prior"
+        self.x_prior, self.P_prior = self._x, self._P
+        return self.landmark_means()
+
+    def update(
+        self,
+        y_measured: ArrayLike,
+        landmark_ids: Sequence[int] | ArrayLike,
+        measurement_cov: ArrayLike | None = None,
+    ) -> UpdateResult | None:
+        """Measurement update with the landmarks measured in this frame.
+
+        Parameters
+        ----------
+        y_measured : (m, 3) float64, mm
+            Measured 3D positions, row i for ``landmark_ids[i]``.
+        landmark_ids : (m,) int
+            Which landmarks were measured (distinct, registered ids). m = 0 = no update.
+        measurement_cov : (m, 3, 3) float64, mm^2, optional
+            Per-measurement covariances; default ``measurement_cov`` of the filter (stored
+            steady-state gains are only used with the default).
+
+        Returns
+        -------
+        UpdateResult or None
+            Diagnostics of the update; None when nothing was measured.
+        """
+        if self._phase != "prior":
+            raise EstimationError(
+                "update called twice without predict: pass all measurements of a frame "
+                "in one update"
+            )
+        ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
+        m = ids.size
+        y = as_float_array(y_measured, "y_measured", (m, 3))
+        if m == 0:
+            return None
+        try:
+            rows_idx = np.fromiter((self._index[int(i)] for i in ids), dtype=np.int64, count=m)
+        except KeyError as exc:
+            raise EstimationError(f"landmark id {exc.args[0]} is not a current landmark") from exc
+        order = np.argsort(ids, kind="stable")
+        ids_sorted = ids[order]
+        if m > 1 and np.any(ids_sorted[1:] == ids_sorted[:-1]):
+            raise EstimationError("landmark_ids contains the same landmark twice")
+        pattern = tuple(ids_sorted.tolist())
+        y_vec = y[order].reshape(-1)
+        rows_idx = rows_idx[order]
+        entry = self._entry
+        if (
+            measurement_cov is None
+            and entry is not None
+            and entry.pattern == pattern
+            and self._P is entry.P_prior
+        ):
+            result = self._cached_update(entry, y_vec)
+            self.used_cached_gain = True
+            self.cached_steps += 1
+        else:
+            H = self._H[rows_idx].reshape(3 * m, self.n)
+            if measurement_cov is None:
+                R = np.kron(np.eye(m), self.measurement_cov)
+            else:
+                R_blocks = as_float_array(measurement_cov, "measurement_cov", (m, 3, 3))[order]
+                R = np.zeros((3 * m, 3 * m))
+                for i in range(m):
+                    R[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = R_blocks[i]
+                R = 0.5 * (R + R.T)
+            P_prior = self._P
+            result = _update_core(self._x, P_prior, y_vec, H, R)
+            self.used_cached_gain = False
+            self.full_steps += 1
+            if measurement_cov is None:
+                P_post = self._finish_frame(pattern, P_prior, result, H)
+                if P_post is not result.P:
+                    result = UpdateResult(
+                        result.x,
+                        P_post,
+                        result.innovation,
+                        result.S,
+                        result.gain,
+                        result.log_likelihood,
+                        result.nis,
+                    )
+            else:
+                self._entry = None
+                self._last_pattern = None
+                self._last_P_post = None
+        self._x = result.x
+        self._P = result.P
+        self._phase = "posterior"
+        self.last_update = result
+        return result
+
+    def step(
+        self, u: ArrayLike | float, y_measured: ArrayLike, landmark_ids: Sequence[int] | ArrayLike
+    ) -> UpdateResult | None:
+        """:meth:`predict` with ``u`` and :meth:`update` with the frame's measurements."""
+        self.predict(u)
+        return self.update(y_measured, landmark_ids)
+
+    def _cached_update(self, entry: _GainEntry, y_vec: FloatArray) -> UpdateResult:
+        # r = y - H x⁻ ; x⁺ = x⁻ + K r  (K, P⁺ stored at convergence)
+        r = y_vec - entry.H @ self._x
+        x_post = self._x + entry.K @ r
+        z = entry.L_inv @ r
+        nis = float(z @ z)
+        log_likelihood = -0.5 * (nis + entry.log_det_S + r.size * _LOG_2PI)
+        return UpdateResult(x_post, entry.P_post, r, entry.S, entry.K, log_likelihood, nis)
+
+    def _finish_frame(
+        self,
+        pattern: tuple[int, ...],
+        P_prior: FloatArray,
+        result: UpdateResult | None = None,
+        H: FloatArray | None = None,
+    ) -> FloatArray:
+        """Bookkeeping after a frame: detect a (re)converged covariance.
+
+        Returns the posterior covariance to keep: the stored steady-state one when the
+        recursion has reached it (equal within ``convergence_tol``), else the computed one.
+        """
+        P_post = P_prior if result is None else result.P
+        entry = self._entry
+        if result is None and entry is not None and entry.pattern == pattern:
+            return P_post  # steady prediction-only frames: nothing changes
+        if not self.config.cache_gains:
+            return P_post
+        tol = self.config.convergence_tol
+        known = self._cache.get(pattern)
+        if known is not None:
+            if _relative_change(P_post, known.P_post) < tol:
+                self._entry = known
+                self._cache.move_to_end(pattern)
+                return known.P_post
+        elif self._last_pattern == pattern and self._last_P_post is not None:
+            if _relative_change(P_post, self._last_P_post) < tol:
+                self._entry = self._store_entry(pattern, P_prior, P_post, result, H)
+                return P_post
+        self._entry = None
+        self._last_pattern = pattern
+        self._last_P_post = P_post
+        return P_post
+
+    def _store_entry(
+        self,
+        pattern: tuple[int, ...],
+        P_prior: FloatArray,
+        P_post: FloatArray,
+        result: UpdateResult | None,
+        H: FloatArray | None,
+    ) -> _GainEntry:
+        if result is None or H is None:
+            empty = np.zeros((0, 0))
+            entry = _GainEntry(
+                pattern,
+                np.zeros((0, self.n)),
+                P_prior,
+                P_post,
+                np.zeros((self.n, 0)),
+                empty,
+                empty,
+                0.0,
+            )
+        else:
+            L = np.linalg.cholesky(result.S)
+            L_inv = solve_triangular(L, np.eye(L.shape[0]), lower=True)
+            log_det = 2.0 * float(np.sum(np.log(np.diag(L))))
+            entry = _GainEntry(pattern, H, P_prior, P_post, result.gain, result.S, L_inv, log_det)
+        self._cache[pattern] = entry
+        while len(self._cache) > self.config.max_cached_patterns:
+            self._cache.popitem(last=False)
+        return entry
+
+    # ---- landmarks ----------------------------------------------------------------------------
+
+    def _ids_to_rows(self, ids: Sequence[int] | None) -> FloatArray:
+        if ids is None:
+            return self._H
+        try:
+            return self._H[[self._index[int(i)] for i in ids]]
+        except KeyError as exc:
+            raise EstimationError(f"landmark id {exc.args[0]} is not a current landmark") from exc
+
+    def landmark_means(self, ids: Sequence[int] | None = None) -> FloatArray:
+        """(L, 3) float64, mm: current mean position of landmarks (all, or ``ids``)."""
+        H = self._ids_to_rows(ids)
+        return (H.reshape(-1, self.n) @ self._x).reshape(-1, 3)
+
+    def landmark_covs(self, ids: Sequence[int] | None = None) -> FloatArray:
+        """(L, 3, 3) float64, mm^2: current 3x3 position covariance of landmarks."""
+        entry = self._entry
+        if (
+            ids is None
+            and entry is not None
+            and (self._P is entry.P_prior or self._P is entry.P_post)
+        ):
+            key = ("prior" if self._P is entry.P_prior else "post", self._version)
+            covs = entry.covs_memo.get(key)
+            if covs is None:
+                covs = _project_covs(self._H, self._P)
+                if len(entry.covs_memo) > 4:
+                    entry.covs_memo.clear()
+                entry.covs_memo[key] = covs
+            return covs
+        return _project_covs(self._ids_to_rows(ids), self._P)
+
+    def predict_ahead(
+        self, k: int, u_future: ArrayLike, *, project: bool = False
+    ) -> tuple[FloatArray, FloatArray]:
+        """Predict the next ``k`` frames from the current estimate, without changing it.
+
+        Parameters
+        ----------
+        k : int
+            Horizon (frames), >= 1.
+        u_future : (k, p) or (k,) float64
+            Inputs of the k steps; ``u_future[i]`` drives the step to frame ``i + 1``.
+        project : bool
+            Return landmark positions instead of states.
+
+        Returns
+        -------
+        means : (k, n) float64, or (k, L, 3) mm when ``project``
+        covs : (k, n, n) float64, or (k, L, 3, 3) mm^2 when ``project``
+            States are in full coordinates (lifted when running on a reduced model).
+        """
+        if k < 1:
+            raise EstimationError(f"k must be >= 1, got {k}")
+        u_arr = np.asarray(u_future, dtype=np.float64)
+        if u_arr.ndim == 1 and self.n_inputs == 1:
+            u_arr = u_arr[:, None]
+        u_arr = as_float_array(u_arr, "u_future", (k, self.n_inputs))
+        x, P = self._x, self._P
+        means, covs = [], []
+        for i in range(k):
+            x, P = _predict_core(x, P, self._A, self._B @ u_arr[i], self.Q)
+            if project:
+                means.append((self._H.reshape(-1, self.n) @ x).reshape(-1, 3))
+                covs.append(_project_covs(self._H, P))
+            elif self._reduction is None:
+                means.append(x)
+                covs.append(P)
+            else:
+                V = self._reduction.V
+                means.append(V @ x)
+                covs.append(V @ P @ V.T)
+        return np.stack(means), np.stack(covs)
+
+
+def _project_covs(H: FloatArray, P: FloatArray) -> FloatArray:
+    """(L, 3, 3): H_j P H_jᵀ for every landmark's (3, n) rows H_j."""
+    L, _, n = H.shape
+    HP = (H.reshape(-1, n) @ P).reshape(L, 3, n)
+    covs = np.einsum("lin,ljn->lij", HP, H)
+    return 0.5 * (covs + covs.transpose(0, 2, 1))
+
+
+def _relative_change(P_new: FloatArray, P_old: FloatArray) -> float:
+    scale = float(np.linalg.norm(P_new))
+    if scale == 0.0:
+        return 0.0 if not np.any(P_old) else np.inf
+    return float(np.linalg.norm(P_new - P_old)) / scale
