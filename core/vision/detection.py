@@ -1,0 +1,451 @@
+"""Colour-marker detection: HSV segmentation, the size criterion and subpixel centres.
+
+Pipeline (the paper's Section 2: colour segmentation, the size criterion of a landmark, the
+blob approximated by a circle whose centre is the measurement):
+
+1. ``cv2.inRange`` on the HSV image with the recording's :class:`core.data.MarkerSpec` range
+   (a hue range with ``h_min > h_max`` wraps around 180, for red markers).
+2. Whole-image mode finds the blobs' bounding boxes with one ``cv2.findContours`` pass and
+   then measures every plausible blob in a small window around it, with exactly the code of
+   the windowed (tracking) mode. Both modes therefore give identical results for a marker
+   that lies wholly inside its window; a blob touching a window's edge (but not the image's)
+   is dropped by the windowed mode, since it is not wholly seen (choose the window radius at
+   least the prediction uncertainty plus the largest marker radius). All windows of all
+   cameras are measured in one stacked image (one colour conversion, one labelling, per-blob
+   moments by ``np.bincount``), which is what makes the windowed mode fast.
+3. Size criterion, derived from the calibration, never from a pixel constant: a marker of
+   diameter ``D`` mm at depth ``Z`` mm has radius ``f D / (2 Z)`` px (``f = sqrt(fx fy)``).
+   ``Z`` ranges over the working distance +- ``depth_tolerance_mm``, where the working
+   distance is the depth of the rig's common point of view (or of a given working point) in
+   that camera; the tilt of the marker against the viewing ray (up to ``max_tilt_deg``)
+   shrinks the area by ``cos(tilt)`` and the roundness (minor/major axis) to ``cos(tilt)``.
+4. Centre: the centroid of the binary blob (first moments); the axes from the second moments
+   (corrected for the pixel grid, ``a = 2 sqrt(lambda - 1/12)``). For a disk sampled on
+   the pixel grid the binary centroid is unbiased and its error is a few hundredths of a
+   pixel for the radii at hand (checked in the tests against rendered anti-aliased disks).
+5. Quality in 0..1: the product of the area ratio to a frontal marker at the working distance
+   (``min(A/A0, A0/A)``), the roundness (minor/major axis), the fill (blob area over the area
+   of its moment ellipse, folded to ``<= 1``) and the share of the boundary that was seen.
+
+Partly hidden markers (the choice for highlights, and the same for markers cut by the image
+border): a specular highlight is white, outside the HSV range, so it removes pixels from the
+blob. A highlight wholly inside the marker leaves a hole: the hole is filled and the centroid
+of the filled blob is used (exact). A highlight (or the image border) that cuts the marker's
+outline makes the centroid shift towards the uncovered side; for such a blob the ellipse is
+fitted (``cv2.fitEllipse``) to the *outer boundary points that border the tissue only*:
+boundary pixels next to a highlight pixel (``S <= highlight_s_max`` and
+``V >= highlight_v_min``) or on the image border are left out. The blob is rejected when
+less than ``min_boundary_seen`` of its boundary or less than ``min_fill`` of the fitted
+ellipse's area is seen, and its quality is multiplied by the share of the boundary seen.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from core.data.recording import MarkerSpec
+from core.errors import VisionError
+from core.vision.camera import Camera
+from core.vision.rig import Rig
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Tunables of the marker detector.
+
+    Attributes
+    ----------
+    depth_tolerance_mm : float
+        Half depth of the working volume around the working distance, mm.
+    max_tilt_deg : float
+        Largest angle between a marker's normal and the viewing ray, degrees.
+    area_margin : float
+        Allowance factor on the area range for blur, anti-aliasing and compression (>= 1).
+    min_boundary_seen : float
+        Least share of a partly hidden marker's outline that must border the tissue.
+    min_fill : float
+        Least share of the fitted ellipse's area a partly hidden marker must show.
+    min_quality : float
+        Blobs of lower quality are not reported.
+    highlight_s_max, highlight_v_min : int
+        A pixel with ``S <= highlight_s_max`` and ``V >= highlight_v_min`` (OpenCV HSV) is a
+        specular highlight.
+    """
+
+    depth_tolerance_mm: float = 40.0
+    max_tilt_deg: float = 70.0
+    area_margin: float = 1.5
+    min_boundary_seen: float = 0.5
+    min_fill: float = 0.5
+    min_quality: float = 0.05
+    highlight_s_max: int = 60
+    highlight_v_min: int = 180
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    """The markers found in one image.
+
+    Attributes
+    ----------
+    centers_px : (N, 2) float64, px, measured (distorted) image, (x, y) = (column, row)
+    area_px : (N,) float64, px^2: visible blob area (holes filled).
+    axes_px : (N, 2) float64, px: semi-axes (major, minor) of the blob's ellipse.
+    quality : (N,) float64 in 0..1
+    partial : (N,) bool: outline partly hidden (highlight or image border), ellipse fit used.
+    window : (N,) int64: the search window that found it, -1 in whole-image mode.
+    """
+
+    centers_px: np.ndarray
+    area_px: np.ndarray
+    axes_px: np.ndarray
+    quality: np.ndarray
+    partial: np.ndarray
+    window: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    def __len__(self) -> int:
+        return int(self.centers_px.shape[0])
+
+    @staticmethod
+    def empty() -> Detections:
+        return Detections(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0),
+                          np.zeros(0, bool), np.zeros(0, np.int64))
+
+
+@dataclass(frozen=True)
+class _SizeLimits:
+    area_nominal: float  # frontal marker at the working distance, px^2
+    area_min: float      # smallest full marker, px^2
+    area_max: float      # largest marker, px^2
+    radius_max: float    # px
+    min_roundness: float
+
+
+class MarkerDetector:
+    """Detect colour markers in the images of a rig.
+
+    Parameters
+    ----------
+    rig : Rig or sequence of Camera
+    markers : MarkerSpec
+        Colour range and diameter of the markers.
+    config : DetectorConfig
+    working_point : (3,) float64, mm, world frame, or None
+        The centre of the working volume; the rig's common point of view when None.
+    """
+
+    def __init__(self, rig: Rig | Sequence[Camera], markers: MarkerSpec | None = None,
+                 config: DetectorConfig | None = None, *,
+                 working_point: np.ndarray | None = None) -> None:
+        self.rig = rig if isinstance(rig, Rig) else Rig(list(rig))
+        self.cameras = self.rig.cameras
+        self.markers = markers or MarkerSpec()
+        self.config = config or DetectorConfig()
+        wp = self.rig.working_point() if working_point is None else np.asarray(
+            working_point, np.float64).reshape(3)
+        self.working_point = wp
+        lo, hi = np.array(self.markers.hsv_min), np.array(self.markers.hsv_max)
+        if lo.shape != (3,) or hi.shape != (3,) or np.any(lo[1:] > hi[1:]):
+            raise VisionError(f"marker HSV range {lo.tolist()}..{hi.tolist()} is empty")
+        self._ranges = ([(lo, hi)] if lo[0] <= hi[0] else
+                        [(lo, np.array([179, hi[1], hi[2]])), (np.array([0, lo[1], lo[2]]), hi)])
+        self.limits = tuple(self._limits(cam) for cam in self.cameras)
+
+    # ------------------------------------------------------------------ size criterion
+    def _limits(self, cam: Camera) -> _SizeLimits:
+        c = self.config
+        z = float(cam.depth(self.working_point[None])[0])
+        if z <= 0:
+            raise VisionError(f"camera {cam.name!r}: the working point lies behind the camera")
+        z_near = max(z - c.depth_tolerance_mm, 0.25 * z)
+        z_far = z + c.depth_tolerance_mm
+        half = 0.5 * self.markers.diameter_mm * cam.focal_px
+        cos_t = float(np.cos(np.deg2rad(c.max_tilt_deg)))
+        r_max = half / z_near
+        return _SizeLimits(
+            area_nominal=float(np.pi * (half / z) ** 2),
+            area_min=float(np.pi * (half / z_far) ** 2 * cos_t / c.area_margin),
+            area_max=float(np.pi * r_max**2 * c.area_margin),
+            radius_max=float(r_max * np.sqrt(c.area_margin)),
+            min_roundness=cos_t / np.sqrt(c.area_margin),
+        )
+
+    def expected_radius_px(self, camera: int) -> float:
+        """Radius of a frontal marker at the working distance in camera ``camera``, px."""
+        return float(np.sqrt(self.limits[camera].area_nominal / np.pi))
+
+    # ------------------------------------------------------------------ public API
+    def detect(self, images: Sequence[np.ndarray]) -> list[Detections]:
+        """Whole-image mode: every marker in one image per camera.
+
+        Parameters
+        ----------
+        images : sequence of C (H, W, 3) uint8 BGR images, in camera order
+
+        Returns
+        -------
+        list of C Detections
+        """
+        self._check_images(images)
+        cams, origins, sizes = [], [], []
+        for c, img in enumerate(images):
+            lim = self.limits[c]
+            mask = self._in_range(cv2.cvtColor(img, cv2.COLOR_BGR2HSV))
+            contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            if not contours:
+                continue
+            boxes = np.array([cv2.boundingRect(cnt) for cnt in contours], np.int64)
+            span = 2.0 * lim.radius_max + 2.0
+            keep = (boxes[:, 2] <= span) & (boxes[:, 3] <= span)
+            keep &= boxes[:, 2] * boxes[:, 3] >= lim.area_min * self.config.min_fill
+            boxes = boxes[keep]
+            centres = boxes[:, :2] + boxes[:, 2:] // 2
+            half = int(np.ceil(lim.radius_max)) + 3
+            cams.append(np.full(len(boxes), c))
+            origins.append(centres - half)
+            sizes.append(2 * half + 1)
+        if not cams:
+            return [Detections.empty() for _ in images]
+        size = max(sizes)
+        cam_idx = np.concatenate(cams)
+        return self._measure(images, cam_idx, np.concatenate(origins), size,
+                             np.full(cam_idx.size, -1, np.int64))
+
+    def detect_windows(self, images: Sequence[np.ndarray], centers_px: Sequence[np.ndarray],
+                       radius_px: float) -> list[Detections]:
+        """Windowed (tracking) mode: markers in square windows around predicted positions.
+
+        Parameters
+        ----------
+        images : sequence of C (H, W, 3) uint8 BGR images
+        centers_px : sequence of C (K_c, 2) float64, px: predicted positions per camera
+        radius_px : float
+            Half side of each window, px (a window is ``2 round(radius) + 1`` pixels wide).
+
+        Returns
+        -------
+        list of C Detections; ``window`` says which of the camera's windows found each
+        (a marker inside several overlapping windows is reported once).
+        """
+        self._check_images(images)
+        if len(centers_px) != len(images):
+            raise VisionError(f"centers_px: expected {len(images)} arrays, got {len(centers_px)}")
+        if not radius_px >= 1:
+            raise VisionError(f"radius_px must be at least 1, got {radius_px}")
+        half = int(round(radius_px))
+        cams, origins, ids = [], [], []
+        for c, ctr in enumerate(centers_px):
+            ctr = np.asarray(ctr, np.float64).reshape(-1, 2)
+            ok = np.flatnonzero(np.all(np.isfinite(ctr), axis=1))
+            cams.append(np.full(ok.size, c))
+            origins.append(np.round(ctr[ok]).astype(np.int64) - half)
+            ids.append(ok)
+        cam_idx = np.concatenate(cams)
+        if cam_idx.size == 0:
+            return [Detections.empty() for _ in images]
+        return self._measure(images, cam_idx, np.concatenate(origins), 2 * half + 1,
+                             np.concatenate(ids))
+
+    # ------------------------------------------------------------------ internals
+    def _check_images(self, images: Sequence[np.ndarray]) -> None:
+        if len(images) != len(self.cameras):
+            raise VisionError(f"expected {len(self.cameras)} images (one per camera), "
+                              f"got {len(images)}")
+        for cam, img in zip(self.cameras, images, strict=True):
+            if not isinstance(img, np.ndarray):
+                raise VisionError(f"camera {cam.name!r}: the image is not a numpy array")
+            if img.dtype != np.uint8:
+                raise VisionError(f"camera {cam.name!r}: image dtype must be uint8, got "
+                                  f"{img.dtype}")
+            if img.ndim != 3 or img.shape[2] != 3:
+                raise VisionError(f"camera {cam.name!r}: image must be (H, W, 3) BGR, got "
+                                  f"shape {img.shape}")
+            if img.shape[:2] != (cam.height, cam.width):
+                raise VisionError(f"camera {cam.name!r}: image is {img.shape[1]}x{img.shape[0]}"
+                                  f" px, the calibration says {cam.width}x{cam.height}")
+
+    def _in_range(self, hsv: np.ndarray) -> np.ndarray:
+        lo, hi = self._ranges[0]
+        mask = cv2.inRange(hsv, lo, hi)
+        for lo, hi in self._ranges[1:]:
+            mask |= cv2.inRange(hsv, lo, hi)
+        return mask
+
+    def _measure(self, images: Sequence[np.ndarray], cam_idx: np.ndarray, origins: np.ndarray,
+                 size: int, window_ids: np.ndarray) -> list[Detections]:
+        """Measure every blob of K square windows, stacked into one image."""
+        cfg = self.config
+        n_win = cam_idx.shape[0]
+        heights = np.array([img.shape[0] for img in images])
+        widths = np.array([img.shape[1] for img in images])
+        sx = min(size, int(widths.min()))
+        sy = min(size, int(heights.min()))
+        ox = np.clip(origins[:, 0], 0, widths[cam_idx] - sx)
+        oy = np.clip(origins[:, 1], 0, heights[cam_idx] - sy)
+        # windows side by side in one wide image, one empty column between neighbours
+        # (OpenCV is fast on wide images and slow on tall narrow ones)
+        pitch = sx + 1
+        buf = np.zeros((sy, n_win, pitch, 3), np.uint8)
+        for w in range(n_win):
+            buf[:, w, :sx] = images[cam_idx[w]][oy[w]:oy[w] + sy, ox[w]:ox[w] + sx]
+        total = n_win * pitch
+        hsv = cv2.cvtColor(buf.reshape(1, sy * total, 3), cv2.COLOR_BGR2HSV)
+        mask = self._in_range(hsv).reshape(sy, n_win, pitch)
+        mask[:, :, sx] = 0
+        mask = mask.reshape(sy, total)
+        n_lab, lab, stats, cents = cv2.connectedComponentsWithStats(
+            mask, connectivity=8, ltype=cv2.CV_32S)
+        if n_lab <= 1:
+            return [Detections.empty() for _ in images]
+        left, top = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
+        bw, bh = stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]
+        cnt = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
+        lab_win = left // pitch
+        lab_cam = cam_idx[lab_win]
+        lx0 = left - lab_win * pitch  # bounding box in window coordinates
+        # size gate on the visible area before any further work
+        a_min = np.array([lim.area_min for lim in self.limits])[lab_cam] * cfg.min_fill
+        a_max = np.array([lim.area_max for lim in self.limits])[lab_cam]
+        cand = (cnt >= a_min) & (cnt <= a_max)
+        cand[0] = False
+        if not np.any(cand):
+            return [Detections.empty() for _ in images]
+        # which window edges the blob touches, and which of those are image edges
+        wx, wy = ox[lab_win], oy[lab_win]
+        W = widths[lab_cam]
+        H = heights[lab_cam]
+        e_left, e_top = lx0 == 0, top == 0
+        e_right, e_bottom = lx0 + bw == sx, top + bh == sy
+        i_left, i_top = e_left & (wx == 0), e_top & (wy == 0)
+        i_right, i_bottom = e_right & (wx + sx == W), e_bottom & (wy + sy == H)
+        touch_win = ((e_left & ~i_left) | (e_top & ~i_top) | (e_right & ~i_right)
+                     | (e_bottom & ~i_bottom))
+        touch_img = i_left | i_top | i_right | i_bottom
+        # highlight pixels in the bounding box grown by one pixel (integral image)
+        hl = cv2.inRange(hsv, np.array([0, 0, cfg.highlight_v_min]),
+                         np.array([179, cfg.highlight_s_max, 255])).reshape(sy, total)
+        integ = cv2.integral(hl, sdepth=cv2.CV_32S)
+        x0 = np.maximum(left - 1, 0)
+        x1 = np.minimum(left + bw + 1, total)
+        y0 = np.maximum(top - 1, 0)
+        y1 = np.minimum(top + bh + 1, sy)
+        touch_hl = (integ[y1, x1] - integ[y0, x1] - integ[y1, x0] + integ[y0, x0]) > 0
+        # second moments per blob (pixel coordinates relative to the bounding box)
+        xy = cv2.findNonZero(mask).reshape(-1, 2)
+        colg, ly = xy[:, 0], xy[:, 1]
+        lbl = lab[ly, colg]
+        fx = (colg - left[lbl]).astype(np.float64)
+        fy = (ly - top[lbl]).astype(np.float64)
+        m = np.maximum(cnt, 1.0)
+        mx = cents[:, 0] - left
+        my = cents[:, 1] - top
+        cxx = np.bincount(lbl, weights=fx * fx, minlength=n_lab) / m - mx * mx
+        cyy = np.bincount(lbl, weights=fy * fy, minlength=n_lab) / m - my * my
+        cxy = np.bincount(lbl, weights=fx * fy, minlength=n_lab) / m - mx * my
+        mx = mx + lx0 + wx  # image coordinates
+        my = my + top + wy
+        keys = ((lab_cam * 8192 + wy + top) * 8192 + wx + lx0) * 65536 + cnt.astype(np.int64)
+        labels = np.flatnonzero(cand & ~touch_win)
+        # one blob seen through several overlapping windows is reported once
+        _, uniq = np.unique(keys[labels], return_index=True)
+        labels = labels[np.sort(uniq)]
+        lw = lab_win[labels]
+        lc = lab_cam[labels]
+        x = mx[labels]
+        y = my[labels]
+        area = cnt[labels]
+        a, b = _axes(cxx[labels], cyy[labels], cxy[labels])
+        seen_share = np.ones(labels.size)
+        partial = np.zeros(labels.size, bool)
+        ok = np.ones(labels.size, bool)
+        for i in np.flatnonzero(touch_img[labels] | touch_hl[labels]):
+            w = int(lw[i])
+            c = int(lc[i])
+            res = self._partial(lab, hl, int(labels[i]), w, pitch, sx, int(ox[w]), int(oy[w]),
+                                int(widths[c]), int(heights[c]), self.limits[c])
+            if res is None:
+                ok[i] = False
+                continue
+            x[i], y[i], area[i], a[i], b[i], seen_share[i], partial[i] = res
+        nominal = np.array([lim.area_nominal for lim in self.limits])[lc]
+        lo = np.array([lim.area_min for lim in self.limits])[lc]
+        hi = np.array([lim.area_max for lim in self.limits])[lc]
+        rmin = np.array([lim.min_roundness for lim in self.limits])[lc]
+        ell = np.pi * a * b
+        full_area = np.where(partial, ell, area)
+        ok &= (full_area >= lo) & (full_area <= hi)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            round_ = np.where(a > 0, b / np.where(a > 0, a, 1.0), 0.0)
+            fill = np.where(ell > 0, area / np.where(ell > 0, ell, 1.0), 0.0)
+            q_fill = np.where(partial, np.minimum(fill, 1.0),
+                              np.minimum(fill, 1.0 / np.where(fill > 0, fill, 1.0)))
+        ok &= round_ >= rmin
+        ok &= ~partial | (fill >= cfg.min_fill)
+        q_area = np.minimum(area / nominal, nominal / area)
+        q = q_area * round_ * q_fill * seen_share
+        ok &= q >= cfg.min_quality
+        rows = np.stack([x, y, area, a, b, q, partial.astype(np.float64),
+                         window_ids[lw].astype(np.float64)], axis=1)
+        return [_pack(rows[ok & (lc == c)]) for c in range(len(images))]
+
+    def _partial(self, lab: np.ndarray, hl: np.ndarray, lab_id: int, w: int, pitch: int, sx: int,
+                 ox: int, oy: int, width: int, height: int, lim: _SizeLimits
+                 ) -> tuple[float, float, float, float, float, float, bool] | None:
+        """Centre of a blob whose outline may be partly hidden (highlight or image border)."""
+        c0 = w * pitch
+        m = (lab[:, c0:c0 + sx] == lab_id).astype(np.uint8)
+        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        if not contours:
+            return None
+        cnt = max(contours, key=len)
+        filled = np.zeros_like(m)
+        cv2.drawContours(filled, [cnt], -1, 1, thickness=-1)
+        pts = cnt.reshape(-1, 2)
+        hl_win = (hl[:, c0:c0 + sx] > 0) & (filled == 0)
+        occl = cv2.dilate(hl_win.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        gx = pts[:, 0] + ox
+        gy = pts[:, 1] + oy
+        on_border = (gx == 0) | (gx == width - 1) | (gy == 0) | (gy == height - 1)
+        hidden = on_border | occl[pts[:, 1], pts[:, 0]]
+        area = float(filled.sum())
+        if not np.any(hidden):
+            mom = cv2.moments(filled, binaryImage=True)
+            x = mom["m10"] / mom["m00"] + ox
+            y = mom["m01"] / mom["m00"] + oy
+            a, b = _axes(np.array(mom["mu20"] / mom["m00"]), np.array(mom["mu02"] / mom["m00"]),
+                         np.array(mom["mu11"] / mom["m00"]))
+            return x, y, area, float(a), float(b), 1.0, False
+        keep = pts[~hidden]
+        share = keep.shape[0] / pts.shape[0]
+        if share < self.config.min_boundary_seen or keep.shape[0] < 6:
+            return None
+        (ex, ey), (d1, d2), _ = cv2.fitEllipse(keep.astype(np.float32).reshape(-1, 1, 2))
+        # boundary pixel centres lie half a pixel inside the true outline
+        a, b = 0.5 * max(d1, d2) + 0.5, 0.5 * min(d1, d2) + 0.5
+        if not (np.isfinite(a) and np.isfinite(b)) or a > lim.radius_max * 1.5:
+            return None
+        return ex + ox, ey + oy, area, a, b, share, True
+
+
+def _axes(cxx: np.ndarray, cyy: np.ndarray, cxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Semi-axes (major, minor) of uniform ellipses with these central second moments, px.
+
+    The variance of the pixel grid (1/12 px^2 per axis) is removed first.
+    """
+    tr = 0.5 * (np.asarray(cxx) + cyy)
+    d = np.sqrt(np.maximum(0.25 * (np.asarray(cxx) - cyy) ** 2 + np.asarray(cxy) ** 2, 0.0))
+    l1, l2 = tr + d, tr - d
+    return (2.0 * np.sqrt(np.maximum(l1 - 1.0 / 12.0, 0.0)),
+            2.0 * np.sqrt(np.maximum(l2 - 1.0 / 12.0, 0.0)))
+
+
+def _pack(a: np.ndarray) -> Detections:
+    if a.shape[0] == 0:
+        return Detections.empty()
+    return Detections(centers_px=a[:, :2].copy(), area_px=a[:, 2].copy(),
+                      axes_px=a[:, 3:5].copy(), quality=a[:, 5].copy(),
+                      partial=a[:, 6] > 0, window=a[:, 7].astype(np.int64))
