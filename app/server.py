@@ -1,0 +1,531 @@
+"""The browser app: one viser server that shows one recording to every connected browser.
+
+The GUI and the scene are server-level (``server.gui``, ``server.scene``), so every browser
+sees the same session and each other's actions; a browser that closes or reloads takes
+nothing with it. Callbacks only ask the worker thread (:mod:`app.viewer.playback`) to do
+things; decoding, overlay drawing, JPEG encoding, opening recordings and exporting all run
+there. Errors reach the person who caused them as a notification, never as a traceback.
+
+What is drawn on the images and in 3D comes from *annotators* (:mod:`app.viewer.overlay`):
+today the ground truth; a tracking session plugs in through :meth:`App.set_annotator`.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import viser
+import viser.uplot
+
+from app.viewer import geometry
+from app.viewer.export import MAX_EXPORT_FRAMES, export_static_html
+from app.viewer.overlay import (
+    FrameAnnotations,
+    FrameAnnotator,
+    GroundTruthAnnotator,
+    OverlayLayer,
+    draw_overlay,
+)
+from app.viewer.paths import (
+    DEFAULT_SAMPLE,
+    REPO_ROOT,
+    SAMPLE_ROOT,
+    list_samples,
+    resolve_recording_folder,
+)
+from app.viewer.playback import SPEEDS, PlaybackState, PlaybackWorker
+from app.viewer.scene import RecordingScene
+from core.data import Recording, load_recording
+from core.errors import HeartTrackerError, RecordingError
+
+STATIC_DIR = REPO_ROOT / "static"
+DEFAULT_EXPORT_DIR = STATIC_DIR / "exports"
+NO_SAMPLE = "(choose a sample)"
+VIEW_FOV_RAD = float(np.radians(50.0))  # the browser's 3D view, vertical
+PLOT_REFRESH_S = 0.2  # the pressure plot's cursor follows playback at 5 Hz
+
+
+def _speed_label(s: float) -> str:
+    return f"{s:g}x"
+
+
+def _message(e: BaseException) -> str:
+    """What a person sees for an error: the project's message, else type and text."""
+    if isinstance(e, HeartTrackerError):
+        return str(e)
+    return f"{type(e).__name__}: {e}"
+
+
+class App:
+    """The heart-tracker web app.
+
+    Parameters
+    ----------
+    recording : Path, optional
+        Recording folder opened first; default: the bundled ``sample_data/standard``.
+    host : str
+        Interface to listen on; the default serves this machine only.
+    port : int
+        Port; 0 lets the OS choose. A busy port moves to the next free one: read
+        :attr:`port` after :meth:`start`.
+    roots : sequence of Path
+        Folders whose recordings browsers may open (``sample_data`` is always allowed; so is
+        the folder of ``recording``).
+    export_dir : Path, optional
+        Where static HTML exports go; default ``static/exports``.
+    """
+
+    def __init__(
+        self,
+        recording: Path | None = None,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        roots: Sequence[Path] = (),
+        export_dir: Path | None = None,
+    ) -> None:
+        self._first = Path(recording) if recording is not None else DEFAULT_SAMPLE
+        self.host = host
+        self._port_asked = port
+        self.roots: tuple[Path, ...] = tuple(Path(r) for r in roots)
+        self.export_dir = Path(export_dir) if export_dir is not None else DEFAULT_EXPORT_DIR
+        self.server: viser.ViserServer | None = None
+        self.recording: Recording | None = None
+        self.view: RecordingScene | None = None
+        self._lock = threading.Lock()
+        self._annotators: dict[str, FrameAnnotator] = {"truth": GroundTruthAnnotator()}
+        self._click: tuple[int, np.ndarray] | None = None
+        self._last_plot_s = 0.0
+        self._images: list[viser.GuiImageHandle] = []
+        self.worker = PlaybackWorker(self._render, self._on_worker_error, self._on_state)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        """Load the first recording, start the server and the worker.
+
+        Raises
+        ------
+        RecordingError
+            When the first recording cannot be opened (nothing is left running).
+        """
+        if not self._first.exists() and self._first == DEFAULT_SAMPLE:
+            raise RecordingError(self._first, "the bundled sample recording is missing; give "
+                                              "a recording folder explicitly")
+        rec = load_recording(self._first)
+        self.roots = (*self.roots, rec.path.parent)
+        server = viser.ViserServer(host=self.host, port=self._port_asked,
+                                   label="Heart surface tracker", verbose=False)
+        self.server = server
+        server.scene.configure_environment_map(hdri=None)
+        server.gui.configure_theme(control_width="medium", show_logo=False,
+                                   show_share_button=False, brand_color=(178, 34, 52))
+        self._build_gui()
+        self._adopt(rec)
+        self.worker.start()
+        self.worker.seek(0)
+
+    @property
+    def port(self) -> int:
+        """The port actually served (valid after :meth:`start`)."""
+        if self.server is None:
+            raise RuntimeError("the app is not started")
+        return int(self.server.get_port())
+
+    @property
+    def url(self) -> str:
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        return f"http://{host}:{self.port}"
+
+    def stop(self) -> None:
+        """Stop the worker and the server, close the recording."""
+        self.worker.stop()
+        if self.server is not None:
+            self.server.stop()
+        if self.recording is not None:
+            self.recording.close()
+
+    # ------------------------------------------------------------------ accessors (tests)
+
+    @property
+    def current_frame(self) -> int:
+        """The frame shown last (-1 before the first is drawn)."""
+        return self.worker.state().frame
+
+    @property
+    def playing(self) -> bool:
+        return self.worker.state().playing
+
+    @property
+    def last_click(self) -> tuple[int, np.ndarray] | None:
+        """The last clicked camera image pixel: ``(camera index, (2,) px)``, or None."""
+        with self._lock:
+            return None if self._click is None else (self._click[0], self._click[1].copy())
+
+    def set_annotator(self, name: str, annotator: FrameAnnotator | None) -> None:
+        """Add, replace (or with None remove) a named source of overlays; redraws the frame."""
+        with self._lock:
+            if annotator is None:
+                self._annotators.pop(name, None)
+            else:
+                self._annotators[name] = annotator
+        self.worker.submit(self._redraw)
+
+    # ------------------------------------------------------------------ GUI
+
+    def _build_gui(self) -> None:
+        assert self.server is not None
+        gui = self.server.gui
+        gui.add_markdown("## Heart surface tracker")
+        self._status = gui.add_markdown("")
+
+        with gui.add_folder("Playback"):
+            self._play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY_FILLED,
+                                        hint="Play or pause (at the recording's frame rate)")
+            self._back = gui.add_button("Back", icon=viser.Icon.PLAYER_TRACK_PREV,
+                                        hint="One frame back")
+            self._fwd = gui.add_button("Forward", icon=viser.Icon.PLAYER_TRACK_NEXT,
+                                       hint="One frame forward")
+            self._slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
+            self._speed = gui.add_dropdown("Speed", tuple(_speed_label(s) for s in SPEEDS),
+                                           initial_value="1x")
+            self._loop = gui.add_checkbox("Loop", True)
+            self._plot = gui.add_uplot(
+                (np.zeros(2), np.zeros(2), np.full(2, np.nan)),
+                (viser.uplot.Series(label="time (s)"),
+                 viser.uplot.Series(label="pressure (kPa)", stroke="#b22234", width=1.5,
+                                    points={"show": False}),
+                 viser.uplot.Series(label="now", stroke="#1c4fa0", width=0,
+                                    points={"show": True, "size": 9, "fill": "#1c4fa0"})),
+                scales={"x": {"time": False}},
+                legend={"show": False},
+                aspect=2.2,
+            )
+        with gui.add_folder("Recording"):
+            self._samples = gui.add_dropdown("Sample", (NO_SAMPLE,), initial_value=NO_SAMPLE)
+            self._folder = gui.add_text("Folder", "", hint="Path of a recording folder")
+            self._open = gui.add_button("Open folder", icon=viser.Icon.FOLDER_OPEN)
+            self._info = gui.add_markdown("")
+        with gui.add_folder("Overlays"):
+            self._gt_images = gui.add_checkbox("Truth in images", True,
+                                               hint="True markers projected into the cameras")
+            self._gt_scene = gui.add_checkbox("Truth in 3D", True,
+                                              hint="True markers as spheres (clickable)")
+            self._click_info = gui.add_markdown(
+                "Click a camera image in the 3D view to read its pixel.")
+        with gui.add_folder("Export", expand_by_default=False):
+            self._exp_first = gui.add_number("First frame", 0, min=0, step=1)
+            self._exp_last = gui.add_number("Last frame", 0, min=0, step=1)
+            self._export = gui.add_button("Export static HTML", icon=viser.Icon.DOWNLOAD)
+            self._export_info = gui.add_markdown("")
+        with gui.add_folder("Help", expand_by_default=False):
+            help_md = STATIC_DIR / "help.md"
+            gui.add_markdown(help_md.read_text(encoding="utf-8") if help_md.is_file()
+                             else "See the project README.")
+
+        panel = gui.add_panel()
+        self._images_tab = panel.add_tab("Cameras", viser.Icon.CAMERA)
+        panel.dock_left()
+        panel.set_width(400)
+        gui.main_panel.dock_right()
+
+        self._play.on_click(lambda _: self.worker.toggle())
+        self._back.on_click(lambda _: self.worker.step(-1))
+        self._fwd.on_click(lambda _: self.worker.step(+1))
+        self._slider.on_update(self._on_slider)
+        self._speed.on_update(lambda _: self.worker.set_speed(
+            float(self._speed.value.rstrip("x"))))
+        self._loop.on_update(lambda _: self.worker.set_loop(self._loop.value))
+        self._samples.on_update(self._on_sample)
+        self._open.on_click(self._on_open_folder)
+        self._gt_images.on_update(lambda _: self.worker.submit(self._redraw))
+        self._gt_scene.on_update(lambda _: self.worker.submit(self._redraw))
+        self._export.on_click(self._on_export)
+
+    def _notify(self, client: viser.ClientHandle | None, title: str, body: str, *,
+                error: bool = False, seconds: float | None = 6.0) -> None:
+        """Tell one browser (or all, for ``client=None``)."""
+        assert self.server is not None
+        clients = [client] if client is not None else list(self.server.get_clients().values())
+        for c in clients:
+            try:
+                c.add_notification(title, body, color="red" if error else "blue",
+                                   auto_close_seconds=None if error else seconds)
+            except Exception:  # a browser that just left cannot be told
+                pass
+
+    # ------------------------------------------------------------------ callbacks (viser)
+
+    def _on_slider(self, event: viser.GuiEvent) -> None:
+        if event.client is None:  # set by the worker while playing: not a user action
+            return
+        self.worker.seek(int(self._slider.value))
+
+    def _on_sample(self, event: viser.GuiEvent) -> None:
+        if event.client is None or self._samples.value == NO_SAMPLE:
+            return
+        path = SAMPLE_ROOT / self._samples.value
+        self.worker.submit(lambda: self._open_recording(path, event.client))
+
+    def _on_open_folder(self, event: viser.GuiEvent) -> None:
+        text = self._folder.value
+        try:
+            path = resolve_recording_folder(text, self.roots)
+        except RecordingError as e:
+            self._notify(event.client, "Cannot open recording", str(e), error=True)
+            return
+        self.worker.submit(lambda: self._open_recording(path, event.client))
+
+    def _on_export(self, event: viser.GuiEvent) -> None:
+        first, last = int(self._exp_first.value), int(self._exp_last.value)
+        self.worker.submit(lambda: self._export_range(first, last, event.client))
+
+    def _on_frustum_click(self, camera: int, event: viser.SceneNodePointerEvent) -> None:
+        view = self.view
+        if view is None or view.recording is not self.recording:
+            return
+        cam = view.recording.cameras[camera]
+        px = geometry.pixel_from_ray(np.asarray(event.ray_origin), np.asarray(event.ray_direction),
+                                     cam.R, cam.t, view.planes[camera])
+        if px is None:
+            return
+        with self._lock:
+            self._click = (camera, px)
+        self._click_info.content = (f"Clicked **{cam.name}** at pixel "
+                                    f"(u, v) = ({px[0]:.1f}, {px[1]:.1f})")
+        self._notify(event.client, f"{cam.name}: pixel ({px[0]:.1f}, {px[1]:.1f})",
+                     "Clicked in the camera image.", seconds=4.0)
+        self.worker.submit(lambda: (view.show_click(camera, px), self._redraw()))
+
+    def _on_landmark_click(self, group: str, index: int, event: viser.SceneNodePointerEvent
+                           ) -> None:
+        rec = self.recording
+        if rec is None or rec.ground_truth is None or group != "truth":
+            return
+        k = max(self.current_frame, 0)
+        p = rec.ground_truth.positions[k, index]
+        self._notify(event.client, f"True marker m{index}",
+                     f"frame {k}: ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm", seconds=5.0)
+
+    # ------------------------------------------------------------------ worker thread
+
+    def _on_state(self, state: PlaybackState) -> None:
+        self._play.label = "Pause" if state.playing else "Play"
+        self._play.icon = (viser.Icon.PLAYER_PAUSE_FILLED if state.playing
+                           else viser.Icon.PLAYER_PLAY_FILLED)
+
+    def _on_worker_error(self, e: BaseException) -> None:
+        traceback.print_exception(e, file=sys.stderr)
+        self._notify(None, "Something went wrong", _message(e), error=True)
+
+    def _open_recording(self, path: Path, client: viser.ClientHandle | None) -> None:
+        try:
+            rec = load_recording(path)
+        except RecordingError as e:
+            self._notify(client, "Cannot open recording", str(e), error=True)
+            self._sync_sample_dropdown()
+            return
+        old = self.recording
+        self._adopt(rec)
+        if old is not None:
+            old.close()
+        self.worker.seek(0)
+        self._notify(client, "Recording opened", f"{rec.path.name}: {rec.frame_count} frames "
+                                                 f"at {rec.fps:g} fps")
+
+    def _adopt(self, rec: Recording) -> None:
+        """Make ``rec`` the shown recording: scene, images, plot, slider, info."""
+        assert self.server is not None
+        self.worker.pause()
+        if self.view is not None:
+            self.view.remove()
+        self.recording = rec
+        self.view = RecordingScene(self.server.scene, rec,
+                                   on_frustum_click=self._on_frustum_click)
+        ov = self.view.view
+        ic = self.server.initial_camera
+        ic.position, ic.look_at, ic.up = ov.position, ov.look_at, ov.up
+        ic.near, ic.far = 1.0, 20.0 * ov.distance_mm
+        ic.fov = VIEW_FOV_RAD
+        for client in self.server.get_clients().values():
+            try:
+                client.camera.position, client.camera.look_at = ov.position, ov.look_at
+                client.camera.up_direction = ov.up
+                client.camera.fov = VIEW_FOV_RAD
+            except Exception:
+                pass
+        with self._lock:
+            self._click = None
+        self._click_info.content = "Click a camera image in the 3D view to read its pixel."
+
+        for h in self._images:
+            h.remove()
+        blank = [np.zeros((c.height, c.width, 3), np.uint8) for c in rec.cameras]
+        with self._images_tab:
+            self._images = [self.server.gui.add_image(b, label=c.name, format="jpeg",
+                                                      jpeg_quality=85)
+                            for b, c in zip(blank, rec.cameras, strict=True)]
+        n = rec.frame_count
+        self._slider.max = max(n - 1, 1)
+        self._slider.value = 0
+        self._exp_first.max = n - 1
+        self._exp_last.max = n - 1
+        self._exp_first.value = 0
+        self._exp_last.value = min(n - 1, int(round(2 * rec.fps)) - 1)
+        self._gt_images.disabled = rec.ground_truth is None
+        self._gt_scene.disabled = rec.ground_truth is None
+        self._info.content = self._summary_md(rec)
+        self._plot_time = rec.signals.time_s.astype(np.float64)
+        self._plot_p = rec.signals.pressure_filled().astype(np.float64)
+        # A fixed y range: the "now" series is NaN but at one frame, and uPlot's auto-range
+        # breaks on NaN when data are updated.
+        ok = np.isfinite(self._plot_p)
+        lo, hi = ((float(self._plot_p[ok].min()), float(self._plot_p[ok].max())) if ok.any()
+                  else (0.0, 1.0))
+        pad = 0.08 * max(hi - lo, 1e-3)
+        self._plot.scales = {"x": {"time": False}, "y": {"range": (lo - pad, hi + pad)}}
+        self._plot.data = (self._plot_time, self._plot_p, np.full(n, np.nan))
+        self._sync_sample_dropdown()
+        self.worker.set_recording(n, rec.fps)
+
+    def _sync_sample_dropdown(self) -> None:
+        samples = list_samples()
+        names = tuple(p.name for p in samples)
+        self._samples.options = (NO_SAMPLE, *names)
+        rec = self.recording
+        current = rec.path.name if rec is not None and rec.path.parent == SAMPLE_ROOT.resolve() \
+            else NO_SAMPLE
+        self._samples.value = current if current in names else NO_SAMPLE
+
+    @staticmethod
+    def _summary_md(rec: Recording) -> str:
+        p = rec.signals.pressure_kpa
+        pr = (f"{np.nanmin(p):.2f} .. {np.nanmax(p):.2f} kPa" if np.isfinite(p).any()
+              else "no samples")
+        cams = ", ".join(f"{c.name} ({c.width}x{c.height})" for c in rec.cameras)
+        truth = (f"{rec.ground_truth.positions.shape[1]} markers" if rec.ground_truth is not None
+                 else "none")
+        return "\n".join([
+            f"**{rec.path.name}**",
+            "",
+            "| | |",
+            "|---|---|",
+            f"| frames | {rec.frame_count} at {rec.fps:g} fps ({rec.duration_s:.1f} s) |",
+            f"| cameras | {cams} |",
+            f"| pressure | {pr} |",
+            f"| ground truth | {truth} |",
+        ])
+
+    def _annotations(self, rec: Recording, k: int) -> FrameAnnotations:
+        ann = FrameAnnotations.empty(rec.camera_count)
+        with self._lock:
+            annotators = dict(self._annotators)
+            click = self._click
+        for name, a in annotators.items():
+            part = a.annotate(rec, k)
+            if name == "truth":
+                part = FrameAnnotations(
+                    cameras=part.cameras if self._gt_images.value
+                    else FrameAnnotations.empty(rec.camera_count).cameras,
+                    landmarks=part.landmarks if self._gt_scene.value else {})
+            ann = ann.merged(part)
+        if click is not None:
+            layers = [()] * rec.camera_count
+            cam, px = click
+            layers[cam] = (OverlayLayer(px, (200, 0, 255), "cross", radius_px=10.0,
+                                        labels=(f"({px[0]:.0f}, {px[1]:.0f})",)),)
+            ann = ann.merged(FrameAnnotations(cameras=tuple(layers)))
+        return ann
+
+    def _redraw(self) -> None:
+        k = self.current_frame
+        if k >= 0:
+            self._render(k)
+
+    def _render(self, k: int) -> None:
+        rec, view = self.recording, self.view
+        if rec is None or view is None or self.server is None:
+            return
+        ann = self._annotations(rec, k)
+        rgb = [cv2.cvtColor(draw_overlay(img, layers), cv2.COLOR_BGR2RGB)
+               for img, layers in zip(rec.images(k), ann.cameras, strict=True)]
+        p = rec.signals.pressure_kpa[k]
+        p_text = f"{p:.2f} kPa" if np.isfinite(p) else "missing"
+        state = self.worker.state()
+        now = time.monotonic()
+        with self.server.atomic():
+            for h, img in zip(self._images, rgb, strict=True):
+                h.image = img
+            view.set_images(rgb)
+            view.set_landmarks(ann.landmarks, on_click=self._on_landmark_click)
+            self._slider.value = k
+            self._status.content = (
+                f"**Frame {k}** / {rec.frame_count - 1} &nbsp;·&nbsp; "
+                f"t = {rec.signals.time_s[k]:.3f} s &nbsp;·&nbsp; **pressure {p_text}**")
+            if not state.playing or now - self._last_plot_s >= PLOT_REFRESH_S:
+                cursor = np.full(rec.frame_count, np.nan)
+                cursor[k] = self._plot_p[k]
+                self._plot.data = (self._plot_time, self._plot_p, cursor)
+                self._last_plot_s = now
+
+    def _export_range(self, first: int, last: int, client: viser.ClientHandle | None) -> None:
+        rec = self.recording
+        if rec is None:
+            return
+        if not (0 <= first <= last < rec.frame_count) or last - first + 1 > MAX_EXPORT_FRAMES:
+            self._notify(client, "Cannot export",
+                         f"choose 0 <= first <= last <= {rec.frame_count - 1}, at most "
+                         f"{MAX_EXPORT_FRAMES} frames", error=True)
+            return
+        note = None
+        if client is not None:
+            note = client.add_notification("Exporting…", f"frames {first}..{last}",
+                                           loading=True, with_close_button=False)
+        try:
+            with self._lock:
+                annotators = tuple(self._annotators.values())
+            out = export_static_html(rec, first, last, self.export_dir, annotators=annotators)
+        except (HeartTrackerError, OSError, ValueError) as e:
+            if note is not None:
+                note.remove()
+            self._notify(client, "Export failed", _message(e), error=True)
+            return
+        if note is not None:
+            note.remove()
+        self._export_info.content = f"Saved `{out}`"
+        self._notify(client, "Exported", f"Saved {out}", seconds=10.0)
+
+
+def serve(
+    recording: Path | None,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    roots: Sequence[Path] = (),
+) -> None:
+    """Serve ``recording`` (default: the bundled sample) until Ctrl-C.
+
+    Prints the URL actually served (a busy port moves to the next free one).
+
+    Raises
+    ------
+    RecordingError
+        When the recording cannot be opened.
+    """
+    app = App(recording, host=host, port=port, roots=roots)
+    app.start()
+    print(f"Heart surface tracker: open {app.url} in a browser (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()

@@ -1,0 +1,78 @@
+"""Which recording folders the app may open.
+
+A browser can ask the server to open any folder path typed into a text field, so the server
+only opens folders inside the *roots* it was started with (the bundled ``sample_data`` is
+always allowed). Paths are resolved (symbolic links and ``..`` included) before the check,
+so ``root/../elsewhere`` and a link pointing out of a root are refused.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from core.errors import RecordingError
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+SAMPLE_ROOT = REPO_ROOT / "sample_data"
+DEFAULT_SAMPLE = SAMPLE_ROOT / "standard"
+
+
+def list_samples(sample_root: Path = SAMPLE_ROOT) -> list[Path]:
+    """The bundled recordings: sub-folders of ``sample_root`` holding a ``recording.json``.
+
+    Returned sorted by name (natural order of digits is not needed: names are words).
+    """
+    if not sample_root.is_dir():
+        return []
+    return sorted(p for p in sample_root.iterdir() if (p / "recording.json").is_file())
+
+
+def is_inside(path: Path, root: Path) -> bool:
+    """Whether ``path`` is ``root`` or lies below it, after resolving both."""
+    try:
+        path.resolve().relative_to(root.resolve())
+    except ValueError:
+        return False
+    return True
+
+
+def resolve_recording_folder(
+    text: str | Path,
+    roots: Sequence[Path],
+    *,
+    sample_root: Path = SAMPLE_ROOT,
+    base: Path | None = None,
+) -> Path:
+    """The folder a user asked for, if the server may open it.
+
+    Parameters
+    ----------
+    text : str or Path
+        What the user typed: an absolute path, ``~/...``, or a path relative to ``base``.
+    roots : sequence of Path
+        Folders whose contents may be opened (besides ``sample_root``).
+    sample_root : Path
+        The bundled samples' folder, always allowed.
+    base : Path, optional
+        Folder that relative paths start from (default: the current working folder).
+
+    Raises
+    ------
+    RecordingError
+        For an empty path, or one outside every allowed folder.
+    """
+    raw = str(text).strip()
+    if not raw:
+        raise RecordingError(None, "no folder given: type the path of a recording folder")
+    p = Path(raw).expanduser()
+    if not p.is_absolute():
+        p = (base or Path.cwd()) / p
+    resolved = p.resolve()
+    allowed = [sample_root, *roots]
+    if not any(is_inside(resolved, r) for r in allowed):
+        names = ", ".join(str(r) for r in allowed)
+        raise RecordingError(
+            p, f"outside the folders this server may open ({names}); restart the server "
+               "with this folder as a root to allow it")
+    return resolved

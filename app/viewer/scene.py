@@ -1,0 +1,165 @@
+"""The 3D scene of one recording: camera frusta with their images, a grid, landmarks.
+
+:class:`RecordingScene` draws on any viser ``SceneApi`` (the live server's, or a temporary
+server's when exporting a static page). All nodes live below ``/rig`` and ``/landmarks`` so
+that a new recording replaces them cleanly.
+
+Scale: the scene is in mm. Frusta are drawn with their image plane at 15 % of the rig's mean
+camera distance in front of each camera, the
+grid in the plane through the observed patch perpendicular to the scene's up (from the patch
+towards the rig), with 10 mm cells and 50 mm sections.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import trimesh.creation
+import viser
+
+from app.viewer.geometry import FrustumPlane, Overview, camera_pose, frustum_plane, overview
+from app.viewer.overlay import Landmarks3D
+from core.data import Recording
+
+FRUSTUM_COLORS: tuple[tuple[int, int, int], ...] = ((230, 80, 60), (60, 170, 80), (60, 110, 230))
+
+ClickHandler = Callable[[int, viser.SceneNodePointerEvent], None]
+
+
+def _grid_wxyz(normal: np.ndarray) -> np.ndarray:
+    """Quaternion turning the grid's default xy plane (normal +Z) to face ``normal``."""
+    import viser.transforms as vtf
+
+    z = np.array([0.0, 0.0, 1.0])
+    n = normal / np.linalg.norm(normal)
+    axis = np.cross(z, n)
+    s = np.linalg.norm(axis)
+    if s < 1e-9:
+        return np.array([1.0, 0, 0, 0]) if n[2] > 0 else np.array([0.0, 1, 0, 0])
+    angle = np.arctan2(s, z @ n)
+    return np.asarray(vtf.SO3.exp(axis / s * angle).wxyz)
+
+
+class RecordingScene:
+    """Scene nodes for one recording.
+
+    Parameters
+    ----------
+    scene : viser.SceneApi
+        Where to draw.
+    recording : Recording
+        The recording shown.
+    on_frustum_click : callable (camera index, event) -> None, optional
+        Called when a camera's frustum (its image) is clicked.
+    frustum_fraction : float
+        Depth of the drawn image planes as a fraction of the mean camera distance.
+    """
+
+    def __init__(
+        self,
+        scene: viser.SceneApi,
+        recording: Recording,
+        *,
+        on_frustum_click: ClickHandler | None = None,
+        frustum_fraction: float = 0.15,
+    ) -> None:
+        self.scene = scene
+        self.recording = recording
+        gt = recording.ground_truth
+        target = None
+        if gt is not None and np.isfinite(gt.positions[0]).all(axis=1).any():
+            target = np.nanmean(gt.positions[0], axis=0)
+        self.view: Overview = overview(recording.cameras, target)
+        depth = frustum_fraction * self.view.distance_mm
+        self.planes: tuple[FrustumPlane, ...] = tuple(
+            frustum_plane(c, depth) for c in recording.cameras)
+        self.frusta: list[viser.CameraFrustumHandle] = []
+        self._landmarks: dict[str, viser.BatchedMeshHandle] = {}
+        self._landmark_visible: dict[str, bool] = {}
+        self._click_marker: viser.IcosphereHandle | None = None
+
+        scene.set_up_direction(tuple(float(x) for x in self.view.up))
+        extent = max(0.8 * self.view.distance_mm, 100.0)
+        scene.add_grid(
+            "/rig/grid", width=extent, height=extent, cell_size=10.0, section_size=50.0,
+            cell_color=(215, 215, 215), section_color=(160, 160, 160),
+            fade_distance=20.0 * self.view.distance_mm,
+            wxyz=_grid_wxyz(self.view.up),
+            position=self.view.target - 0.02 * self.view.distance_mm * self.view.up,
+        )
+        scene.add_frame("/rig/world", axes_length=40.0, axes_radius=1.2, origin_radius=2.0)
+        for i, (cam, plane) in enumerate(zip(recording.cameras, self.planes, strict=True)):
+            wxyz, pos = camera_pose(cam)
+            h = scene.add_camera_frustum(
+                f"/rig/cam{i}", fov=plane.fov_rad, aspect=plane.aspect, scale=plane.scale_mm,
+                thickness=max(0.6, 0.004 * self.view.distance_mm),
+                color=FRUSTUM_COLORS[i % len(FRUSTUM_COLORS)],
+                wxyz=wxyz, position=pos,
+            )
+            scene.add_label(f"/rig/cam{i}/label", cam.name, position=(0.0, 0.0, 0.0))
+            if on_frustum_click is not None:
+                h.on_click(lambda ev, i=i: on_frustum_click(i, ev))
+            self.frusta.append(h)
+
+    def set_images(self, images_rgb: list[np.ndarray]) -> None:
+        """Show one (H, W, 3) uint8 RGB image per camera on its frustum."""
+        for h, img in zip(self.frusta, images_rgb, strict=True):
+            h.image = img
+
+    def set_landmarks(self, groups: dict[str, Landmarks3D],
+                      on_click: Callable[[str, int, viser.SceneNodePointerEvent], None]
+                      | None = None) -> None:
+        """Show named groups of 3D points as batched spheres; groups not given are hidden."""
+        for name in list(self._landmarks):
+            if name not in groups:
+                self._landmarks[name].visible = False
+        for name, lm in groups.items():
+            pos = np.asarray(lm.positions_mm, dtype=np.float64).reshape(-1, 3)
+            ok = np.all(np.isfinite(pos), axis=1)
+            shown = np.where(ok[:, None], pos, 0.0).astype(np.float32)
+            scales = np.where(ok, 1.0, 0.0).astype(np.float32)
+            h = self._landmarks.get(name)
+            if h is None or len(h.batched_positions) != len(pos):
+                if h is not None:
+                    h.remove()
+                sphere = trimesh.creation.icosphere(subdivisions=2, radius=lm.radius_mm)
+                h = self.scene.add_batched_meshes_simple(
+                    f"/landmarks/{name}", np.asarray(sphere.vertices, np.float32),
+                    np.asarray(sphere.faces, np.uint32),
+                    batched_wxyzs=np.tile(np.array([1.0, 0, 0, 0], np.float32), (len(pos), 1)),
+                    batched_positions=shown, batched_scales=scales,
+                    batched_colors=lm.color_rgb, lod="off",
+                )
+                if on_click is not None:
+                    h.on_click(lambda ev, name=name: on_click(name, ev.instance_index or 0, ev))
+                self._landmarks[name] = h
+            else:
+                h.batched_positions = shown
+                h.batched_scales = scales
+                if not h.visible:
+                    h.visible = True
+
+    def show_click(self, camera: int, pixel: np.ndarray) -> np.ndarray:
+        """Put a small marker where ``pixel`` of ``camera`` lies on its frustum image.
+
+        Returns
+        -------
+        (3,) float64, mm
+            The marker's world position.
+        """
+        cam = self.recording.cameras[camera]
+        local = self.planes[camera].local_from_pixel(np.asarray(pixel, float).reshape(1, 2))[0]
+        world = np.asarray(cam.R, float).T @ (local - np.asarray(cam.t, float))
+        r = max(0.8, 0.003 * self.view.distance_mm)
+        if self._click_marker is None:
+            self._click_marker = self.scene.add_icosphere(
+                "/rig/click", radius=r, color=(255, 0, 200), position=world)
+        else:
+            self._click_marker.position = world
+        return world
+
+    def remove(self) -> None:
+        """Remove every node of this recording from the scene."""
+        for name in ("/rig", "/landmarks"):
+            self.scene.remove_by_name(name)
