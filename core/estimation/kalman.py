@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg import solve_triangular
+from scipy.linalg import get_lapack_funcs, solve_triangular
 
 from core.errors import EstimationError
 from core.estimation._checks import FloatArray, as_covariance, as_float_array, check_spd
@@ -49,6 +49,9 @@ if TYPE_CHECKING:
     from core.estimation.reduced import ReducedModel
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+# raw LAPACK (Cholesky factor, Cholesky solve, triangular solve): the checked scipy wrappers
+# cost more than the arithmetic at these sizes
+_potrf, _potrs, _trtrs = get_lapack_funcs(("potrf", "potrs", "trtrs"), dtype=np.float64)
 
 
 # --------------------------------------------------------------------------------------------
@@ -105,15 +108,15 @@ def _update_core(
     # S = H P Hᵀ + R
     S = H @ PHt + R
     S = 0.5 * (S + S.T)
-    try:
-        L = np.linalg.cholesky(S)
-    except np.linalg.LinAlgError as exc:
+    L, info = _potrf(S, lower=1, clean=1)
+    if info != 0:
         raise EstimationError(
             "innovation covariance S = H P H^T + R is not positive definite; check that the "
             "measurement covariance R is positive definite"
-        ) from exc
-    # K = P Hᵀ S⁻¹  (two triangular solves: Kᵀ = L⁻ᵀ L⁻¹ H P)
-    K = solve_triangular(L, solve_triangular(L, PHt.T, lower=True), lower=True, trans="T").T
+        )
+    # K = P Hᵀ S⁻¹  (Cholesky solve S Kᵀ = H P, no inverse)
+    Kt, _ = _potrs(L, PHt.T, lower=1)
+    K = Kt.T
     # r = y - H x⁻
     r = y - H @ x
     # x⁺ = x⁻ + K r
@@ -122,9 +125,9 @@ def _update_core(
     G = K @ PHt.T
     P_post = P - G - G.T + (K @ S) @ K.T
     P_post = 0.5 * (P_post + P_post.T)
-    z = solve_triangular(L, r, lower=True)
+    z, _ = _trtrs(L, r, lower=1)
     nis = float(z @ z)
-    log_det = 2.0 * float(np.sum(np.log(np.diag(L))))
+    log_det = 2.0 * float(np.sum(np.log(np.diagonal(L))))
     log_likelihood = -0.5 * (nis + log_det + r.size * _LOG_2PI)
     return UpdateResult(x_post, P_post, r, S, K, log_likelihood, nis)
 
@@ -388,6 +391,15 @@ class KalmanFilter:
                 W = self._reduction.W
                 Q += q * (W.T * self._mask) @ W
         self.Q = 0.5 * (Q + Q.T)
+        self._R_memo: dict[int, FloatArray] = {}
+
+    def _block_R(self, m: int) -> FloatArray:
+        """(3m, 3m) block-diagonal measurement covariance of m landmarks (memoized)."""
+        R = self._R_memo.get(m)
+        if R is None:
+            R = np.kron(np.eye(m), self.measurement_cov)
+            self._R_memo[m] = R
+        return R
 
     def set_noise(
         self,
@@ -568,7 +580,7 @@ class KalmanFilter:
         else:
             H = self._H[rows_idx].reshape(3 * m, self.n)
             if measurement_cov is None:
-                R = np.kron(np.eye(m), self.measurement_cov)
+                R = self._block_R(m)
             else:
                 R_blocks = as_float_array(measurement_cov, "measurement_cov", (m, 3, 3))[order]
                 R = np.zeros((3 * m, 3 * m))

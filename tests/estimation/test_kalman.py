@@ -1,0 +1,265 @@
+"""Kalman filter: against a textbook reference, Joseph-form stability, occlusion, prediction
+horizons, steady-state gains, landmarks coming and going, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.errors import EstimationError
+from core.estimation import (
+    FilterConfig,
+    KalmanFilter,
+    predict,
+    quasi_static_system,
+    random_stable_system,
+    simulate,
+    update,
+)
+
+
+def reference_step(x, P, A, B, u, Cw, y, H, R):
+    """Textbook Kalman filter, straight from the equations (explicit inverse)."""
+    x = A @ x + B @ np.atleast_1d(u)
+    P = A @ P @ A.T + B @ Cw @ B.T
+    if y is None:
+        return x, P
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    x = x + K @ (y - H @ x)
+    I_KH = np.eye(len(x)) - K @ H
+    P = I_KH @ P @ I_KH.T + K @ R @ K.T
+    return x, P
+
+
+def make_filter(system, cw=0.5, cv=0.01, config=None, **kwargs):
+    n = system.n
+    return KalmanFilter(
+        system.A,
+        system.B,
+        cw,
+        cv,
+        np.zeros(n),
+        0.3 * np.eye(n),
+        landmark_rows=system.rows_by_id(),
+        config=config or FilterConfig(),
+        **kwargs,
+    )
+
+
+def test_pure_functions_equal_textbook_reference():
+    rng = np.random.default_rng(1)
+    s = random_stable_system(7, 3, spectral_radius=0.8, seed=1)
+    x, P = rng.standard_normal(7), np.eye(7)
+    Cw = np.array([[0.7]])
+    R = 0.02 * np.eye(9)
+    for k in range(30):
+        u = np.sin(0.3 * k)
+        y = rng.standard_normal(9)
+        xr, Pr = reference_step(x, P, s.A, s.B, u, Cw, y, s.H, R)
+        x, P = predict(x, P, s.A, s.B, u, s.B @ Cw @ s.B.T)
+        res = update(x, P, y, s.H, R)
+        x, P = res.x, res.P
+        np.testing.assert_allclose(x, xr, atol=1e-10, rtol=0)
+        np.testing.assert_allclose(P, Pr, atol=1e-10, rtol=0)
+    # innovation diagnostics are the textbook ones
+    assert res.S.shape == (9, 9)
+    assert res.nis == pytest.approx(res.innovation @ np.linalg.solve(res.S, res.innovation))
+    sign, logdet = np.linalg.slogdet(res.S)
+    expected_ll = -0.5 * (res.nis + logdet + 9 * np.log(2 * np.pi))
+    assert res.log_likelihood == pytest.approx(expected_ll, rel=1e-12)
+
+
+@pytest.mark.parametrize("cache", [True, False])
+def test_filter_equals_reference_with_occlusion_and_landmark_changes(cache):
+    rng = np.random.default_rng(2)
+    s = random_stable_system(8, 4, spectral_radius=0.5, seed=2)
+    kf = make_filter(s, cw=0.5, cv=0.01, config=FilterConfig(cache_gains=cache))
+    x, P = np.zeros(8), 0.3 * np.eye(8)
+    Cw = np.array([[0.5]])
+    ids = list(range(4))
+    rows = s.rows_by_id()
+    for k in range(120):
+        u = 3 * np.cos(0.2 * k)
+        if k == 60:
+            kf.drop_landmark(1)
+            ids.remove(1)
+        if k == 80:
+            rows[7] = rng.standard_normal((3, 8))
+            kf.add_landmark(7, rows[7])
+            ids.append(7)
+        seen = [] if k in (30, 31, 32, 95) else ids[: 1 + (k // 40) % len(ids)]
+        y = rng.standard_normal((len(seen), 3))
+        H = np.concatenate([rows[j] for j in seen]) if seen else None
+        R = 0.01 * np.eye(3 * len(seen))
+        x, P = reference_step(x, P, s.A, s.B, u, Cw, y.reshape(-1) if seen else None, H, R)
+        kf.predict(u)
+        kf.update(y, seen)
+        np.testing.assert_allclose(kf.x, x, atol=1e-10, rtol=0)
+        np.testing.assert_allclose(kf.P, P, atol=1e-10, rtol=0)
+    if cache:
+        assert kf.cached_steps > 0  # the cached path was exercised
+
+
+def test_joseph_form_keeps_covariance_spd_over_100000_steps():
+    """Badly scaled states, very precise measurements, every 13th frame missing: the plain
+    (I - K H) P update loses symmetry and definiteness here; the filter must not."""
+    n = 6
+    s = random_stable_system(n, 1, spectral_radius=0.95, seed=5)
+    D = np.diag(10.0 ** np.linspace(-3, 3, n))
+    Di = np.linalg.inv(D)
+    kf = KalmanFilter(
+        D @ s.A @ Di,
+        D @ s.B,
+        1.0,
+        1e-10,
+        np.zeros(n),
+        np.eye(n),
+        landmark_rows={0: s.landmark_rows[0] @ Di},
+        config=FilterConfig(cache_gains=False),
+    )
+    y = np.zeros((1, 3))
+    for k in range(100_000):
+        kf.predict(0.0)
+        if k % 13:
+            kf.update(y, [0])
+    P = kf.P
+    assert np.array_equal(P, P.T)
+    assert np.linalg.eigvalsh(P).min() > 0
+    np.linalg.cholesky(P)  # succeeds
+
+
+def test_occlusion_is_prediction_only_and_covariance_grows():
+    s = quasi_static_system(n_nodes=20, n_landmarks=6, seed=3)
+    kf = make_filter(
+        s,
+        cw=1.0,
+        cv=0.0081,
+        state_noise_mask=s.displacement_mask,
+        config=FilterConfig(state_noise_mm2=1e-4),
+    )
+    _, Y = simulate(s, np.ones(60), 1.0, 0.0081, np.zeros(s.n), seed=3)
+    ids = np.arange(6)
+    for k in range(40):
+        if k:
+            kf.predict(1.0)
+        kf.update(Y[k], ids)
+    traces = [np.trace(kf.landmark_covs().sum(axis=0))]
+    for _ in range(5):
+        x_before, P_before = kf.x.copy(), kf.P.copy()
+        kf.predict(1.0)
+        # the estimate of an occluded frame is its prediction
+        np.testing.assert_allclose(kf.x, s.A @ x_before + s.B[:, 0], atol=1e-12)
+        np.testing.assert_allclose(kf.P, s.A @ P_before @ s.A.T + kf.Q, atol=1e-12)
+        assert kf.update(np.zeros((0, 3)), []) is None
+        traces.append(np.trace(kf.landmark_covs().sum(axis=0)))
+    assert np.all(np.diff(traces) > 0)
+
+
+def test_predict_ahead_equals_repeated_predict():
+    s = random_stable_system(6, 3, spectral_radius=0.6, seed=4)
+    kf = make_filter(s)
+    kf.update(np.ones((3, 3)), [0, 1, 2])
+    u_future = np.array([0.5, -1.0, 2.0, 0.0])
+    means, covs = kf.predict_ahead(4, u_future)
+    lm_means, lm_covs = kf.predict_ahead(4, u_future, project=True)
+    x_now = kf.x.copy()
+    for i, u in enumerate(u_future):
+        kf.predict(u)
+        np.testing.assert_allclose(means[i], kf.x, atol=1e-12)
+        np.testing.assert_allclose(covs[i], kf.P, atol=1e-12)
+        np.testing.assert_allclose(lm_means[i], kf.landmark_means(), atol=1e-12)
+        np.testing.assert_allclose(lm_covs[i], kf.landmark_covs(), atol=1e-12)
+    assert lm_means.shape == (4, 3, 3) and lm_covs.shape == (4, 3, 3, 3)
+    # predict_ahead did not touch the state it started from
+    kf2 = make_filter(s)
+    kf2.update(np.ones((3, 3)), [0, 1, 2])
+    kf2.predict_ahead(3, np.zeros(3))
+    np.testing.assert_array_equal(kf2.x, x_now)
+
+
+def test_predict_returns_one_step_landmark_prediction():
+    s = random_stable_system(5, 2, spectral_radius=0.5, seed=6)
+    kf = make_filter(s)
+    kf.update(np.ones((2, 3)), [0, 1])
+    x_post = kf.x.copy()
+    pred = kf.predict(2.0)
+    expected = s.landmark_rows @ (s.A @ x_post + 2.0 * s.B[:, 0])
+    np.testing.assert_allclose(pred, expected, atol=1e-12)
+    assert pred.shape == (2, 3)
+
+
+def test_cached_gain_equals_full_recursion_and_falls_back_on_pattern_change():
+    s = quasi_static_system(n_nodes=15, n_landmarks=8, seed=7)
+    u = 10 * np.sin(0.3 * np.arange(150))
+    _, Y = simulate(s, u, 1.0, 0.0081, np.zeros(s.n), seed=7)
+    cached = make_filter(s, cw=1.0, cv=0.0081)
+    full = make_filter(s, cw=1.0, cv=0.0081, config=FilterConfig(cache_gains=False))
+    ids = np.arange(8)
+    used = []
+    for k in range(150):
+        if k:
+            cached.predict(u[k - 1])
+            full.predict(u[k - 1])
+        seen = ids if (k // 50) != 1 or k % 50 < 5 else ids[:3]  # pattern change at k = 55
+        if k in (100, 101):  # occlusion, then back to all landmarks
+            seen = ids[:0]
+        rc = cached.update(Y[k][seen], seen)
+        rf = full.update(Y[k][seen], seen)
+        used.append(cached.used_cached_gain)
+        np.testing.assert_allclose(cached.x, full.x, atol=1e-9)
+        np.testing.assert_allclose(cached.P, full.P, atol=1e-9 * np.abs(full.P).max())
+        covs_full = full.landmark_covs()
+        np.testing.assert_allclose(
+            cached.landmark_covs(), covs_full, rtol=0, atol=1e-8 * np.abs(covs_full).max()
+        )
+        if rc is not None:
+            assert rc.nis == pytest.approx(rf.nis, rel=1e-6)
+    used = np.array(used)
+    assert used[20:50].all()  # converged within 20 frames, cached from then on
+    assert not used[55]  # the new pattern starts with the full recursion
+    assert used[80:100].all()  # ... and converges too
+    assert not used[102]  # after the occlusion: full recursion again
+    assert used[130:].all()  # and the stored all-landmark gain is found again
+
+
+def test_state_noise_adds_on_masked_states_only():
+    s = quasi_static_system(n_nodes=10, n_landmarks=2, seed=8)
+    base = make_filter(s, cw=1.0)
+    noisy = make_filter(
+        s, cw=1.0, state_noise_mask=s.displacement_mask, config=FilterConfig(state_noise_mm2=0.01)
+    )
+    diff = noisy.Q - base.Q
+    np.testing.assert_allclose(np.diag(diff), 0.01 * s.displacement_mask, atol=1e-15)
+    np.testing.assert_allclose(diff - np.diag(np.diag(diff)), 0, atol=1e-15)
+
+
+def test_errors_on_wrong_shapes_and_non_spd():
+    s = random_stable_system(4, 2, seed=9)
+    with pytest.raises(EstimationError, match="P0 is not positive definite"):
+        KalmanFilter(s.A, s.B, 1.0, 0.01, np.zeros(4), -np.eye(4))
+    with pytest.raises(EstimationError, match=r"A must have shape \(4, 4\)"):
+        KalmanFilter(s.A[:3], s.B, 1.0, 0.01, np.zeros(4), np.eye(4))
+    with pytest.raises(EstimationError, match="measurement_cov"):
+        KalmanFilter(s.A, s.B, 1.0, -np.eye(3), np.zeros(4), np.eye(4))
+    kf = make_filter(s)
+    with pytest.raises(EstimationError, match=r"y_measured must have shape \(2, 3\)"):
+        kf.update(np.zeros((2, 2)), [0, 1])
+    with pytest.raises(EstimationError, match="not a current landmark"):
+        kf.update(np.zeros((1, 3)), [5])
+    with pytest.raises(EstimationError, match="same landmark twice"):
+        kf.update(np.zeros((2, 3)), [1, 1])
+    kf.update(np.zeros((1, 3)), [0])
+    with pytest.raises(EstimationError, match="update called twice"):
+        kf.update(np.zeros((1, 3)), [0])
+    with pytest.raises(EstimationError, match="already used"):
+        kf.add_landmark(0, np.zeros((3, 4)))
+    kf.drop_landmark(1)
+    with pytest.raises(EstimationError, match="never reused"):
+        kf.add_landmark(1, np.zeros((3, 4)))
+    with pytest.raises(EstimationError, match="u must have 1 entries"):
+        kf.predict([1.0, 2.0])
+    with pytest.raises(EstimationError, match="R is not positive definite"):
+        update(np.zeros(4), np.eye(4), np.zeros(3), s.H[:3], -np.eye(3))
+    with pytest.raises(EstimationError, match="NaN"):
+        update(np.zeros(4), np.eye(4), np.array([0.0, np.nan, 0.0]), s.H[:3], np.eye(3))
