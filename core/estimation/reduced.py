@@ -2,26 +2,31 @@
 
 A system driven by one scalar input (the pressure) with a small spectral radius moves in very
 few directions: every state reachable from the input lies in the span of the controllability
-Gramian ``Wc = sum_i A^i B B^T A^iT``, whose eigenvalues fall by orders of magnitude per
-direction. Since the process noise enters through the input too (``Q = B Cw B^T``), the
-stochastic part of the state lives in the same subspace. Two projections are offered:
+Gramian ``Wc = sum_i A^i B B^T A^iT = Z Z^T`` with the impulse-response snapshots
+``Z = [B, A B, A^2 B, ...]``, whose singular values fall by orders of magnitude per direction.
+The projections are computed from Z (and its observability counterpart) directly, which keeps
+directions down to 1e-15 of the largest (a Lyapunov-solved Gramian would stop at 1e-8).
+Since the process noise enters through the input too (``Q = B Cw B^T``), the stochastic part
+of the state lives in the same subspace. Two projections are offered:
 
-- ``"pod"`` (default): an orthogonal projection on the dominant eigenvectors of Wc. It does not
-  depend on H, so it is valid for landmarks added later (any output ``H x`` is reproduced with
-  an error of at most ``||H|| * ||x - V x_r||``).
+- ``"pod"`` (default): an orthogonal projection on the dominant left singular vectors of Z.
+  It does not depend on H, so it is valid for landmarks added later (any output ``H x`` is
+  reproduced with an error of at most ``||H|| * ||x - V x_r||``).
 - ``"balanced"``: square-root balanced truncation for the given outputs H (Hankel singular
-  values from both Gramians), an oblique projection ``x_r = W^T x``, ``x ~ V x_r``, the best
-  for those outputs; landmarks added later are not covered by its error statement.
+  values from the snapshots of both Gramians), an oblique projection ``x_r = W^T x``,
+  ``x ~ V x_r``, the best for those outputs; landmarks added later are not covered by its
+  error statement.
 
 Truncating by the eigenvalues of A is *not* offered: A is strongly non-normal with a
 degenerate spectrum, and its slow eigenvectors say nothing about what the input excites.
 
 The size k is chosen as the smallest for which the measured relative error of the impulse
 response (Markov parameters ``A^i B`` for the POD, ``H A^i B`` for balanced) over
-``horizon`` steps is below ``tolerance``: the stated tolerance is measured, not a bound.
-What the reduction does not keep: an initial state (or a state noise ``q I``) outside the
-subspace. The former decays like ``rho(A)^k``; the latter is projected (``W^T Q W``), which
-is why the reduced model is for an accurate model, and the full one for model mismatch.
+``horizon`` steps (at least until ``rho(A)^h < 1e-16``) is below ``tolerance``: the stated
+tolerance is measured, not a bound. What the reduction does not keep: an initial state (or a
+state noise ``q I``) outside the subspace. The former decays like ``rho(A)^k``; the latter is
+projected (``W^T Q W``), which is why the reduced model is for an accurate model, and the
+full one for model mismatch.
 """
 
 from __future__ import annotations
@@ -31,7 +36,6 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg import solve_discrete_lyapunov
 
 from core.errors import EstimationError
 from core.estimation._checks import FloatArray, as_float_array
@@ -51,8 +55,9 @@ class ReducedModel:
         Reduced transition ``W^T A V``.
     B : (k, p) float64
         Reduced input matrix ``W^T B``.
-    singular_values : (n,) float64
-        Gramian eigenvalues (POD) or Hankel singular values (balanced), descending.
+    singular_values : (r,) float64
+        Singular values of the impulse-response snapshots (POD: square roots of the
+        controllability Gramian's eigenvalues) or Hankel singular values (balanced).
     relative_error : float
         Measured relative impulse-response error of the kept size.
     method : {"pod", "balanced"}
@@ -88,14 +93,19 @@ class ReducedModel:
         return x, self.V @ np.asarray(P_r, dtype=np.float64) @ self.V.T
 
 
-def _gramian_factor(A: FloatArray, BBt: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Eigenvalues (descending) and a square-root factor Z (Wc = Z Z^T) of a Gramian."""
-    gram = solve_discrete_lyapunov(A, BBt)
-    gram = 0.5 * (gram + gram.T)
-    evals, evecs = np.linalg.eigh(gram)
-    order = np.argsort(evals)[::-1]
-    evals = np.clip(evals[order], 0.0, None)
-    return evals, evecs[:, order] * np.sqrt(evals)
+def _snapshots(A: FloatArray, B: FloatArray, horizon: int) -> FloatArray:
+    """(n, horizon * p) square-root factor ``Z = [B, A B, ..., A^(h-1) B]`` of the Gramian.
+
+    ``Z Z^T`` is the Gramian up to ``A^h`` terms (negligible for the horizon chosen). Working
+    with Z (amplitudes) instead of the Gramian (energies) keeps directions down to 1e-15 of
+    the largest rather than 1e-8.
+    """
+    cols = []
+    X = B
+    for _ in range(horizon):
+        cols.append(X)
+        X = A @ X
+    return np.concatenate(cols, axis=1)
 
 
 def _markov(A: FloatArray, B: FloatArray, C: FloatArray | None, horizon: int) -> FloatArray:
@@ -153,17 +163,19 @@ def reduce_system(
         raise EstimationError(f"A must be stable to reduce it (spectral radius {rho:.4g} >= 1)")
     if not tolerance > 0:
         raise EstimationError(f"tolerance must be > 0, got {tolerance}")
-    c_evals, Zc = _gramian_factor(A_arr, B_arr @ B_arr.T)
+    # enough steps for A^h to vanish (relative 1e-16)
+    needed = int(np.ceil(np.log(1e-16) / np.log(max(rho, 1e-16)))) if rho > 0 else 1
+    horizon = max(horizon, min(needed, 5000))
+    Zc = _snapshots(A_arr, B_arr, horizon)
     if method == "pod":
         C_out = None
-        basis = Zc / np.where(c_evals > 0, np.sqrt(c_evals), 1.0)  # orthonormal eigenvectors
-        values = c_evals
+        basis, values, _ = np.linalg.svd(Zc, full_matrices=False)
     elif method == "balanced":
         if H is None:
             raise EstimationError('method="balanced" needs the outputs H')
         C_out = as_float_array(H, "H", (None, n))
-        _, Zo = _gramian_factor(A_arr.T, C_out.T @ C_out)
-        U, hsv, Yt = np.linalg.svd(Zo.T @ Zc)
+        Zo = _snapshots(A_arr.T, C_out.T, horizon)
+        U, hsv, Yt = np.linalg.svd(Zo.T @ Zc, full_matrices=False)
         values = hsv
     else:
         raise EstimationError(f'method must be "pod" or "balanced", got {method!r}')
