@@ -33,17 +33,17 @@ Choices made here (the paper gives only the textbook equations):
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg import get_lapack_funcs, solve_triangular
+from scipy.linalg import get_lapack_funcs
 
 from core.errors import EstimationError
 from core.estimation._checks import FloatArray, as_covariance, as_float_array, check_spd
+from core.estimation._gain_cache import GainEntry, SteadyStateGains
 
 if TYPE_CHECKING:
     from core.estimation.reduced import ReducedModel
@@ -259,21 +259,6 @@ class FilterConfig:
     max_cached_patterns: int = 16
 
 
-@dataclass
-class _GainEntry:
-    """A converged visibility pattern: gain and covariances that no longer change."""
-
-    pattern: tuple[int, ...]
-    H: FloatArray  # (3m, n)
-    P_prior: FloatArray
-    P_post: FloatArray
-    K: FloatArray  # (n, 3m)
-    S: FloatArray  # (3m, 3m)
-    L_inv: FloatArray  # (3m, 3m) inverse Cholesky factor of S
-    log_det_S: float
-    covs_memo: dict[tuple[str, int], FloatArray] = field(default_factory=dict)
-
-
 class KalmanFilter:
     """Kalman filter for a landmark-measured linear system with a known input.
 
@@ -359,12 +344,11 @@ class KalmanFilter:
         self._version = 0
         # the phase: "prior" (predicted, not yet updated) or "posterior"
         self._phase = "prior"
-        self._entry: _GainEntry | None = None
-        self._cache: OrderedDict[tuple[int, ...], _GainEntry] = OrderedDict()
-        self._last_pattern: tuple[int, ...] | None = None
-        self._last_P_post: FloatArray | None = None
-        self.x_prior: FloatArray = self._x
-        self.P_prior: FloatArray = self._P
+        self._gains = SteadyStateGains(
+            self.n, config.convergence_tol, config.max_cached_patterns, config.cache_gains
+        )
+        self._x_prior: FloatArray = self._x
+        self._P_prior: FloatArray = self._P
         self.last_update: UpdateResult | None = None
         self.used_cached_gain = False
         self.cached_steps = 0
@@ -405,8 +389,16 @@ class KalmanFilter:
         self,
         process_cov: ArrayLike | float | None = None,
         measurement_cov: ArrayLike | float | None = None,
+        state_noise_mm2: float | None = None,
     ) -> None:
-        """Change the process (kPa^2) and/or measurement (mm^2) covariance; clears stored gains."""
+        """Change the noise: input (kPa^2), measurement (mm^2), state noise q (mm^2).
+
+        None keeps a value. Stored steady-state gains are cleared.
+        """
+        if state_noise_mm2 is not None:
+            if state_noise_mm2 < 0:
+                raise EstimationError("state_noise_mm2 must be >= 0")
+            self.config = replace(self.config, state_noise_mm2=float(state_noise_mm2))
         self._set_noise_matrices(
             self.process_cov if process_cov is None else process_cov,
             self.measurement_cov if measurement_cov is None else measurement_cov,
@@ -414,10 +406,7 @@ class KalmanFilter:
         self._clear_cache()
 
     def _clear_cache(self) -> None:
-        self._cache.clear()
-        self._entry = None
-        self._last_pattern = None
-        self._last_P_post = None
+        self._gains.clear()
 
     @property
     def landmark_ids(self) -> list[int]:
@@ -457,8 +446,7 @@ class KalmanFilter:
         self._index = {lid: j for j, lid in enumerate(self._ids)}
         self._dropped.add(landmark_id)
         self._version += 1
-        for pattern in [p for p in self._cache if landmark_id in p]:
-            del self._cache[pattern]
+        self._gains.drop_landmark(landmark_id)
 
     # ---- state -------------------------------------------------------------------------------
 
@@ -474,6 +462,19 @@ class KalmanFilter:
             return self._P
         V = self._reduction.V
         return V @ self._P @ V.T
+
+    @property
+    def x_prior(self) -> FloatArray:
+        """(n,) float64: the last prediction's state mean (kept after the update)."""
+        return self._x_prior if self._reduction is None else self._reduction.V @ self._x_prior
+
+    @property
+    def P_prior(self) -> FloatArray:
+        """(n, n) float64: the last prediction's state covariance."""
+        if self._reduction is None:
+            return self._P_prior
+        V = self._reduction.V
+        return V @ self._P_prior @ V.T
 
     @property
     def x_internal(self) -> FloatArray:
@@ -509,18 +510,19 @@ class KalmanFilter:
             Predicted positions of all landmarks for the new frame (before its update), in
             :attr:`landmark_ids` order: the one-step prediction made at the previous frame.
         """
-        if self._phase == "prior":
-            self._P = self._finish_frame((), self._P)
+        if self._phase == "prior":  # the last frame had no measurements
+            self._P = self._gains.after_frame((), self._P, self._P)
             self._phase = "posterior"
         Bu = self._B @ _as_input(u, self.n_inputs)
-        if self._entry is not None:
-            # steady state: P⁻ is stored
+        entry = self._gains.current
+        if entry is not None:
+            # steady state: x⁻ = A x + B u, P⁻ stored
             self._x = self._A @ self._x + Bu
-            self._P = self._entry.P_prior
+            self._P = entry.P_prior
         else:
             self._x, self._P = _predict_core(self._x, self._P, self._A, Bu, self.Q)
         self._phase = "prior"
-        self.x_prior, self.P_prior = self._x, self._P
+        self._x_prior, self._P_prior = self._x, self._P
         return self.landmark_means()
 
     def update(
@@ -567,13 +569,8 @@ class KalmanFilter:
         pattern = tuple(ids_sorted.tolist())
         y_vec = y[order].reshape(-1)
         rows_idx = rows_idx[order]
-        entry = self._entry
-        if (
-            measurement_cov is None
-            and entry is not None
-            and entry.pattern == pattern
-            and self._P is entry.P_prior
-        ):
+        entry = self._gains.usable(pattern, self._P) if measurement_cov is None else None
+        if entry is not None:
             result = self._cached_update(entry, y_vec)
             self.used_cached_gain = True
             self.cached_steps += 1
@@ -592,7 +589,9 @@ class KalmanFilter:
             self.used_cached_gain = False
             self.full_steps += 1
             if measurement_cov is None:
-                P_post = self._finish_frame(pattern, P_prior, result, H)
+                P_post = self._gains.after_frame(
+                    pattern, P_prior, result.P, result.S, result.gain, H
+                )
                 if P_post is not result.P:
                     result = UpdateResult(
                         result.x,
@@ -604,9 +603,7 @@ class KalmanFilter:
                         result.nis,
                     )
             else:
-                self._entry = None
-                self._last_pattern = None
-                self._last_P_post = None
+                self._gains.leave()
         self._x = result.x
         self._P = result.P
         self._phase = "posterior"
@@ -620,7 +617,7 @@ class KalmanFilter:
         self.predict(u)
         return self.update(y_measured, landmark_ids)
 
-    def _cached_update(self, entry: _GainEntry, y_vec: FloatArray) -> UpdateResult:
+    def _cached_update(self, entry: GainEntry, y_vec: FloatArray) -> UpdateResult:
         # r = y - H x⁻ ; x⁺ = x⁻ + K r  (K, P⁺ stored at convergence)
         r = y_vec - entry.H @ self._x
         x_post = self._x + entry.K @ r
@@ -628,70 +625,6 @@ class KalmanFilter:
         nis = float(z @ z)
         log_likelihood = -0.5 * (nis + entry.log_det_S + r.size * _LOG_2PI)
         return UpdateResult(x_post, entry.P_post, r, entry.S, entry.K, log_likelihood, nis)
-
-    def _finish_frame(
-        self,
-        pattern: tuple[int, ...],
-        P_prior: FloatArray,
-        result: UpdateResult | None = None,
-        H: FloatArray | None = None,
-    ) -> FloatArray:
-        """Bookkeeping after a frame: detect a (re)converged covariance.
-
-        Returns the posterior covariance to keep: the stored steady-state one when the
-        recursion has reached it (equal within ``convergence_tol``), else the computed one.
-        """
-        P_post = P_prior if result is None else result.P
-        entry = self._entry
-        if result is None and entry is not None and entry.pattern == pattern:
-            return P_post  # steady prediction-only frames: nothing changes
-        if not self.config.cache_gains:
-            return P_post
-        tol = self.config.convergence_tol
-        known = self._cache.get(pattern)
-        if known is not None:
-            if _relative_change(P_post, known.P_post) < tol:
-                self._entry = known
-                self._cache.move_to_end(pattern)
-                return known.P_post
-        elif self._last_pattern == pattern and self._last_P_post is not None:
-            if _relative_change(P_post, self._last_P_post) < tol:
-                self._entry = self._store_entry(pattern, P_prior, P_post, result, H)
-                return P_post
-        self._entry = None
-        self._last_pattern = pattern
-        self._last_P_post = P_post
-        return P_post
-
-    def _store_entry(
-        self,
-        pattern: tuple[int, ...],
-        P_prior: FloatArray,
-        P_post: FloatArray,
-        result: UpdateResult | None,
-        H: FloatArray | None,
-    ) -> _GainEntry:
-        if result is None or H is None:
-            empty = np.zeros((0, 0))
-            entry = _GainEntry(
-                pattern,
-                np.zeros((0, self.n)),
-                P_prior,
-                P_post,
-                np.zeros((self.n, 0)),
-                empty,
-                empty,
-                0.0,
-            )
-        else:
-            L = np.linalg.cholesky(result.S)
-            L_inv = solve_triangular(L, np.eye(L.shape[0]), lower=True)
-            log_det = 2.0 * float(np.sum(np.log(np.diag(L))))
-            entry = _GainEntry(pattern, H, P_prior, P_post, result.gain, result.S, L_inv, log_det)
-        self._cache[pattern] = entry
-        while len(self._cache) > self.config.max_cached_patterns:
-            self._cache.popitem(last=False)
-        return entry
 
     # ---- landmarks ----------------------------------------------------------------------------
 
@@ -710,7 +643,7 @@ class KalmanFilter:
 
     def landmark_covs(self, ids: Sequence[int] | None = None) -> FloatArray:
         """(L, 3, 3) float64, mm^2: current 3x3 position covariance of landmarks."""
-        entry = self._entry
+        entry = self._gains.current
         if (
             ids is None
             and entry is not None
@@ -775,10 +708,3 @@ def _project_covs(H: FloatArray, P: FloatArray) -> FloatArray:
     HP = (H.reshape(-1, n) @ P).reshape(L, 3, n)
     covs = np.einsum("lin,ljn->lij", HP, H)
     return 0.5 * (covs + covs.transpose(0, 2, 1))
-
-
-def _relative_change(P_new: FloatArray, P_old: FloatArray) -> float:
-    scale = float(np.linalg.norm(P_new))
-    if scale == 0.0:
-        return 0.0 if not np.any(P_old) else np.inf
-    return float(np.linalg.norm(P_new - P_old)) / scale
