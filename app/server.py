@@ -49,7 +49,16 @@ STATIC_DIR = REPO_ROOT / "static"
 DEFAULT_EXPORT_DIR = STATIC_DIR / "exports"
 NO_SAMPLE = "(choose a sample)"
 VIEW_FOV_RAD = float(np.radians(50.0))  # the browser's 3D view, vertical
+FRUSTUM_TEXTURE_WIDTH = 320  # px; the images on the frusta are small on screen
 PLOT_REFRESH_S = 0.2  # the pressure plot's cursor follows playback at 5 Hz
+
+
+def _fit_width(image: np.ndarray, width: int) -> np.ndarray:
+    """``image`` shrunk to ``width`` pixels wide (aspect kept), or as it is if narrower."""
+    h, w = image.shape[:2]
+    if w <= width:
+        return image
+    return cv2.resize(image, (width, round(h * width / w)), interpolation=cv2.INTER_AREA)
 
 
 def _speed_label(s: float) -> str:
@@ -189,10 +198,8 @@ class App:
         with gui.add_folder("Playback"):
             self._play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY_FILLED,
                                         hint="Play or pause (at the recording's frame rate)")
-            self._back = gui.add_button("Back", icon=viser.Icon.PLAYER_TRACK_PREV,
-                                        hint="One frame back")
-            self._fwd = gui.add_button("Forward", icon=viser.Icon.PLAYER_TRACK_NEXT,
-                                       hint="One frame forward")
+            self._step = gui.add_button_group("Step", ("Back", "Forward"),
+                                              hint="One frame back or forward")
             self._slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
             self._speed = gui.add_dropdown("Speed", tuple(_speed_label(s) for s in SPEEDS),
                                            initial_value="1x")
@@ -206,7 +213,8 @@ class App:
                                     points={"show": True, "size": 9, "fill": "#1c4fa0"})),
                 scales={"x": {"time": False}},
                 legend={"show": False},
-                aspect=2.2,
+                title="Pressure (kPa) over time (s)",
+                aspect=2.0,
             )
         with gui.add_folder("Recording"):
             self._samples = gui.add_dropdown("Sample", (NO_SAMPLE,), initial_value=NO_SAMPLE)
@@ -233,12 +241,11 @@ class App:
         panel = gui.add_panel()
         self._images_tab = panel.add_tab("Cameras", viser.Icon.CAMERA)
         panel.dock_left()
-        panel.set_width(400)
+        panel.set_width(330)
         gui.main_panel.dock_right()
 
         self._play.on_click(lambda _: self.worker.toggle())
-        self._back.on_click(lambda _: self.worker.step(-1))
-        self._fwd.on_click(lambda _: self.worker.step(+1))
+        self._step.on_click(lambda ev: self.worker.step(-1 if ev.target.value == "Back" else 1))
         self._slider.on_update(self._on_slider)
         self._speed.on_update(lambda _: self.worker.set_speed(
             float(self._speed.value.rstrip("x"))))
@@ -456,6 +463,7 @@ class App:
         ann = self._annotations(rec, k)
         rgb = [cv2.cvtColor(draw_overlay(img, layers), cv2.COLOR_BGR2RGB)
                for img, layers in zip(rec.images(k), ann.cameras, strict=True)]
+        small = [_fit_width(img, FRUSTUM_TEXTURE_WIDTH) for img in rgb]
         p = rec.signals.pressure_kpa[k]
         p_text = f"{p:.2f} kPa" if np.isfinite(p) else "missing"
         state = self.worker.state()
@@ -463,7 +471,7 @@ class App:
         with self.server.atomic():
             for h, img in zip(self._images, rgb, strict=True):
                 h.image = img
-            view.set_images(rgb)
+            view.set_images(small)
             view.set_landmarks(ann.landmarks, on_click=self._on_landmark_click)
             self._slider.value = k
             self._status.content = (

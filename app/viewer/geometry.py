@@ -246,11 +246,11 @@ def overview(cameras: tuple[CameraCalibration, ...], target: np.ndarray | None =
             image_up = np.cross(up, [0.0, 1.0, 0.0])
     image_up = image_up / np.linalg.norm(image_up)
     # Look at a point between the patch and the rig, from the side of the images' bottom
-    # edge and about 30 degrees above: patch, grid and frusta are all in view, and the
+    # edge and about 40 degrees above: patch, grid and frusta are all in view, and the
     # images on the frusta are seen from the cameras' side (not mirrored).
-    middle = look_at + 0.4 * dist * up
-    direction = 0.55 * up - image_up
+    middle = look_at + 0.45 * dist * up
+    direction = 0.9 * up - image_up
     direction /= np.linalg.norm(direction)
-    position = middle + 1.6 * dist * direction
+    position = middle + 2.1 * dist * direction
     return Overview(position=position, look_at=middle, target=look_at, up=up, image_up=image_up,
                     distance_mm=dist)

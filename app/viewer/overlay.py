@@ -191,7 +191,7 @@ def draw_overlay(image_bgr: np.ndarray, layers: Sequence[OverlayLayer]) -> np.nd
     out = np.array(image_bgr, copy=True)
     gain = max(out.shape[1] / 640.0, 0.5)
     thick = max(1, round(1.5 * gain))
-    font_scale = 0.45 * gain
+    font_scale = max(0.45 * gain, 0.35)
     for layer in layers:
         r = layer.radius_px * gain
         color = tuple(int(c) for c in layer.color_bgr)

@@ -1,0 +1,132 @@
+"""The app without a browser: start, render, plug-in annotators, open recordings, clicks."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import app.server as server_module
+from app.server import App
+from app.viewer.overlay import FrameAnnotations, OverlayLayer
+from core.data import Recording
+from core.errors import RecordingError
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float = 10.0) -> None:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if pred():
+            return
+        time.sleep(0.01)
+    raise AssertionError("timed out")
+
+
+@pytest.fixture
+def running(small_recording: Path, tmp_path: Path) -> Iterator[App]:
+    a = App(small_recording, port=0, roots=[tmp_path], export_dir=tmp_path / "exports")
+    a.start()
+    wait_until(lambda: a.current_frame == 0)
+    yield a
+    a.stop()
+
+
+def test_starts_on_a_free_port_and_shows_frame_zero(running: App) -> None:
+    assert running.port > 0
+    assert running.url == f"http://127.0.0.1:{running.port}"
+    assert not running.playing
+    assert len(running._images) == 3
+    img = running._images[0].image
+    assert img.shape == (240, 320, 3)
+    expected = running.recording.image(0, 0)[..., ::-1]  # BGR -> RGB, before the overlay
+    assert np.mean(np.abs(img.astype(int) - expected)) < 10  # the frame, plus thin overlays
+
+
+def test_a_plugged_in_annotator_is_drawn(running: App) -> None:
+    class Box:
+        def annotate(self, recording: Recording, k: int) -> FrameAnnotations:
+            layers = [()] * recording.camera_count
+            layers[1] = (OverlayLayer(np.array([[40.0, 200.0]]), (255, 0, 255), "dot",
+                                      radius_px=12.0),)
+            return FrameAnnotations(cameras=tuple(layers))
+
+    running.set_annotator("tracking", Box())
+    wait_until(lambda: tuple(running._images[1].image[200, 40]) == (255, 0, 255))
+    assert tuple(running._images[0].image[200, 40]) != (255, 0, 255)
+    running.set_annotator("tracking", None)
+    wait_until(lambda: tuple(running._images[1].image[200, 40]) != (255, 0, 255))
+
+
+def test_truth_overlay_can_be_switched_off(running: App) -> None:
+    rec = running.recording
+    u, v = np.round(running._annotations(rec, 0).cameras[0][0].points_px[0]).astype(int)
+    ring = (v, u + 9 * 320 // 640 + 1)  # on the drawn circle (radius 9 px at 640 px)
+    with_truth = running._images[0].image.copy()
+    running._gt_images.value = False
+    running.worker.submit(running._redraw)
+    wait_until(lambda: not np.array_equal(running._images[0].image, with_truth))
+    np.testing.assert_allclose(running._images[0].image[ring].astype(int),
+                               rec.image(0, 0)[ring][::-1].astype(int), atol=12)
+
+
+def test_a_broken_recording_keeps_the_current_one(running: App, tmp_path: Path) -> None:
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "recording.json").write_text('{"format": "heart-recording", "version": 7}')
+    before = running.recording
+    done: list[bool] = []
+    running.worker.submit(lambda: running._open_recording(bad, None))
+    running.worker.submit(lambda: done.append(True))
+    wait_until(lambda: bool(done))
+    assert running.recording is before
+    running.worker.step(1)
+    wait_until(lambda: running.current_frame == 1)
+
+
+def test_opening_another_recording_replaces_everything(
+        running: App, recording_factory: Callable[..., Path]) -> None:
+    other = recording_factory("longer", frames=12, width=200, height=150)
+    done: list[bool] = []
+    running.worker.submit(lambda: running._open_recording(other, None))
+    running.worker.submit(lambda: done.append(True))
+    wait_until(lambda: bool(done) and running.current_frame == 0)
+    assert running.recording.path == other.resolve()
+    assert running._slider.max == 11
+    assert [h.image.shape for h in running._images] == [(150, 200, 3)] * 3
+    assert "longer" in running._info.content
+
+
+def test_a_click_on_a_frustum_gives_the_pixel(running: App) -> None:
+    cam, plane = running.recording.cameras[2], running.view.planes[2]
+    pixel = np.array([100.0, 60.0])
+    world = cam.R.T @ (plane.local_from_pixel(pixel[None])[0] - cam.t)
+    origin = np.array([300.0, -700.0, 900.0])
+    event = SimpleNamespace(ray_origin=tuple(origin), ray_direction=tuple(world - origin),
+                            client=None)
+    running._on_frustum_click(2, event)  # type: ignore[arg-type]
+    got = running.last_click
+    assert got is not None and got[0] == 2
+    np.testing.assert_allclose(got[1], pixel, atol=1e-6)
+    assert "(100.0, 60.0)" in running._click_info.content
+
+
+def test_the_missing_default_sample_is_reported(monkeypatch: pytest.MonkeyPatch,
+                                                tmp_path: Path) -> None:
+    monkeypatch.setattr(server_module, "DEFAULT_SAMPLE", tmp_path / "standard")
+    with pytest.raises(RecordingError, match="sample"):
+        App(None, port=0).start()
+
+
+def test_render_throughput(running: App) -> None:
+    """Prints the time to decode, annotate and send one frame of 3 cameras (not asserted)."""
+    n = running.recording.frame_count
+    t0 = time.perf_counter()
+    for k in range(n):
+        running._render(k)
+    dt = (time.perf_counter() - t0) / n
+    print(f"\nrender of one 3x320x240 frame: {1e3 * dt:.1f} ms ({1 / dt:.0f} frames/s)")
+    assert running._slider.value == n - 1
