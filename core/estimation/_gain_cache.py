@@ -96,7 +96,12 @@ class SteadyStateGains:
     def usable(self, pattern: tuple[int, ...], P: FloatArray) -> GainEntry | None:
         """The entry to use for a frame of ``pattern`` whose prior covariance is ``P``."""
         entry = self.current
-        if entry is not None and entry.pattern == pattern and P is entry.P_prior:
+        if (
+            entry is not None
+            and entry.pattern == pattern
+            and P is entry.P_prior
+            and self._entries.get(pattern) is entry  # not dropped with a landmark
+        ):
             return entry
         return None
 

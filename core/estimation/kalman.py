@@ -221,6 +221,8 @@ def _as_input_matrix(B: ArrayLike, n: int) -> FloatArray:
 
 
 def _as_input(u: ArrayLike | float, p: int) -> FloatArray:
+    if p == 1 and isinstance(u, float | int) and np.isfinite(u):
+        return np.array([u], dtype=np.float64)
     u_arr = np.asarray(u, dtype=np.float64).reshape(-1)
     if u_arr.size != p:
         raise EstimationError(f"u must have {p} entries (one per input), got {u_arr.size}")
@@ -558,28 +560,32 @@ class KalmanFilter:
         y = as_float_array(y_measured, "y_measured", (m, 3))
         if m == 0:
             return None
-        try:
-            rows_idx = np.fromiter((self._index[int(i)] for i in ids), dtype=np.int64, count=m)
-        except KeyError as exc:
-            raise EstimationError(f"landmark id {exc.args[0]} is not a current landmark") from exc
-        order = np.argsort(ids, kind="stable")
-        ids_sorted = ids[order]
-        if m > 1 and np.any(ids_sorted[1:] == ids_sorted[:-1]):
-            raise EstimationError("landmark_ids contains the same landmark twice")
+        order = None if m == 1 or bool(np.all(ids[1:] > ids[:-1])) else np.argsort(ids)
+        ids_sorted = ids if order is None else ids[order]
         pattern = tuple(ids_sorted.tolist())
-        y_vec = y[order].reshape(-1)
-        rows_idx = rows_idx[order]
+        y_vec = (y if order is None else y[order]).reshape(-1)
+        # a stored pattern was checked (current, distinct landmarks) when it was stored
         entry = self._gains.usable(pattern, self._P) if measurement_cov is None else None
         if entry is not None:
             result = self._cached_update(entry, y_vec)
             self.used_cached_gain = True
             self.cached_steps += 1
         else:
+            if np.any(ids_sorted[1:] == ids_sorted[:-1]):
+                raise EstimationError("landmark_ids contains the same landmark twice")
+            try:
+                rows_idx = np.array([self._index[i] for i in pattern], dtype=np.int64)
+            except KeyError as exc:
+                raise EstimationError(
+                    f"landmark id {exc.args[0]} is not a current landmark"
+                ) from exc
             H = self._H[rows_idx].reshape(3 * m, self.n)
             if measurement_cov is None:
                 R = self._block_R(m)
             else:
-                R_blocks = as_float_array(measurement_cov, "measurement_cov", (m, 3, 3))[order]
+                R_blocks = as_float_array(measurement_cov, "measurement_cov", (m, 3, 3))
+                if order is not None:
+                    R_blocks = R_blocks[order]
                 R = np.zeros((3 * m, 3 * m))
                 for i in range(m):
                     R[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = R_blocks[i]

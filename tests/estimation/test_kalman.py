@@ -263,3 +263,69 @@ def test_errors_on_wrong_shapes_and_non_spd():
         update(np.zeros(4), np.eye(4), np.zeros(3), s.H[:3], -np.eye(3))
     with pytest.raises(EstimationError, match="NaN"):
         update(np.zeros(4), np.eye(4), np.array([0.0, np.nan, 0.0]), s.H[:3], np.eye(3))
+
+
+def test_per_measurement_covariances_equal_reference():
+    rng = np.random.default_rng(12)
+    s = random_stable_system(5, 3, spectral_radius=0.5, seed=12)
+    kf = make_filter(s, cw=0.5)
+    x, P = np.zeros(5), 0.3 * np.eye(5)
+    for k in range(10):
+        G = rng.standard_normal((2, 3, 3))
+        covs = 0.01 * (G @ G.transpose(0, 2, 1) + np.eye(3))
+        y = rng.standard_normal((2, 3))
+        ids = [2, 0]  # unsorted on purpose
+        H = np.concatenate([s.landmark_rows[2], s.landmark_rows[0]])
+        R = np.zeros((6, 6))
+        R[:3, :3], R[3:, 3:] = covs
+        x, P = reference_step(x, P, s.A, s.B, 0.1 * k, np.array([[0.5]]), y.reshape(-1), H, R)
+        kf.predict(0.1 * k)
+        kf.update(y, ids, measurement_cov=covs)
+        np.testing.assert_allclose(kf.x, x, atol=1e-10)
+        np.testing.assert_allclose(kf.P, P, atol=1e-10)
+
+
+def test_landmarks_added_and_dropped_in_steady_state():
+    s = quasi_static_system(n_nodes=10, n_landmarks=5, seed=13)
+    u = 5 * np.sin(0.3 * np.arange(120))
+    _, Y = simulate(s, u, 1.0, 0.0081, np.zeros(s.n), seed=13)
+    rows = s.rows_by_id()
+    cached = make_filter(s, cw=1.0, cv=0.0081)
+    full = make_filter(s, cw=1.0, cv=0.0081, config=FilterConfig(cache_gains=False))
+    for kf in (cached, full):
+        kf.drop_landmark(4)
+    ids = [0, 1, 2, 3]
+    for k in range(120):
+        if k == 60:  # in steady state: a new landmark joins, one leaves
+            for kf in (cached, full):
+                kf.add_landmark(10, rows[4])
+                kf.drop_landmark(1)
+            ids = [0, 2, 3, 10]
+        y = np.array([Y[k][j if j < 10 else 4] for j in ids])
+        for kf in (cached, full):
+            if k:
+                kf.predict(u[k - 1])
+            if k == 60:
+                assert kf.landmark_covs().shape == (4, 3, 3)
+            kf.update(y, ids)
+        if k in (59, 119):
+            assert cached.used_cached_gain
+        np.testing.assert_allclose(cached.x, full.x, atol=1e-9)
+        np.testing.assert_allclose(cached.landmark_covs(), full.landmark_covs(), atol=1e-12)
+    assert cached.landmark_ids == [0, 2, 3, 10]
+
+
+def test_run_filter_records_one_step_predictions():
+    from core.estimation import run_filter
+
+    s = random_stable_system(6, 3, spectral_radius=0.5, seed=14)
+    u = np.cos(0.4 * np.arange(30))
+    _, Y = simulate(s, u, 0.5, 0.01, np.zeros(6), seed=14)
+    Y[10:13, 1] = np.nan
+    run = run_filter(make_filter(s), u, Y, store_covariances=True)
+    for k in range(1, 30):
+        expected = s.landmark_rows @ (s.A @ run.x_post[k - 1] + s.B[:, 0] * u[k - 1])
+        np.testing.assert_allclose(run.predicted_landmarks[k], expected, atol=1e-12)
+    assert run.dof[11] == 6 and run.dof[20] == 9
+    with pytest.raises(EstimationError, match=r"measurements must have shape \(N, 3, 3\)"):
+        run_filter(make_filter(s), u, Y[:, :2])
