@@ -44,11 +44,11 @@ class PressureConfig:
 class HeartConfig:
     """The heart patch: a cap of a thick-walled sphere, its markers and its motion."""
 
-    outer_radius_mm: float = 55.0
+    outer_radius_mm: float = 60.0
     """Outer radius b of the wall in the reference (end-diastolic) state, mm."""
     wall_thickness_mm: float = 10.0
     """Wall thickness b - a, mm."""
-    youngs_modulus_kpa: float = 84.0
+    youngs_modulus_kpa: float = 104.0
     """Young's modulus E of the wall, kPa (linear elasticity about the reference state)."""
     poisson_ratio: float = 0.45
     """Poisson's ratio of the wall (nearly incompressible tissue)."""
@@ -64,9 +64,9 @@ class HeartConfig:
     """Damping ratio of the shear response."""
     twist_per_kpa: float = 0.010
     """Twist about the patch axis: rotation angle (rad) per kPa at 90 deg from the apex."""
-    shear_per_kpa: float = 0.008
+    shear_per_kpa: float = 0.0072
     """Rocking shear: rotation angle (rad) per kPa about the horizontal shear axis."""
-    shear_axis_deg: float = 35.0
+    shear_axis_deg: float = 37.0
     """Direction of the horizontal shear axis, degrees from +x toward +y."""
     shear_gradient: float = 0.6
     """Relative variation of the rocking angle across the patch (makes the shear non-rigid)."""
@@ -124,9 +124,9 @@ class RenderConfig:
     """Overall gain on the rendered radiance."""
     ambient: float = 0.32
     """Ambient share of the diffuse shading."""
-    specular_strength: float = 190.0
+    specular_strength: float = 140.0
     """Peak specular intensity, grey levels, before the gloss texture modulates it."""
-    shininess: float = 60.0
+    shininess: float = 80.0
     """Blinn-Phong exponent of the wet tissue (higher: smaller, sharper highlights)."""
     bump_strength: float = 0.06
     """Normal perturbation of the wet surface ripples, rad (moves the highlights)."""
