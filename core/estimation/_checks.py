@@ -68,7 +68,7 @@ def check_spd(matrix: FloatArray, name: str) -> FloatArray:
     if np.max(np.abs(matrix - matrix.T)) > 1e-8 * scale:
         raise EstimationError(f"{name} must be symmetric")
     try:
-        return np.linalg.cholesky(matrix)
+        return np.asarray(np.linalg.cholesky(matrix), dtype=np.float64)
     except np.linalg.LinAlgError as exc:
         raise EstimationError(
             f"{name} is not positive definite (Cholesky failed); check the noise covariances "

@@ -70,7 +70,7 @@ def _innovation_covs(predicted_covs: ArrayLike, measurement_cov: ArrayLike, L: i
 
 def _cholesky(S: FloatArray) -> FloatArray:
     try:
-        return np.linalg.cholesky(S)
+        return np.asarray(np.linalg.cholesky(S), dtype=np.float64)
     except np.linalg.LinAlgError as exc:
         raise EstimationError(
             "a landmark's innovation covariance (prediction + measurement) is not positive "

@@ -286,6 +286,25 @@ class KalmanFilter:
         Options.
     reduction : ReducedModel, optional
         Run on this reduced model of (A, B) instead; arguments stay in full coordinates.
+
+    Attributes
+    ----------
+    A, Q : (k, k) float64
+        Transition and process-noise covariance in the filter's own coordinates (k = n
+        without a reduction).
+    last_update : UpdateResult or None
+        Diagnostics of the last measurement update (posterior, innovation, S, gain, NIS).
+    used_cached_gain : bool
+        Whether the last update used a stored steady-state gain.
+    cached_steps, full_steps : int
+        Updates done with a stored gain / with the full recursion.
+
+    Notes
+    -----
+    One frame is ``predict(u)`` (returns the predicted landmark positions, the paper's
+    one-step prediction), then optionally :func:`landmark_covs` for the gate, then
+    ``update(y, ids)``; a frame without ``update`` is prediction only. Covariances returned
+    while on a stored steady state are read-only arrays shared with the store.
     """
 
     def __init__(
@@ -381,11 +400,9 @@ class KalmanFilter:
 
     def _block_R(self, m: int) -> FloatArray:
         """(3m, 3m) block-diagonal measurement covariance of m landmarks (memoized)."""
-        R = self._R_memo.get(m)
-        if R is None:
-            R = np.kron(np.eye(m), self.measurement_cov)
-            self._R_memo[m] = R
-        return R
+        if m not in self._R_memo:
+            self._R_memo[m] = np.asarray(np.kron(np.eye(m), self.measurement_cov), np.float64)
+        return self._R_memo[m]
 
     def set_noise(
         self,

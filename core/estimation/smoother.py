@@ -93,4 +93,4 @@ def _solve_psd(P: FloatArray, rhs: FloatArray) -> FloatArray:
     scale = float(np.max(np.abs(P)))
     if not np.isfinite(scale) or scale == 0.0:
         raise EstimationError("a predicted covariance of the run is zero or not finite")
-    return np.linalg.lstsq(P, rhs, rcond=1e-12)[0]
+    return np.asarray(np.linalg.lstsq(P, rhs, rcond=1e-12)[0], dtype=np.float64)
