@@ -8,6 +8,9 @@ there. Errors reach the person who caused them as a notification, never as a tra
 
 What is drawn on the images and in 3D comes from *annotators* (:mod:`app.viewer.overlay`):
 today the ground truth; a tracking session plugs in through :meth:`App.set_annotator`.
+
+(viser's type stubs declare ``handle.value`` read-only; its assignments carry
+``type: ignore[misc]``.)
 """
 
 from __future__ import annotations
@@ -309,7 +312,11 @@ class App:
                                     f"(u, v) = ({px[0]:.1f}, {px[1]:.1f})")
         self._notify(event.client, f"{cam.name}: pixel ({px[0]:.1f}, {px[1]:.1f})",
                      "Clicked in the camera image.", seconds=4.0)
-        self.worker.submit(lambda: (view.show_click(camera, px), self._redraw()))
+        def mark() -> None:
+            view.show_click(camera, px)
+            self._redraw()
+
+        self.worker.submit(mark)
 
     def _on_landmark_click(self, group: str, index: int, event: viser.SceneNodePointerEvent
                            ) -> None:
@@ -381,11 +388,11 @@ class App:
                             for b, c in zip(blank, rec.cameras, strict=True)]
         n = rec.frame_count
         self._slider.max = max(n - 1, 1)
-        self._slider.value = 0
+        self._slider.value = 0  # type: ignore[misc]
         self._exp_first.max = n - 1
         self._exp_last.max = n - 1
-        self._exp_first.value = 0
-        self._exp_last.value = min(n - 1, int(round(2 * rec.fps)) - 1)
+        self._exp_first.value = 0  # type: ignore[misc]
+        self._exp_last.value = min(n - 1, int(round(2 * rec.fps)) - 1)  # type: ignore[misc]
         self._gt_images.disabled = rec.ground_truth is None
         self._gt_scene.disabled = rec.ground_truth is None
         self._info.content = self._summary_md(rec)
@@ -409,7 +416,7 @@ class App:
         rec = self.recording
         current = rec.path.name if rec is not None and rec.path.parent == SAMPLE_ROOT.resolve() \
             else NO_SAMPLE
-        self._samples.value = current if current in names else NO_SAMPLE
+        self._samples.value = current if current in names else NO_SAMPLE  # type: ignore[misc]
 
     @staticmethod
     def _summary_md(rec: Recording) -> str:
@@ -444,7 +451,7 @@ class App:
                     landmarks=part.landmarks if self._gt_scene.value else {})
             ann = ann.merged(part)
         if click is not None:
-            layers = [()] * rec.camera_count
+            layers: list[tuple[OverlayLayer, ...]] = [()] * rec.camera_count
             cam, px = click
             layers[cam] = (OverlayLayer(px, (200, 0, 255), "cross", radius_px=10.0,
                                         labels=(f"({px[0]:.0f}, {px[1]:.0f})",)),)
@@ -473,10 +480,10 @@ class App:
                 h.image = img
             view.set_images(small)
             view.set_landmarks(ann.landmarks, on_click=self._on_landmark_click)
-            self._slider.value = k
+            self._slider.value = k  # type: ignore[misc]
             self._status.content = (
                 f"**Frame {k}** / {rec.frame_count - 1} &nbsp;·&nbsp; "
-                f"t = {rec.signals.time_s[k]:.3f} s &nbsp;·&nbsp; **pressure {p_text}**")
+                f"{rec.signals.time_s[k]:.3f} s &nbsp;·&nbsp; pressure **{p_text}**")
             if not state.playing or now - self._last_plot_s >= PLOT_REFRESH_S:
                 cursor = np.full(rec.frame_count, np.nan)
                 cursor[k] = self._plot_p[k]

@@ -41,6 +41,23 @@ def _grid_wxyz(normal: np.ndarray) -> np.ndarray:
     return np.asarray(vtf.SO3.exp(axis / s * angle).wxyz)
 
 
+LandmarkClickHandler = Callable[[str, int, viser.SceneNodePointerEvent], None]
+
+
+def _bind_camera(handler: ClickHandler, camera: int
+                 ) -> Callable[[viser.SceneNodePointerEvent], None]:
+    def on_click(event: viser.SceneNodePointerEvent) -> None:
+        handler(camera, event)
+    return on_click
+
+
+def _bind_group(handler: LandmarkClickHandler, group: str
+                ) -> Callable[[viser.SceneNodePointerEvent], None]:
+    def on_click(event: viser.SceneNodePointerEvent) -> None:
+        handler(group, event.instance_index or 0, event)
+    return on_click
+
+
 class RecordingScene:
     """Scene nodes for one recording.
 
@@ -79,7 +96,7 @@ class RecordingScene:
         self._landmark_visible: dict[str, bool] = {}
         self._click_marker: viser.IcosphereHandle | None = None
 
-        scene.set_up_direction(tuple(float(x) for x in self.view.up))
+        scene.set_up_direction(np.asarray(self.view.up, dtype=np.float64))
         extent = max(0.8 * self.view.distance_mm, 100.0)
         scene.add_grid(
             "/rig/grid", width=extent, height=extent, cell_size=10.0, section_size=50.0,
@@ -88,7 +105,7 @@ class RecordingScene:
             wxyz=_grid_wxyz(self.view.up),
             position=self.view.target - 0.02 * self.view.distance_mm * self.view.up,
         )
-        scene.add_frame("/rig/world", axes_length=40.0, axes_radius=1.2, origin_radius=2.0)
+        scene.add_frame("/rig/world", axes_length=40.0, axes_radius=0.5, origin_radius=0.8)
         for i, (cam, plane) in enumerate(zip(recording.cameras, self.planes, strict=True)):
             wxyz, pos = camera_pose(cam)
             h = scene.add_camera_frustum(
@@ -99,7 +116,7 @@ class RecordingScene:
             )
             scene.add_label(f"/rig/cam{i}/label", cam.name, position=(0.0, 0.0, 0.0))
             if on_frustum_click is not None:
-                h.on_click(lambda ev, i=i: on_frustum_click(i, ev))
+                h.on_click(_bind_camera(on_frustum_click, i))
             self.frusta.append(h)
 
     def set_images(self, images_rgb: list[np.ndarray]) -> None:
@@ -108,8 +125,7 @@ class RecordingScene:
             h.image = img
 
     def set_landmarks(self, groups: dict[str, Landmarks3D],
-                      on_click: Callable[[str, int, viser.SceneNodePointerEvent], None]
-                      | None = None) -> None:
+                      on_click: LandmarkClickHandler | None = None) -> None:
         """Show named groups of 3D points as batched spheres; groups not given are hidden."""
         for name in list(self._landmarks):
             if name not in groups:
@@ -132,7 +148,7 @@ class RecordingScene:
                     batched_colors=lm.color_rgb, lod="off",
                 )
                 if on_click is not None:
-                    h.on_click(lambda ev, name=name: on_click(name, ev.instance_index or 0, ev))
+                    h.on_click(_bind_group(on_click, name))
                 self._landmarks[name] = h
             else:
                 h.batched_positions = shown

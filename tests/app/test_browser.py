@@ -221,6 +221,27 @@ def test_click_on_a_camera_image_reports_its_pixel(page: Any, served: tuple[App,
     assert np.abs(px - target_px).max() <= 1.0 + 1.5 * image_px_per_screen_px
 
 
+def test_click_on_a_true_marker_names_it(page: Any, served: tuple[App, Path]) -> None:
+    app, _ = served
+    assert app.server is not None and app.recording.ground_truth is not None
+    client = next(iter(app.server.get_clients().values()))
+    k = app.current_frame
+    marker = app.recording.ground_truth.positions[k, 4]
+    eye = marker + np.array([0.0, -40.0, 90.0])
+    client.camera.up_direction = np.array([0.0, 0.0, 1.0])
+    client.camera.position = eye
+    client.camera.look_at = marker
+    wait_until(lambda: np.allclose(client.camera.position, eye, atol=1e-3)
+               and np.allclose(client.camera.look_at, marker, atol=1e-3),
+               what="the browser's camera")
+    time.sleep(0.5)
+    canvas = page.locator("canvas").first.bounding_box()
+    sx, sy = _project(client.camera, marker, canvas["width"], canvas["height"])
+    page.mouse.click(canvas["x"] + sx, canvas["y"] + sy)
+    page.get_by_text("True marker m4", exact=True).first.wait_for(timeout=10_000)
+    shot(page, "clicked_marker")
+
+
 def test_two_browsers_share_one_session(browser: Any, page: Any,
                                         served: tuple[App, Path]) -> None:
     app, _ = served
