@@ -260,6 +260,14 @@ class FilterConfig:
     convergence_tol: float = 1e-10
     max_cached_patterns: int = 16
 
+    def __post_init__(self) -> None:
+        if not self.state_noise_mm2 >= 0:
+            raise EstimationError(f"state_noise_mm2 must be >= 0, got {self.state_noise_mm2}")
+        if not 0 < self.convergence_tol < 1:
+            raise EstimationError(f"convergence_tol must lie in (0, 1), got {self.convergence_tol}")
+        if self.max_cached_patterns < 1:
+            raise EstimationError("max_cached_patterns must be >= 1")
+
 
 class KalmanFilter:
     """Kalman filter for a landmark-measured linear system with a known input.
@@ -331,8 +339,6 @@ class KalmanFilter:
         p = B_full.shape[1]
         P0_arr = as_float_array(P0, "P0", (n, n))
         check_spd(P0_arr, "P0")
-        if config.state_noise_mm2 < 0:
-            raise EstimationError("config.state_noise_mm2 must be >= 0")
         if state_noise_mask is None:
             mask = np.ones(n, dtype=bool)
         else:

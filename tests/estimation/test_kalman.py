@@ -329,3 +329,16 @@ def test_run_filter_records_one_step_predictions():
     assert run.dof[11] == 6 and run.dof[20] == 9
     with pytest.raises(EstimationError, match=r"measurements must have shape \(N, 3, 3\)"):
         run_filter(make_filter(s), u, Y[:, :2])
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("state_noise_mm2", -1.0, "state_noise_mm2"),
+        ("convergence_tol", 0.0, "convergence_tol"),
+        ("max_cached_patterns", 0, "max_cached_patterns"),
+    ],
+)
+def test_config_rejects_bad_values(field, value, match):
+    with pytest.raises(EstimationError, match=match):
+        FilterConfig(**{field: value})
