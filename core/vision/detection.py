@@ -74,6 +74,10 @@ class DetectorConfig:
     highlight_s_max, highlight_v_min : int
         A pixel with ``S <= highlight_s_max`` and ``V >= highlight_v_min`` (OpenCV HSV) is a
         specular highlight.
+    target_radius_px : float
+        Processing resolution: images are block-averaged by the largest integer factor that
+        keeps a frontal marker at the working distance at least this large (radius, px of the
+        reduced image). A larger value is slower and (slightly) more precise.
     """
 
     depth_tolerance_mm: float = 40.0
@@ -84,6 +88,7 @@ class DetectorConfig:
     min_quality: float = 0.05
     highlight_s_max: int = 60
     highlight_v_min: int = 180
+    target_radius_px: float = 8.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,6 +158,9 @@ class MarkerDetector:
             raise VisionError(f"marker HSV range {lo.tolist()}..{hi.tolist()} is empty")
         self._ranges = ([(lo, hi)] if lo[0] <= hi[0] else
                         [(lo, np.array([179, hi[1], hi[2]])), (np.array([0, lo[1], lo[2]]), hi)])
+        radii = [0.5 * self.markers.diameter_mm * cam.focal_px
+                 / float(cam.depth(wp[None])[0]) for cam in self.cameras]
+        self.scale = max(1, int(np.floor(min(radii) / self.config.target_radius_px)))
         self.limits = tuple(self._limits(cam) for cam in self.cameras)
 
     # ------------------------------------------------------------------ size criterion
@@ -163,7 +171,7 @@ class MarkerDetector:
             raise VisionError(f"camera {cam.name!r}: the working point lies behind the camera")
         z_near = max(z - c.depth_tolerance_mm, 0.25 * z)
         z_far = z + c.depth_tolerance_mm
-        half = 0.5 * self.markers.diameter_mm * cam.focal_px
+        half = 0.5 * self.markers.diameter_mm * cam.focal_px / self.scale  # reduced px
         cos_t = float(np.cos(np.deg2rad(c.max_tilt_deg)))
         r_max = half / z_near
         return _SizeLimits(
@@ -176,7 +184,14 @@ class MarkerDetector:
 
     def expected_radius_px(self, camera: int) -> float:
         """Radius of a frontal marker at the working distance in camera ``camera``, px."""
-        return float(np.sqrt(self.limits[camera].area_nominal / np.pi))
+        return float(np.sqrt(self.limits[camera].area_nominal / np.pi)) * self.scale
+
+    def _reduce(self, img: np.ndarray) -> np.ndarray:
+        s = self.scale
+        if s == 1:
+            return img
+        h, w = img.shape[0] // s, img.shape[1] // s
+        return cv2.resize(img[:h * s, :w * s], (w, h), interpolation=cv2.INTER_AREA)
 
     # ------------------------------------------------------------------ public API
     def detect(self, images: Sequence[np.ndarray]) -> list[Detections]:
@@ -194,7 +209,7 @@ class MarkerDetector:
         cams, origins, sizes = [], [], []
         for c, img in enumerate(images):
             lim = self.limits[c]
-            mask = self._in_range(cv2.cvtColor(img, cv2.COLOR_BGR2HSV))
+            mask = self._in_range(cv2.cvtColor(self._reduce(img), cv2.COLOR_BGR2HSV))
             contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             if not contours:
                 continue
@@ -236,13 +251,14 @@ class MarkerDetector:
             raise VisionError(f"centers_px: expected {len(images)} arrays, got {len(centers_px)}")
         if not radius_px >= 1:
             raise VisionError(f"radius_px must be at least 1, got {radius_px}")
-        half = int(round(radius_px))
+        s = self.scale
+        half = int(np.ceil(radius_px / s))
         cams, origins, ids = [], [], []
         for c, ctr in enumerate(centers_px):
             ctr = np.asarray(ctr, np.float64).reshape(-1, 2)
             ok = np.flatnonzero(np.all(np.isfinite(ctr), axis=1))
             cams.append(np.full(ok.size, c))
-            origins.append(np.round(ctr[ok]).astype(np.int64) - half)
+            origins.append(np.round((ctr[ok] + 0.5) / s - 0.5).astype(np.int64) - half)
             ids.append(ok)
         cam_idx = np.concatenate(cams)
         if cam_idx.size == 0:
@@ -277,11 +293,15 @@ class MarkerDetector:
 
     def _measure(self, images: Sequence[np.ndarray], cam_idx: np.ndarray, origins: np.ndarray,
                  size: int, window_ids: np.ndarray) -> list[Detections]:
-        """Measure every blob of K square windows, stacked into one image."""
+        """Measure every blob of K square windows, stacked into one image.
+
+        ``origins`` and ``size`` are in pixels of the reduced images (see ``scale``).
+        """
         cfg = self.config
+        s = self.scale
         n_win = cam_idx.shape[0]
-        heights = np.array([img.shape[0] for img in images])
-        widths = np.array([img.shape[1] for img in images])
+        heights = np.array([img.shape[0] // s for img in images])
+        widths = np.array([img.shape[1] // s for img in images])
         sx = min(size, int(widths.min()))
         sy = min(size, int(heights.min()))
         ox = np.clip(origins[:, 0], 0, widths[cam_idx] - sx)
@@ -289,24 +309,30 @@ class MarkerDetector:
         # windows side by side in one wide image, one empty column between neighbours
         # (OpenCV is fast on wide images and slow on tall narrow ones)
         pitch = sx + 1
-        buf = np.zeros((sy, n_win, pitch, 3), np.uint8)
+        buf = np.zeros((sy * s, n_win, pitch * s, 3), np.uint8)
         for w in range(n_win):
-            buf[:, w, :sx] = images[cam_idx[w]][oy[w]:oy[w] + sy, ox[w]:ox[w] + sx]
+            buf[:, w, :sx * s] = images[cam_idx[w]][oy[w] * s:(oy[w] + sy) * s,
+                                                    ox[w] * s:(ox[w] + sx) * s]
         total = n_win * pitch
-        hsv = cv2.cvtColor(buf.reshape(1, sy * total, 3), cv2.COLOR_BGR2HSV)
+        small = buf.reshape(sy * s, total * s, 3)
+        if s > 1:
+            small = cv2.resize(small, (total, sy), interpolation=cv2.INTER_AREA)
+        hsv = cv2.cvtColor(small.reshape(1, sy * total, 3), cv2.COLOR_BGR2HSV)
         mask = self._in_range(hsv).reshape(sy, n_win, pitch)
         mask[:, :, sx] = 0
         mask = mask.reshape(sy, total)
-        n_lab, lab, stats, cents = cv2.connectedComponentsWithStats(
-            mask, connectivity=8, ltype=cv2.CV_32S)
+        # (connectedComponentsWithStats is several times slower than the labelling alone)
+        n_lab, lab = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
         if n_lab <= 1:
             return [Detections.empty() for _ in images]
-        left, top = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
-        bw, bh = stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]
-        cnt = stats[:, cv2.CC_STAT_AREA].astype(np.float64)
-        lab_win = left // pitch
+        xy = cv2.findNonZero(mask).reshape(-1, 2)
+        colg, ly = xy[:, 0], xy[:, 1]
+        lbl = lab[ly, colg]
+        win, col = np.divmod(colg, pitch)
+        cnt = np.bincount(lbl, minlength=n_lab).astype(np.float64)
+        m = np.maximum(cnt, 1.0)
+        lab_win = np.round(np.bincount(lbl, weights=win, minlength=n_lab) / m).astype(np.int64)
         lab_cam = cam_idx[lab_win]
-        lx0 = left - lab_win * pitch  # bounding box in window coordinates
         # size gate on the visible area before any further work
         a_min = np.array([lim.area_min for lim in self.limits])[lab_cam] * cfg.min_fill
         a_max = np.array([lim.area_max for lim in self.limits])[lab_cam]
@@ -314,41 +340,46 @@ class MarkerDetector:
         cand[0] = False
         if not np.any(cand):
             return [Detections.empty() for _ in images]
-        # which window edges the blob touches, and which of those are image edges
+        # which window edges a blob touches (pixel counts packed two to a float64), which of
+        # those are image edges, and whether a highlight pixel is next to it
+        hl = cv2.inRange(hsv, np.array([0, 0, cfg.highlight_v_min]),
+                         np.array([179, cfg.highlight_s_max, 255])).reshape(sy, total)
+        near = cv2.dilate(hl, np.ones((3, 3), np.uint8))[ly, colg] > 0
+        base = 65536.0
+        if sx * sy >= base or max(int(widths.max()), int(heights.max())) * sx * sy >= 1 << 24:
+            raise VisionError(f"search windows of {sx}x{sy} px are too large; use a smaller "
+                              "window radius")
+        p1 = np.bincount(lbl, weights=(col == 0) + base * (col == sx - 1), minlength=n_lab)
+        p2 = np.bincount(lbl, weights=(ly == 0) + base * (ly == sy - 1), minlength=n_lab)
+        p3 = np.bincount(lbl, weights=near, minlength=n_lab)
+        e_right, e_left = np.divmod(p1, base)
+        e_bottom, e_top = np.divmod(p2, base)
+        e_left, e_right, e_top, e_bottom = e_left > 0, e_right > 0, e_top > 0, e_bottom > 0
         wx, wy = ox[lab_win], oy[lab_win]
         W = widths[lab_cam]
         H = heights[lab_cam]
-        e_left, e_top = lx0 == 0, top == 0
-        e_right, e_bottom = lx0 + bw == sx, top + bh == sy
         i_left, i_top = e_left & (wx == 0), e_top & (wy == 0)
         i_right, i_bottom = e_right & (wx + sx == W), e_bottom & (wy + sy == H)
         touch_win = ((e_left & ~i_left) | (e_top & ~i_top) | (e_right & ~i_right)
                      | (e_bottom & ~i_bottom))
         touch_img = i_left | i_top | i_right | i_bottom
-        # highlight pixels in the bounding box grown by one pixel (integral image)
-        hl = cv2.inRange(hsv, np.array([0, 0, cfg.highlight_v_min]),
-                         np.array([179, cfg.highlight_s_max, 255])).reshape(sy, total)
-        integ = cv2.integral(hl, sdepth=cv2.CV_32S)
-        x0 = np.maximum(left - 1, 0)
-        x1 = np.minimum(left + bw + 1, total)
-        y0 = np.maximum(top - 1, 0)
-        y1 = np.minimum(top + bh + 1, sy)
-        touch_hl = (integ[y1, x1] - integ[y0, x1] - integ[y1, x0] + integ[y0, x0]) > 0
-        # second moments per blob (pixel coordinates relative to the bounding box)
-        xy = cv2.findNonZero(mask).reshape(-1, 2)
-        colg, ly = xy[:, 0], xy[:, 1]
-        lbl = lab[ly, colg]
-        fx = (colg - left[lbl]).astype(np.float64)
-        fy = (ly - top[lbl]).astype(np.float64)
-        m = np.maximum(cnt, 1.0)
-        mx = cents[:, 0] - left
-        my = cents[:, 1] - top
+        touch_hl = p3 > 0
+        # first and second moments per blob (window coordinates)
+        fx = col.astype(np.float64)
+        fy = ly.astype(np.float64)
+        sum_x = np.bincount(lbl, weights=fx, minlength=n_lab)
+        sum_y = np.bincount(lbl, weights=fy, minlength=n_lab)
+        mx = sum_x / m
+        my = sum_y / m
         cxx = np.bincount(lbl, weights=fx * fx, minlength=n_lab) / m - mx * mx
         cyy = np.bincount(lbl, weights=fy * fy, minlength=n_lab) / m - my * my
         cxy = np.bincount(lbl, weights=fx * fy, minlength=n_lab) / m - mx * my
-        mx = mx + lx0 + wx  # image coordinates
-        my = my + top + wy
-        keys = ((lab_cam * 8192 + wy + top) * 8192 + wx + lx0) * 65536 + cnt.astype(np.int64)
+        # identity of a blob across overlapping windows: camera, area, summed image coords
+        keys = (((lab_cam.astype(np.int64) << 14) + cnt.astype(np.int64)) << 24
+                + np.round(sum_x + cnt * wx).astype(np.int64)) << 24
+        keys += np.round(sum_y + cnt * wy).astype(np.int64)
+        mx = mx + wx  # image coordinates (reduced image)
+        my = my + wy
         labels = np.flatnonzero(cand & ~touch_win)
         # one blob seen through several overlapping windows is reported once
         _, uniq = np.unique(keys[labels], return_index=True)
@@ -388,7 +419,8 @@ class MarkerDetector:
         q_area = np.minimum(area / nominal, nominal / area)
         q = q_area * round_ * q_fill * seen_share
         ok &= q >= cfg.min_quality
-        rows = np.stack([x, y, area, a, b, q, partial.astype(np.float64),
+        rows = np.stack([(x + 0.5) * s - 0.5, (y + 0.5) * s - 0.5, area * s * s, a * s, b * s,
+                         q, partial.astype(np.float64),
                          window_ids[lw].astype(np.float64)], axis=1)
         return [_pack(rows[ok & (lc == c)]) for c in range(len(images))]
 
