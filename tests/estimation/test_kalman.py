@@ -101,6 +101,7 @@ def test_filter_equals_reference_with_occlusion_and_landmark_changes(cache):
         assert kf.cached_steps > 0  # the cached path was exercised
 
 
+@pytest.mark.slow
 def test_joseph_form_keeps_covariance_spd_over_100000_steps():
     """Badly scaled states, very precise measurements, every 13th frame missing: the plain
     (I - K H) P update loses symmetry and definiteness here; the filter must not."""
