@@ -52,16 +52,7 @@ STATIC_DIR = REPO_ROOT / "static"
 DEFAULT_EXPORT_DIR = STATIC_DIR / "exports"
 NO_SAMPLE = "(choose a sample)"
 VIEW_FOV_RAD = float(np.radians(50.0))  # the browser's 3D view, vertical
-FRUSTUM_TEXTURE_WIDTH = 320  # px; the images on the frusta are small on screen
 PLOT_REFRESH_S = 0.2  # the pressure plot's cursor follows playback at 5 Hz
-
-
-def _fit_width(image: np.ndarray, width: int) -> np.ndarray:
-    """``image`` shrunk to ``width`` pixels wide (aspect kept), or as it is if narrower."""
-    h, w = image.shape[:2]
-    if w <= width:
-        return image
-    return cv2.resize(image, (width, round(h * width / w)), interpolation=cv2.INTER_AREA)
 
 
 def _speed_label(s: float) -> str:
@@ -92,6 +83,8 @@ class App:
         the folder of ``recording``).
     export_dir : Path, optional
         Where static HTML exports go; default ``static/exports``.
+    sample_root : Path
+        Folder of the bundled sample recordings (offered in a dropdown, always allowed).
     """
 
     def __init__(
@@ -102,8 +95,11 @@ class App:
         port: int = 0,
         roots: Sequence[Path] = (),
         export_dir: Path | None = None,
+        sample_root: Path = SAMPLE_ROOT,
     ) -> None:
-        self._first = Path(recording) if recording is not None else DEFAULT_SAMPLE
+        self.sample_root = Path(sample_root)
+        self._default = self.sample_root / DEFAULT_SAMPLE.name
+        self._first = Path(recording) if recording is not None else self._default
         self.host = host
         self._port_asked = port
         self.roots: tuple[Path, ...] = tuple(Path(r) for r in roots)
@@ -128,7 +124,7 @@ class App:
         RecordingError
             When the first recording cannot be opened (nothing is left running).
         """
-        if not self._first.exists() and self._first == DEFAULT_SAMPLE:
+        if not self._first.exists() and self._first == self._default:
             raise RecordingError(self._first, "the bundled sample recording is missing; give "
                                               "a recording folder explicitly")
         rec = load_recording(self._first)
@@ -224,11 +220,14 @@ class App:
             self._folder = gui.add_text("Folder", "", hint="Path of a recording folder")
             self._open = gui.add_button("Open folder", icon=viser.Icon.FOLDER_OPEN)
             self._info = gui.add_markdown("")
-        with gui.add_folder("Overlays"):
+        with gui.add_folder("View"):
             self._gt_images = gui.add_checkbox("Truth in images", True,
                                                hint="True markers projected into the cameras")
             self._gt_scene = gui.add_checkbox("Truth in 3D", True,
                                               hint="True markers as spheres (clickable)")
+            self._frusta_images = gui.add_checkbox(
+                "Images on frusta", True,
+                hint="Show the camera images in the 3D view (off: lighter for slow computers)")
             self._click_info = gui.add_markdown(
                 "Click a camera image in the 3D view to read its pixel.")
         with gui.add_folder("Export", expand_by_default=False):
@@ -257,6 +256,7 @@ class App:
         self._open.on_click(self._on_open_folder)
         self._gt_images.on_update(lambda _: self.worker.submit(self._redraw))
         self._gt_scene.on_update(lambda _: self.worker.submit(self._redraw))
+        self._frusta_images.on_update(lambda _: self.worker.submit(self._frusta_changed))
         self._export.on_click(self._on_export)
 
     def _notify(self, client: viser.ClientHandle | None, title: str, body: str, *,
@@ -281,13 +281,13 @@ class App:
     def _on_sample(self, event: viser.GuiEvent) -> None:
         if event.client is None or self._samples.value == NO_SAMPLE:
             return
-        path = SAMPLE_ROOT / self._samples.value
+        path = self.sample_root / self._samples.value
         self.worker.submit(lambda: self._open_recording(path, event.client))
 
     def _on_open_folder(self, event: viser.GuiEvent) -> None:
         text = self._folder.value
         try:
-            path = resolve_recording_folder(text, self.roots)
+            path = resolve_recording_folder(text, self.roots, sample_root=self.sample_root)
         except RecordingError as e:
             self._notify(event.client, "Cannot open recording", str(e), error=True)
             return
@@ -410,12 +410,12 @@ class App:
         self.worker.set_recording(n, rec.fps)
 
     def _sync_sample_dropdown(self) -> None:
-        samples = list_samples()
+        samples = list_samples(self.sample_root)
         names = tuple(p.name for p in samples)
         self._samples.options = (NO_SAMPLE, *names)
         rec = self.recording
-        current = rec.path.name if rec is not None and rec.path.parent == SAMPLE_ROOT.resolve() \
-            else NO_SAMPLE
+        in_samples = rec is not None and rec.path.parent == self.sample_root.resolve()
+        current = rec.path.name if rec is not None and in_samples else NO_SAMPLE
         self._samples.value = current if current in names else NO_SAMPLE  # type: ignore[misc]
 
     @staticmethod
@@ -458,6 +458,11 @@ class App:
             ann = ann.merged(FrameAnnotations(cameras=tuple(layers)))
         return ann
 
+    def _frusta_changed(self) -> None:
+        if self.view is not None and not self._frusta_images.value:
+            self.view.clear_images()
+        self._redraw()
+
     def _redraw(self) -> None:
         k = self.current_frame
         if k >= 0:
@@ -470,7 +475,6 @@ class App:
         ann = self._annotations(rec, k)
         rgb = [cv2.cvtColor(draw_overlay(img, layers), cv2.COLOR_BGR2RGB)
                for img, layers in zip(rec.images(k), ann.cameras, strict=True)]
-        small = [_fit_width(img, FRUSTUM_TEXTURE_WIDTH) for img in rgb]
         p = rec.signals.pressure_kpa[k]
         p_text = f"{p:.2f} kPa" if np.isfinite(p) else "missing"
         state = self.worker.state()
@@ -478,7 +482,8 @@ class App:
         with self.server.atomic():
             for h, img in zip(self._images, rgb, strict=True):
                 h.image = img
-            view.set_images(small)
+            if self._frusta_images.value:
+                view.set_images(rgb)
             view.set_landmarks(ann.landmarks, on_click=self._on_landmark_click)
             self._slider.value = k  # type: ignore[misc]
             self._status.content = (

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import cv2
 import numpy as np
 import trimesh.creation
 import viser
@@ -24,7 +25,18 @@ from core.data import Recording
 
 FRUSTUM_COLORS: tuple[tuple[int, int, int], ...] = ((230, 80, 60), (60, 170, 80), (60, 110, 230))
 
+FRUSTUM_TEXTURE_WIDTH = 320
+"""Width of the images sent for the frusta, px."""
+
 ClickHandler = Callable[[int, viser.SceneNodePointerEvent], None]
+
+
+def _fit_width(image: np.ndarray, width: int) -> np.ndarray:
+    """``image`` shrunk to ``width`` pixels wide (aspect kept), or as it is if narrower."""
+    h, w = image.shape[:2]
+    if w <= width:
+        return image
+    return cv2.resize(image, (width, round(h * width / w)), interpolation=cv2.INTER_AREA)
 
 
 def _grid_wxyz(normal: np.ndarray) -> np.ndarray:
@@ -120,9 +132,18 @@ class RecordingScene:
             self.frusta.append(h)
 
     def set_images(self, images_rgb: list[np.ndarray]) -> None:
-        """Show one (H, W, 3) uint8 RGB image per camera on its frustum."""
+        """Show one (H, W, 3) uint8 RGB image per camera on its frustum.
+
+        Images wider than :data:`FRUSTUM_TEXTURE_WIDTH` are shrunk first: they are small on
+        screen, and every byte is sent to every browser (or into an export) each frame.
+        """
         for h, img in zip(self.frusta, images_rgb, strict=True):
-            h.image = img
+            h.image = _fit_width(img, FRUSTUM_TEXTURE_WIDTH)
+
+    def clear_images(self) -> None:
+        """Take the images off the frusta (wireframes stay)."""
+        for h in self.frusta:
+            h.image = None
 
     def set_landmarks(self, groups: dict[str, Landmarks3D],
                       on_click: LandmarkClickHandler | None = None) -> None:

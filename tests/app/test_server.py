@@ -114,11 +114,58 @@ def test_a_click_on_a_frustum_gives_the_pixel(running: App) -> None:
     assert "(100.0, 60.0)" in running._click_info.content
 
 
-def test_the_missing_default_sample_is_reported(monkeypatch: pytest.MonkeyPatch,
-                                                tmp_path: Path) -> None:
-    monkeypatch.setattr(server_module, "DEFAULT_SAMPLE", tmp_path / "standard")
+def test_the_missing_default_sample_is_reported(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="sample"):
-        App(None, port=0).start()
+        App(None, port=0, sample_root=tmp_path).start()
+
+
+class FakeClient:
+    """Stands in for a browser: collects notifications."""
+
+    def __init__(self) -> None:
+        self.notes: list[tuple[str, str]] = []
+
+    def add_notification(self, title: str, body: str, **_: object) -> None:
+        self.notes.append((title, body))
+
+
+def test_samples_are_offered_and_opened(recording_factory: Callable[..., Path],
+                                        tmp_path: Path) -> None:
+    standard = recording_factory("samples/standard", frames=6)
+    recording_factory("samples/occlusion", frames=9)
+    a = App(None, port=0, sample_root=standard.parent)
+    a.start()
+    try:
+        assert a.recording.path == standard.resolve()
+        assert a._samples.options == (server_module.NO_SAMPLE, "occlusion", "standard")
+        assert a._samples.value == "standard"
+        client = FakeClient()
+        a._samples.value = "occlusion"  # what a browser's choice sets, then the callback:
+        a._on_sample(SimpleNamespace(client=client))  # type: ignore[arg-type]
+        wait_until(lambda: bool(client.notes))
+        assert client.notes[0][0] == "Recording opened"
+        assert a.recording.path.name == "occlusion" and a.recording.frame_count == 9
+    finally:
+        a.stop()
+
+
+def test_a_folder_outside_the_roots_is_refused_with_a_notification(running: App) -> None:
+    client = FakeClient()
+    running._folder.value = "/"
+    running._on_open_folder(SimpleNamespace(client=client))  # type: ignore[arg-type]
+    assert client.notes and client.notes[0][0] == "Cannot open recording"
+    assert "outside the folders" in client.notes[0][1]
+
+
+def test_frustum_images_can_be_switched_off(running: App) -> None:
+    assert all(h.image is not None for h in running.view.frusta)
+    assert running.view.frusta[0].image.shape == (240, 320, 3)
+    running._frusta_images.value = False
+    running.worker.submit(running._frusta_changed)
+    wait_until(lambda: all(h.image is None for h in running.view.frusta))
+    running.worker.step(1)
+    wait_until(lambda: running.current_frame == 1)
+    assert all(h.image is None for h in running.view.frusta)
 
 
 def test_render_throughput(running: App) -> None:
