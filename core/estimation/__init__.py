@@ -12,7 +12,14 @@ from core.estimation.gating import (
     mahalanobis_distance_matrix,
     mahalanobis_gate,
 )
-from core.estimation.kalman import FilterConfig, KalmanFilter, UpdateResult, predict, update
+from core.estimation.kalman import (
+    FilterConfig,
+    FilterSnapshot,
+    KalmanFilter,
+    UpdateResult,
+    predict,
+    update,
+)
 from core.estimation.noise import (
     MeasurementNoiseEstimate,
     ProcessNoiseEstimate,
@@ -34,6 +41,7 @@ __all__ = [
     "ArxModel",
     "FilterConfig",
     "FilterRun",
+    "FilterSnapshot",
     "GateResult",
     "KalmanFilter",
     "LinearSystem",

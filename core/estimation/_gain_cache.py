@@ -88,6 +88,15 @@ class SteadyStateGains:
         self._last_pattern = None
         self._last_P_post = None
 
+    def resume(self, entry: GainEntry | None) -> None:
+        """Continue on ``entry`` (a restored state) if it is still stored, else on none."""
+        self._last_pattern = None
+        self._last_P_post = None
+        if entry is not None and self._entries.get(entry.pattern) is entry:
+            self.current = entry
+        else:
+            self.current = None
+
     def drop_landmark(self, landmark_id: int) -> None:
         """Remove the patterns that contain a dropped landmark."""
         for pattern in [p for p in self._entries if landmark_id in p]:

@@ -269,6 +269,18 @@ class FilterConfig:
             raise EstimationError("max_cached_patterns must be >= 1")
 
 
+@dataclass(frozen=True)
+class FilterSnapshot:
+    """A :class:`KalmanFilter`'s state at one moment, in its own coordinates (opaque)."""
+
+    x: FloatArray
+    P: FloatArray
+    x_prior: FloatArray
+    P_prior: FloatArray
+    phase: str
+    entry: GainEntry | None
+
+
 class KalmanFilter:
     """Kalman filter for a landmark-measured linear system with a known input.
 
@@ -515,6 +527,49 @@ class KalmanFilter:
     def phase(self) -> str:
         """``"prior"`` after :meth:`predict` (or at the start), ``"posterior"`` after update."""
         return self._phase
+
+    def snapshot(self) -> FilterSnapshot:
+        """The filter's state (mean, covariance, phase), to :meth:`restore` later (seek).
+
+        Cheap: arrays are shared, never copied (the filter never changes them in place).
+        """
+        return FilterSnapshot(
+            self._x, self._P, self._x_prior, self._P_prior, self._phase, self._gains.current
+        )
+
+    def restore(self, snapshot: FilterSnapshot) -> None:
+        """Go back to a :meth:`snapshot` of this filter (landmarks stay as they are now).
+
+        A stored steady state it was on is resumed only if it is still stored (not after
+        :meth:`set_noise`); otherwise the full recursion continues from its covariance.
+        """
+        if snapshot.x.shape != self._x.shape:
+            raise EstimationError("the snapshot belongs to a filter with another state size")
+        self._x, self._P = snapshot.x, snapshot.P
+        self._x_prior, self._P_prior = snapshot.x_prior, snapshot.P_prior
+        self._phase = snapshot.phase
+        self._gains.resume(snapshot.entry)
+
+    def reset(self, x0: ArrayLike, P0: ArrayLike) -> None:
+        """Start again from a new prior (full coordinates); landmarks and stored gains stay.
+
+        Parameters
+        ----------
+        x0 : (n,) float64
+            State mean, the prior of the next frame.
+        P0 : (n, n) float64
+            State covariance, positive definite.
+        """
+        x0_arr = as_float_array(x0, "x0", (self.n_full,))
+        P0_arr = as_float_array(P0, "P0", (self.n_full, self.n_full))
+        check_spd(P0_arr, "P0")
+        if self._reduction is None:
+            self._x, self._P = x0_arr.copy(), P0_arr.copy()
+        else:
+            self._x, self._P = self._reduction.reduce_state(x0_arr, P0_arr)
+        self._x_prior, self._P_prior = self._x, self._P
+        self._phase = "prior"
+        self._gains.resume(None)
 
     # ---- steps -------------------------------------------------------------------------------
 

@@ -343,3 +343,40 @@ def test_run_filter_records_one_step_predictions():
 def test_config_rejects_bad_values(field, value, match):
     with pytest.raises(EstimationError, match=match):
         FilterConfig(**{field: value})
+
+
+def test_snapshot_restore_replays_exactly_and_reset_starts_over():
+    s = quasi_static_system(n_nodes=10, n_landmarks=4, seed=15)
+    u = 5 * np.sin(0.3 * np.arange(80))
+    _, Y = simulate(s, u, 1.0, 0.0081, np.zeros(s.n), seed=15)
+    ids = np.arange(4)
+    kf = make_filter(s, cw=1.0, cv=0.0081)
+    snaps = {}
+    for k in range(80):
+        if k:
+            kf.predict(u[k - 1])
+        kf.update(Y[k], ids)
+        snaps[k] = (kf.snapshot(), kf.x.copy(), kf.P.copy())
+    assert kf.used_cached_gain
+    for k0 in (10, 50):  # before and on the steady state
+        kf.restore(snaps[k0][0])
+        np.testing.assert_array_equal(kf.x, snaps[k0][1])
+        for k in range(k0 + 1, k0 + 20):
+            kf.predict(u[k - 1])
+            kf.update(Y[k], ids)
+            np.testing.assert_allclose(kf.x, snaps[k][1], atol=1e-12)
+            np.testing.assert_allclose(kf.P, snaps[k][2], atol=1e-12)
+    # after a noise change a restored steady state is not resumed
+    kf.set_noise(process_cov=4.0)
+    kf.restore(snaps[60][0])
+    kf.predict(u[60])
+    np.testing.assert_allclose(kf.P, s.A @ snaps[60][2] @ s.A.T + kf.Q, atol=1e-12)
+    # reset = a fresh filter
+    fresh = make_filter(s, cw=4.0, cv=0.0081)
+    kf.reset(np.zeros(s.n), 0.3 * np.eye(s.n))
+    for k in range(5):
+        for f in (kf, fresh):
+            if k:
+                f.predict(u[k - 1])
+            f.update(Y[k], ids)
+        np.testing.assert_allclose(kf.x, fresh.x, atol=1e-12)
