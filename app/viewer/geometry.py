@@ -216,12 +216,22 @@ class Overview:
     distance_mm: float
 
 
-def overview(cameras: tuple[CameraCalibration, ...], target: np.ndarray | None = None) -> Overview:
+def overview(
+    cameras: tuple[CameraCalibration, ...],
+    target: np.ndarray | None = None,
+    *,
+    fov_rad: float = math.radians(50.0),
+    aspect: float = 0.8,
+) -> Overview:
     """A viewer pose that shows the patch below and the rig's frusta above it.
 
     The scene's up is the direction from the patch to the cameras (the patch lies like on a
-    table, the rig above it). The viewer stands on the side of the images' bottom edge, so
-    that the images on the frusta appear upright on screen.
+    table, the rig above it). Seen from above, the viewer stands between the cameras (as far
+    as possible from each, so no frustum is seen end-on and hides the patch), preferring
+    the side of the images' bottom edge (of the first camera when the cameras' image-up
+    directions cancel out, as in a ring rig) so that images look upright; about 40 degrees
+    above the patch, and far enough back that the patch and every camera centre fit in its
+    view with a 15 % margin.
 
     Parameters
     ----------
@@ -230,6 +240,10 @@ def overview(cameras: tuple[CameraCalibration, ...], target: np.ndarray | None =
     target : (3,) float64, mm, optional
         Point to look at (e.g. the centroid of the markers); default: where the optical axes
         meet (:func:`closest_point_to_axes`).
+    fov_rad : float
+        The viewer's vertical field of view, radians.
+    aspect : float
+        The viewer's width over height (the narrowest expected browser view).
     """
     look_at = closest_point_to_axes(cameras) if target is None else np.asarray(target, float)
     centers = np.array([c.center_world for c in cameras])
@@ -238,19 +252,48 @@ def overview(cameras: tuple[CameraCalibration, ...], target: np.ndarray | None =
     if np.linalg.norm(up) < 1e-9:
         up = -np.mean([np.asarray(c.R, float)[2] for c in cameras], axis=0)
     up = up / np.linalg.norm(up)
-    image_up = -np.mean([np.asarray(c.R, float)[1] for c in cameras], axis=0)
-    image_up = image_up - (image_up @ up) * up
+
+    def horizontal(v: np.ndarray) -> np.ndarray:
+        return v - (v @ up) * up
+
+    image_up = horizontal(-np.mean([np.asarray(c.R, float)[1] for c in cameras], axis=0))
+    if np.linalg.norm(image_up) < 0.2:
+        image_up = horizontal(-np.asarray(cameras[0].R, float)[1])
     if np.linalg.norm(image_up) < 1e-9:
         image_up = np.cross(up, [1.0, 0.0, 0.0])
         if np.linalg.norm(image_up) < 1e-9:
             image_up = np.cross(up, [0.0, 1.0, 0.0])
     image_up = image_up / np.linalg.norm(image_up)
-    # Look at a point between the patch and the rig, from the side of the images' bottom
-    # edge and about 40 degrees above: patch, grid and frusta are all in view, and the
-    # images on the frusta are seen from the cameras' side (not mirrored).
+    # Horizontal direction of the viewer from the patch: as far as possible from every
+    # camera's (so that no frustum is seen end-on and hides the patch), and among equally
+    # good ones the nearest to the images' bottom side.
+    ref = -image_up
+    ref_side = np.cross(up, ref)
+    cam_dirs = np.array([horizontal(c - look_at) for c in centers])
+    norms = np.linalg.norm(cam_dirs, axis=1)
+    cam_dirs = cam_dirs[norms > 1e-6 * max(dist, 1.0)]
+    cam_dirs /= np.linalg.norm(cam_dirs, axis=1, keepdims=True) if len(cam_dirs) else 1.0
+    best, best_score = ref, -np.inf
+    for deg in sorted(range(-180, 180, 5), key=abs):
+        a = math.radians(deg)
+        d = math.cos(a) * ref + math.sin(a) * ref_side
+        score = float(np.min(np.arccos(np.clip(cam_dirs @ d, -1, 1)))) if len(cam_dirs) else 0.0
+        if score > best_score + 1e-6:
+            best, best_score = d, score
     middle = look_at + 0.45 * dist * up
-    direction = 0.9 * up - image_up
-    direction /= np.linalg.norm(direction)
-    position = middle + 2.1 * dist * direction
+    back = 0.9 * up + best
+    back /= np.linalg.norm(back)
+    # Screen axes of a viewer looking along -back with the scene's up.
+    right = np.cross(-back, up)
+    right /= np.linalg.norm(right)
+    screen_up = np.cross(right, -back)
+    tan_v = math.tan(fov_rad / 2.0) / 1.15
+    tan_h = tan_v * aspect
+    need = 0.0
+    for p in [look_at, *centers]:
+        q = p - middle
+        toward = q @ back  # how far the point is in front of `middle`, towards the viewer
+        need = max(need, toward + abs(q @ right) / tan_h, toward + abs(q @ screen_up) / tan_v)
+    position = middle + need * back
     return Overview(position=position, look_at=middle, target=look_at, up=up, image_up=image_up,
                     distance_mm=dist)

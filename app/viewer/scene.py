@@ -4,8 +4,8 @@
 server's when exporting a static page). All nodes live below ``/rig`` and ``/landmarks`` so
 that a new recording replaces them cleanly.
 
-Scale: the scene is in mm. Frusta are drawn with their image plane at 15 % of the rig's mean
-camera distance in front of each camera, the
+Scale: the scene is in mm. Each camera's image is drawn 12 % of the rig's mean camera
+distance wide (:func:`frustum_depth_mm`), the
 grid in the plane through the observed patch perpendicular to the scene's up (from the patch
 towards the rig), with 10 mm cells and 50 mm sections.
 """
@@ -21,7 +21,7 @@ import viser
 
 from app.viewer.geometry import FrustumPlane, Overview, camera_pose, frustum_plane, overview
 from app.viewer.overlay import Landmarks3D
-from core.data import Recording
+from core.data import CameraCalibration, Recording
 
 FRUSTUM_COLORS: tuple[tuple[int, int, int], ...] = ((230, 80, 60), (60, 170, 80), (60, 110, 230))
 
@@ -37,6 +37,19 @@ def _fit_width(image: np.ndarray, width: int) -> np.ndarray:
     if w <= width:
         return image
     return cv2.resize(image, (width, round(h * width / w)), interpolation=cv2.INTER_AREA)
+
+
+def frustum_depth_mm(camera: CameraCalibration, distance_mm: float,
+                     image_width_fraction: float = 0.12) -> float:
+    """How far in front of ``camera`` its image is drawn, mm.
+
+    The image gets a width of ``image_width_fraction * distance_mm``, so that a narrow
+    (telephoto) camera's image is as visible as a wide one's; the depth is capped at 60 % of
+    ``distance_mm`` to keep the image well above the observed patch.
+    """
+    tan_half_width = camera.width / (2.0 * float(camera.K[0, 0]))
+    depth = image_width_fraction * distance_mm / (2.0 * tan_half_width)
+    return float(min(depth, 0.6 * distance_mm))
 
 
 def _grid_wxyz(normal: np.ndarray) -> np.ndarray:
@@ -81,8 +94,8 @@ class RecordingScene:
         The recording shown.
     on_frustum_click : callable (camera index, event) -> None, optional
         Called when a camera's frustum (its image) is clicked.
-    frustum_fraction : float
-        Depth of the drawn image planes as a fraction of the mean camera distance.
+    image_width_fraction : float
+        Width of the drawn images as a fraction of the mean camera distance.
     """
 
     def __init__(
@@ -91,7 +104,7 @@ class RecordingScene:
         recording: Recording,
         *,
         on_frustum_click: ClickHandler | None = None,
-        frustum_fraction: float = 0.15,
+        image_width_fraction: float = 0.12,
     ) -> None:
         self.scene = scene
         self.recording = recording
@@ -100,16 +113,16 @@ class RecordingScene:
         if gt is not None and np.isfinite(gt.positions[0]).all(axis=1).any():
             target = np.nanmean(gt.positions[0], axis=0)
         self.view: Overview = overview(recording.cameras, target)
-        depth = frustum_fraction * self.view.distance_mm
         self.planes: tuple[FrustumPlane, ...] = tuple(
-            frustum_plane(c, depth) for c in recording.cameras)
+            frustum_plane(c, frustum_depth_mm(c, self.view.distance_mm, image_width_fraction))
+            for c in recording.cameras)
         self.frusta: list[viser.CameraFrustumHandle] = []
         self._landmarks: dict[str, viser.BatchedMeshHandle] = {}
         self._landmark_visible: dict[str, bool] = {}
         self._click_marker: viser.IcosphereHandle | None = None
 
         scene.set_up_direction(np.asarray(self.view.up, dtype=np.float64))
-        extent = max(0.8 * self.view.distance_mm, 100.0)
+        extent = max(0.5 * self.view.distance_mm, 100.0)
         scene.add_grid(
             "/rig/grid", width=extent, height=extent, cell_size=10.0, section_size=50.0,
             cell_color=(215, 215, 215), section_color=(160, 160, 160),
