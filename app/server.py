@@ -44,14 +44,13 @@ from app.viewer.paths import (
     resolve_recording_folder,
 )
 from app.viewer.playback import SPEEDS, PlaybackState, PlaybackWorker
-from app.viewer.scene import RecordingScene
+from app.viewer.scene import VIEW_FOV_RAD, RecordingScene, set_initial_camera
 from core.data import Recording, load_recording
 from core.errors import HeartTrackerError, RecordingError
 
 STATIC_DIR = REPO_ROOT / "static"
 DEFAULT_EXPORT_DIR = STATIC_DIR / "exports"
 NO_SAMPLE = "(choose a sample)"
-VIEW_FOV_RAD = float(np.radians(50.0))  # the browser's 3D view, vertical
 PLOT_REFRESH_S = 0.2  # the pressure plot's cursor follows playback at 5 Hz
 
 
@@ -364,10 +363,7 @@ class App:
         self.view = RecordingScene(self.server.scene, rec,
                                    on_frustum_click=self._on_frustum_click)
         ov = self.view.view
-        ic = self.server.initial_camera
-        ic.position, ic.look_at, ic.up = ov.position, ov.look_at, ov.up
-        ic.near, ic.far = 1.0, 20.0 * ov.distance_mm
-        ic.fov = VIEW_FOV_RAD
+        set_initial_camera(self.server, ov)
         for client in self.server.get_clients().values():
             try:
                 client.camera.position, client.camera.look_at = ov.position, ov.look_at

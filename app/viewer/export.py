@@ -18,7 +18,7 @@ import cv2
 import viser
 
 from app.viewer.overlay import FrameAnnotations, FrameAnnotator, draw_overlay
-from app.viewer.scene import RecordingScene
+from app.viewer.scene import RecordingScene, set_initial_camera
 from core.data import Recording
 
 MAX_EXPORT_FRAMES = 300
@@ -74,11 +74,7 @@ def export_static_html(
     try:
         server.scene.configure_environment_map(hdri=None)
         view = RecordingScene(server.scene, recording)
-        server.initial_camera.position = view.view.position
-        server.initial_camera.look_at = view.view.look_at
-        server.initial_camera.up = view.view.up
-        server.initial_camera.near = 1.0
-        server.initial_camera.far = 20.0 * view.view.distance_mm
+        set_initial_camera(server, view.view)
         serializer = server.get_scene_serializer()
         for k in range(first, last + 1):
             ann = FrameAnnotations.empty(recording.camera_count)

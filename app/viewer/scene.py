@@ -12,6 +12,7 @@ towards the rig), with 10 mm cells and 50 mm sections.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import cv2
@@ -29,6 +30,18 @@ FRUSTUM_TEXTURE_WIDTH = 320
 """Width of the images sent for the frusta, px."""
 
 ClickHandler = Callable[[int, viser.SceneNodePointerEvent], None]
+
+
+VIEW_FOV_RAD = math.radians(50.0)
+"""Vertical field of view of the browser's 3D view, radians (less distortion than 75)."""
+
+
+def set_initial_camera(server: viser.ViserServer, view: Overview) -> None:
+    """Make ``view`` the pose new browsers (and "reset view") start from."""
+    ic = server.initial_camera
+    ic.position, ic.look_at, ic.up = view.position, view.look_at, view.up
+    ic.near, ic.far = 1.0, 20.0 * view.distance_mm
+    ic.fov = VIEW_FOV_RAD
 
 
 def _fit_width(image: np.ndarray, width: int) -> np.ndarray:
@@ -112,7 +125,7 @@ class RecordingScene:
         target = None
         if gt is not None and np.isfinite(gt.positions[0]).all(axis=1).any():
             target = np.nanmean(gt.positions[0], axis=0)
-        self.view: Overview = overview(recording.cameras, target)
+        self.view: Overview = overview(recording.cameras, target, fov_rad=VIEW_FOV_RAD)
         self.planes: tuple[FrustumPlane, ...] = tuple(
             frustum_plane(c, frustum_depth_mm(c, self.view.distance_mm, image_width_fraction))
             for c in recording.cameras)
