@@ -79,7 +79,7 @@ class App:
         :attr:`port` after :meth:`start`.
     roots : sequence of Path
         Folders whose recordings browsers may open (``sample_data`` is always allowed; so is
-        the folder of ``recording``).
+        ``recording`` itself).
     export_dir : Path, optional
         Where static HTML exports go; default ``static/exports``.
     sample_root : Path
@@ -127,15 +127,20 @@ class App:
             raise RecordingError(self._first, "the bundled sample recording is missing; give "
                                               "a recording folder explicitly")
         rec = load_recording(self._first)
-        self.roots = (*self.roots, rec.path.parent)
+        self.roots = (*self.roots, rec.path)  # the first recording may be opened again
         server = viser.ViserServer(host=self.host, port=self._port_asked,
                                    label="Heart surface tracker", verbose=False)
         self.server = server
-        server.scene.configure_environment_map(hdri=None)
-        server.gui.configure_theme(control_width="medium", show_logo=False,
-                                   show_share_button=False, brand_color=(178, 34, 52))
-        self._build_gui()
-        self._adopt(rec)
+        try:
+            server.scene.configure_environment_map(hdri=None)
+            server.gui.configure_theme(control_width="medium", show_logo=False,
+                                       show_share_button=False, brand_color=(178, 34, 52))
+            self._build_gui()
+            self._adopt(rec)
+        except BaseException:
+            server.stop()
+            rec.close()
+            raise
         self.worker.start()
         self.worker.seek(0)
 
