@@ -31,8 +31,10 @@ class GainEntry:
     P_post: FloatArray
     K: FloatArray  # (n, 3m)
     S: FloatArray  # (3m, 3m)
-    L_inv: FloatArray  # (3m, 3m) inverse Cholesky factor of S
+    L_inv: FloatArray | None  # (3m, 3m) inverse Cholesky factor of S (for the NIS)
     log_det_S: float
+    W: FloatArray | None = None  # (3m, n) R⁻¹ H, for the NIS when solved in state space
+    Z: FloatArray | None = None  # (n, n) (I + P M)⁻¹ P
     covs_memo: dict[tuple[str, int], FloatArray] = field(default_factory=dict)
 
 
@@ -122,12 +124,15 @@ class SteadyStateGains:
         S: FloatArray | None = None,
         K: FloatArray | None = None,
         H: FloatArray | None = None,
+        log_det_S: float = 0.0,
+        WZ: tuple[FloatArray, FloatArray] | None = None,
     ) -> FloatArray:
         """Bookkeeping after a full-recursion frame; returns the posterior covariance to keep.
 
         That is the stored steady-state matrix when the recursion has reached it (equal
         within the tolerance), else ``P_post``. ``S``, ``K``, ``H`` are None for a frame
-        without measurements (then ``P_post`` is ``P_prior``).
+        without measurements (then ``P_post`` is ``P_prior``). ``WZ`` = (R⁻¹ H, F⁻¹ P) of an
+        update solved in state space: the stored NIS then needs no factor of S.
         """
         entry = self.current
         if S is None and entry is not None and entry.pattern == pattern:
@@ -142,7 +147,7 @@ class SteadyStateGains:
                 return known.P_post
         elif self._last_pattern == pattern and self._last_P_post is not None:
             if relative_change(P_post, self._last_P_post) < self.tolerance:
-                self.current = self._store(pattern, P_prior, P_post, S, K, H)
+                self.current = self._store(pattern, P_prior, P_post, S, K, H, log_det_S, WZ)
                 return self.current.P_post
         self.current = None
         self._last_pattern = pattern
@@ -157,17 +162,20 @@ class SteadyStateGains:
         S: FloatArray | None,
         K: FloatArray | None,
         H: FloatArray | None,
+        log_det_S: float,
+        WZ: tuple[FloatArray, FloatArray] | None,
     ) -> GainEntry:
         if S is None or K is None or H is None:
             empty = np.zeros((0, 0))
             P = _frozen(P_post.copy())
             entry = GainEntry(
-                pattern, np.zeros((0, self.n)), P, P, np.zeros((self.n, 0)), empty, empty, 0.0
+                pattern, np.zeros((0, self.n)), P, P, np.zeros((self.n, 0)), empty, None, 0.0
             )
         else:
-            L = np.linalg.cholesky(S)
-            L_inv = solve_triangular(L, np.eye(L.shape[0]), lower=True)
-            log_det = 2.0 * float(np.sum(np.log(np.diag(L))))
+            L_inv = None
+            if WZ is None:
+                L = np.linalg.cholesky(S)
+                L_inv = _frozen(solve_triangular(L, np.eye(L.shape[0]), lower=True))
             entry = GainEntry(
                 pattern,
                 _frozen(H.copy()),
@@ -175,8 +183,10 @@ class SteadyStateGains:
                 _frozen(P_post.copy()),
                 _frozen(K.copy()),
                 _frozen(S.copy()),
-                _frozen(L_inv),
-                log_det,
+                L_inv,
+                log_det_S,
+                None if WZ is None else _frozen(WZ[0].copy()),
+                None if WZ is None else _frozen(WZ[1].copy()),
             )
         self._entries[pattern] = entry
         while len(self._entries) > self.capacity:

@@ -18,7 +18,9 @@ from core.estimation._checks import FloatArray, as_covariance, as_float_array
 LOG_2PI = float(np.log(2.0 * np.pi))
 # raw LAPACK (Cholesky factor, Cholesky solve, triangular solve): the checked scipy wrappers
 # cost more than the arithmetic at these sizes
-_potrf, _potrs, _trtrs = get_lapack_funcs(("potrf", "potrs", "trtrs"), dtype=np.float64)
+_potrf, _potrs, _trtrs, _getrf, _getrs = get_lapack_funcs(
+    ("potrf", "potrs", "trtrs", "getrf", "getrs"), dtype=np.float64
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -97,6 +99,57 @@ def update_core(
     log_det = 2.0 * float(np.sum(np.log(np.diagonal(L))))
     log_likelihood = -0.5 * (nis + log_det + r.size * LOG_2PI)
     return UpdateResult(x_post, P_post, r, S, K, log_likelihood, nis)
+
+
+def update_core_information(
+    x: FloatArray,
+    P: FloatArray,
+    y: FloatArray,
+    H: FloatArray,
+    R: FloatArray,
+    R_block_inv: FloatArray,
+    log_det_R: float,
+) -> tuple[UpdateResult, FloatArray, FloatArray]:
+    """The same update, solved in state space: for many more measurements than states.
+
+    R must be block diagonal with identical 3x3 blocks (inverse ``R_block_inv``). With
+    ``W = R⁻¹ H``, ``M = Hᵀ W`` and ``F = I + P M`` (push-through identities, no inverse of P):
+    ``K = F⁻¹ P Wᵀ``, ``S⁻¹ = R⁻¹ - W F⁻¹ P Wᵀ`` and ``det S = det R det F``. Everything but
+    S itself (kept for diagnostics) costs O(m n^2 + n^3) instead of O(m^2 n + m^3).
+    Returns the result, W and ``Z = F⁻¹ P``.
+    """
+    n, m = x.size, y.size
+    # W = R⁻¹ H, block by block
+    W = np.einsum("ij,bjn->bin", R_block_inv, H.reshape(m // 3, 3, n)).reshape(m, n)
+    M = H.T @ W
+    M = 0.5 * (M + M.T)
+    # r = y - H x⁻
+    r = y - H @ x
+    b = W.T @ r
+    # F = I + P M ;  Z = F⁻¹ P  (LU; F has eigenvalues >= 1)
+    F = P @ M
+    F[np.diag_indices(n)] += 1.0
+    lu, piv, info = _getrf(F)
+    if info != 0:
+        raise EstimationError("I + P H^T R^-1 H is singular; check the covariances")
+    Z, _ = _getrs(lu, piv, P)
+    # K = P Hᵀ S⁻¹ = Z Wᵀ ;  x⁺ = x⁻ + K r = x⁻ + Z b
+    K = Z @ W.T
+    x_post = x + Z @ b
+    # P⁺ in Joseph form, expanded: P - K H P - (K H P)ᵀ + K S Kᵀ, with K H = Z M and
+    # K S Kᵀ = Z M F Zᵀ (from S = H P Hᵀ + R and Hᵀ R⁻¹ H = M)
+    ZM = Z @ M
+    G = ZM @ P
+    P_post = P - G - G.T + (ZM @ F) @ Z.T
+    P_post = 0.5 * (P_post + P_post.T)
+    # S (diagnostics) ; NIS = rᵀ R⁻¹ r - bᵀ Z b ; log det S = log det R + log det F
+    S = H @ (P @ H.T) + R
+    S = 0.5 * (S + S.T)
+    r3 = r.reshape(-1, 3)
+    nis = float(np.einsum("bi,ij,bj->", r3, R_block_inv, r3) - b @ (Z @ b))
+    log_det = log_det_R + float(np.sum(np.log(np.abs(np.diagonal(lu)))))
+    log_likelihood = -0.5 * (nis + log_det + m * LOG_2PI)
+    return UpdateResult(x_post, P_post, r, S, K, log_likelihood, nis), W, Z
 
 
 def predict(

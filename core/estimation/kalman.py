@@ -52,6 +52,7 @@ from core.estimation._steps import (
     predict_core,
     update,
     update_core,
+    update_core_information,
 )
 
 __all__ = ["FilterConfig", "FilterSnapshot", "KalmanFilter", "UpdateResult", "predict", "update"]
@@ -243,6 +244,8 @@ class KalmanFilter:
                 Q += q * (W.T * self._mask) @ W
         self.Q = 0.5 * (Q + Q.T)
         self._R_memo: dict[int, FloatArray] = {}
+        self._R_block_inv = np.asarray(np.linalg.inv(self.measurement_cov), dtype=np.float64)
+        self._log_det_R_block = float(np.linalg.slogdet(self.measurement_cov)[1])
 
     def _block_R(self, m: int) -> FloatArray:
         """(3m, 3m) block-diagonal measurement covariance of m landmarks (memoized)."""
@@ -497,12 +500,21 @@ class KalmanFilter:
                     R[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = R_blocks[i]
                 R = 0.5 * (R + R.T)
             P_prior = self._P
-            result = update_core(self._x, P_prior, y_vec, H, R)
+            WZ = None
+            if measurement_cov is None and 3 * m > 2 * self.n:
+                # many more measurements than states (a reduced model): solve in state space
+                result, W, Z = update_core_information(
+                    self._x, P_prior, y_vec, H, R, self._R_block_inv, m * self._log_det_R_block
+                )
+                WZ = (W, Z)
+            else:
+                result = update_core(self._x, P_prior, y_vec, H, R)
             self.used_cached_gain = False
             self.full_steps += 1
             if measurement_cov is None:
+                log_det_S = -2.0 * result.log_likelihood - result.nis - 3 * m * LOG_2PI
                 P_post = self._gains.after_frame(
-                    pattern, P_prior, result.P, result.S, result.gain, H
+                    pattern, P_prior, result.P, result.S, result.gain, H, log_det_S, WZ
                 )
                 if P_post is not result.P:
                     result = UpdateResult(
@@ -533,8 +545,14 @@ class KalmanFilter:
         # r = y - H x⁻ ; x⁺ = x⁻ + K r  (K, P⁺ stored at convergence)
         r = y_vec - entry.H @ self._x
         x_post = self._x + entry.K @ r
-        z = entry.L_inv @ r
-        nis = float(z @ z)
+        if entry.L_inv is not None:
+            z = entry.L_inv @ r
+            nis = float(z @ z)
+        else:  # NIS = rᵀ R⁻¹ r - bᵀ Z b with b = Wᵀ r (see update_core_information)
+            assert entry.W is not None and entry.Z is not None
+            b = entry.W.T @ r
+            r3 = r.reshape(-1, 3)
+            nis = float(np.einsum("bi,ij,bj->", r3, self._R_block_inv, r3) - b @ (entry.Z @ b))
         log_likelihood = -0.5 * (nis + entry.log_det_S + r.size * LOG_2PI)
         return UpdateResult(x_post, entry.P_post, r, entry.S, entry.K, log_likelihood, nis)
 

@@ -380,3 +380,45 @@ def test_snapshot_restore_replays_exactly_and_reset_starts_over():
                 f.predict(u[k - 1])
             f.update(Y[k], ids)
         np.testing.assert_allclose(kf.x, fresh.x, atol=1e-12)
+
+
+@pytest.mark.parametrize("cache", [True, False])
+def test_many_measurements_few_states_equal_reference(cache):
+    """3 m > 2 n switches the update to its state-space form: same numbers, also NIS,
+    log-likelihood, S and gain, on the full and on the stored-gain path."""
+    rng = np.random.default_rng(16)
+    s = random_stable_system(3, 5, spectral_radius=0.5, seed=16)
+    G = rng.standard_normal((3, 3))
+    Rc = 0.02 * (G @ G.T + np.eye(3))
+    kf = KalmanFilter(
+        s.A,
+        s.B,
+        0.5,
+        Rc,
+        np.zeros(3),
+        0.3 * np.eye(3),
+        landmark_rows=s.rows_by_id(),
+        config=FilterConfig(cache_gains=cache),
+    )
+    x, P = np.zeros(3), 0.3 * np.eye(3)
+    for k in range(60):
+        u = np.sin(0.3 * k)
+        seen = [0, 1, 2, 3, 4] if k % 30 < 25 else [1, 3]
+        y = rng.standard_normal((len(seen), 3))
+        H = np.concatenate([s.landmark_rows[j] for j in seen])
+        R = np.kron(np.eye(len(seen)), Rc)
+        x_ref, P_ref = reference_step(x, P, s.A, s.B, u, np.array([[0.5]]), None, None, None)
+        S_ref = H @ P_ref @ H.T + R
+        r_ref = y.reshape(-1) - H @ x_ref
+        x, P = reference_step(x, P, s.A, s.B, u, np.array([[0.5]]), y.reshape(-1), H, R)
+        kf.predict(u)
+        res = kf.update(y, seen)
+        np.testing.assert_allclose(kf.x, x, atol=1e-10)
+        np.testing.assert_allclose(kf.P, P, atol=1e-10)
+        np.testing.assert_allclose(res.S, S_ref, atol=1e-10)
+        np.testing.assert_allclose(res.gain, P_ref @ H.T @ np.linalg.inv(S_ref), atol=1e-10)
+        nis = r_ref @ np.linalg.solve(S_ref, r_ref)
+        assert res.nis == pytest.approx(nis, rel=1e-8)
+        ll = -0.5 * (nis + np.linalg.slogdet(S_ref)[1] + r_ref.size * np.log(2 * np.pi))
+        assert res.log_likelihood == pytest.approx(ll, rel=1e-8)
+    assert (kf.cached_steps > 0) == cache
