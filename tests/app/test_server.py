@@ -177,3 +177,12 @@ def test_render_throughput(running: App) -> None:
     dt = (time.perf_counter() - t0) / n
     print(f"\nrender of one 3x320x240 frame: {1e3 * dt:.1f} ms ({1 / dt:.0f} frames/s)")
     assert running._slider.value == n - 1
+
+
+def test_speed_and_loop_controls_reach_the_player(running: App) -> None:
+    running._speed.value = "4x"
+    running._loop.value = False
+    state = running.worker.state()
+    assert state.speed == 4.0 and state.loop is False
+    running._speed.value = "0.25x"
+    assert running.worker.state().speed == 0.25
