@@ -16,7 +16,9 @@ Choices made here (the paper gives only the textbook equations):
   ``P - K (P H^T)^T - (P H^T) K^T + (K S) K^T``; the two are the same matrix for *any* K,
   so the form keeps its first-order insensitivity to errors in K, without the two n^3
   products of the factored form. The result is symmetrized. S is factored by Cholesky (no
-  explicit inverse); a non-positive-definite S raises :class:`EstimationError`.
+  explicit inverse); a non-positive-definite S raises :class:`EstimationError`. When the
+  measurements far outnumber the states (``3 m > 2 n``: a reduced model), the same update is
+  solved in state space through ``I + P Hᵀ R⁻¹ H`` (see ``update_core_information``).
 - Measurements come per landmark: landmark ``j`` owns three rows of H (x, y, z in mm). A
   frame measures any subset; a frame without measurements is prediction only.
 - Steady-state gains: with a spectral radius of A near 0.25 the Riccati recursion converges
