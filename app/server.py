@@ -19,7 +19,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import cv2
@@ -47,6 +47,9 @@ from app.viewer.playback import SPEEDS, PlaybackState, PlaybackWorker
 from app.viewer.scene import VIEW_FOV_RAD, RecordingScene, set_initial_camera
 from core.data import Recording, load_recording
 from core.errors import HeartTrackerError, RecordingError
+
+PixelClickHandler = Callable[[int, np.ndarray, "viser.ClientHandle | None"], None]
+"""``handler(camera index, (2,) float64 pixel, clicking browser or None)``."""
 
 STATIC_DIR = REPO_ROOT / "static"
 DEFAULT_EXPORT_DIR = STATIC_DIR / "exports"
@@ -109,6 +112,7 @@ class App:
         self._lock = threading.Lock()
         self._annotators: dict[str, FrameAnnotator] = {"truth": GroundTruthAnnotator()}
         self._click: tuple[int, np.ndarray] | None = None
+        self._pixel_handlers: list[PixelClickHandler] = []
         self._last_plot_s = 0.0
         self._images: list[viser.GuiImageHandle] = []
         self.worker = PlaybackWorker(self._render, self._on_worker_error, self._on_state)
@@ -180,6 +184,17 @@ class App:
         """The last clicked camera image pixel: ``(camera index, (2,) px)``, or None."""
         with self._lock:
             return None if self._click is None else (self._click[0], self._click[1].copy())
+
+    def add_pixel_click_handler(self, handler: PixelClickHandler) -> None:
+        """Also call ``handler(camera, pixel, client)`` when a camera image is clicked in 3D.
+
+        It runs in the worker thread (it may do real work, e.g. add a landmark at the
+        pixel), after the click is marked; a :class:`HeartTrackerError` it raises is shown
+        to the browser that clicked. ``pixel`` is (2,) float64 px, ``client`` the clicking
+        browser (or None).
+        """
+        with self._lock:
+            self._pixel_handlers.append(handler)
 
     def set_annotator(self, name: str, annotator: FrameAnnotator | None) -> None:
         """Add, replace (or with None remove) a named source of overlays; redraws the frame."""
@@ -316,8 +331,17 @@ class App:
                                     f"(u, v) = ({px[0]:.1f}, {px[1]:.1f})")
         self._notify(event.client, f"{cam.name}: pixel ({px[0]:.1f}, {px[1]:.1f})",
                      "Clicked in the camera image.", seconds=4.0)
+        with self._lock:
+            handlers = list(self._pixel_handlers)
+        client = event.client
+
         def mark() -> None:
             view.show_click(camera, px)
+            for handler in handlers:
+                try:
+                    handler(camera, px.copy(), client)
+                except HeartTrackerError as e:  # e.g. "no marker near this pixel"
+                    self._notify(client, "Not possible", str(e), error=True)
             self._redraw()
 
         self.worker.submit(mark)

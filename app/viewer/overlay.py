@@ -7,6 +7,12 @@ annotator is :class:`GroundTruthAnnotator` (the true markers projected into each
 a tracking session will plug in the same way (detections, projected predictions with their
 covariance ellipses, landmark ids), without any change to the drawing code.
 
+For a tracking session, :func:`landmark_layers` turns one camera's projected predictions
+(with their 2x2 covariances, landmark ids and statuses) into colour-coded layers, and the
+detections become one ``"cross"`` layer. ``annotate`` may be called more than once for the
+same frame (a redraw after a toggle or a click), so a stateful source must step once per
+frame and answer repeated calls from what it kept.
+
 Ellipses are drawn at ``n_sigma`` standard deviations of the 2x2 covariance (eigen
 decomposition; axes ``n_sigma * sqrt(eigenvalue)``). Points with a non-finite coordinate
 are skipped (a lost landmark has no position). Line widths and text size grow with the
@@ -121,6 +127,55 @@ class FrameAnnotations:
             cameras=tuple(a + b for a, b in zip(self.cameras, other.cameras, strict=True)),
             landmarks={**self.landmarks, **other.landmarks},
         )
+
+
+STATUS_COLORS_BGR: dict[str, ColorBGR] = {
+    "tracked": (80, 220, 80),     # green: measured this frame
+    "predicted": (0, 170, 255),   # orange: bridged by the model (no accepted measurement)
+    "lost": (160, 160, 160),      # grey
+}
+"""Overlay colour of a landmark by tracking status, BGR."""
+
+
+def landmark_layers(
+    points_px: np.ndarray,
+    covariances_px2: np.ndarray | None,
+    ids: Sequence[int],
+    statuses: Sequence[str],
+    *,
+    n_sigma: float = 3.0,
+) -> tuple[OverlayLayer, ...]:
+    """Colour-coded layers of landmarks in one camera, one layer per status.
+
+    Parameters
+    ----------
+    points_px : (L, 2) float64, px
+        Projected landmark positions (NaN where not projectable).
+    covariances_px2 : (L, 2, 2) float64, px^2, optional
+        Their projected covariances, drawn as ``n_sigma`` ellipses.
+    ids : sequence of int
+        Landmark ids (the labels).
+    statuses : sequence of str
+        Each landmark's status, a key of :data:`STATUS_COLORS_BGR`.
+    """
+    pts = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    if not len(ids) == len(statuses) == len(pts):
+        raise ValueError(f"points_px, ids and statuses must have one row per landmark, got "
+                         f"{len(pts)}, {len(ids)}, {len(statuses)}")
+    unknown = set(statuses) - set(STATUS_COLORS_BGR)
+    if unknown:
+        raise ValueError(f"statuses: unknown {sorted(unknown)}; use {list(STATUS_COLORS_BGR)}")
+    st = np.asarray(statuses)
+    layers = []
+    for status, color in STATUS_COLORS_BGR.items():
+        m = st == status
+        if m.any():
+            cov = None if covariances_px2 is None else np.asarray(covariances_px2)[m]
+            layers.append(OverlayLayer(pts[m], color, "circle", radius_px=4.0,
+                                       labels=tuple(str(i) for i, k in zip(ids, m, strict=True)
+                                                    if k),
+                                       covariances_px2=cov, n_sigma=n_sigma))
+    return tuple(layers)
 
 
 class FrameAnnotator(Protocol):

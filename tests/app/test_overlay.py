@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 from app.viewer.overlay import (
+    STATUS_COLORS_BGR,
     FrameAnnotations,
     GroundTruthAnnotator,
     OverlayLayer,
     draw_overlay,
+    landmark_layers,
     project_points,
 )
 from core.data import CameraCalibration, load_recording
@@ -131,3 +133,20 @@ def test_ground_truth_lands_on_the_green_disks(small_recording: Path) -> None:
                 assert 35 <= h <= 85 and s > 80, "projected truth is not on a green marker"
     finally:
         rec.close()
+
+
+def test_landmark_layers_split_by_status_with_their_ellipses() -> None:
+    pts = np.array([[10.0, 10.0], [20.0, 20.0], [30.0, 30.0], [np.nan, np.nan]])
+    cov = np.stack([np.eye(2) * (i + 1) for i in range(4)])
+    layers = landmark_layers(pts, cov, [3, 5, 8, 9], ["tracked", "predicted", "tracked", "lost"])
+    by_color = {layer.color_bgr: layer for layer in layers}
+    tracked = by_color[STATUS_COLORS_BGR["tracked"]]
+    assert tracked.labels == ("3", "8")
+    np.testing.assert_array_equal(tracked.points_px, pts[[0, 2]])
+    np.testing.assert_array_equal(tracked.covariances_px2, cov[[0, 2]])
+    assert by_color[STATUS_COLORS_BGR["predicted"]].labels == ("5",)
+    assert by_color[STATUS_COLORS_BGR["lost"]].labels == ("9",)
+    with pytest.raises(ValueError, match="unknown"):
+        landmark_layers(pts[:1], None, [1], ["gone"])
+    with pytest.raises(ValueError, match="one row per landmark"):
+        landmark_layers(pts, None, [1], ["lost"])

@@ -186,3 +186,29 @@ def test_speed_and_loop_controls_reach_the_player(running: App) -> None:
     assert state.speed == 4.0 and state.loop is False
     running._speed.value = "0.25x"
     assert running.worker.state().speed == 0.25
+
+
+def test_pixel_click_handlers_run_in_the_worker(running: App) -> None:
+    import threading
+
+    from core.errors import TrackingError
+
+    seen: list[tuple[int, tuple[float, float], str]] = []
+
+    def add_landmark(camera: int, pixel: np.ndarray, client: object) -> None:
+        seen.append((camera, (float(pixel[0]), float(pixel[1])),
+                     threading.current_thread().name))
+        raise TrackingError("no marker near this pixel")
+
+    running.add_pixel_click_handler(add_landmark)
+    cam, plane = running.recording.cameras[1], running.view.planes[1]
+    pixel = np.array([50.0, 70.0])
+    world = cam.R.T @ (plane.local_from_pixel(pixel[None])[0] - cam.t)
+    client = FakeClient()
+    event = SimpleNamespace(ray_origin=tuple(cam.center_world),
+                            ray_direction=tuple(world - cam.center_world), client=client)
+    running._on_frustum_click(1, event)  # type: ignore[arg-type]
+    wait_until(lambda: len(client.notes) >= 2)
+    assert seen[0][0] == 1 and seen[0][2] == "playback"
+    np.testing.assert_allclose(seen[0][1], pixel, atol=1e-6)
+    assert client.notes[-1] == ("Not possible", "no marker near this pixel")
