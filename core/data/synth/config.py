@@ -134,8 +134,8 @@ class RenderConfig:
     """How much the ripples grow with the beat (relative, at peak motion)."""
     vignetting: float = 0.18
     """Relative darkening at the image corners."""
-    texel_mm: float = 0.1
-    """Texture resolution on the surface, mm per texel."""
+    texel_mm: float = 0.12
+    """Texture resolution on the surface, mm per texel (about the pixel footprint)."""
     coarse_step_px: int = 8
     """The smooth per-pixel fields are ray-cast every this many pixels and interpolated."""
     video_quality: float = 95.0

@@ -19,7 +19,8 @@ calibration. What is computed where:
 - Highlights: Blinn-Phong from two lamps on a normal perturbed by material-fixed ripples that
   grow with the beat, scaled by the gloss texture; they add equal amounts to B, G and R
   (white), so they desaturate what they cover, markers included, below the marker HSV range.
-- Sensor noise is a window, at a per-frame random offset, of one precomputed Gaussian tile.
+- Sensor noise is a window, at a per-frame random offset, of one precomputed Gaussian tile
+  (rounded to whole grey levels).
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ from core.data.synth.texture import TissueTexture
 LAMPS_MM = np.array([[40.0, -60.0, 700.0], [-260.0, 220.0, 460.0]])
 """World positions of the overhead lamp and the fill lamp, mm."""
 LAMP_WEIGHTS = (0.75, 0.25)
-BACKGROUND_BGR = np.array([34.0, 30.0, 28.0], np.float32)
+BACKGROUND_GREY = 30.0
+"""Grey level of the drapes behind the heart."""
 INSTRUMENT_BGR = np.array([150.0, 148.0, 144.0], np.float32)
 MIN_FACING_COS = 0.15
 """A marker is drawn (and may be visible) only when it faces the camera at least this much."""
@@ -110,16 +112,14 @@ class CameraRenderer:
         self.texture = texture
         self.cfg = cfg
         self.marker_radius = marker_radius_mm
-        self.marker_bga = np.concatenate(
-            [np.asarray(marker_bgr, np.float32), np.full((len(marker_bgr), 1), 235.0,
-                                                         np.float32)], axis=1)
+        self.marker_u8 = np.clip(np.asarray(marker_bgr) + 0.5, 0, 255).astype(np.uint8)
         self.instrument_radius = instrument_radius_mm
         self.origin = cam.center_world.astype(np.float64)
         w, h = cam.width, cam.height
         self.focal = float(0.5 * (cam.K[0, 0] + cam.K[1, 1]))
         # marker windows: a disk seen face-on from the nearest plausible distance, plus margin
         near = max(float(np.linalg.norm(self.origin)) - 40.0, 50.0)
-        self.win = int(np.ceil(2.0 * marker_radius_mm * self.focal / near)) + 8
+        self.win = int(np.ceil(2.0 * marker_radius_mm * self.focal / near)) + 6
         pad = self.win
         self.pad = pad
         ys, xs = np.mgrid[-pad:h + pad, -pad:w + pad].astype(np.float64)
@@ -141,6 +141,7 @@ class CameraRenderer:
         fy, fx = np.mgrid[0:h, 0:w].astype(np.float32)
         self.vignette = self._vignette(fx, fy)
         self.vignette_coarse = self._vignette(cx.astype(np.float32), cy.astype(np.float32))
+        self.back_vig = (np.float32(BACKGROUND_GREY) * self.vignette).astype(np.float32)
 
     def _vignette(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         cam, cfg = self.cam, self.cfg
@@ -160,8 +161,9 @@ class CameraRenderer:
     def _surface_fields(self, st: FrameState) -> tuple[np.ndarray, np.ndarray]:
         """Coarse texel coordinates (ny, nx, 2) and [diffuse, specular, silhouette px] (ny, nx, 3).
 
-        Diffuse and specular include the vignetting; the silhouette is the signed distance
-        (pixels, positive inside) to the sphere's outline.
+        Diffuse and specular include the vignetting, the specular is less the background's
+        vignetted grey; the silhouette is the signed distance (pixels, positive inside) to the
+        sphere's outline.
         """
         dx, dy, dz = self.cd
         f32 = np.float32
@@ -187,7 +189,7 @@ class CameraRenderer:
         uv = tex.texel_coords(s_mm).reshape(*shape, 2)
         buv = tex.texel_coords(s_mm, bump=True).reshape(*shape, 2)
         bump = cv2.remap(tex.bump, buv, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        bx, by, bz = (bump[..., i].ravel() for i in range(3))
+        bx, by, bz, gloss = (bump[..., i].ravel() for i in range(4))
         bn = bx * mx + by * my + bz * mz
         rip = f32(st.ripple)
         px, py, pz = mx + rip * (bx - bn * mx), my + rip * (by - bn * my), mz + rip * (bz - bn * mz)
@@ -208,7 +210,8 @@ class CameraRenderer:
         amb = f32(self.cfg.ambient)
         vig = self.vignette_coarse
         diffuse = (amb + (1.0 - amb) * diffuse) * vig
-        spec *= f32(self.cfg.specular_strength / max(LAMP_WEIGHTS)) * vig
+        spec *= f32(self.cfg.specular_strength / max(LAMP_WEIGHTS)) * vig * gloss
+        spec -= f32(BACKGROUND_GREY) * vig  # the background's share is added back outside
         fields = np.stack([diffuse, spec, sil_px], axis=1).reshape(*shape, 3)
         return uv, fields
 
@@ -295,41 +298,40 @@ class CameraRenderer:
             x0, y0 = int(corner[k, 0]), int(corner[k, 1])
             ax0, ay0 = max(x0, 0), max(y0, 0)
             ax1, ay1 = min(x0 + s, w), min(y0 + s, h)
-            c = cov[k, ay0 - y0:ay1 - y0, ax0 - x0:ax1 - x0, None]
+            c = np.ascontiguousarray(cov[k, ay0 - y0:ay1 - y0, ax0 - x0:ax1 - x0])
             sl = albedo[ay0:ay1, ax0:ax1]
-            f = sl.astype(np.float32)
-            f += (self.marker_bga[idx[k]] - f) * c
-            f += 0.5
-            sl[...] = f
+            paint = np.empty_like(sl)
+            paint[...] = self.marker_u8[idx[k]]
+            # reads the current albedo, so a neighbour drawn before in an overlapping window
+            # is kept
+            sl[...] = cv2.blendLinear(sl, paint, 1.0 - c, c)
 
     # ------------------------------------------------------------------ the frame
 
-    def render(self, st: FrameState, noise: np.ndarray) -> np.ndarray:
+    def render(self, st: FrameState, noise: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """The camera's image of state ``st``: (H, W, 3) uint8, BGR.
 
-        ``noise`` : (H, W, 3) float32, the sensor noise to add (grey levels).
+        ``noise`` : two (H, W, 3) uint8, the positive and negative parts of the sensor noise
+        (grey levels), added and subtracted with saturation.
         """
         uv_c, fields_c = self._surface_fields(st)
         uv = self._upsample(uv_c)
-        kd, ks, sil = cv2.split(self._upsample(fields_c))
-        albedo = cv2.remap(self.texture.albedo_gloss, uv, None, cv2.INTER_LINEAR,
+        kd, ks, sil = (self._upsample(np.ascontiguousarray(fields_c[..., i])) for i in range(3))
+        albedo = cv2.remap(self.texture.albedo, uv, None, cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REFLECT)
         self._draw_markers(albedo, st)
         alpha = np.clip(sil + 0.5, 0.0, 1.0)
-        b, g, r, gloss = cv2.split(albedo)
-        k_d = cv2.multiply(kd, alpha)
-        k_s = cv2.multiply(cv2.multiply(ks, alpha), gloss, scale=1.0 / 255.0,
-                           dtype=cv2.CV_32F)
-        back = cv2.subtract(self.vignette, cv2.multiply(self.vignette, alpha))
-        chans = []
-        for c, bg in zip((b, g, r), BACKGROUND_BGR, strict=True):
-            out = cv2.add(cv2.multiply(c, k_d, dtype=cv2.CV_32F), k_s)
-            chans.append(cv2.scaleAdd(back, float(bg), out))
-        img = cv2.merge(chans)
+        # out = albedo * alpha kd + alpha ks + (1 - alpha) vignette background; the
+        # background grey enters the coarse ks (ks - grey vignette) and `back_vig`
+        k_d = cv2.cvtColor(cv2.multiply(kd, alpha), cv2.COLOR_GRAY2BGR)
+        extra = cv2.cvtColor(cv2.add(cv2.multiply(ks, alpha), self.back_vig),
+                             cv2.COLOR_GRAY2BGR)
+        img = cv2.add(cv2.multiply(albedo, k_d, dtype=cv2.CV_32F), extra)
         if st.tip is not None:
             self._draw_instrument(img, st)
-        img = cv2.add(img, noise)
-        return cv2.convertScaleAbs(cv2.max(img, 0.0))
+        out8 = cv2.convertScaleAbs(img)  # every term is >= 0; rounds and saturates
+        noise_up, noise_down = noise
+        return cv2.subtract(cv2.add(out8, noise_up), noise_down)
 
     def _draw_instrument(self, img: np.ndarray, st: FrameState) -> None:
         inst = self._upsample(self._instrument_fields(st))

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from core.data.recording import DEFAULT_GROUND_TRUTH, MarkerSpec, RecordingWriter
@@ -87,8 +88,10 @@ class SceneRenderer:
         w = max(c.width for c in world.cameras)
         h = max(c.height for c in world.cameras)
         noise_rng = world.rngs["noise"]
-        tile = noise_rng.standard_normal((2 * h, 2 * w, 3), dtype=np.float32)
-        self.noise_tile = tile * np.float32(cfg.render.noise_sigma)
+        tile = np.rint(noise_rng.standard_normal((2 * h, 2 * w, 3), dtype=np.float32)
+                       * np.float32(cfg.render.noise_sigma))
+        self.noise_up = np.clip(tile, 0, 255).astype(np.uint8)
+        self.noise_down = np.clip(-tile, 0, 255).astype(np.uint8)
         n = world.frame_count
         self.offsets = np.stack([noise_rng.integers(0, h, (n, len(self.cameras))),
                                  noise_rng.integers(0, w, (n, len(self.cameras)))], axis=2)
@@ -97,7 +100,8 @@ class SceneRenderer:
         """Frame ``k`` of camera ``c``: (H, W, 3) uint8 BGR."""
         cam = self.cameras[c]
         oy, ox = (int(v) for v in self.offsets[k, c])
-        noise = self.noise_tile[oy:oy + cam.cam.height, ox:ox + cam.cam.width]
+        h, w = cam.cam.height, cam.cam.width
+        noise = (self.noise_up[oy:oy + h, ox:ox + w], self.noise_down[oy:oy + h, ox:ox + w])
         return cam.render(self.world.frame_state(k), noise)
 
 
@@ -145,18 +149,32 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
                              markers=MarkerSpec(diameter_mm=cfg.heart.marker_diameter_mm),
                              overwrite=overwrite, video_quality=cfg.render.video_quality,
                              extra_metadata=meta)
-    scene = SceneRenderer(world)
-    n_cam = len(world.cameras)
-    with ThreadPoolExecutor(max_workers=n_cam) as pool:
-        def frame(k: int) -> list[np.ndarray]:
-            return list(pool.map(lambda c: scene.render_camera(k, c), range(n_cam)))
-        for k in range(n):
-            writer.write_frame(frame(k))
-            if progress is not None:
-                progress(k + 1, n)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # parallel over cameras instead; OpenCV's own pool would compete
+    try:
+        scene = SceneRenderer(world)
+        _render_all(scene, writer, n, progress)
+    finally:
+        cv2.setNumThreads(threads)
     folder = writer.close(world.signals, world.ground_truth)
     _make_npz_deterministic(folder / DEFAULT_GROUND_TRUTH)
     return folder
+
+
+def _render_all(scene: SceneRenderer, writer: RecordingWriter, n: int,
+                progress: Callable[[int, int], None] | None) -> None:
+    n_cam = len(scene.cameras)
+    # the cameras render in parallel, one frame ahead of the encoder (the results do not
+    # depend on the scheduling: every frame's noise offsets are drawn beforehand)
+    with ThreadPoolExecutor(max_workers=n_cam) as pool:
+        pending = [pool.submit(scene.render_camera, 0, c) for c in range(n_cam)]
+        for k in range(n):
+            images = [f.result() for f in pending]
+            if k + 1 < n:
+                pending = [pool.submit(scene.render_camera, k + 1, c) for c in range(n_cam)]
+            writer.write_frame(images)
+            if progress is not None:
+                progress(k + 1, n)
 
 
 def _make_npz_deterministic(path: Path) -> None:

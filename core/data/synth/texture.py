@@ -2,10 +2,12 @@
 
 The texture is parameterised by the stereographic coordinates of the reference sphere,
 ``s = 2 b (n_x, n_y) / (1 + n_z)`` (mm), which are smooth and conformal over the whole
-visible cap. It holds four uint8 channels: B, G, R (diffuse albedo) and gloss (how wet, which
-scales the specular highlight). A separate coarse vector field perturbs the normals (surface
-ripples that make the highlights move and break up). Colours are reds and, in fat patches,
-yellows with OpenCV hue below 25, well outside the green marker range (35..85).
+visible cap. The albedo (B, G, R, uint8) is fine (0.1 mm texels); a coarser map (0.5 mm
+texels) holds a ripple vector that perturbs the normals (surface ripples that make the
+highlights move and break up) and the gloss (how wet the surface is, which scales the
+specular highlight; the markers are as wet as the tissue around them). Colours are reds
+and, in fat patches, yellows with OpenCV hue below 25, well outside the green marker range
+(35..85).
 """
 
 from __future__ import annotations
@@ -22,16 +24,17 @@ class TissueTexture:
 
     Attributes
     ----------
-    albedo_gloss : (N, N, 4) uint8
-        B, G, R albedo and gloss; texel (i, j) covers stereographic coordinates
+    albedo : (N, N, 3) uint8
+        B, G, R albedo; texel (i, j) covers stereographic coordinates
         ``(-half_mm + (j + 0.5) texel_mm, -half_mm + (i + 0.5) texel_mm)``.
-    bump : (Nb, Nb, 3) float32
-        Ripple vectors (unit RMS, world-aligned), on the same extent with ``bump_texel_mm``.
+    bump : (Nb, Nb, 4) float32
+        Ripple vector (unit RMS, world-aligned) and gloss (0..1), on the same extent with
+        ``bump_texel_mm``.
     texel_mm, bump_texel_mm, half_mm : float
         Texel sizes and half the side of the covered square, mm.
     """
 
-    albedo_gloss: np.ndarray
+    albedo: np.ndarray
     bump: np.ndarray
     texel_mm: float
     bump_texel_mm: float
@@ -71,7 +74,7 @@ def _vessels(rng: np.random.Generator, n: int, count: int) -> np.ndarray:
 
 
 def make_texture(rng: np.random.Generator, *, texel_mm: float = 0.1,
-                 half_mm: float = 90.0) -> TissueTexture:
+                 half_mm: float = 80.0) -> TissueTexture:
     """Make the tissue texture from ``rng`` (deterministic for a given generator state)."""
     n = int(round(2 * half_mm / texel_mm))
     mottle = _smooth_noise(rng, n // 8, 3.0, n)  # ~2.4 mm blobs
@@ -97,12 +100,13 @@ def make_texture(rng: np.random.Generator, *, texel_mm: float = 0.1,
     fat_col = np.float32([92.0, 160.0, 205.0]) + grain[..., None] * np.float32([5.0, 6.0, 6.0])
     col = col * (1.0 - fat[..., None]) + fat[..., None] * fat_col
     wet = _smooth_noise(rng, n // 4, 2.5, n)
-    gloss = np.clip(0.6 + 0.3 * wet - 0.35 * fat, 0.08, 1.0) * 255.0
-    albedo_gloss = np.concatenate([col, gloss[..., None]], axis=2)
-    albedo_gloss = np.clip(albedo_gloss + 0.5, 0, 255).astype(np.uint8)
+    gloss = np.clip(0.6 + 0.3 * wet - 0.35 * fat, 0.08, 1.0)
+    albedo = np.clip(col + 0.5, 0, 255).astype(np.uint8)
 
     bump_texel = 0.5
     nb = int(round(2 * half_mm / bump_texel))
-    bump = np.stack([_smooth_noise(rng, nb, 3.5, nb) for _ in range(3)], axis=2)
-    return TissueTexture(albedo_gloss=albedo_gloss, bump=bump.astype(np.float32),
+    ripple = [_smooth_noise(rng, nb, 3.5, nb) for _ in range(3)]
+    gloss_b = cv2.resize(gloss.astype(np.float32), (nb, nb), interpolation=cv2.INTER_AREA)
+    bump = np.stack([*ripple, gloss_b], axis=2)
+    return TissueTexture(albedo=albedo, bump=bump.astype(np.float32),
                          texel_mm=texel_mm, bump_texel_mm=bump_texel, half_mm=half_mm)
