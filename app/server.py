@@ -44,7 +44,13 @@ from app.viewer.paths import (
     resolve_recording_folder,
 )
 from app.viewer.playback import SPEEDS, PlaybackState, PlaybackWorker
-from app.viewer.scene import VIEW_FOV_RAD, RecordingScene, set_initial_camera
+from app.viewer.scene import (
+    VIEW_FOV_RAD,
+    RecordingScene,
+    quiet_server,
+    set_initial_camera,
+    stop_quietly,
+)
 from core.data import Recording, load_recording
 from core.errors import HeartTrackerError, RecordingError
 
@@ -132,8 +138,7 @@ class App:
                                               "a recording folder explicitly")
         rec = load_recording(self._first)
         self.roots = (*self.roots, rec.path)  # the first recording may be opened again
-        server = viser.ViserServer(host=self.host, port=self._port_asked,
-                                   label="Heart surface tracker", verbose=False)
+        server = quiet_server(self.host, self._port_asked, label="Heart surface tracker")
         self.server = server
         try:
             server.scene.configure_environment_map(hdri=None)
@@ -142,7 +147,7 @@ class App:
             self._build_gui()
             self._adopt(rec)
         except BaseException:
-            server.stop()
+            stop_quietly(server)
             rec.close()
             raise
         self.worker.start()
@@ -164,7 +169,7 @@ class App:
         """Stop the worker and the server, close the recording."""
         self.worker.stop()
         if self.server is not None:
-            self.server.stop()
+            stop_quietly(self.server)
         if self.recording is not None:
             self.recording.close()
 

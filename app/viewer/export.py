@@ -15,10 +15,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import cv2
-import viser
 
 from app.viewer.overlay import FrameAnnotations, FrameAnnotator, draw_overlay
-from app.viewer.scene import RecordingScene, set_initial_camera
+from app.viewer.scene import RecordingScene, quiet_server, set_initial_camera, stop_quietly
 from core.data import Recording
 
 MAX_EXPORT_FRAMES = 300
@@ -70,7 +69,7 @@ def export_static_html(
         raise ValueError(f"at most {MAX_EXPORT_FRAMES} frames can be exported at once, "
                          f"asked for {last - first + 1}")
     folder.mkdir(parents=True, exist_ok=True)
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    server = quiet_server("127.0.0.1", 0)
     try:
         server.scene.configure_environment_map(hdri=None)
         view = RecordingScene(server.scene, recording)
@@ -89,7 +88,7 @@ def export_static_html(
                 progress((k - first + 1) / (last - first + 1))
         html = serializer.as_html()
     finally:
-        server.stop()
+        stop_quietly(server)
     stem = f"{recording.path.name}-frames-{first:05d}-{last:05d}"
     while True:
         out = fresh_path(folder, stem, ".html")

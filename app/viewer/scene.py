@@ -12,6 +12,8 @@ towards the rig), with 10 mm cells and 50 mm sections.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 from collections.abc import Callable
 
@@ -34,6 +36,18 @@ ClickHandler = Callable[[int, viser.SceneNodePointerEvent], None]
 
 VIEW_FOV_RAD = math.radians(50.0)
 """Vertical field of view of the browser's 3D view, radians (less distortion than 75)."""
+
+
+def quiet_server(host: str, port: int, label: str | None = None) -> viser.ViserServer:
+    """A viser server started without its banner on stdout (the app prints its own URL)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        return viser.ViserServer(host=host, port=port, label=label, verbose=False)
+
+
+def stop_quietly(server: viser.ViserServer) -> None:
+    """Stop ``server`` without its "Server stopped" line on stdout."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        server.stop()
 
 
 def set_initial_camera(server: viser.ViserServer, view: Overview) -> None:

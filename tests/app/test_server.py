@@ -212,3 +212,29 @@ def test_pixel_click_handlers_run_in_the_worker(running: App) -> None:
     assert seen[0][0] == 1 and seen[0][2] == "playback"
     np.testing.assert_allclose(seen[0][1], pixel, atol=1e-6)
     assert client.notes[-1] == ("Not possible", "no marker near this pixel")
+
+
+def test_serve_prints_its_url_and_stops_on_ctrl_c(small_recording: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import urllib.request
+
+    repo = Path(server_module.__file__).resolve().parents[1]
+    code = ("import sys; from pathlib import Path; from app.server import serve; "
+            "serve(Path(sys.argv[1]), port=0)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(small_recording)], cwd=repo,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert "open http://127.0.0.1:" in line
+        url = line.split("open ", 1)[1].split()[0]
+        with urllib.request.urlopen(url, timeout=10) as r:  # the served page answers
+            assert r.status == 200
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
