@@ -373,3 +373,23 @@ def test_write_scenario_refuses_unknown_names_and_existing_recordings(standard: 
         write_scenario(standard, "standard", 0, frame_count=2)
     with pytest.raises(ValueError, match="frame_count"):
         write_scenario(standard.parent / "y", "standard", 0, frame_count=0)
+
+
+def test_bundled_sample_is_what_the_code_makes() -> None:
+    folder = Path(__file__).resolve().parents[2] / "sample_data" / "standard"
+    rec = load_recording(folder)
+    meta = rec.metadata["synthetic"]
+    assert (meta["scenario"], meta["seed"]) == ("standard", 0)
+    world = build_world(SCENARIOS["standard"], 0, rec.frame_count)
+    np.testing.assert_allclose(rec.ground_truth.positions, world.ground_truth.positions,
+                               rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(rec.ground_truth.visible, world.ground_truth.visible)
+    np.testing.assert_allclose(rec.signals.pressure_kpa, world.signals.pressure_kpa, atol=1e-6)
+    for c, cam in enumerate(rec.cameras):
+        np.testing.assert_allclose(cam.K, world.cameras[c].K, atol=1e-9)
+    scene = SceneRenderer(world)
+    k = rec.frame_count // 2
+    raw = scene.render_camera(k, 1).astype(float)
+    same = np.abs(rec.image(1, k) - raw).mean()  # only the compression differs
+    moved = np.abs(rec.image(1, k + 3) - raw).mean()  # 0.1 s later
+    assert same < 5.0 and same < 0.6 * moved
