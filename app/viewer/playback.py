@@ -7,8 +7,9 @@ order of actions well defined without locks around the recording.
 
 Timing: while playing, frame ``k + 1`` is due ``1 / (fps * speed)`` after frame ``k`` was
 due. A frame is never skipped (a tracking session must see every frame); when rendering is
-slower than the frame period the player runs as fast as it can and does not try to catch
-up with a burst afterwards. The achieved rate is measured (:attr:`PlaybackWorker.shown_fps`).
+slower than the frame period the player runs as fast as it can, leaving ``MIN_GAP_S``
+between frames for viser's thread, and does not try to catch up with a burst afterwards.
+The achieved rate is measured (:attr:`PlaybackWorker.shown_fps`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 SPEEDS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
+
+MIN_GAP_S = 0.005
+"""Idle time left between two frames even when rendering is too slow for the rate asked,
+s: it keeps viser's own thread (and the browsers' messages) served."""
 
 
 @dataclass(frozen=True)
@@ -219,7 +224,7 @@ class PlaybackWorker:
                                 continue
                             k = 0
                         self._next_due = max(self._next_due + 1.0 / (self._fps * self._speed),
-                                             now)
+                                             now + MIN_GAP_S)
                         return k
                     self._cond.wait(self._next_due - now)
                 else:
