@@ -168,15 +168,32 @@ def test_frustum_images_can_be_switched_off(running: App) -> None:
     assert all(h.image is None for h in running.view.frusta)
 
 
-def test_render_throughput(running: App) -> None:
-    """Prints the time to decode, annotate and send one frame of 3 cameras (not asserted)."""
-    n = running.recording.frame_count
-    t0 = time.perf_counter()
-    for k in range(n):
-        running._render(k)
-    dt = (time.perf_counter() - t0) / n
-    print(f"\nrender of one 3x320x240 frame: {1e3 * dt:.1f} ms ({1 / dt:.0f} frames/s)")
-    assert running._slider.value == n - 1
+@pytest.mark.parametrize("width,height", [(320, 240), (640, 480)])
+def test_render_throughput(recording_factory: Callable[..., Path], tmp_path: Path,
+                           width: int, height: int) -> None:
+    """Prints the time to decode, annotate, encode and send one frame of 3 cameras.
+
+    Measured, never asserted (the machine is shared). The frames are read twice: the first
+    pass decodes the video, the second hits the frame cache as scrubbing does.
+    """
+    path = recording_factory(f"r{width}", frames=40, width=width, height=height)
+    a = App(path, port=0, export_dir=tmp_path)
+    a.start()
+    try:
+        n = a.recording.frame_count
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            for k in range(n):
+                a._render(k)
+            times.append((time.perf_counter() - t0) / n)
+        print(f"\nrender of one frame of 3 cameras at {width}x{height}: "
+              f"{1e3 * times[0]:.1f} ms decoding ({1 / times[0]:.0f} frames/s), "
+              f"{1e3 * times[1]:.1f} ms cached ({1 / times[1]:.0f} frames/s)")
+        assert a._slider.value == n - 1
+        assert a._images[0].image.shape == (height, width, 3)
+    finally:
+        a.stop()
 
 
 def test_speed_and_loop_controls_reach_the_player(running: App) -> None:
