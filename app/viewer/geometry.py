@@ -280,7 +280,7 @@ def overview(
         score = float(np.min(np.arccos(np.clip(cam_dirs @ d, -1, 1)))) if len(cam_dirs) else 0.0
         if score > best_score + 1e-6:
             best, best_score = d, score
-    middle = look_at + 0.45 * dist * up
+    middle = look_at + 0.2 * dist * up
     back = 0.9 * up + best
     back /= np.linalg.norm(back)
     # Screen axes of a viewer looking along -back with the scene's up.
