@@ -104,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from core.blas import single_threaded_blas
+
+    single_threaded_blas()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

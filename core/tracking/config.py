@@ -1,0 +1,82 @@
+"""Configuration of a tracking session: every tunable, with its unit, in one place.
+
+The command line and the app take their defaults from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Options of :class:`core.tracking.session.TrackingSession`."""
+
+    init_beats: int = 2
+    """Heartbeats observed by the initialization (the paper: two), found in the pressure."""
+    init_frames: tuple[int, int] | None = None
+    """Explicit initialization window [start, stop) in frames; overrides ``init_beats``."""
+    min_track_coverage: float = 0.9
+    """A measurement track becomes a landmark if it was reconstructed on at least this share
+    of the initialization window (reflections may hide a marker for a few frames)."""
+    wall_thickness_mm: float = 10.0
+    """Thickness of the heart wall below the landmarks, mm (the inner wall carries the
+    pressure)."""
+    model_layout: Literal["paper", "refined"] = "refined"
+    """Model nodes: the paper's (each landmark and its inner-wall twin) or a refined grid."""
+    identify_parameters: bool = True
+    """Identify the model parameters from the initialization window (else keep the priors)."""
+    process_noise_kpa2: float | None = None
+    """Variance of the pressure (input) noise, kPa^2; None: identified from the data."""
+    measurement_noise_mm2: float | None = None
+    """Variance of one coordinate of a 3D measurement, mm^2; None: identified from the
+    residuals of the measurement-based tracks."""
+    state_noise_mm2: float | None = None
+    """Extra process noise on the displacement states for model mismatch, mm^2 per step;
+    None: identified with the process noise."""
+    carrier_motion: bool = True
+    """Model the rigid motion of the patch with the whole heart (beyond the paper, see
+    core/model/carrier.py); off: the paper's model alone."""
+    initial_cov_mm2: float = 3.0
+    """Initial state covariance (diagonal), mm^2 (the paper's Section 7.2.3: 3 mm^2)."""
+    gate_probability: float = 0.999
+    """Probability mass of the Mahalanobis gate of a measurement against its landmark."""
+    pixel_sigma_px: float = 0.3
+    """Standard deviation of a detected marker centre, pixels (for the 3D covariances)."""
+    window_sigmas: float = 4.0
+    """Search windows around projected predictions extend this many predicted standard
+    deviations (plus the marker radius)."""
+    horizon: int = 0
+    """Also predict this many frames ahead, with covariance (0: off)."""
+    reduced_order: int | None = 12
+    """Run the filter on a reduced model of this order (None: the full model)."""
+    join_after_frames: int = 20
+    """A marker found by the measurement-based tracker beside the landmarks joins the model
+    after it was reconstructed on this many frames."""
+    discovery_every_frames: int = 15
+    """The whole-image search for markers that are not landmarks yet runs every this many
+    frames (each candidate is then followed on every frame in a small window)."""
+    two_view_fallback: bool = True
+    """Reconstruct markers that only two cameras see (flagged, larger covariance)."""
+
+    def __post_init__(self) -> None:
+        if self.init_beats < 1:
+            raise ValueError(f"init_beats must be >= 1, got {self.init_beats}")
+        if not 0 < self.min_track_coverage <= 1:
+            raise ValueError("min_track_coverage must lie in (0, 1]")
+        if self.wall_thickness_mm <= 0:
+            raise ValueError("wall_thickness_mm must be positive")
+        if not 0 < self.gate_probability < 1:
+            raise ValueError("gate_probability must lie in (0, 1)")
+        if self.horizon < 0:
+            raise ValueError("horizon must be >= 0")
+        for name in ("process_noise_kpa2", "measurement_noise_mm2", "state_noise_mm2"):
+            v = getattr(self, name)
+            if v is not None and v < 0:
+                raise ValueError(f"{name} must be >= 0, got {v}")
+        if self.init_frames is not None:
+            a, b = self.init_frames
+            if a < 0 or b <= a:
+                raise ValueError(f"init_frames must be [start, stop) with 0 <= start < stop, "
+                                 f"got {self.init_frames}")

@@ -1,0 +1,191 @@
+"""One frame of physics-based tracking (DESIGN.md, "One frame, once tracking runs").
+
+1. predict every landmark from the model (Kalman time update with the measured pressure);
+2. project the predictions into each camera that is not blocked; look for markers only in
+   windows around them (the window covers ``window_sigmas`` projected standard deviations
+   plus the marker radius);
+3. trinocular correspondence with the prediction gate, least-squares reconstruction, the
+   two-view fallback for a camera that does not see a marker;
+4. a per-landmark Mahalanobis gate of the reconstructed point against the prediction; the
+   Kalman update with whatever was accepted. Nothing accepted: the prediction is the
+   estimate, with its growing covariance.
+
+Everything here is vectorized over landmarks and cameras; nothing is computed twice.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.estimation import KalmanFilter, mahalanobis_gate
+from core.vision.correspondence import (
+    CorrespondenceConfig,
+    Correspondences,
+    find_correspondences,
+)
+from core.vision.detection import MarkerDetector
+from core.vision.rig import Rig
+
+
+@dataclass(frozen=True, eq=False)
+class CameraView:
+    """What one camera contributed to a frame (for the app's overlays).
+
+    Attributes
+    ----------
+    blocked : bool: the camera's image was withheld (simulated occlusion)
+    detections_px : (N, 2) float64, px: marker centres found in the windows
+    predicted_px : (L, 2) float64, px: the landmarks' predictions projected (NaN if behind)
+    predicted_cov_px : (L, 2, 2) float64, px^2: their projected covariances
+    window_radius_px : float: half side of the search windows
+    """
+
+    blocked: bool
+    detections_px: np.ndarray
+    predicted_px: np.ndarray
+    predicted_cov_px: np.ndarray
+    window_radius_px: float
+
+
+@dataclass(frozen=True, eq=False)
+class StepOutcome:
+    """The measurement side of one frame.
+
+    Attributes
+    ----------
+    measurement : (L, 3) float64, mm: accepted measurement per landmark, NaN where none
+    measurement_cov : (L, 3, 3) float64, mm^2 (NaN where none)
+    n_views : (L,) int64: views of the accepted measurement (0 none, 2 or 3)
+    gate_distance_sq : (L,) float64: squared Mahalanobis distance (NaN where no candidate)
+    views : list of CameraView, one per camera
+    correspondences : Correspondences: everything reconstructed in the windows
+    timings_ms : dict of stage -> ms
+    """
+
+    measurement: np.ndarray
+    measurement_cov: np.ndarray
+    n_views: np.ndarray
+    gate_distance_sq: np.ndarray
+    views: list[CameraView]
+    correspondences: Correspondences | None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MeasureConfig:
+    """The per-frame measurement settings (taken from :class:`TrackingConfig`)."""
+
+    window_sigmas: float = 4.0
+    max_window_px: float = 80.0
+    gate_probability: float = 0.999
+    two_view_cov_factor: float = 1.0
+
+
+def measure_frame(
+    images: Sequence[np.ndarray] | None,
+    rig: Rig,
+    detector: MarkerDetector,
+    corr_config: CorrespondenceConfig,
+    predicted_mm: np.ndarray,
+    predicted_cov_mm2: np.ndarray,
+    measurement_cov_mm2: np.ndarray,
+    blocked: Sequence[bool],
+    cfg: MeasureConfig,
+) -> StepOutcome:
+    """Look for the landmarks around their predictions and gate what was found.
+
+    Parameters
+    ----------
+    images : C (H, W, 3) uint8 BGR images, or None for a total occlusion
+    predicted_mm : (L, 3) float64, mm, world: predicted landmark positions
+    predicted_cov_mm2 : (L, 3, 3) float64, mm^2: their covariances
+    measurement_cov_mm2 : (3, 3) float64, mm^2: the filter's measurement covariance
+    blocked : (C,) bool: cameras whose images are withheld
+    """
+    t0 = time.perf_counter()
+    L = predicted_mm.shape[0]
+    meas = np.full((L, 3), np.nan)
+    meas_cov = np.full((L, 3, 3), np.nan)
+    n_views = np.zeros(L, np.int64)
+    gate_d2 = np.full(L, np.nan)
+    views: list[CameraView] = []
+    timings: dict[str, float] = {}
+
+    centres: list[np.ndarray] = []
+    radius = 0.0
+    for c, cam in enumerate(rig.cameras):
+        mu, J = cam.project_jacobian(predicted_mm)
+        S = J @ predicted_cov_mm2 @ np.swapaxes(J, 1, 2)
+        behind = cam.depth(predicted_mm) <= 0
+        mu[behind] = np.nan
+        sig = np.sqrt(np.clip(np.linalg.eigvalsh(S)[:, -1], 0, None)) if L else np.zeros(0)
+        r = detector.expected_radius_px(c) * 1.6 + cfg.window_sigmas * (sig.max() if L else 0)
+        radius = max(radius, min(r, cfg.max_window_px))
+        views.append(CameraView(bool(blocked[c]) or images is None, np.zeros((0, 2)), mu, S,
+                                0.0))
+        centres.append(mu if not (blocked[c] or images is None) else np.zeros((0, 2)))
+    t1 = time.perf_counter()
+    timings["project"] = 1e3 * (t1 - t0)
+    if images is None or L == 0 or all(blocked):
+        timings["detect"] = timings["correspond"] = timings["gate"] = 0.0
+        return StepOutcome(meas, meas_cov, n_views, gate_d2,
+                           [_with_radius(v, radius) for v in views], None, timings)
+
+    dets = detector.detect_windows(images, centres, radius)
+    t2 = time.perf_counter()
+    timings["detect"] = 1e3 * (t2 - t1)
+    corr = find_correspondences(rig, dets, corr_config, predicted=predicted_mm,
+                                predicted_cov=predicted_cov_mm2)
+    t3 = time.perf_counter()
+    timings["correspond"] = 1e3 * (t3 - t2)
+
+    hit = corr.landmark >= 0
+    if hit.any():
+        lm = corr.landmark[hit]
+        y = corr.points_world[hit]
+        nv = corr.n_views[hit]
+        R = np.broadcast_to(measurement_cov_mm2, (lm.size, 3, 3)).copy()
+        two = nv == 2
+        if two.any():  # the fallback's own (larger) covariance, never below the filter's
+            R[two] = np.maximum(corr.cov[hit][two] * cfg.two_view_cov_factor, 0) + R[two]
+        g = mahalanobis_gate(y, predicted_mm[lm], predicted_cov_mm2[lm], R,
+                             probability=cfg.gate_probability)
+        gate_d2[lm] = g.distance_sq
+        acc = g.accepted
+        meas[lm[acc]] = y[acc]
+        meas_cov[lm[acc]] = R[acc]
+        n_views[lm[acc]] = nv[acc]
+    t4 = time.perf_counter()
+    timings["gate"] = 1e3 * (t4 - t3)
+    views = [
+        CameraView(v.blocked, d.centers_px, v.predicted_px, v.predicted_cov_px, radius)
+        for v, d in zip(views, dets, strict=True)
+    ]
+    return StepOutcome(meas, meas_cov, n_views, gate_d2, views, corr, timings)
+
+
+def _with_radius(v: CameraView, radius: float) -> CameraView:
+    return CameraView(v.blocked, v.detections_px, v.predicted_px, v.predicted_cov_px, radius)
+
+
+def kalman_update(kf: KalmanFilter, ids: np.ndarray, rest_mm: np.ndarray,
+                  outcome: StepOutcome, measurement_cov_mm2: np.ndarray) -> None:
+    """Fuse the accepted measurements (as displacements from the rest positions).
+
+    Three-view measurements use the filter's own measurement covariance, so that the
+    steady-state gains per visibility pattern apply; a frame with a two-view point passes
+    per-measurement covariances.
+    """
+    ok = np.isfinite(outcome.measurement[:, 0])
+    if not ok.any():
+        kf.update(np.zeros((0, 3)), np.zeros(0, np.int64))
+        return
+    y = outcome.measurement[ok] - rest_mm[ok]
+    if np.all(outcome.n_views[ok] == 3):
+        kf.update(y, ids[ok])
+    else:
+        kf.update(y, ids[ok], measurement_cov=outcome.measurement_cov[ok])

@@ -1,0 +1,100 @@
+"""The landmark registry of a session: stable ids, reference positions, offsets, status.
+
+A landmark ``j`` is a material point of the heart surface with reference position ``x_j``
+(mm, world). The model gives the displacement of that point from the unloaded rest state,
+``u_j = H_j xi`` with ``H_j = [0 Phi(x_j)]`` (eq. 4: only H changes when a landmark joins or
+leaves). Its position is ``r_j + H_j xi``, where the rest position ``r_j`` is what the
+identification (for the landmarks of the initialization) or the joining procedure (for
+later ones) determines: the mean measured position minus the mean model displacement over
+the frames it was observed.
+
+Ids are stable for the whole session and a dropped id is never reused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+LandmarkSource = Literal["initialization", "automatic", "user"]
+LandmarkState = Literal["tracked", "predicted", "lost"]
+
+
+@dataclass
+class Landmark:
+    """One landmark.
+
+    Attributes
+    ----------
+    id : int
+    reference_mm : (3,) float64, mm, world: reference position (mean over its first frames)
+    rest_mm : (3,) float64, mm, world: position with zero model displacement
+    rows : (3, n) float64: its rows of H
+    source : where it came from
+    joined_frame : int: first frame it was part of the model
+    last_measured : int: last frame with an accepted measurement (-1 never)
+    """
+
+    id: int
+    reference_mm: np.ndarray
+    rest_mm: np.ndarray
+    rows: np.ndarray
+    source: LandmarkSource
+    joined_frame: int
+    last_measured: int = -1
+
+    def state(self, frame: int, lost_after: int) -> LandmarkState:
+        """"tracked" if measured on ``frame``, "lost" if not for ``lost_after`` frames."""
+        if self.last_measured == frame:
+            return "tracked"
+        if self.last_measured < 0 or frame - self.last_measured > lost_after:
+            return "lost"
+        return "predicted"
+
+
+class LandmarkRegistry:
+    """Current landmarks in id order, and the id counter (ids never reused)."""
+
+    def __init__(self) -> None:
+        self._items: dict[int, Landmark] = {}
+        self._next_id = 0
+        self.dropped: list[int] = []
+
+    def new_id(self) -> int:
+        j = self._next_id
+        self._next_id += 1
+        return j
+
+    def add(self, lm: Landmark) -> None:
+        if lm.id in self._items or lm.id in self.dropped:
+            raise ValueError(f"landmark id {lm.id} was used before")
+        self._items[lm.id] = lm
+        self._next_id = max(self._next_id, lm.id + 1)
+
+    def drop(self, landmark_id: int) -> Landmark:
+        lm = self._items.pop(landmark_id)
+        self.dropped.append(landmark_id)
+        return lm
+
+    def __contains__(self, landmark_id: object) -> bool:
+        return landmark_id in self._items
+
+    def __getitem__(self, landmark_id: int) -> Landmark:
+        return self._items[landmark_id]
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @property
+    def ids(self) -> np.ndarray:
+        """(L,) int64 current ids, increasing (the filter's landmark order)."""
+        return np.array(sorted(self._items), np.int64)
+
+    def all(self) -> list[Landmark]:
+        return [self._items[j] for j in sorted(self._items)]
+
+    def rest_positions(self) -> np.ndarray:
+        """(L, 3) float64, mm: rest positions in id order."""
+        return np.array([self._items[j].rest_mm for j in sorted(self._items)]).reshape(-1, 3)

@@ -1,0 +1,547 @@
+"""The tracking session: the one API the app and the command line drive.
+
+State machine ``idle -> initializing -> tracking`` (the paper's Fig. 2).
+:meth:`start_initialization` runs the automatic initialization (:mod:`core.tracking.initialization`), then
+:meth:`step` processes one frame after the other with the physics-based loop
+(:mod:`core.tracking.frame_step`). Landmarks can be added (from a pixel in a camera view or a
+3D point), dropped and replaced at any time; markers that were lost during initialization or
+attached later are found by the measurement-based tracker running alongside and join
+automatically. Occlusions are simulated through :attr:`occlusions`; noise covariances and the
+prediction horizon can be changed live.
+
+The session is thread-safe: every public method takes one lock, so the app may call it from
+viser's callbacks while a worker thread steps it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+
+from core.data.estimates import TrackerEstimates
+from core.data.recording import Recording
+from core.errors import ModelError, TrackingError
+from core.estimation import FilterConfig, KalmanFilter
+from core.model.state_space import HeartModel
+from core.tracking.config import TrackingConfig
+from core.tracking.discovery import MarkerDiscovery
+from core.tracking.frame_step import MeasureConfig, StepOutcome, kalman_update, measure_frame
+from core.tracking.history import FrameRecord, RunHistory
+from core.tracking.identify import identify_all
+from core.tracking.initialization import (
+    InitializationReport,
+    ProgressCallback,
+    build_model,
+    collect_tracks,
+    elapsed,
+    find_window,
+    select_landmarks,
+)
+from core.tracking.landmarks import Landmark, LandmarkRegistry, LandmarkSource
+from core.tracking.occlusion import OcclusionSchedule
+from core.tracking.system import TrackingSystem
+from core.vision.camera import Camera
+from core.vision.correspondence import CorrespondenceConfig, find_correspondences
+from core.vision.detection import MarkerDetector
+from core.vision.rig import Rig
+
+SessionState = Literal["idle", "initializing", "tracking"]
+
+
+@dataclass(frozen=True, eq=False)
+class FrameResult:
+    """One processed frame, for the app and the command line.
+
+    Attributes
+    ----------
+    record : FrameRecord: the numbers that go into ``estimates.npz``
+    states : list of str: "tracked" / "predicted" / "lost" per landmark, in id order
+    n_views : (L,) int64: views of the accepted measurement (0: none)
+    outcome : StepOutcome or None: detections and projected predictions per camera
+    timings_ms : dict of stage -> ms (and "total")
+    """
+
+    record: FrameRecord
+    states: list[str]
+    n_views: np.ndarray
+    outcome: StepOutcome | None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def frame(self) -> int:
+        return self.record.frame
+
+
+class TrackingSession:
+    """Physics-based tracking of one recording.
+
+    Parameters
+    ----------
+    recording : Recording
+        A loaded recording (see :func:`core.data.load_recording`).
+    config : TrackingConfig
+        Every tunable; the defaults are the tracker's.
+    history_frames : int or None
+        Keep only this many most recent frame records (constant memory over long runs);
+        None keeps the whole run (needed for ``estimates.npz``).
+    """
+
+    def __init__(self, recording: Recording, config: TrackingConfig | None = None, *,
+                 history_frames: int | None = None) -> None:
+        self.recording = recording
+        self.config = config or TrackingConfig()
+        self.rig = Rig([Camera.from_calibration(c) for c in recording.cameras])
+        self.detector = MarkerDetector(self.rig, recording.markers)
+        self.corr_config = CorrespondenceConfig(two_view=self.config.two_view_fallback,
+                                                gate_probability=self.config.gate_probability)
+        self.pressure_kpa = recording.signals.pressure_filled()
+        if not np.all(np.isfinite(self.pressure_kpa)):
+            raise TrackingError(f"{recording.path}: signals.csv holds no pressure samples; the "
+                                "physical model is driven by the measured pressure")
+        self.time_s = recording.signals.time_s
+        self.dt_s = 1.0 / recording.fps
+        self.occlusions = OcclusionSchedule()
+        self.history = RunHistory(max_frames=history_frames)
+        self.landmarks = LandmarkRegistry()
+        self.state: SessionState = "idle"
+        self.frame = -1
+        self.report: InitializationReport | None = None
+        self.model: HeartModel | None = None
+        self.kf: KalmanFilter | None = None
+        self.system: TrackingSystem | None = None
+        self.measurement_cov_mm2 = np.eye(3) * (self.config.measurement_noise_mm2 or 0.01)
+        self.process_noise_kpa2 = self.config.process_noise_kpa2 or 1.0
+        self.state_noise_mm2 = self.config.state_noise_mm2 or 0.0
+        self.offset_noise_mm2 = 0.0
+        self.horizon = self.config.horizon
+        self.messages: deque[str] = deque(maxlen=50)
+        self._lock = threading.RLock()
+        self._discovery: MarkerDiscovery | None = None
+        self._measure_cfg = MeasureConfig(window_sigmas=self.config.window_sigmas,
+                                          gate_probability=self.config.gate_probability)
+        self._state_means: deque[tuple[int, np.ndarray]] = deque(maxlen=120)
+        self._last_result: FrameResult | None = None
+        self._lost_after = max(3, int(round(0.5 / self.dt_s)))
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def frame_count(self) -> int:
+        return self.recording.frame_count
+
+    @property
+    def finished(self) -> bool:
+        return self.frame >= self.frame_count - 1
+
+    @property
+    def last_result(self) -> FrameResult | None:
+        return self._last_result
+
+    def landmark_ids(self) -> np.ndarray:
+        with self._lock:
+            return self.landmarks.ids
+
+    def landmark_table(self) -> list[dict[str, Any]]:
+        """One row per current landmark: id, source, state, reference (mm), joined frame."""
+        with self._lock:
+            rows = []
+            for lm in self.landmarks.all():
+                rows.append({"id": lm.id, "source": lm.source,
+                             "state": lm.state(self.frame, self._lost_after),
+                             "reference_mm": lm.reference_mm.tolist(),
+                             "joined_frame": lm.joined_frame})
+            return rows
+
+    # ------------------------------------------------------------------ initialization
+
+    def start_initialization(self, progress: ProgressCallback | None = None
+                             ) -> InitializationReport:
+        """Run the automatic initialization; the session is then tracking.
+
+        Raises
+        ------
+        TrackingError
+            Not idle, too few markers, too short a recording, ...
+        """
+        with self._lock:
+            if self.state != "idle":
+                raise TrackingError(f"initialization needs an idle session; it is {self.state}"
+                                    " (reset it first)")
+            self.state = "initializing"
+        try:
+            report = self._initialize(progress)
+        except BaseException:
+            with self._lock:
+                self.state = "idle"
+            raise
+        return report
+
+    def _initialize(self, progress: ProgressCallback | None) -> InitializationReport:
+        cfg = self.config
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        a, b = find_window(self.recording, cfg)
+        col = collect_tracks(self.recording, self.rig, self.detector, self.corr_config, b,
+                             progress)
+        timings["measurement_tracking"] = elapsed(t0)
+        track_ids, Y, views, rejected = select_landmarks(col, (a, b), cfg.min_track_coverage)
+        refs = np.nanmean(Y, axis=0) if track_ids.size else np.zeros((0, 3))
+        t1 = time.perf_counter()
+        model = build_model(refs, self.rig, cfg, self.dt_s)
+        timings["model"] = elapsed(t1)
+        if progress is not None:
+            progress(0.7, "identifying the model parameters")
+        ident = identify_all(model, self.pressure_kpa[a:b], Y, col, cfg, self.rig)
+        timings.update(ident.timings_s)
+        self.model = ident.model
+        self.measurement_cov_mm2 = ident.measurement_cov_mm2
+        self.process_noise_kpa2 = ident.process_noise_kpa2
+        self.state_noise_mm2 = ident.state_noise_mm2
+        self.offset_noise_mm2 = ident.offset_noise_mm2
+        self.system = ident.system
+        report = InitializationReport(
+            window=(a, b), track_ids=track_ids, references_mm=refs, rest_mm=ident.rest_mm,
+            measurements_mm=Y, measurement_views=views, rejected_tracks=rejected,
+            params=ident.model.params, identification=ident.report,
+            pixel_sigma_px=ident.pixel_sigma_px, measurement_cov_mm2=ident.measurement_cov_mm2,
+            process_noise_kpa2=ident.process_noise_kpa2, state_noise_mm2=ident.state_noise_mm2,
+            offset_noise_mm2=ident.offset_noise_mm2, timings_s=timings,
+        )
+        with self._lock:
+            self._start_filter(report, a)
+            # replay the window through the filter: the phase-0 records, and a settled state
+            for i, k in enumerate(range(a, b)):
+                self._track_frame(k, phase=0, given=Y[i])
+            self._discovery = MarkerDiscovery(self, col.tracker, b)
+            self.report = report
+            self.state = "tracking"
+            timings["total"] = elapsed(t0)
+        if progress is not None:
+            progress(1.0, "tracking")
+        return report
+
+    def _start_filter(self, report: InitializationReport, first_frame: int) -> None:
+        assert self.system is not None
+        system = self.system
+        x0 = system.initial_state(float(self.pressure_kpa[first_frame]))
+        P0 = np.eye(system.n_states) * self.config.initial_cov_mm2
+        self.kf = KalmanFilter(
+            system.A, system.B, system.process_cov(self.process_noise_kpa2,
+                                                   self.offset_noise_mm2),
+            self.measurement_cov_mm2, x0, P0, state_noise_mask=system.displacement_mask(),
+            config=FilterConfig(state_noise_mm2=self.state_noise_mm2),
+            reduction=system.reduction,
+        )
+        for j, (ref, rest) in enumerate(zip(report.references_mm, report.rest_mm, strict=True)):
+            lid = self.landmarks.new_id()
+            assert lid == j
+            rows = system.rows(ref[None])
+            self.landmarks.add(Landmark(lid, ref.copy(), rest.copy(), rows, "initialization",
+                                        first_frame))
+            self.history.set_reference(lid, ref)
+            self.kf.add_landmark(lid, rows)
+        self.frame = first_frame - 1
+
+    # ------------------------------------------------------------------ the loop
+
+    def step(self) -> FrameResult:
+        """Process the next frame with the physics-based loop."""
+        with self._lock:
+            if self.state != "tracking":
+                raise TrackingError("start the initialization first: the session is "
+                                    f"{self.state}")
+            if self.finished:
+                raise TrackingError(f"the recording ends at frame {self.frame_count - 1}")
+            return self._track_frame(self.frame + 1, phase=1)
+
+    def run(self, until: int | None = None,
+            progress: Callable[[int, int], None] | None = None) -> FrameResult | None:
+        """Step until frame ``until`` (default: the end of the recording)."""
+        stop = self.frame_count - 1 if until is None else min(until, self.frame_count - 1)
+        res = self._last_result
+        first = self.frame
+        while self.frame < stop:
+            res = self.step()
+            if progress is not None:
+                progress(self.frame - first, stop - first)
+        return res
+
+    def _track_frame(self, k: int, *, phase: int, given: np.ndarray | None = None) -> FrameResult:
+        assert self.kf is not None
+        kf = self.kf
+        t0 = time.perf_counter()
+        ids = self.landmarks.ids
+        rest = self.landmarks.rest_positions()
+        assert self.system is not None
+        disp = kf.predict(self.system.inputs(float(self.pressure_kpa[k])))
+        if not ids.size:
+            disp = np.zeros((0, 3))
+        pred = disp + rest
+        pred_cov = kf.landmark_covs() if ids.size else np.zeros((0, 3, 3))
+        t1 = time.perf_counter()
+        total = self.occlusions.is_total(k)
+        outcome: StepOutcome | None = None
+        timings = {"predict": 1e3 * (t1 - t0)}
+        if given is not None:  # the initialization window replays its own tracks
+            meas = np.where(total, np.nan, given)
+            n_views = np.where(np.isfinite(meas[:, 0]), 3, 0).astype(np.int64)
+            outcome = StepOutcome(meas, np.broadcast_to(self.measurement_cov_mm2,
+                                                        (ids.size, 3, 3)).copy(),
+                                  n_views, np.full(ids.size, np.nan), [], None, {})
+        else:
+            blocked = [self.occlusions.camera_blocked(c, k) for c in range(self.rig.size)]
+            images = None if total or all(blocked) else self.recording.images(k)
+            outcome = measure_frame(images, self.rig, self.detector, self.corr_config, pred,
+                                    pred_cov, self.measurement_cov_mm2, blocked,
+                                    self._measure_cfg)
+            timings.update(outcome.timings_ms)
+            for j, lid in enumerate(ids):  # per-landmark simulated occlusions
+                if self.occlusions.landmark_blocked(int(lid), k):
+                    outcome.measurement[j] = np.nan
+                    outcome.n_views[j] = 0
+        t2 = time.perf_counter()
+        if ids.size:
+            kalman_update(kf, ids, rest, outcome, self.measurement_cov_mm2)
+            est = kf.landmark_means() + rest
+            est_cov = kf.landmark_covs()
+        else:
+            est, est_cov = np.zeros((0, 3)), np.zeros((0, 3, 3))
+        t3 = time.perf_counter()
+        timings["update"] = 1e3 * (t3 - t2)
+        measured = np.isfinite(outcome.measurement[:, 0])
+        for j in np.flatnonzero(measured):
+            self.landmarks[int(ids[j])].last_measured = k
+        ahead = ahead_cov = None
+        if self.horizon > 0 and ids.size:
+            u = self._future_pressure(k, self.horizon)
+            m, c = kf.predict_ahead(self.horizon, self.system.inputs(u), project=True)
+            ahead, ahead_cov = m + rest[None], c
+        self._state_means.append((k, kf.x.copy()))
+        t4 = time.perf_counter()
+        timings["horizon"] = 1e3 * (t4 - t3)
+        rec = FrameRecord(k, float(self.time_s[k]), phase, total, ids, est, est_cov, pred,
+                          pred_cov, outcome.measurement, ahead, ahead_cov)
+        self.history.append(rec)
+        self.frame = k
+        if self._discovery is not None and given is None:
+            self._discovery.after_frame(k, outcome)
+        timings["total"] = 1e3 * (time.perf_counter() - t0)
+        states = [self.landmarks[int(j)].state(k, self._lost_after) for j in ids]
+        res = FrameResult(rec, states, outcome.n_views, outcome, timings)
+        self._last_result = res
+        return res
+
+    def _future_pressure(self, k: int, horizon: int) -> np.ndarray:
+        """Pressure for frames k+1..k+horizon as the tracker knows it at frame k.
+
+        The future is not measured yet: the pressure of one heartbeat earlier is used (the
+        cardiac cycle repeats), with the beat period taken from the recent pressure signal.
+        """
+        period = self._beat_period_frames(k)
+        idx = np.arange(k + 1, k + horizon + 1) - period
+        idx = np.clip(idx, 0, k)
+        return self.pressure_kpa[idx]
+
+    def _beat_period_frames(self, k: int) -> int:
+        from core.tracking.heartbeats import beat_onsets
+
+        lo = max(0, k - int(round(6.0 / self.dt_s)))
+        on = beat_onsets(self.time_s[lo:k + 1], self.pressure_kpa[lo:k + 1])
+        if on.size >= 2:
+            return max(1, int(round(np.median(np.diff(on)))))
+        return max(1, int(round(0.8 / self.dt_s)))
+
+    # ------------------------------------------------------------------ landmarks live
+
+    def add_landmark_from_pixel(self, camera: int, pixel_xy: np.ndarray | tuple[float, float],
+                                *, source: LandmarkSource = "user") -> int:
+        """Add the marker near a pixel of one camera view (current frame) as a landmark.
+
+        The marker near the pixel is found, matched in the other views, reconstructed, checked
+        to lie inside the patch, and given a reference from the recent frames.
+
+        Raises
+        ------
+        TrackingError
+            No marker near the pixel, a marker seen by one camera only, one that is a
+            landmark already, or one outside the modelled patch. Nothing changes then.
+        """
+        with self._lock:
+            self._require_tracking()
+            if not 0 <= camera < self.rig.size:
+                raise TrackingError(f"camera {camera} does not exist (0..{self.rig.size - 1})")
+            xy = np.asarray(pixel_xy, np.float64).reshape(2)
+            cam = self.rig.cameras[camera]
+            if not (0 <= xy[0] < cam.width and 0 <= xy[1] < cam.height):
+                raise TrackingError(f"pixel ({xy[0]:.0f}, {xy[1]:.0f}) lies outside camera "
+                                    f"{cam.name}'s {cam.width}x{cam.height} image")
+            k = self.frame
+            images = self.recording.images(k)
+            dets = self.detector.detect(images)
+            d = dets[camera].centers_px
+            r = self.detector.expected_radius_px(camera)
+            if len(d) == 0 or np.min(np.linalg.norm(d - xy, axis=1)) > 1.5 * r:
+                raise TrackingError(f"no marker near pixel ({xy[0]:.0f}, {xy[1]:.0f}) in camera "
+                                    f"{cam.name} at frame {k}: click on a green marker")
+            i = int(np.argmin(np.linalg.norm(d - xy, axis=1)))
+            corr = find_correspondences(self.rig, dets, self.corr_config)
+            hit = np.flatnonzero(corr.pixel_index[:, camera] == i)
+            if hit.size == 0:
+                raise TrackingError(f"the marker at ({d[i, 0]:.0f}, {d[i, 1]:.0f}) in camera "
+                                    f"{cam.name} is not seen by a second camera at frame {k}; "
+                                    "try another frame")
+            return self._add_point(corr.points_world[int(hit[0])], k, source)
+
+    def add_landmark_from_point(self, point_mm: np.ndarray, *,
+                                source: LandmarkSource = "user") -> int:
+        """Add the marker nearest a 3D point (mm, world; e.g. a click on the patch)."""
+        with self._lock:
+            self._require_tracking()
+            X = np.asarray(point_mm, np.float64).reshape(3)
+            k = self.frame
+            dets = self.detector.detect(self.recording.images(k))
+            corr = find_correspondences(self.rig, dets, self.corr_config)
+            if len(corr) == 0:
+                raise TrackingError(f"no marker is reconstructed at frame {k}")
+            dist = np.linalg.norm(corr.points_world - X, axis=1)
+            j = int(np.argmin(dist))
+            if dist[j] > self.recording.markers.diameter_mm:
+                raise TrackingError(f"no marker within {self.recording.markers.diameter_mm:g} mm"
+                                    f" of the point ({X[0]:.1f}, {X[1]:.1f}, {X[2]:.1f}) mm at "
+                                    f"frame {k}")
+            return self._add_point(corr.points_world[j], k, source)
+
+    def _add_point(self, X: np.ndarray, k: int, source: LandmarkSource) -> int:
+        assert self.model is not None and self.kf is not None
+        # a marker that is a landmark already?
+        ids = self.landmarks.ids
+        if ids.size:
+            rec = self.history.last()
+            cur = rec.estimate if rec is not None else self.landmarks.rest_positions()
+            dd = np.linalg.norm(cur - X, axis=1)
+            near = int(np.argmin(dd))
+            if dd[near] < 0.5 * self.recording.markers.diameter_mm:
+                raise TrackingError(f"this marker is landmark {int(ids[near])} already")
+        series = self._recent_measurements(X, k)
+        return self.join_landmark(series, source=source)
+
+    def _recent_measurements(self, X: np.ndarray, k: int) -> list[tuple[int, np.ndarray]]:
+        """Measurements of the marker at X (frame k) on recent frames, for its reference."""
+        out = [(k, X)]
+        frames = [f for f, _ in self._state_means if f < k][-self.config.join_after_frames:]
+        last = X
+        for f in reversed(frames):
+            dets = self.detector.detect_windows(
+                self.recording.images(f), [cam.project(last[None]) for cam in self.rig.cameras],
+                self.detector.expected_radius_px(0) * 2.5)
+            corr = find_correspondences(self.rig, dets, self.corr_config)
+            if len(corr) == 0:
+                continue
+            dist = np.linalg.norm(corr.points_world - last, axis=1)
+            j = int(np.argmin(dist))
+            if dist[j] < 0.3 * self.recording.markers.diameter_mm:
+                last = corr.points_world[j]
+                out.append((f, last))
+        return sorted(out, key=lambda t: t[0])
+
+    def join_landmark(self, series: list[tuple[int, np.ndarray]], *,
+                      source: LandmarkSource) -> int:
+        """Make a landmark of a marker measured on some frames (frame, position mm).
+
+        Its reference is the mean measured position; its rest position subtracts the mean
+        model displacement over the same frames. Only H changes (eq. 4).
+        """
+        assert self.system is not None and self.kf is not None
+        frames = np.array([f for f, _ in series])
+        Y = np.array([y for _, y in series])
+        ref = Y.mean(axis=0)
+        try:
+            rows = self.system.rows(ref[None])
+        except ModelError:
+            raise TrackingError(
+                f"the marker at ({ref[0]:.1f}, {ref[1]:.1f}, {ref[2]:.1f}) mm lies outside the "
+                "modelled patch (the intervention area of the initialization); only markers "
+                "inside it can become landmarks") from None
+        states = dict(self._state_means)
+        disp = [rows @ states[int(f)] for f in frames if int(f) in states]
+        mean_disp = np.mean(disp, axis=0) if disp else rows @ self.kf.x
+        rest = ref - mean_disp
+        lid = self.landmarks.new_id()
+        self.landmarks.add(Landmark(lid, ref, rest, rows, source, self.frame + 1,
+                                    last_measured=int(frames.max())))
+        self.kf.add_landmark(lid, rows)
+        self.history.set_reference(lid, ref)
+        self.messages.append(f"landmark {lid} joined ({source}) at frame {self.frame}")
+        return lid
+
+    def drop_landmark(self, landmark_id: int) -> None:
+        """Remove a landmark from the model; its id is never used again."""
+        with self._lock:
+            self._require_tracking()
+            if landmark_id not in self.landmarks:
+                raise TrackingError(f"there is no landmark {landmark_id}")
+            assert self.kf is not None
+            self.kf.drop_landmark(landmark_id)
+            self.landmarks.drop(landmark_id)
+            self.messages.append(f"landmark {landmark_id} dropped at frame {self.frame}")
+
+    def replace_landmark(self, landmark_id: int, camera: int,
+                         pixel_xy: np.ndarray | tuple[float, float]) -> int:
+        """Replace a landmark by the marker at a pixel; nothing changes if that fails."""
+        with self._lock:
+            if landmark_id not in self.landmarks:
+                raise TrackingError(f"there is no landmark {landmark_id}")
+            new = self.add_landmark_from_pixel(camera, pixel_xy)
+            self.drop_landmark(landmark_id)
+            return new
+
+    # ------------------------------------------------------------------ settings
+
+    def set_noise(self, *, process_kpa2: float | None = None,
+                  measurement_mm2: float | None = None,
+                  state_mm2: float | None = None) -> None:
+        """Change the noise covariances live (variances; measurement per coordinate)."""
+        with self._lock:
+            for name, v in (("process", process_kpa2), ("measurement", measurement_mm2),
+                            ("state", state_mm2)):
+                if v is not None and not (np.isfinite(v) and v >= 0):
+                    raise TrackingError(f"{name} noise must be a non-negative variance, got {v}")
+            if measurement_mm2 is not None and measurement_mm2 <= 0:
+                raise TrackingError("measurement noise must be positive")
+            if process_kpa2 is not None:
+                self.process_noise_kpa2 = float(process_kpa2)
+            if measurement_mm2 is not None:
+                self.measurement_cov_mm2 = np.eye(3) * float(measurement_mm2)
+            if state_mm2 is not None:
+                self.state_noise_mm2 = float(state_mm2)
+            if self.kf is not None and self.system is not None:
+                self.kf.set_noise(
+                    self.system.process_cov(self.process_noise_kpa2, self.offset_noise_mm2),
+                    self.measurement_cov_mm2, self.state_noise_mm2)
+
+    def set_horizon(self, frames: int) -> None:
+        with self._lock:
+            if not 0 <= frames <= 60:
+                raise TrackingError(f"the prediction horizon must lie in 0..60 frames, got "
+                                    f"{frames}")
+            self.horizon = int(frames)
+
+    # ------------------------------------------------------------------ outputs
+
+    def estimates(self) -> TrackerEstimates:
+        """The run so far in the output contract's layout (all frames of the recording)."""
+        with self._lock:
+            return self.history.to_estimates(frame_count=self.frame_count, times_s=self.time_s)
+
+    def _require_tracking(self) -> None:
+        if self.state != "tracking":
+            raise TrackingError(f"start the initialization first: the session is {self.state}")
+
+    def with_config(self, **changes: Any) -> TrackingConfig:
+        return replace(self.config, **changes)

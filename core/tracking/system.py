@@ -1,0 +1,118 @@
+"""The state space the tracker's filter runs on: the physical model, optionally its carrier.
+
+State ``[xi; z]``: the heart model's state ``xi`` (6n, velocities and displacements of the MLS
+coefficients) and the carrier's state ``z`` (lagged pressures and the slow offset, see
+:mod:`core.model.carrier`). Inputs ``u = [p, 0, 0, 0]``: the measured pressure, and three
+noise-only inputs that drive the offset as a random walk (their variance is the offset
+noise). A landmark at reference position ``x`` has the rows ``[0 Phi(x) | C(x)]`` (eq. 4
+extended by the carrier's rows ``C``): still only H changes when it joins.
+
+The filter runs on a reduction: the heart model is projected on the few states its pressure
+response needs (:func:`core.estimation.reduce_system`, POD, lossless to a tolerance), the
+carrier's states are kept as they are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from core.errors import EstimationError
+from core.estimation import ReducedModel, reduce_system
+from core.model.carrier import CarrierMotion
+from core.model.state_space import HeartModel
+
+
+@dataclass(frozen=True, eq=False)
+class TrackingSystem:
+    """Matrices of the filter's system (full coordinates) and its reduction."""
+
+    model: HeartModel
+    carrier: CarrierMotion | None
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    reduction: ReducedModel | None
+
+    @property
+    def n_states(self) -> int:
+        return int(self.A.shape[0])
+
+    @property
+    def n_inputs(self) -> int:
+        return int(self.B.shape[1])
+
+    def rows(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(3L, n) rows of H for landmarks at reference positions ``points_mm`` (L, 3)."""
+        H = self.model.output_matrix(np.atleast_2d(points_mm))
+        if self.carrier is None:
+            return H
+        return np.hstack([H, self.carrier.rows(np.atleast_2d(points_mm))])
+
+    def initial_state(self, pressure_kpa: float) -> NDArray[np.float64]:
+        x = self.model.static_state(float(pressure_kpa))
+        if self.carrier is None:
+            return x
+        return np.concatenate([x, self.carrier.initial_state(pressure_kpa)])
+
+    def displacement_mask(self) -> NDArray[np.bool_]:
+        """States that get the model-mismatch state noise: the heart's displacements."""
+        n = self.model.n_states
+        mask = np.zeros(self.n_states, bool)
+        mask[n // 2:n] = True
+        return mask
+
+    def inputs(self, pressure_kpa: float | NDArray[np.float64]) -> NDArray[np.float64]:
+        """Input vector(s) for pressure(s): (p,) or (T, p)."""
+        p = np.asarray(pressure_kpa, np.float64)
+        if self.n_inputs == 1:
+            return p[..., None]
+        out = np.zeros(p.shape + (self.n_inputs,))
+        out[..., 0] = p
+        return out
+
+    def process_cov(self, pressure_noise_kpa2: float, offset_noise_mm2: float
+                    ) -> NDArray[np.float64]:
+        """(p, p) covariance of the inputs: pressure noise, then the offset random walk."""
+        c = np.zeros((self.n_inputs, self.n_inputs))
+        c[0, 0] = pressure_noise_kpa2
+        if self.n_inputs > 1:
+            c[1:, 1:] = np.eye(self.n_inputs - 1) * offset_noise_mm2
+        return c
+
+
+def build_system(model: HeartModel, carrier: CarrierMotion | None, *,
+                 reduced_order: int | None) -> TrackingSystem:
+    """Stack the model and the carrier, and reduce the model part."""
+    n = model.n_states
+    red = None
+    if reduced_order is not None:
+        try:
+            red = reduce_system(model.A, model.B, tolerance=1e-6, max_states=reduced_order)
+        except EstimationError:
+            red = reduce_system(model.A, model.B, tolerance=1e-3, max_states=reduced_order)
+    if carrier is None:
+        return TrackingSystem(model, None, model.A, model.B, red)
+    m = carrier.n_states
+    A = np.zeros((n + m, n + m))
+    A[:n, :n] = model.A
+    A[n:, n:] = carrier.transition()
+    B = np.zeros((n + m, 4))
+    B[:n, 0] = model.B[:, 0]
+    B[n:, :1] = carrier.input_matrix()
+    B[n:, 1:] = carrier.offset_noise_matrix()
+    if red is None:
+        return TrackingSystem(model, carrier, A, B, None)
+    k = red.A.shape[0]
+    V = np.zeros((n + m, k + m))
+    V[:n, :k] = red.V
+    V[n:, k:] = np.eye(m)
+    W = np.zeros((n + m, k + m))
+    W[:n, :k] = red.W
+    W[n:, k:] = np.eye(m)
+    Ar = W.T @ A @ V
+    Br = W.T @ B
+    aug = ReducedModel(V=V, W=W, A=Ar, B=Br, singular_values=red.singular_values,
+                       relative_error=red.relative_error, method=red.method + "+carrier")
+    return TrackingSystem(model, carrier, A, B, aug)
