@@ -8,26 +8,35 @@ pressure cannot produce such motion, so during an occlusion the pure patch model
 predict it wrong. The carrier adds it as a kinematic layer: every material point ``x`` moves
 with a rigid motion of the patch about its centre ``x_c``,
 
-    u_carrier(x, t) = T(t) + omega(t) x (x - x_c),     [T; omega] = G s(t) + [d(t); 0],
+    u_carrier(x, t) = T(t) + omega(t) x (x - x_c) + a(t) + M(t) (x - x_c) / ell,
 
-where ``s(t)`` holds ``K`` first-order lagged responses of the measured pressure (time
-constants ``tau_i``: ``s_i' = (p - s_i) / tau_i``), ``G`` (6, K) maps them to translation (mm)
-and rotation (rad, small angles), and ``d(t)`` is a slow translation offset without dynamics
-of its own (a random walk in the filter: respiratory drift and anything slow the pressure
-does not explain). The lagged responses use the exact discretization of the first-order lag
-with the pressure held over a step, in the tracker's convention ``s_k = a s_{k-1} + (1 - a)
-p_k``, ``a = exp(-dt / tau)``.
+where ``[T; omega] = G s(t)``: ``s(t)`` holds ``K`` first-order lagged responses of the
+measured pressure (time constants ``tau_i``: ``s_i' = (p - s_i) / tau_i``), ``G`` (6, K) maps
+them to translation (mm) and rotation (rad, small angles). The lagged responses use the exact
+discretization of the first-order lag with the pressure held over a step, in the tracker's
+convention ``s_k = a s_{k-1} + (1 - a) p_k``, ``a = exp(-dt / tau)``.
+
+The second part, ``a`` (3, mm) and ``M`` (3x3, mm at the distance ``ell`` from the centre),
+is an affine motion that the pressure does not explain: respiratory drift, beat-to-beat
+changes, the part of the deformation the elastic model misses. It has no cause the tracker
+can measure, so it is a first-order autoregressive process ``z_k = phi z_{k-1} + w_k`` (12
+states): measured, the filter follows it; occluded, its prediction decays to zero with
+``phi``, so the physical model (and the pressure-driven carrier) carry the prediction.
 
 The carrier is identified from the residual of the physical model over the initialization
 window: for every pair of time constants from a grid the gains ``G`` and a constant per
-landmark follow by linear least squares; the pair with the smallest residual wins. Its state
-(``K + 3`` entries: the lagged pressures, then the offset) is appended to the model's.
+landmark follow by linear least squares; the pair with the smallest residual wins. The
+remaining residual, projected on the affine modes frame by frame, gives ``phi`` (its lag-one
+autocorrelation) and the variance of ``w`` (its one-step innovations); what is left outside
+the affine modes is the model's representation error (a covariance the filter adds to the
+measurement noise). The carrier's state (``K + 12`` entries: the lagged pressures, then the
+affine modes) is appended to the model's.
 """
 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,6 +65,22 @@ def rigid_basis(points_mm: NDArray[np.float64], centre_mm: NDArray[np.float64]
     return out
 
 
+def affine_basis(points_mm: NDArray[np.float64], centre_mm: NDArray[np.float64],
+                 scale_mm: float) -> NDArray[np.float64]:
+    """Displacement of points under unit affine modes: (L, 3, 12).
+
+    Columns 0-2: translations (1 mm); 3-11: the displacement gradient ``M`` (row-major),
+    scaled so that a unit mode moves a point at ``scale_mm`` from the centre by 1 mm.
+    """
+    r = (np.asarray(points_mm, np.float64).reshape(-1, 3) - centre_mm) / scale_mm
+    L = r.shape[0]
+    out = np.zeros((L, 3, 12))
+    out[:, :, :3] = np.eye(3)
+    for i in range(3):
+        out[:, i, 3 + 3 * i:6 + 3 * i] = r
+    return out
+
+
 def lagged_pressure(pressure_kpa: NDArray[np.float64], lags_s: NDArray[np.float64],
                     dt_s: float) -> NDArray[np.float64]:
     """First-order lagged responses (T, K) of a pressure series (T,), starting at rest."""
@@ -78,13 +103,22 @@ class CarrierMotion:
     lags_s : (K,) float64, s: time constants of the lagged pressures
     gains : (6, K) float64: translation (mm/kPa) and rotation (rad/kPa) per lagged pressure
     dt_s : float, s: the frame period
-    rms_before_mm, rms_after_mm : float: residual RMS (per coordinate) without and with it
+    scale_mm : float, mm: the distance ``ell`` of the affine modes
+    affine_decay : float: ``phi`` of the affine modes per frame
+    affine_noise_mm2 : float: variance of one affine mode's innovation per frame, mm^2
+    model_error_mm2 : (3, 3) float64, mm^2: covariance of the residual outside all modes
+    rms_before_mm, rms_after_mm : float: residual RMS (per coordinate) without and with the
+        pressure-driven part
     """
 
     centre_mm: NDArray[np.float64]
     lags_s: NDArray[np.float64]
     gains: NDArray[np.float64]
     dt_s: float
+    scale_mm: float = 20.0
+    affine_decay: float = 0.9
+    affine_noise_mm2: float = 1e-4
+    model_error_mm2: NDArray[np.float64] = field(default_factory=lambda: np.eye(3) * 1e-4)
     rms_before_mm: float = float("nan")
     rms_after_mm: float = float("nan")
 
@@ -94,38 +128,38 @@ class CarrierMotion:
 
     @property
     def n_states(self) -> int:
-        """Lagged pressures, then the three offsets."""
-        return self.n_lags + 3
+        """Lagged pressures, then the twelve affine modes."""
+        return self.n_lags + 12
 
     @property
     def decay(self) -> NDArray[np.float64]:
         return np.exp(-self.dt_s / self.lags_s)
 
     def transition(self) -> NDArray[np.float64]:
-        """(K+3, K+3): diag(a) for the lags, identity for the offsets."""
-        return np.diag(np.concatenate([self.decay, np.ones(3)]))
+        """(K+12, K+12): diag(a) for the lags, ``phi`` for the affine modes."""
+        return np.diag(np.concatenate([self.decay, np.full(12, self.affine_decay)]))
 
     def input_matrix(self) -> NDArray[np.float64]:
-        """(K+3, 1): how the pressure of a step enters."""
-        return np.concatenate([1.0 - self.decay, np.zeros(3)])[:, None]
+        """(K+12, 1): how the pressure of a step enters."""
+        return np.concatenate([1.0 - self.decay, np.zeros(12)])[:, None]
 
-    def offset_noise_matrix(self) -> NDArray[np.float64]:
-        """(K+3, 3): how a random-walk step of the offsets (mm) enters."""
-        out = np.zeros((self.n_states, 3))
-        out[self.n_lags:] = np.eye(3)
+    def noise_matrix(self) -> NDArray[np.float64]:
+        """(K+12, 12): how the affine innovations (mm) enter."""
+        out = np.zeros((self.n_states, 12))
+        out[self.n_lags:] = np.eye(12)
         return out
 
     def rows(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(3L, K+3): displacement of points per carrier state, rows interleaved per point."""
+        """(3L, K+12): displacement of points per carrier state, rows interleaved per point."""
         basis = rigid_basis(points_mm, self.centre_mm)  # (L, 3, 6)
         lag_rows = basis @ self.gains  # (L, 3, K)
+        aff = affine_basis(points_mm, self.centre_mm, self.scale_mm)
         L = basis.shape[0]
-        off = np.broadcast_to(np.eye(3), (L, 3, 3))
-        return np.concatenate([lag_rows, off], axis=2).reshape(3 * L, self.n_states)
+        return np.concatenate([lag_rows, aff], axis=2).reshape(3 * L, self.n_states)
 
     def initial_state(self, pressure_kpa: float) -> NDArray[np.float64]:
-        """Equilibrium with a constant pressure, zero offset."""
-        return np.concatenate([np.full(self.n_lags, float(pressure_kpa)), np.zeros(3)])
+        """Equilibrium with a constant pressure, affine modes at rest."""
+        return np.concatenate([np.full(self.n_lags, float(pressure_kpa)), np.zeros(12)])
 
     def displacement(self, points_mm: NDArray[np.float64],
                      pressure_kpa: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -193,5 +227,38 @@ def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float
         if best is None or err < best[0]:
             best = (err, lags, g.reshape(6, n_lags))
     assert best is not None
-    return CarrierMotion(centre, best[1], best[2], float(dt_s), rms_before,
-                         float(np.sqrt(best[0])))
+    _, lags, G = best
+    # what the pressure does not explain: affine modes frame by frame, then AR(1) statistics
+    s = lagged_pressure(pressure_kpa, lags, dt_s)
+    fitted = np.einsum("lcm,mk,tk->tlc", basis, G, s)
+    fc = np.where(ok[..., None], fitted, 0.0)
+    fc = fc - (fc.sum(axis=0) / cnt[:, None])[None] * ok[..., None]
+    rest = np.where(ok[..., None], Rc - fc, np.nan)  # (T, L, 3)
+    scale = float(np.sqrt(np.nanmean(np.sum((points_mm - centre) ** 2, axis=1))))
+    scale = max(scale, 1.0)
+    aff = affine_basis(points_mm, centre, scale)  # (L, 3, 12)
+    z = np.full((T, 12), np.nan)
+    outside = []
+    for t in range(T):
+        m = ok[t]
+        if m.sum() < 5:
+            continue
+        Am = aff[m].reshape(-1, 12)
+        zt, *_ = np.linalg.lstsq(Am, rest[t, m].reshape(-1), rcond=None)
+        z[t] = zt
+        outside.append(rest[t, m] - (Am @ zt).reshape(-1, 3))
+    good = np.isfinite(z).all(axis=1)
+    pairs = good[1:] & good[:-1]
+    if pairs.sum() >= 5:
+        z0, z1 = z[:-1][pairs], z[1:][pairs]
+        phi = float(np.clip(np.sum(z0 * z1) / max(np.sum(z0 * z0), 1e-30), 0.0, 0.98))
+        q_aff = float(np.mean((z1 - phi * z0) ** 2))
+    else:
+        phi, q_aff = 0.9, 1e-4
+    if outside:
+        o = np.concatenate(outside)
+        me = np.cov(o.T) if o.shape[0] > 3 else np.eye(3) * 1e-4
+    else:
+        me = np.eye(3) * 1e-4
+    return CarrierMotion(centre, lags, G, float(dt_s), scale, phi, max(q_aff, 1e-8),
+                         0.5 * (me + me.T), rms_before, float(np.sqrt(best[0])))
