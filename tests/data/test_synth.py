@@ -356,7 +356,21 @@ def test_each_scenario_writes_a_loadable_recording(name: str, tmp_path: Path) ->
             assert cam.dist.size == 0
         else:
             assert cam.dist.size == 5 and np.any(cam.dist != 0)
-        assert rec.image(rec.cameras.index(cam), 2).shape == (cam.height, cam.width, 3)
+    # the written calibration (P matrices decomposed on load, for stereo) fits the pixels
+    offsets, expected = [], 0
+    for c, cam in enumerate(rec.cameras):
+        img = rec.image(c, 2)
+        assert img.shape == (cam.height, cam.width, 3)
+        vis = gt.visible[2, c]
+        rvec = cv2.Rodrigues(cam.R)[0]
+        uv, _ = cv2.projectPoints(gt.positions[2, vis], rvec, cam.t, cam.K,
+                                  cam.dist if cam.dist.size else None)
+        cen = blob_centroids(img, rec.markers.hsv_min, rec.markers.hsv_max)
+        offsets.append(match(uv.reshape(-1, 2), cen))
+        expected += int(vis.sum())
+    off = np.linalg.norm(np.concatenate(offsets), axis=1)
+    assert len(off) >= 0.5 * expected
+    assert np.median(off) < 0.5
 
 
 def test_same_scenario_and_seed_give_identical_files(tmp_path: Path, standard: Path) -> None:

@@ -16,6 +16,11 @@ calibration. What is computed where:
   clipped to 0..1: a box-filter approximation that is symmetric about the rim, so blob
   centroids are unbiased. The sphere's silhouette and the instrument's edges are
   anti-aliased the same way.
+- The projected centre of a disk is not the centroid of its perspective image. For these
+  5 mm disks at about 500 mm, seen 40 to 65 degrees off their normal, the exact image
+  centroid (area centroid of the projected rim, distortion included) lies 0.04 to 0.06 px
+  from the projected centre on the standard rig; the coverage centroid of the rendered disk
+  matches the exact image centroid to about 0.01 px (both checked in the tests).
 - Highlights: Blinn-Phong from two lamps on a normal perturbed by material-fixed ripples that
   grow with the beat, scaled by the gloss texture; they add equal amounts to B, G and R
   (white), so they desaturate what they cover, markers included, below the marker HSV range.

@@ -53,7 +53,15 @@ SCENARIOS: dict[str, ScenarioConfig] = {
     "fast": ScenarioConfig(name="fast", fps=90.0,
                            pressure=PressureConfig(heart_rate_bpm=110.0)),
 }
-"""The bundled scenarios by name."""
+"""The bundled scenarios by name.
+
+- ``standard``: 3 cameras, 30 fps, 12 s, 26 markers, 72 bpm, no respiration.
+- ``breathing``: standard plus a 0.25 Hz respiratory translation (1.5, 3, 2 mm peak to peak).
+- ``hard``: strong highlights, an instrument sweeping over the field from 6.5 s to 10.5 s,
+  two markers attached at 5.0 s and 5.8 s (28 in all), sensor noise 4.5 grey levels.
+- ``stereo``: 2 cameras, calibration written as 3x4 P matrices (no distortion).
+- ``fast``: 90 fps and 110 bpm.
+"""
 
 
 def resolve_scenario(scenario: str | ScenarioConfig) -> ScenarioConfig:

@@ -48,9 +48,9 @@ class TissueTexture:
 
 def _smooth_noise(rng: np.random.Generator, size: int, sigma_px: float, out: int) -> np.ndarray:
     """Gaussian-filtered white noise of ``size``^2, unit RMS, resized to ``out``^2."""
-    z = rng.standard_normal((size, size)).astype(np.float32)
+    z: np.ndarray = rng.standard_normal((size, size)).astype(np.float32)
     z = cv2.GaussianBlur(z, (0, 0), sigma_px, borderType=cv2.BORDER_REFLECT)
-    z /= float(np.sqrt(np.mean(z * z))) + 1e-12
+    z = z * np.float32(1.0 / (float(np.sqrt(np.mean(z * z))) + 1e-12))
     if size != out:
         z = cv2.resize(z, (out, out), interpolation=cv2.INTER_CUBIC)
     return z
@@ -79,12 +79,12 @@ def make_texture(rng: np.random.Generator, *, texel_mm: float = 0.1,
     n = int(round(2 * half_mm / texel_mm))
     mottle = _smooth_noise(rng, n // 8, 3.0, n)  # ~2.4 mm blobs
     grain = _smooth_noise(rng, n // 2, 1.5, n)  # ~0.3 mm grain
-    fib = rng.standard_normal((n // 2, n // 2)).astype(np.float32)
+    fib: np.ndarray = rng.standard_normal((n // 2, n // 2)).astype(np.float32)
     fib = cv2.GaussianBlur(fib, (0, 0), sigmaX=9.0, sigmaY=0.8)
     angle = float(rng.uniform(0.0, 180.0))
     rot = cv2.getRotationMatrix2D((n / 4, n / 4), angle, 1.0)
     fib = cv2.warpAffine(fib, rot, (n // 2, n // 2), borderMode=cv2.BORDER_REFLECT)
-    fib /= float(np.sqrt(np.mean(fib * fib))) + 1e-12
+    fib = fib * np.float32(1.0 / (float(np.sqrt(np.mean(fib * fib))) + 1e-12))
     fib = cv2.resize(fib, (n, n), interpolation=cv2.INTER_LINEAR)
     vessels = _vessels(rng, n, count=26)
     fat_field = _smooth_noise(rng, n // 16, 3.0, n)
@@ -92,12 +92,13 @@ def make_texture(rng: np.random.Generator, *, texel_mm: float = 0.1,
     fat = np.maximum(fat, 0.5 * cv2.GaussianBlur(vessels, (0, 0), 12.0) * (fat_field > 0.2))
 
     base = np.array([52.0, 56.0, 150.0], np.float32)
-    col = (base[None, None, :] + mottle[..., None] * np.float32([7.0, 7.0, 20.0])
-           + grain[..., None] * np.float32([3.0, 3.0, 8.0])
-           + fib[..., None] * np.float32([2.5, 2.5, 7.0]))
-    vessel_col = np.float32([40.0, 34.0, 98.0])
+    col = (base[None, None, :] + mottle[..., None] * np.array([7.0, 7.0, 20.0], np.float32)
+           + grain[..., None] * np.array([3.0, 3.0, 8.0], np.float32)
+           + fib[..., None] * np.array([2.5, 2.5, 7.0], np.float32))
+    vessel_col = np.array([40.0, 34.0, 98.0], np.float32)
     col = col * (1.0 - 0.7 * vessels[..., None]) + 0.7 * vessels[..., None] * vessel_col
-    fat_col = np.float32([92.0, 160.0, 205.0]) + grain[..., None] * np.float32([5.0, 6.0, 6.0])
+    fat_col = (np.array([92.0, 160.0, 205.0], np.float32)
+               + grain[..., None] * np.array([5.0, 6.0, 6.0], np.float32))
     col = col * (1.0 - fat[..., None]) + fat[..., None] * fat_col
     wet = _smooth_noise(rng, n // 4, 2.5, n)
     gloss = np.clip(0.6 + 0.3 * wet - 0.35 * fat, 0.08, 1.0)
