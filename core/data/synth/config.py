@@ -24,6 +24,8 @@ class PressureConfig:
     """AR(1) coefficient of the RR fluctuation from one beat to the next (0..1)."""
     sinus_arrhythmia: float = 0.02
     """Relative RR modulation at the respiratory frequency (respiratory sinus arrhythmia)."""
+    sinus_arrhythmia_hz: float = 0.25
+    """Frequency of that modulation (the breathing rate), Hz."""
     diastolic_kpa: float = 10.5
     """Typical end-diastolic (minimum) pressure of a beat, kPa."""
     systolic_kpa: float = 16.0

@@ -69,7 +69,8 @@ def beat_onsets(cfg: PressureConfig, start_s: float, end_s: float,
     resp_phase = rng.uniform(0.0, 2.0 * np.pi)
     for k in range(n):
         onsets[k] = t
-        rsa = cfg.sinus_arrhythmia * np.sin(2.0 * np.pi * 0.25 * t + resp_phase)
+        rsa = cfg.sinus_arrhythmia * np.sin(2.0 * np.pi * cfg.sinus_arrhythmia_hz * t
+                                            + resp_phase)
         t += rr_mean * max(0.6, 1.0 + fluct[k] + rsa)
     return onsets
 
