@@ -11,8 +11,8 @@
 - State noise for model mismatch: by maximizing the innovation likelihood of the filter run
   over the window (:func:`core.estimation.identify_process_noise`).
 - The carrier motion (:mod:`core.model.carrier`, beyond the paper) from the residual of the
-  physical model, alternating once with the parameter identification; the offset noise
-  (its random walk) by the innovation likelihood as well.
+  physical model, alternating once with the parameter identification, with its affine
+  modes' dynamics and the model's representation error (added to the measurement noise).
 - The filter's system and its reduction (:mod:`core.tracking.system`).
 """
 
@@ -50,7 +50,7 @@ class IdentifiedSystem:
     measurement_cov_mm2: np.ndarray
     process_noise_kpa2: float
     state_noise_mm2: float
-    offset_noise_mm2: float
+    affine_noise_mm2: float
     timings_s: dict[str, float] = field(default_factory=dict)
 
 
@@ -127,6 +127,9 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
             "rotation_rad_per_kpa": carrier.gains[3:].tolist(),
             "residual_rms_without_mm": carrier.rms_before_mm,
             "residual_rms_with_mm": carrier.rms_after_mm,
+            "affine_decay_per_frame": carrier.affine_decay,
+            "affine_noise_mm2": carrier.affine_noise_mm2,
+            "model_error_mm2": np.diag(carrier.model_error_mm2).tolist(),
         }
     timings["identification"] = round(time.perf_counter() - t0, 4)
 
@@ -147,14 +150,16 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
     Cw = (config.process_noise_kpa2 if config.process_noise_kpa2 is not None
           else max(pressure_noise_variance(pressure_kpa), 1e-6))
     system = build_system(model, carrier, reduced_order=config.reduced_order)
+    q_aff = carrier.affine_noise_mm2 if carrier is not None else 0.0
+    R = R + system.model_error_mm2()
     rows = system.rows(refs)
     x0 = system.initial_state(float(pressure_kpa[0]))
     n = system.n_states
     inputs = system.inputs(pressure_kpa)
     disp_meas = Y - rest[None]
 
-    def make_filter(q_state: float, q_offset: float) -> KalmanFilter:
-        return KalmanFilter(system.A, system.B, system.process_cov(Cw, q_offset), R, x0,
+    def make_filter(q_state: float, q_affine: float) -> KalmanFilter:
+        return KalmanFilter(system.A, system.B, system.process_cov(Cw, q_affine), R, x0,
                             np.eye(n) * config.initial_cov_mm2,
                             landmark_rows={j: rows[3 * j:3 * j + 3] for j in range(refs.shape[0])},
                             state_noise_mask=system.displacement_mask(),
@@ -173,10 +178,7 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
             return 10.0**hi
 
     q = (float(config.state_noise_mm2) if config.state_noise_mm2 is not None
-         else search(lambda v: make_filter(v, 1e-8), -9.0, 0.0))
-    q_off = 0.0
-    if carrier is not None:
-        q_off = search(lambda v: make_filter(q, v), -9.0, 0.0)
+         else search(lambda v: make_filter(v, q_aff), -9.0, 0.0))
     timings["noise"] = round(time.perf_counter() - t1, 4)
-    return IdentifiedSystem(model, system, rest, report, sigma_px, R, float(Cw), q, q_off,
+    return IdentifiedSystem(model, system, rest, report, sigma_px, R, float(Cw), q, q_aff,
                             timings)

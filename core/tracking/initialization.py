@@ -61,7 +61,7 @@ class InitializationReport:
     measurement_cov_mm2 : (3, 3) float64: the filter's measurement covariance
     process_noise_kpa2 : float: pressure (input) noise variance
     state_noise_mm2 : float: state noise for model mismatch
-    offset_noise_mm2 : float: random-walk variance of the carrier's slow offset per frame
+    affine_noise_mm2 : float: innovation variance of the carrier's affine modes per frame
     timings_s : dict of stage -> seconds
     """
 
@@ -78,7 +78,7 @@ class InitializationReport:
     measurement_cov_mm2: np.ndarray
     process_noise_kpa2: float
     state_noise_mm2: float
-    offset_noise_mm2: float
+    affine_noise_mm2: float
     timings_s: dict[str, float] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
@@ -98,7 +98,7 @@ class InitializationReport:
             "measurement_cov_mm2": np.diag(self.measurement_cov_mm2).tolist(),
             "process_noise_kpa2": self.process_noise_kpa2,
             "state_noise_mm2": self.state_noise_mm2,
-            "offset_noise_mm2": self.offset_noise_mm2,
+            "affine_noise_mm2": self.affine_noise_mm2,
             "timings_s": self.timings_s,
         }
 

@@ -1,13 +1,13 @@
 """The tracking session: the one API the app and the command line drive.
 
 State machine ``idle -> initializing -> tracking`` (the paper's Fig. 2).
-:meth:`start_initialization` runs the automatic initialization (:mod:`core.tracking.initialization`), then
-:meth:`step` processes one frame after the other with the physics-based loop
-(:mod:`core.tracking.frame_step`). Landmarks can be added (from a pixel in a camera view or a
-3D point), dropped and replaced at any time; markers that were lost during initialization or
-attached later are found by the measurement-based tracker running alongside and join
-automatically. Occlusions are simulated through :attr:`occlusions`; noise covariances and the
-prediction horizon can be changed live.
+:meth:`start_initialization` runs the automatic initialization
+(:mod:`core.tracking.initialization`), then :meth:`step` processes one frame after the other
+with the physics-based loop (:mod:`core.tracking.frame_step`). Landmarks can be added (from
+a pixel in a camera view or a 3D point), dropped and replaced at any time; markers that were
+lost during initialization or attached later are found by the measurement-based tracker
+running alongside and join automatically. Occlusions are simulated through
+:attr:`occlusions`; noise covariances and the prediction horizon can be changed live.
 
 The session is thread-safe: every public method takes one lock, so the app may call it from
 viser's callbacks while a worker thread steps it.
@@ -118,7 +118,7 @@ class TrackingSession:
         self.measurement_cov_mm2 = np.eye(3) * (self.config.measurement_noise_mm2 or 0.01)
         self.process_noise_kpa2 = self.config.process_noise_kpa2 or 1.0
         self.state_noise_mm2 = self.config.state_noise_mm2 or 0.0
-        self.offset_noise_mm2 = 0.0
+        self.affine_noise_mm2 = 0.0
         self.horizon = self.config.horizon
         self.messages: deque[str] = deque(maxlen=50)
         self._lock = threading.RLock()
@@ -203,7 +203,7 @@ class TrackingSession:
         self.measurement_cov_mm2 = ident.measurement_cov_mm2
         self.process_noise_kpa2 = ident.process_noise_kpa2
         self.state_noise_mm2 = ident.state_noise_mm2
-        self.offset_noise_mm2 = ident.offset_noise_mm2
+        self.affine_noise_mm2 = ident.affine_noise_mm2
         self.system = ident.system
         report = InitializationReport(
             window=(a, b), track_ids=track_ids, references_mm=refs, rest_mm=ident.rest_mm,
@@ -211,7 +211,7 @@ class TrackingSession:
             params=ident.model.params, identification=ident.report,
             pixel_sigma_px=ident.pixel_sigma_px, measurement_cov_mm2=ident.measurement_cov_mm2,
             process_noise_kpa2=ident.process_noise_kpa2, state_noise_mm2=ident.state_noise_mm2,
-            offset_noise_mm2=ident.offset_noise_mm2, timings_s=timings,
+            affine_noise_mm2=ident.affine_noise_mm2, timings_s=timings,
         )
         with self._lock:
             self._start_filter(report, a)
@@ -233,7 +233,7 @@ class TrackingSession:
         P0 = np.eye(system.n_states) * self.config.initial_cov_mm2
         self.kf = KalmanFilter(
             system.A, system.B, system.process_cov(self.process_noise_kpa2,
-                                                   self.offset_noise_mm2),
+                                                   self.affine_noise_mm2),
             self.measurement_cov_mm2, x0, P0, state_noise_mask=system.displacement_mask(),
             config=FilterConfig(state_noise_mm2=self.state_noise_mm2),
             reduction=system.reduction,
@@ -283,7 +283,9 @@ class TrackingSession:
         if not ids.size:
             disp = np.zeros((0, 3))
         pred = disp + rest
-        pred_cov = kf.landmark_covs() if ids.size else np.zeros((0, 3, 3))
+        # the true position's uncertainty: the state's, plus what no state explains
+        model_err = self.system.model_error_mm2()
+        pred_cov = kf.landmark_covs() + model_err if ids.size else np.zeros((0, 3, 3))
         t1 = time.perf_counter()
         total = self.occlusions.is_total(k)
         outcome: StepOutcome | None = None
@@ -309,7 +311,7 @@ class TrackingSession:
         if ids.size:
             kalman_update(kf, ids, rest, outcome, self.measurement_cov_mm2)
             est = kf.landmark_means() + rest
-            est_cov = kf.landmark_covs()
+            est_cov = kf.landmark_covs() + model_err
         else:
             est, est_cov = np.zeros((0, 3)), np.zeros((0, 3, 3))
         t3 = time.perf_counter()
@@ -321,7 +323,7 @@ class TrackingSession:
         if self.horizon > 0 and ids.size:
             u = self._future_pressure(k, self.horizon)
             m, c = kf.predict_ahead(self.horizon, self.system.inputs(u), project=True)
-            ahead, ahead_cov = m + rest[None], c
+            ahead, ahead_cov = m + rest[None], c + model_err
         self._state_means.append((k, kf.x.copy()))
         t4 = time.perf_counter()
         timings["horizon"] = 1e3 * (t4 - t3)
@@ -522,7 +524,7 @@ class TrackingSession:
                 self.state_noise_mm2 = float(state_mm2)
             if self.kf is not None and self.system is not None:
                 self.kf.set_noise(
-                    self.system.process_cov(self.process_noise_kpa2, self.offset_noise_mm2),
+                    self.system.process_cov(self.process_noise_kpa2, self.affine_noise_mm2),
                     self.measurement_cov_mm2, self.state_noise_mm2)
 
     def set_horizon(self, frames: int) -> None:

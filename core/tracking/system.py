@@ -1,11 +1,11 @@
 """The state space the tracker's filter runs on: the physical model, optionally its carrier.
 
 State ``[xi; z]``: the heart model's state ``xi`` (6n, velocities and displacements of the MLS
-coefficients) and the carrier's state ``z`` (lagged pressures and the slow offset, see
-:mod:`core.model.carrier`). Inputs ``u = [p, 0, 0, 0]``: the measured pressure, and three
-noise-only inputs that drive the offset as a random walk (their variance is the offset
-noise). A landmark at reference position ``x`` has the rows ``[0 Phi(x) | C(x)]`` (eq. 4
-extended by the carrier's rows ``C``): still only H changes when it joins.
+coefficients) and the carrier's state ``z`` (lagged pressures and the affine modes, see
+:mod:`core.model.carrier`). Inputs ``u = [p, 0, ..., 0]``: the measured pressure, and twelve
+noise-only inputs that drive the affine modes (their variance is the affine innovation).
+A landmark at reference position ``x`` has the rows ``[0 Phi(x) | C(x)]`` (eq. 4 extended
+by the carrier's rows ``C``): still only H changes when it joins.
 
 The filter runs on a reduction: the heart model is projected on the few states its pressure
 response needs (:func:`core.estimation.reduce_system`, POD, lossless to a tolerance), the
@@ -72,14 +72,20 @@ class TrackingSystem:
         out[..., 0] = p
         return out
 
-    def process_cov(self, pressure_noise_kpa2: float, offset_noise_mm2: float
+    def process_cov(self, pressure_noise_kpa2: float, affine_noise_mm2: float
                     ) -> NDArray[np.float64]:
-        """(p, p) covariance of the inputs: pressure noise, then the offset random walk."""
+        """(p, p) covariance of the inputs: pressure noise, then the affine innovations."""
         c = np.zeros((self.n_inputs, self.n_inputs))
         c[0, 0] = pressure_noise_kpa2
         if self.n_inputs > 1:
-            c[1:, 1:] = np.eye(self.n_inputs - 1) * offset_noise_mm2
+            c[1:, 1:] = np.eye(self.n_inputs - 1) * affine_noise_mm2
         return c
+
+    def model_error_mm2(self) -> NDArray[np.float64]:
+        """(3, 3): covariance of what no state explains (added to the measurement noise)."""
+        if self.carrier is None:
+            return np.zeros((3, 3))
+        return self.carrier.model_error_mm2
 
 
 def build_system(model: HeartModel, carrier: CarrierMotion | None, *,
@@ -98,10 +104,10 @@ def build_system(model: HeartModel, carrier: CarrierMotion | None, *,
     A = np.zeros((n + m, n + m))
     A[:n, :n] = model.A
     A[n:, n:] = carrier.transition()
-    B = np.zeros((n + m, 4))
+    B = np.zeros((n + m, 13))
     B[:n, 0] = model.B[:, 0]
     B[n:, :1] = carrier.input_matrix()
-    B[n:, 1:] = carrier.offset_noise_matrix()
+    B[n:, 1:] = carrier.noise_matrix()
     if red is None:
         return TrackingSystem(model, carrier, A, B, None)
     k = red.A.shape[0]
