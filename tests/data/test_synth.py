@@ -407,3 +407,22 @@ def test_bundled_sample_is_what_the_code_makes() -> None:
     same = np.abs(rec.image(1, k) - raw).mean()  # only the compression differs
     moved = np.abs(rec.image(1, k + 3) - raw).mean()  # 0.1 s later
     assert same < 5.0 and same < 0.6 * moved
+
+
+def test_rendering_follows_the_distortion_of_the_calibration() -> None:
+    # a strongly distorting lens, so that ignoring the distortion would show near the centre
+    base = SCENARIOS["standard"]
+    cfg = replace(base, rig=replace(base.rig, distortion=(-4.0, 6.0, 3e-3, -3e-3, 0.0)))
+    world = build_world(cfg, 0, 2)
+    scene = SceneRenderer(world)
+    with_dist, pinhole = [], []
+    for c, cam in enumerate(world.cameras):
+        cen = blob_centroids(scene.render_camera(1, c), (35, 80, 60), (85, 255, 255))
+        pts = world.ground_truth.positions[1, world.ground_truth.visible[1, c]]
+        rvec = cv2.Rodrigues(cam.R)[0]
+        uv, _ = cv2.projectPoints(pts, rvec, cam.t, cam.K, cam.dist)
+        uv0, _ = cv2.projectPoints(pts, rvec, cam.t, cam.K, None)
+        with_dist.append(np.linalg.norm(match(uv.reshape(-1, 2), cen, 5.0), axis=1))
+        pinhole.append(np.linalg.norm(match(uv0.reshape(-1, 2), cen, 5.0), axis=1))
+    assert np.concatenate(with_dist).mean() < 0.2
+    assert np.concatenate(pinhole).mean() > 0.5
