@@ -426,3 +426,24 @@ def test_rendering_follows_the_distortion_of_the_calibration() -> None:
         pinhole.append(np.linalg.norm(match(uv0.reshape(-1, 2), cen, 5.0), axis=1))
     assert np.concatenate(with_dist).mean() < 0.2
     assert np.concatenate(pinhole).mean() > 0.5
+
+
+@pytest.mark.parametrize(("make", "message"), [
+    (lambda: PressureConfig(systolic_kpa=9.0), "systolic_kpa must be above diastolic_kpa"),
+    (lambda: HeartConfig(wall_thickness_mm=70.0), "wall_thickness_mm must be between"),
+    (lambda: HeartConfig(marker_count=1, late_marker_attach_s=(1.0, 2.0)),
+     "late_marker_attach_s must be at most marker_count"),
+    (lambda: RigConfig(camera_count=4), "camera_count must be 2 or 3"),
+    (lambda: replace(SCENARIOS["standard"], fps=0.0), "fps must be positive"),
+])
+def test_configurations_refuse_impossible_values(make, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        make()
+
+
+def test_too_many_markers_for_the_region_is_reported() -> None:
+    from core.errors import HeartTrackerError
+
+    cfg = HeartConfig(marker_count=80, marker_region_mm=15.0)
+    with pytest.raises(HeartTrackerError, match="markers do not fit"):
+        marker_sites(cfg, np.random.default_rng(0))

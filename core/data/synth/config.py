@@ -12,6 +12,11 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 
+def _require(ok: bool, name: str, rule: str, value: object) -> None:
+    if not ok:
+        raise ValueError(f"{name} must be {rule}, got {value!r}")
+
+
 @dataclass(frozen=True)
 class PressureConfig:
     """The cardiac pressure waveform (a three-element Windkessel driven by ejection flow)."""
@@ -40,6 +45,20 @@ class PressureConfig:
     """Valve-closure backflow peak relative to the ejection peak (depth of the dicrotic notch)."""
     sensor_noise_kpa: float = 0.04
     """Standard deviation of the white noise on the measured pressure, kPa."""
+
+    def __post_init__(self) -> None:
+        _require(20.0 <= self.heart_rate_bpm <= 240.0, "heart_rate_bpm", "in 20..240",
+                 self.heart_rate_bpm)
+        _require(0.0 <= self.rate_variability < 0.3, "rate_variability", "in [0, 0.3)",
+                 self.rate_variability)
+        _require(0.0 <= self.rate_correlation < 1.0, "rate_correlation", "in [0, 1)",
+                 self.rate_correlation)
+        _require(self.systolic_kpa > self.diastolic_kpa, "systolic_kpa",
+                 f"above diastolic_kpa ({self.diastolic_kpa})", self.systolic_kpa)
+        _require(self.windkessel_tau_s > 0.0, "windkessel_tau_s", "positive",
+                 self.windkessel_tau_s)
+        _require(self.sensor_noise_kpa >= 0.0, "sensor_noise_kpa", "non-negative",
+                 self.sensor_noise_kpa)
 
 
 @dataclass(frozen=True)
@@ -87,6 +106,24 @@ class HeartConfig:
     marker_min_spacing_mm: float = 6.5
     """Smallest allowed distance between two marker centres, mm."""
 
+    def __post_init__(self) -> None:
+        _require(0.0 < self.wall_thickness_mm < self.outer_radius_mm, "wall_thickness_mm",
+                 f"between 0 and outer_radius_mm ({self.outer_radius_mm})",
+                 self.wall_thickness_mm)
+        _require(self.youngs_modulus_kpa > 0.0, "youngs_modulus_kpa", "positive",
+                 self.youngs_modulus_kpa)
+        _require(-1.0 < self.poisson_ratio < 0.5, "poisson_ratio", "in (-1, 0.5)",
+                 self.poisson_ratio)
+        _require(self.damping_ratio > 0.0 and self.shear_damping_ratio > 0.0,
+                 "damping_ratio and shear_damping_ratio", "positive",
+                 (self.damping_ratio, self.shear_damping_ratio))
+        _require(self.marker_count >= 1, "marker_count", "at least 1", self.marker_count)
+        _require(len(self.late_marker_attach_s) <= self.marker_count, "late_marker_attach_s",
+                 f"at most marker_count ({self.marker_count}) times",
+                 self.late_marker_attach_s)
+        _require(self.marker_diameter_mm > 0.0, "marker_diameter_mm", "positive",
+                 self.marker_diameter_mm)
+
 
 @dataclass(frozen=True)
 class RigConfig:
@@ -114,6 +151,15 @@ class RigConfig:
     """Seeded random rotation of each camera about its centre, degrees."""
     calibration: Literal["KRt", "P"] = "KRt"
     """How ``recording.json`` holds the calibration; ``"P"`` means 3x4 matrices, no distortion."""
+
+    def __post_init__(self) -> None:
+        _require(self.camera_count in (2, 3), "camera_count", "2 or 3", self.camera_count)
+        _require(self.width > 0 and self.height > 0, "width and height", "positive",
+                 (self.width, self.height))
+        _require(self.focal_px > 0.0, "focal_px", "positive", self.focal_px)
+        _require(self.distance_mm > 100.0, "distance_mm", "above 100 mm", self.distance_mm)
+        _require(self.calibration in ("KRt", "P"), "calibration", '"KRt" or "P"',
+                 self.calibration)
 
 
 @dataclass(frozen=True)
@@ -143,6 +189,13 @@ class RenderConfig:
     video_quality: float = 95.0
     """Passed to RecordingWriter (OpenCV's FFmpeg mp4v writer ignores it; see the module doc)."""
 
+    def __post_init__(self) -> None:
+        _require(self.noise_sigma >= 0.0, "noise_sigma", "non-negative", self.noise_sigma)
+        _require(self.texel_mm > 0.0, "texel_mm", "positive", self.texel_mm)
+        _require(1 <= self.coarse_step_px <= 16, "coarse_step_px", "in 1..16",
+                 self.coarse_step_px)
+        _require(self.shininess > 0.0, "shininess", "positive", self.shininess)
+
 
 @dataclass(frozen=True)
 class InstrumentConfig:
@@ -169,6 +222,13 @@ class InstrumentConfig:
     hidden_fraction: float = 0.25
     """A marker counts as hidden in a camera when more than this fraction of its disk is covered."""
 
+    def __post_init__(self) -> None:
+        _require(self.radius_mm > 0.0, "radius_mm", "positive", self.radius_mm)
+        _require(self.sweep_end_s > self.sweep_start_s, "sweep_end_s",
+                 f"after sweep_start_s ({self.sweep_start_s})", self.sweep_end_s)
+        _require(0.0 <= self.hidden_fraction < 1.0, "hidden_fraction", "in [0, 1)",
+                 self.hidden_fraction)
+
 
 @dataclass(frozen=True)
 class ScenarioConfig:
@@ -190,6 +250,10 @@ class ScenarioConfig:
     """The renderer."""
     instrument: InstrumentConfig = field(default_factory=InstrumentConfig)
     """The surgical instrument."""
+
+    def __post_init__(self) -> None:
+        _require(self.fps > 0.0, "fps", "positive", self.fps)
+        _require(self.duration_s > 0.0, "duration_s", "positive", self.duration_s)
 
     @property
     def frame_count(self) -> int:
