@@ -387,6 +387,15 @@ def test_write_scenario_refuses_unknown_names_and_existing_recordings(standard: 
         write_scenario(standard, "standard", 0, frame_count=2)
     with pytest.raises(ValueError, match="frame_count"):
         write_scenario(standard.parent / "y", "standard", 0, frame_count=0)
+    with pytest.raises(ValueError, match="seed must be a non-negative"):
+        write_scenario(standard.parent / "z", "standard", -1, frame_count=2)
+
+
+def test_a_one_frame_recording_is_valid(tmp_path: Path) -> None:
+    rec = load_recording(write_scenario(tmp_path / "one", "hard", 2**40, frame_count=1))
+    assert rec.frame_count == 1 and rec.ground_truth.positions.shape[0] == 1
+    assert np.isfinite(rec.signals.pressure_kpa).all()
+    assert 9.0 < rec.ground_truth.extras["pressure_true_kpa"][0] < 17.0
 
 
 def test_bundled_sample_is_what_the_code_makes() -> None:

@@ -110,7 +110,10 @@ def simulate_pressure(cfg: PressureConfig, duration_s: float,
     p_c = lfilter([1.0 - a], [1.0, -a], q, zi=[np.mean(q) * a])[0]
     p = cfg.characteristic_impedance * q + p_c
     lo, hi = _beat_extremes(t, p, onsets)
-    keep = np.isfinite(lo) & (onsets[:-1] >= -1.0)  # judge the scale on settled beats
+    # judge the scale on the beats after the first 1.5 s of the warm-up (settled)
+    keep = np.isfinite(lo) & (onsets[:-1] >= t[0] + 1.5)
+    if not keep.any():
+        keep = np.isfinite(lo)
     lo_med = float(np.median(lo[keep]))
     hi_med = float(np.median(hi[keep]))
     scale = (cfg.systolic_kpa - cfg.diastolic_kpa) / (hi_med - lo_med)

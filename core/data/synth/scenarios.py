@@ -144,7 +144,7 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
     Raises
     ------
     ValueError
-        Unknown scenario or a non-positive ``frame_count``.
+        Unknown scenario, a non-positive ``frame_count`` or a negative ``seed``.
     core.errors.RecordingError
         A recording exists in ``out`` and ``overwrite`` is False.
     """
@@ -152,6 +152,8 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
     n = cfg.frame_count if frame_count is None else int(frame_count)
     if n < 1:
         raise ValueError(f"frame_count must be positive, got {frame_count}")
+    if int(seed) < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed}")
     world = build_world(cfg, int(seed), n)
     meta = {"synthetic": {"scenario": cfg.name, "seed": int(seed),
                           "config": json.loads(json.dumps(dataclasses.asdict(cfg)))}}
