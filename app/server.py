@@ -571,8 +571,8 @@ def serve(
     """
     app = App(recording, host=host, port=port, roots=roots)
     app.start()
-    print(f"Heart surface tracker: open {app.url} in a browser (Ctrl-C to stop)", flush=True)
     try:
+        print(f"Heart surface tracker: open {app.url} in a browser (Ctrl-C to stop)", flush=True)
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
