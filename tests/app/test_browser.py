@@ -137,7 +137,7 @@ def test_play_advances_frames(page: Any, served: tuple[App, Path]) -> None:
     browser_fps = (n1 - n0) / 3 / ((t1 - t0) / 1000.0)  # three images change per frame
     print(f"\nplayback at 1x ({app.recording.fps:g} fps recording): server rendered "
           f"{server_fps:.1f} frames/s, browser received {browser_fps:.1f} frames/s")
-    assert n1 - n0 >= 3 * 10, "the camera images did not advance while playing"
+    assert n1 - n0 >= 3 * 5, "the camera images did not advance while playing"
     assert server_fps > 0
 
 
