@@ -350,6 +350,9 @@ class PaperSimResult:
         Static z-displacement of the observed point per kPa, mm/kPa.
     one_step_pole : float
         ``eta2 / (eta2 + dt)``, the Kelvin-Voigt lag's per-frame factor.
+    physics_predicted_std_z_mm : float
+        Standard deviation of the observed z the filter expects for its one-step prediction
+        (its steady-state prior covariance), mm.
     observed_point_mm : (3,) float64, mm, world
     observed_index : int
     """
@@ -370,6 +373,7 @@ class PaperSimResult:
     spectral_radius: float
     static_z_per_kpa_mm: float
     one_step_pole: float
+    physics_predicted_std_z_mm: float
     observed_point_mm: NDArray[np.float64]
     observed_index: int
     n_states: int
@@ -455,6 +459,8 @@ class PaperSimResult:
             f"{PAPER_TABLE_1['arx'][0] / PAPER_TABLE_1['physics'][0]:.2f}x); seed {self.seed}, "
             f"{c.n_steps} frames at {1 / c.dt_s:.3g} Hz, {self.n_states} states, pressure "
             f"amplitude {self.pressure_amplitude_kpa:.1f} kPa",
+            f"The filter expects a z error of {self.physics_predicted_std_z_mm:.4f} mm (std), "
+            f"i.e. {self.physics_predicted_std_z_mm * np.sqrt(2 / np.pi):.4f} mm mean absolute.",
         ]
         return "\n".join(lines)
 
@@ -479,6 +485,7 @@ class PaperSimResult:
             "spectral_radius": self.spectral_radius,
             "static_z_per_kpa_mm": self.static_z_per_kpa_mm,
             "one_step_pole": self.one_step_pole,
+            "physics_predicted_std_z_mm": self.physics_predicted_std_z_mm,
             "observed_index": self.observed_index,
             "observed_point_mm": [float(v) for v in self.observed_point_mm],
             "n_states": self.n_states,
@@ -516,7 +523,7 @@ def run_paper_simulation(config: PaperSimConfig | None = None, seed: int = 0) ->
         raise TrackingError("the observed point does not move under pressure; choose another "
                             "observed_landmark or give pressure_amplitude_kpa")
     rng = np.random.default_rng(seed)
-    t = np.arange(N) * config.dt_s
+    t = np.asarray(np.arange(N) * config.dt_s, dtype=np.float64)
     p = amplitude + amplitude * np.sin(2 * np.pi * config.pressure_frequency_hz * t)
     p_true = p + rng.normal(0.0, np.sqrt(config.pressure_noise_var_kpa2), N)
     # truth: xi_k = A xi_{k-1} + B (p_k + w_k), from the static state of the noisy p_0
@@ -536,6 +543,8 @@ def run_paper_simulation(config: PaperSimConfig | None = None, seed: int = 0) ->
     # run_filter's inputs[k] drives frame k -> k+1; the model's p_k drives frame k-1 -> k
     run = run_filter(kf, p[1:], y_meas.reshape(N, L, 3))
     rows = slice(3 * obs, 3 * obs + 3)
+    h_z = pm.H[3 * obs + 2]
+    predicted_std = float(np.sqrt(h_z @ kf.P_prior @ h_z))  # the last frame's prior
     physics = run.predicted_landmarks[:, obs, :]
     open_loop = pm.model.simulate(p / pm.scale) @ pm.H[rows].T
     arx_model = fit_arx(y_meas[:, rows], p, ArxConfig(order=config.arx_order, input_delay=0))
@@ -563,6 +572,7 @@ def run_paper_simulation(config: PaperSimConfig | None = None, seed: int = 0) ->
         spectral_radius=pm.model.spectral_radius(),
         static_z_per_kpa_mm=gz,
         one_step_pole=config.eta2_s / (config.eta2_s + config.dt_s),
+        physics_predicted_std_z_mm=predicted_std,
         observed_point_mm=pm.landmarks_mm[obs].copy(),
         observed_index=obs,
         n_states=pm.A.shape[0],

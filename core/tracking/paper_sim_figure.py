@@ -69,10 +69,10 @@ def _vertical_text(img: NDArray[np.uint8], s: str, centre: tuple[int, int],
     (w, h), base = cv2.getTextSize(s, _FONT, scale, 1)
     tile = np.full((h + base + 4, w + 4, 3), 255, np.uint8)
     cv2.putText(tile, s, (2, h + 2), _FONT, scale, _BLACK, 1, cv2.LINE_AA)
-    tile = cv2.rotate(tile, cv2.ROTATE_90_COUNTERCLOCKWISE)
-    th, tw = tile.shape[:2]
+    turned = cv2.rotate(tile, cv2.ROTATE_90_COUNTERCLOCKWISE)
+    th, tw = turned.shape[:2]
     y, x = centre[1] - th // 2, centre[0] - tw // 2
-    img[y : y + th, x : x + tw] = np.minimum(img[y : y + th, x : x + tw], tile)
+    img[y : y + th, x : x + tw] = np.minimum(img[y : y + th, x : x + tw], turned)
 
 
 def _axes(img: NDArray[np.uint8], p: _Panel, xlabel: str, ylabel: str, title: str) -> None:
