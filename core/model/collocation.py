@@ -326,6 +326,37 @@ class CollocationSystem:
                     out["P" + a + b] = np.zeros_like(out["ll"])
         return out
 
+    kind = "collocation"
+
+    @property
+    def blocks(self) -> dict[str, NDArray[np.float64]]:
+        """Parameter-free products of the row blocks (see :meth:`reduced_from_blocks`)."""
+        return self._grams
+
+    def reduced_from_blocks(
+        self, blocks: dict[str, NDArray[np.float64]], params: MaterialParams
+    ) -> ReducedMatrices:
+        """Assemble ``M, C, K, F`` from (possibly projected) :attr:`blocks`."""
+        gm = blocks
+        theta = dict(zip("lmk", self.coefficients(params), strict=True))
+        theta["0"] = 1.0
+        keys = "lmk0"
+
+        def gram(a: str, b: str) -> NDArray[np.float64]:
+            return gm[a + b] if a + b in gm else gm[b + a].T
+
+        K = sum(theta[a] * theta[b] * gram(a, b) for a in keys for b in keys)
+        M = params.rho_kg_mm3 * sum(theta[a] * gm["M" + a] for a in keys)
+        F = sum(theta[a] * gm["F" + a] for a in keys)
+        if self.config.damping == "kelvin_voigt":
+            Kd = sum(theta[a] * theta[b] * gram(a, b) for a in keys for b in "lmk")
+        else:
+            Kd = sum(theta[a] * theta[b] * gm["P" + a + b] for a in keys for b in "lm")
+        C = params.eta1 * M + params.eta2 * Kd
+        F = np.asarray(F)
+        return ReducedMatrices(M=np.asarray(M), C=np.asarray(C), K=np.asarray(K), F=F,
+                               g=np.zeros_like(F))
+
     def reduced(
         self, params: MaterialParams, side_data: NDArray[np.float64] | None = None
     ) -> ReducedMatrices:
@@ -342,33 +373,16 @@ class CollocationSystem:
         -------
         ReducedMatrices
         """
-        gm = self._grams
-        theta = dict(zip("lmk", self.coefficients(params), strict=True))
-        theta["0"] = 1.0
-        keys = "lmk0"
-
-        def gram(a: str, b: str) -> NDArray[np.float64]:
-            return gm[a + b] if a + b in gm else gm[b + a].T
-
-        K = sum(theta[a] * theta[b] * gram(a, b) for a in keys for b in keys)
-        Mb = sum(theta[a] * gm["M" + a] for a in keys)
-        M = params.rho_kg_mm3 * Mb
-        F = sum(theta[a] * gm["F" + a] for a in keys)
-        if self.config.damping == "kelvin_voigt":
-            Kd = sum(theta[a] * theta[b] * gram(a, b) for a in keys for b in "lmk")
-        else:
-            Kd = sum(theta[a] * theta[b] * gm["P" + a + b] for a in keys for b in "lm")
-        C = params.eta1 * M + params.eta2 * Kd
-        g = np.zeros(self.n_unknowns)
-        if side_data is not None:
-            rhs = np.zeros(self.n_rows)
-            data = np.asarray(side_data, dtype=float).reshape(-1)
-            if data.shape[0] != self._side_slice.stop - self._side_slice.start:
-                raise ModelError("side_data must have 3 entries per side node")
-            rhs[self._side_slice] = self._side_scale * data
-            g = self.stiffness_rows(params).T @ rhs
-        return ReducedMatrices(M=np.asarray(M), C=np.asarray(C), K=np.asarray(K),
-                               F=np.asarray(F), g=g)
+        red = self.reduced_from_blocks(self._grams, params)
+        if side_data is None:
+            return red
+        rhs = np.zeros(self.n_rows)
+        data = np.asarray(side_data, dtype=float).reshape(-1)
+        if data.shape[0] != self._side_slice.stop - self._side_slice.start:
+            raise ModelError("side_data must have 3 entries per side node")
+        rhs[self._side_slice] = self._side_scale * data
+        g = self.stiffness_rows(params).T @ rhs
+        return ReducedMatrices(M=red.M, C=red.C, K=red.K, F=red.F, g=g)
 
     def static_coefficients(
         self,

@@ -83,8 +83,8 @@ class LayoutConfig:
         both be met and the bending response comes out wrong, even in sign.
     """
 
-    n_layers: int = 5
-    basis_order: int = 3
+    n_layers: int = 4
+    basis_order: int = 2
     spacing_mm: float | None = None
     target_columns: int = 30
     support_neighbours: int = 50

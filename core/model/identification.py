@@ -130,52 +130,32 @@ class _Projected:
 
     def __init__(self, model: HeartModel, phi_ref: NDArray[np.float64]) -> None:
         system = model.system
-        gm = system._grams  # parameter-free products of the collocation rows
         prior = model.params
         snaps = []
-        coef = system.coefficients
-        for nu in (0.0, 0.25, 0.4, 0.45, 0.49, prior.nu):
+        for nu in (0.0, 0.3, 0.45, 0.49, prior.nu):
             for kf in (1e-2, 1e-1, 1.0, 10.0, 1e2):
                 beta = min(max(prior.beta * kf, PARAM_BOUNDS["beta"][0]), PARAM_BOUNDS["beta"][1])
-                p = prior.replace(nu=nu, beta=beta, rho_kg_mm3=1e-6, eta1=0.0, eta2=0.0)
+                p = prior.replace(nu=nu, beta=beta, rho_kg_mm3=1e-6, eta1=0.0, eta2=1.0)
                 red = system.reduced(p)
                 fac = cho_factor(red.K)
                 cs = cho_solve(fac, red.F)
                 d1 = cho_solve(fac, red.M @ cs)
-                d2 = cho_solve(fac, red.M @ d1)
-                snaps += [cs, d1, d2]
-                if system.config.damping == "pde_rows":
-                    damp = system.reduced(p.replace(eta2=1.0)).C
-                    snaps.append(cho_solve(fac, damp @ cs))
+                snaps += [cs, d1, cho_solve(fac, red.M @ d1), cho_solve(fac, red.C @ cs)]
         S = np.column_stack(snaps)
         S /= np.linalg.norm(S, axis=0, keepdims=True)
         u, sv, _ = np.linalg.svd(S, full_matrices=False)
         V = u[:, sv > 1e-9 * sv[0]]
         self.V = V
-        self.keys = {k: V.T @ (v @ V) if v.ndim == 2 and v.shape[1] == V.shape[0]
-                     else V.T @ v for k, v in gm.items()}
-        self.coef = coef
-        self.damping = system.config.damping
+        self.blocks = {
+            k: (V.T @ (b @ V) if b.ndim == 2 else V.T @ b) for k, b in system.blocks.items()
+        }
+        self.system = system
         self.H = phi_ref @ V
         self.dt = model.dt_s
 
     def matrices(self, p: MaterialParams) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        g = self.keys
-        th = dict(zip("lmk", self.coef(p), strict=True))
-        th["0"] = 1.0
-
-        def gram(a: str, b: str) -> NDArray:
-            return g[a + b] if a + b in g else g[b + a].T
-
-        K = sum(th[a] * th[b] * gram(a, b) for a in "lmk" for b in "lmk")
-        M = p.rho_kg_mm3 * sum(th[a] * g["M" + a] for a in "lmk")
-        F = sum(th[a] * g["F" + a] for a in "lmk")
-        if self.damping == "kelvin_voigt":
-            Kd = K
-        else:
-            Kd = sum(th[a] * th[b] * g["P" + a + b] for a in "lmk" for b in "lm")
-        C = p.eta1 * M + p.eta2 * Kd
-        return np.asarray(M), np.asarray(C), np.asarray(K), np.asarray(F)
+        red = self.system.reduced_from_blocks(self.blocks, p)
+        return red.M, red.C, red.K, red.F
 
     def outputs(self, p: MaterialParams, pressure: NDArray[np.float64]) -> NDArray[np.float64]:
         """Simulated displacements (T, 3L) mm from the static state at ``pressure[0]``."""

@@ -15,13 +15,15 @@ stated here on purpose:
 - the paper's ``B = G^{-1} [Phi; 0]`` lacks the factor ``dt`` of the load (and ``Phi`` there
   stands for the load matrix ``F``).
 
-The boundary rows carry neither mass nor damping that is not theirs (see
-:mod:`core.model.collocation`): they are algebraic in every implicit step, so a pressure change
-is felt by the boundary rows at the same step (no lag from inertia). Stability: in the
-quasi-static limit (``rho -> 0``) the step is a contraction with factor
-``eta2 / (dt + eta2) < 1`` in the norm of ``K`` for the Kelvin-Voigt damping (and in the
-``K``-weighted residual norm for the paper's PDE-row damping); with inertia, a test checks the
-spectral radius over a grid of :data:`~core.model.params.PARAM_BOUNDS`.
+Boundary conditions carry no mass: in the collocation form the boundary rows are algebraic
+in every implicit step (a DAE: a pressure change reaches them at the same step), in the weak
+form the boundary terms enter ``K`` and ``F`` only. Stability: with the weak form (default)
+``M``, ``C = eta1 M + eta2 K`` and ``K`` are symmetric, ``M`` and ``K`` positive definite,
+and implicit Euler is then unconditionally stable (the discrete energy
+``v^T M v + c^T K c`` does not grow). In the quasi-static limit (``rho -> 0``) the step
+``c_k = (eta2 c_{k-1} + dt c_s p_k) / (dt + eta2)`` is an exact first-order lag of the static
+response with time constant ``eta2``. For the (non-symmetric) collocation form a test checks
+the spectral radius over a grid of :data:`~core.model.params.PARAM_BOUNDS`.
 
 Measurement: ``y = H xi`` with ``H = [0 Phi(x_ref)]`` gives the *displacement* of the points
 ``x_ref`` from the unloaded (rest) state, (3 L,), interleaved per point. Positions are
@@ -39,6 +41,7 @@ from scipy.linalg import lu_factor, lu_solve
 
 from core.errors import ModelError
 from core.model.collocation import CollocationConfig, CollocationSystem, ReducedMatrices
+from core.model.galerkin import GalerkinConfig, GalerkinSystem
 from core.model.geometry import LayoutConfig, PatchGeometry, build_geometry
 from core.model.mls import shape_functions
 from core.model.params import MaterialParams
@@ -96,7 +99,7 @@ class HeartModel:
     """
 
     geometry: PatchGeometry
-    system: CollocationSystem
+    system: GalerkinSystem | CollocationSystem
     params: MaterialParams
     dt_s: float
     matrices: ReducedMatrices
@@ -114,7 +117,9 @@ class HeartModel:
         params: MaterialParams | None = None,
         dt_s: float = 1.0 / 30.0,
         layout_config: LayoutConfig | None = None,
+        method: Literal["galerkin", "collocation"] = "galerkin",
         collocation_config: CollocationConfig | None = None,
+        galerkin_config: GalerkinConfig | None = None,
     ) -> HeartModel:
         """Build the model from landmark reference positions.
 
@@ -132,8 +137,13 @@ class HeartModel:
             Default :class:`MaterialParams()`.
         dt_s : float
             Time step, s (the frame period).
-        layout_config, collocation_config
-            Node placement and collocation weighting.
+        layout_config : LayoutConfig or None
+            Node placement and MLS supports.
+        method : {"galerkin", "collocation"}
+            Weak form on the MLS space (default; see :mod:`core.model.galerkin` for why) or
+            the paper's collocation (:mod:`core.model.collocation`).
+        collocation_config, galerkin_config
+            Settings of the chosen discretization.
 
         Raises
         ------
@@ -149,14 +159,20 @@ class HeartModel:
             layout=layout,
             config=layout_config,
         )
-        system = CollocationSystem(geometry, side_condition="robin", config=collocation_config)
+        system: GalerkinSystem | CollocationSystem
+        if method == "collocation":
+            system = CollocationSystem(geometry, side_condition="robin", config=collocation_config)
+        elif method == "galerkin":
+            system = GalerkinSystem(geometry, side_condition="robin", config=galerkin_config)
+        else:
+            raise ModelError(f"method must be 'galerkin' or 'collocation', got {method!r}")
         return cls._assemble(geometry, system, params or MaterialParams(), float(dt_s))
 
     @classmethod
     def _assemble(
         cls,
         geometry: PatchGeometry,
-        system: CollocationSystem,
+        system: GalerkinSystem | CollocationSystem,
         params: MaterialParams,
         dt_s: float,
     ) -> HeartModel:

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.model.collocation import CollocationConfig, CollocationSystem
+from core.model.galerkin import GalerkinSystem
 from core.model.geometry import LayoutConfig, PatchGeometry, build_geometry
 from core.model.mls import shape_functions
 from core.model.params import MaterialParams
@@ -146,6 +147,7 @@ def lame_cap_error(
     side: Literal["displacement", "robin"] = "displacement",
     n_landmarks: int = 30,
     n_eval: int = 400,
+    method: Literal["galerkin", "collocation"] = "galerkin",
 ) -> dict[str, float]:
     """Relative error of the model's static outer-surface displacement on a Lame cap.
 
@@ -164,7 +166,7 @@ def lame_cap_error(
         layout=layout,
         config=layout_config,
     )
-    system = CollocationSystem(geometry, side_condition=side, config=collocation_config)
+    system = _system(geometry, side, method, collocation_config)
     side_data = _side_data(case, system, side)
     coef = system.static_coefficients(case.params, case.pressure_kpa, side_data)
     pts = _fibonacci_cap(n_eval, case.outer_radius_mm, np.radians(case.half_angle_deg))
@@ -178,8 +180,15 @@ def lame_cap_error(
         "max_relative_error": float(err.max() / scale),
         "n_nodes": geometry.n_nodes,
         "n_states": 6 * geometry.n_nodes,
-        "n_rows": system.n_rows,
     }
+
+
+def _system(
+    geometry: PatchGeometry, side: str, method: str, config: CollocationConfig | None
+) -> CollocationSystem | GalerkinSystem:
+    if method == "collocation":
+        return CollocationSystem(geometry, side_condition=side, config=config)  # type: ignore[arg-type]
+    return GalerkinSystem(geometry, side_condition=side)  # type: ignore[arg-type]
 
 
 def displacement_at(
@@ -297,6 +306,7 @@ def slab_error(
     collocation_config: CollocationConfig | None = None,
     side: Literal["displacement", "robin"] = "robin",
     n_landmarks: int = 30,
+    method: Literal["galerkin", "collocation"] = "galerkin",
 ) -> dict[str, float]:
     """Relative error of the outer-surface displacement on :class:`SlabCase`.
 
@@ -309,7 +319,7 @@ def slab_error(
         landmarks, normal_hint=np.array([0.0, 0.0, 1.0]),
         wall_thickness_mm=case.thickness_mm, layout=layout, config=layout_config,
     )
-    system = CollocationSystem(geometry, side_condition=side, config=collocation_config)
+    system = _system(geometry, side, method, collocation_config)
     pts = system.side_points_mm
     u = slab_displacement(case, pts)
     if side == "displacement":
@@ -329,5 +339,4 @@ def slab_error(
         "max_relative_error": float(err.max() / scale),
         "n_nodes": geometry.n_nodes,
         "n_states": 6 * geometry.n_nodes,
-        "n_rows": system.n_rows,
     }
