@@ -220,6 +220,13 @@ class RecordingScene:
     def show_click(self, camera: int, pixel: np.ndarray) -> np.ndarray:
         """Put a small marker where ``pixel`` of ``camera`` lies on its frustum image.
 
+        Parameters
+        ----------
+        camera : int
+            Camera index.
+        pixel : (2,) float64, px
+            Pixel ``(u, v)`` of that camera's image.
+
         Returns
         -------
         (3,) float64, mm
