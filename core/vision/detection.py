@@ -158,8 +158,13 @@ class MarkerDetector:
             raise VisionError(f"marker HSV range {lo.tolist()}..{hi.tolist()} is empty")
         self._ranges = ([(lo, hi)] if lo[0] <= hi[0] else
                         [(lo, np.array([179, hi[1], hi[2]])), (np.array([0, lo[1], lo[2]]), hi)])
-        radii = [0.5 * self.markers.diameter_mm * cam.focal_px
-                 / float(cam.depth(wp[None])[0]) for cam in self.cameras]
+        depths = [float(cam.depth(wp[None])[0]) for cam in self.cameras]
+        for cam, z in zip(self.cameras, depths, strict=True):
+            if z <= 0:
+                raise VisionError(f"camera {cam.name!r}: the working point lies behind the "
+                                  "camera")
+        radii = [0.5 * self.markers.diameter_mm * cam.focal_px / z
+                 for cam, z in zip(self.cameras, depths, strict=True)]
         self.scale = max(1, int(np.floor(min(radii) / self.config.target_radius_px)))
         self.limits = tuple(self._limits(cam) for cam in self.cameras)
 
@@ -375,9 +380,9 @@ class MarkerDetector:
         cyy = np.bincount(lbl, weights=fy * fy, minlength=n_lab) / m - my * my
         cxy = np.bincount(lbl, weights=fx * fy, minlength=n_lab) / m - mx * my
         # identity of a blob across overlapping windows: camera, area, summed image coords
-        keys = (((lab_cam.astype(np.int64) << 14) + cnt.astype(np.int64)) << 24
-                + np.round(sum_x + cnt * wx).astype(np.int64)) << 24
-        keys += np.round(sum_y + cnt * wy).astype(np.int64)
+        keys = (lab_cam.astype(np.int64) << 14) + cnt.astype(np.int64)
+        keys = (keys << 24) + np.round(sum_x + cnt * wx).astype(np.int64)
+        keys = (keys << 24) + np.round(sum_y + cnt * wy).astype(np.int64)
         mx = mx + wx  # image coordinates (reduced image)
         my = my + wy
         labels = np.flatnonzero(cand & ~touch_win)
@@ -452,15 +457,64 @@ class MarkerDetector:
                          np.array(mom["mu11"] / mom["m00"]))
             return x, y, area, float(a), float(b), 1.0, False
         keep = pts[~hidden]
-        share = keep.shape[0] / pts.shape[0]
-        if share < self.config.min_boundary_seen or keep.shape[0] < 6:
+        if keep.shape[0] < 6 or keep.shape[0] < self.config.min_boundary_seen * 0.5 * pts.shape[0]:
             return None
-        (ex, ey), (d1, d2), _ = cv2.fitEllipse(keep.astype(np.float32).reshape(-1, 1, 2))
+        (ex, ey), (d1, d2), ang = cv2.fitEllipse(keep.astype(np.float32).reshape(-1, 1, 2))
+        if not (np.isfinite(ex) and np.isfinite(ey) and d1 > 0 and d2 > 0):
+            return None
+        share = _outline_share(keep, ex, ey, d1, d2, ang)
+        if share < 0.7:
+            # an ellipse fitted to a short arc is ill-determined: fit a circle instead
+            ex, ey, rad = _fit_circle(keep.astype(np.float64))
+            if not np.isfinite(rad) or rad <= 0:
+                return None
+            d1 = d2 = 2.0 * rad
+            share = _outline_share(keep, ex, ey, d1, d2, 0.0)
+        if share < self.config.min_boundary_seen:
+            return None
+        # the centre of a marker seen more than half lies on its visible part
+        cx, cy = int(round(ex)), int(round(ey))
+        if not (0 <= cy < filled.shape[0] and 0 <= cx < filled.shape[1]) or not filled[cy, cx]:
+            return None
         # boundary pixel centres lie half a pixel inside the true outline
         a, b = 0.5 * max(d1, d2) + 0.5, 0.5 * min(d1, d2) + 0.5
-        if not (np.isfinite(a) and np.isfinite(b)) or a > lim.radius_max * 1.5:
+        if a > lim.radius_max * 1.5:
             return None
         return ex + ox, ey + oy, area, a, b, share, True
+
+
+def _outline_share(pts: np.ndarray, ex: float, ey: float, d1: float, d2: float,
+                   ang_deg: float) -> float:
+    """Angular coverage of boundary points around an ellipse, in bins of ~1.5 px of outline."""
+    th = np.deg2rad(ang_deg)
+    rel = pts - np.array([ex, ey])
+    u = (rel[:, 0] * np.cos(th) + rel[:, 1] * np.sin(th)) / (0.5 * d1)
+    v = (-rel[:, 0] * np.sin(th) + rel[:, 1] * np.cos(th)) / (0.5 * d2)
+    n_bins = max(12, int(0.5 * np.pi * (d1 + d2) / 1.5))
+    bins = np.floor((np.arctan2(v, u) + np.pi) / (2 * np.pi) * n_bins).astype(np.int64)
+    return float(np.unique(bins % n_bins).size / n_bins)
+
+
+def _fit_circle(pts: np.ndarray) -> tuple[float, float, float]:
+    """Algebraic (Kasa) least-squares circle through (N, 2) points: centre x, y and radius."""
+    A = np.column_stack([pts, np.ones(pts.shape[0])])
+    rhs = -(pts**2).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+    cx, cy = -0.5 * sol[0], -0.5 * sol[1]
+    r2 = cx * cx + cy * cy - sol[2]
+    if not r2 > 0:
+        return float(cx), float(cy), float("nan")
+    p = np.array([cx, cy, np.sqrt(r2)])
+    for _ in range(10):  # geometric refinement: Gauss-Newton on the point-to-circle distances
+        d = pts - p[:2]
+        dist = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+        res = dist - p[2]
+        J = np.column_stack([-d / dist[:, None], -np.ones(pts.shape[0])])
+        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        p += step
+        if np.abs(step).max() < 1e-9:
+            break
+    return float(p[0]), float(p[1]), float(p[2])
 
 
 def _axes(cxx: np.ndarray, cyy: np.ndarray, cxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,8 @@ TISSUE_BGR = (60, 60, 170)      # reddish, outside it
 HIGHLIGHT_BGR = (250, 250, 250)
 
 
-def look_at(center: np.ndarray, target: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def look_at(center: np.ndarray, target: np.ndarray,
+            up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """R (world -> camera) and t of a camera at ``center`` looking at ``target``."""
     z = target - center
     z = z / np.linalg.norm(z)
@@ -85,12 +86,15 @@ def render(cam: Camera, centers: np.ndarray, normals: np.ndarray | None = None, 
     return img
 
 
-def marker_field(n: int = 26, seed: int = 0, spread_mm: float = 30.0) -> np.ndarray:
-    """(n, 3) marker centres on a gently curved surface near the origin, >= 8 mm apart."""
+def marker_field(n: int = 26, seed: int = 0, spread_mm: float = 30.0,
+                 spacing_mm: float = 8.0) -> np.ndarray:
+    """(n, 3) marker centres on a gently curved surface near the origin, >= spacing apart."""
     rng = np.random.default_rng(seed)
     pts: list[np.ndarray] = []
-    while len(pts) < n:
+    for _ in range(100000):
+        if len(pts) == n:
+            return np.array(pts)
         p = rng.uniform(-spread_mm, spread_mm, 2)
-        if all(np.linalg.norm(p - q[:2]) > 8.0 for q in pts):
+        if all(np.linalg.norm(p - q[:2]) > spacing_mm for q in pts):
             pts.append(np.array([p[0], p[1], 0.004 * (p @ p)]))
-    return np.array(pts)
+    raise ValueError(f"cannot place {n} markers {spacing_mm} mm apart in +-{spread_mm} mm")

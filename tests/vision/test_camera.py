@@ -1,0 +1,80 @@
+import cv2
+import numpy as np
+import pytest
+
+from core.data.recording import CameraCalibration, decompose_projection
+from core.errors import VisionError
+from core.vision import Camera
+
+DISTS = [
+    [],
+    [0.1, -0.05, 0.001, -0.002],
+    [-0.3, 0.1, 0.001, 0.002, -0.02],
+    [-0.3, 0.1, 0.001, 0.002, -0.02, 0.01, 0.002, 0.001],
+    [-0.3, 0.1, 0.001, 0.002, -0.02, 0.01, 0.002, 0.001, 0.001, -0.001, 0.002, 0.0005],
+    [-0.3, 0.1, 0.001, 0.002, -0.02, 0.01, 0.002, 0.001, 0.001, -0.001, 0.002, 0.0005, 0.01,
+     -0.02],
+]
+
+
+def _camera(dist: list[float]) -> tuple[Camera, np.ndarray]:
+    rvec = np.array([0.1, -0.2, 0.05])
+    R = cv2.Rodrigues(rvec)[0]
+    K = np.array([[800.0, 0, 320], [0, 790, 240], [0, 0, 1]])
+    return Camera("c", 640, 480, K, np.array(dist), R, np.array([5.0, -3.0, 300.0])), rvec
+
+
+@pytest.mark.parametrize("dist", DISTS, ids=lambda d: f"{len(d)}coef")
+def test_project_matches_opencv(dist: list[float]) -> None:
+    cam, rvec = _camera(dist)
+    X = np.random.default_rng(0).normal(0, 40, (200, 3))
+    ref = cv2.projectPoints(X, rvec, cam.t, cam.K, np.array(dist) if dist else None)[0]
+    assert np.abs(cam.project(X) - ref.reshape(-1, 2)).max() < 1e-9
+
+
+@pytest.mark.parametrize("dist", DISTS, ids=lambda d: f"{len(d)}coef")
+def test_jacobian_matches_finite_differences(dist: list[float]) -> None:
+    cam, _ = _camera(dist)
+    X = np.random.default_rng(1).normal(0, 40, (50, 3))
+    uv, J = cam.project_jacobian(X)
+    assert np.allclose(uv, cam.project(X), atol=1e-12)
+    h = 1e-4
+    Jn = np.stack([(cam.project(X + h * e) - cam.project(X - h * e)) / (2 * h)
+                   for e in np.eye(3)], axis=-1)
+    assert np.abs(J - Jn).max() < 1e-6
+
+
+@pytest.mark.parametrize("dist", DISTS, ids=lambda d: f"{len(d)}coef")
+def test_undistort_round_trip_and_opencv(dist: list[float]) -> None:
+    cam, _ = _camera(dist)
+    rng = np.random.default_rng(2)
+    uv = np.column_stack([rng.uniform(0, 639, 300), rng.uniform(0, 479, 300)])
+    xn = cam.undistort_points(uv)
+    assert np.abs(cam.normalized_to_pixels(xn) - uv).max() < 1e-8
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15)
+    ref = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist, None, None, None, crit)
+    assert np.abs(xn - ref.reshape(-1, 2)).max() < 1e-7
+    ideal = cam.undistort_to_ideal(uv)
+    assert np.allclose(cam.ideal_to_normalized(ideal), xn, atol=1e-12)
+
+
+def test_from_calibration_and_p_matrix_camera() -> None:
+    cam, _ = _camera([])
+    cal = CameraCalibration("p", 640, 480, cam.K, np.zeros(0), cam.R, cam.t, "p", source="P")
+    K, R, t = decompose_projection(3.7 * cal.P)
+    c2 = Camera.from_calibration(CameraCalibration("p", 640, 480, K, np.zeros(0), R, t, "p"))
+    X = np.random.default_rng(3).normal(0, 30, (20, 3))
+    h = np.hstack([X, np.ones((20, 1))]) @ cal.P.T
+    assert np.abs(c2.project(X) - h[:, :2] / h[:, 2:]).max() < 1e-8
+    assert np.allclose(c2.center_world, cam.center_world)
+
+
+def test_bad_camera_input() -> None:
+    K = np.eye(3)
+    with pytest.raises(VisionError, match="distortion coefficients"):
+        Camera("c", 10, 10, K, np.zeros(3), np.eye(3), np.zeros(3))
+    with pytest.raises(VisionError, match="not a rotation"):
+        Camera("c", 10, 10, K, np.zeros(0), 2 * np.eye(3), np.zeros(3))
+    cam = Camera("c", 10, 10, K, np.zeros(0), np.eye(3), np.zeros(3))
+    with pytest.raises(VisionError, match=r"\(N, 3\)"):
+        cam.project(np.zeros((4, 2)))

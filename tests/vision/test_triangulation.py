@@ -1,0 +1,80 @@
+import numpy as np
+import pytest
+
+from core.errors import VisionError
+from core.vision import linear_triangulate, triangulate
+from tests.vision.synthetic import make_rig
+
+
+@pytest.mark.parametrize("views", [(0, 1), (1, 2), (0, 2), (0, 1, 2)])
+def test_noise_free_round_trip_with_distortion(views: tuple[int, ...]) -> None:
+    rig = make_rig(distortion=True)
+    X = np.random.default_rng(0).normal(0, 25, (60, 3))
+    uv = np.full((60, 3, 2), np.nan)
+    for v in views:
+        uv[:, v] = rig.cameras[v].project(X)
+    tri = triangulate(rig.cameras, uv)
+    assert np.abs(tri.points_world - X).max() < 1e-9
+    assert (tri.n_views == len(views)).all()
+    assert np.nanmax(tri.residuals_px) < 1e-8
+    assert np.isnan(tri.residuals_px[:, [c for c in range(3) if c not in views]]).all()
+    assert tri.in_front.all()
+
+
+def test_mixed_view_sets_in_one_batch() -> None:
+    rig = make_rig()
+    X = np.random.default_rng(1).normal(0, 25, (30, 3))
+    uv = np.stack([cam.project(X) for cam in rig.cameras], axis=1)
+    uv[::3, 2] = np.nan
+    uv[1::3, 0] = np.nan
+    uv[2, :2] = np.nan  # a single view: no point
+    tri = triangulate(rig.cameras, uv)
+    ok = np.ones(30, bool)
+    ok[2] = False
+    assert np.abs(tri.points_world[ok] - X[ok]).max() < 1e-9
+    assert np.isnan(tri.points_world[2]).all()
+
+
+def test_refinement_lowers_the_reprojection_error() -> None:
+    rig = make_rig()
+    rng = np.random.default_rng(2)
+    X = rng.normal(0, 25, (200, 3))
+    uv = np.stack([cam.project(X) for cam in rig.cameras], axis=1) + rng.normal(0, 0.5,
+                                                                              (200, 3, 2))
+    lin = triangulate(rig.cameras, uv, refine=False)
+    gn = triangulate(rig.cameras, uv, refine=True)
+    assert np.all(gn.rms_px <= lin.rms_px + 1e-9)
+    assert gn.rms_px.mean() < lin.rms_px.mean()
+    # the residuals are the distances of the reprojections to the measurements
+    rep = np.stack([cam.project(gn.points_world) for cam in rig.cameras], axis=1)
+    assert np.allclose(np.linalg.norm(rep - uv, axis=2), gn.residuals_px, atol=1e-9)
+
+
+def test_covariance_matches_monte_carlo() -> None:
+    rig = make_rig()
+    X = np.array([[3.0, -4.0, 2.0]])
+    sigma = 0.4
+    clean = np.stack([cam.project(X) for cam in rig.cameras], axis=1)  # (1, 3, 2)
+    rng = np.random.default_rng(3)
+    n = 4000
+    noisy = clean + rng.normal(0, sigma, (n, 3, 2))
+    tri = triangulate(rig.cameras, noisy, sigma_px=sigma)
+    emp = np.cov(tri.points_world.T)
+    pred = triangulate(rig.cameras, clean, sigma_px=sigma).cov[0]
+    # sampling error of a covariance from 4000 samples is about 2-3 %
+    assert np.abs(emp - pred).max() < 0.1 * np.abs(pred).max()
+    assert abs(np.trace(emp) / np.trace(pred) - 1) < 0.08
+    # two views give a larger uncertainty than three
+    two = clean.copy()
+    two[:, 2] = np.nan
+    assert np.trace(triangulate(rig.cameras, two, sigma_px=sigma).cov[0]) > np.trace(pred)
+
+
+def test_triangulation_errors() -> None:
+    rig = make_rig()
+    with pytest.raises(VisionError, match=r"\(N, 3, 2\)"):
+        triangulate(rig.cameras, np.zeros((4, 2, 2)))
+    with pytest.raises(VisionError, match="sigma_px"):
+        triangulate(rig.cameras, np.zeros((1, 3, 2)), sigma_px=0.0)
+    with pytest.raises(VisionError, match="views"):
+        linear_triangulate(rig.cameras, np.zeros((1, 2, 2)))
