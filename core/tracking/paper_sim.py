@@ -30,9 +30,13 @@ listed, with the numbers of a run, in :attr:`PaperSimResult.assumptions`):
 - Units. E = 5 MPa = 5000 kPa. Density: the paper's 100 g/m^3 = 1e-10 kg/mm^3 is ten thousand
   times lighter than water; tissue (1.06e-6 kg/mm^3) is used (at 0.2 Hz the wall is quasi-
   static, so density barely matters). Damping "Ns^2/m^-1" is garbled: eta1 = 0.51 1/s and
-  eta2 = 0.32 s are read as the Rayleigh coefficients of ``C = eta1 M + eta2 K``. beta is
-  read in kPa/mm (= MPa/m, consistent with E in MPa): foundation stiffness beta/alpha = 9
-  kPa/mm.
+  eta2 = 0.32 s are read as the Rayleigh coefficients of ``C = eta1 M + eta2 K``. alpha and
+  beta have no units in the paper; they are read in the unit system that E = 5 MPa suggests
+  (mm, N, MPa, as finite-element codes use): beta = 0.9 MPa/mm = 900 kPa/mm, so the
+  foundation stiffness is beta/alpha = 9 MPa/mm, about 18 E/h for the wall thickness h: the
+  cut sides are held about as firmly as the surrounding wall would hold them. Read in kPa/mm
+  (9 kPa/mm) the cap would float on its foundation, its static response some 30 times that of
+  the wall itself, and the motion would be set by the foundation, not by E.
 - Pressure amplitude: 10000 kPa is a hundred times the physiological pressure and would move
   the wall by tens of centimetres; by default the amplitude is chosen so that the observed
   point moves +-2 mm (quasi-statically), and ``p(t) = A + A sin(2 pi f t)`` stays >= 0.
@@ -109,8 +113,9 @@ class PaperSimConfig:
     """Stiffness-proportional Rayleigh damping eta2 (Kelvin-Voigt retardation time), s."""
     alpha: float = 0.1
     """Weight of the traction term of the Robin condition, dimensionless."""
-    beta_kpa_per_mm: float = 0.9
-    """Weight of the displacement term of the Robin condition, kPa/mm."""
+    beta_kpa_per_mm: float = 900.0
+    """Weight of the displacement term of the Robin condition, kPa/mm (the paper's 0.9 read
+    in MPa/mm)."""
     pressure_frequency_hz: float = 0.2
     """Frequency of the periodic pressure, Hz."""
     pressure_amplitude_kpa: float | None = None
@@ -400,9 +405,12 @@ class PaperSimResult:
             f"Damping: the paper's units 'Ns^2/m^-1' are garbled; read as Rayleigh coefficients "
             f"of C = eta1 M + eta2 K: eta1 = {c.eta1_per_s:g} 1/s, eta2 = {c.eta2_s:g} s "
             f"(Kelvin-Voigt lag; per-frame pole {self.one_step_pole:.3f}).",
-            f"Robin sides alpha N sigma + beta u = 0 with alpha = {c.alpha:g}, beta = "
-            f"{c.beta_kpa_per_mm:g} kPa/mm (= MPa/m, consistent with E in MPa): foundation "
-            f"stiffness {c.beta_kpa_per_mm / c.alpha:g} kPa/mm.",
+            f"Robin sides alpha N sigma + beta u = 0 with alpha = {c.alpha:g} and beta = "
+            f"{c.beta_kpa_per_mm:g} kPa/mm: the paper's unitless 0.9 read in MPa/mm (the mm-N-MPa "
+            f"units that E = 5 MPa suggests); foundation stiffness "
+            f"{c.beta_kpa_per_mm / c.alpha:g} kPa/mm = "
+            f"{c.beta_kpa_per_mm / c.alpha * c.wall_thickness_mm / c.youngs_modulus_kpa:.3g} E/h. "
+            "Read in kPa/mm, the cap would float on a foundation 1000 times softer.",
             f"Pressure p(t) = A + A sin(2 pi {c.pressure_frequency_hz:g} Hz t) with A = "
             f"{self.pressure_amplitude_kpa:.1f} kPa, chosen so that the observed point's static "
             f"z swings by +-{self.pressure_amplitude_kpa * self.static_z_per_kpa_mm:.2f} mm; the "
