@@ -34,6 +34,12 @@ normal equations of its stiffness, ``W = K_r^T``: ``M = W M_r``, ``C = W C_r``, 
 least-squares solution of ``K_r c = F_r p``. The reduced matrices are therefore not the paper's
 "block rows", which cannot be square when there are more conditions than nodes.
 
+Inertia. The projected mass ``W M_r`` is not symmetric; implicit Euler with it is unstable at
+parts of the parameter bounds. The collocation model is therefore quasi-static (no mass;
+``rho`` and ``eta1`` have no effect), which costs nothing at camera rate where the inertial
+modes lie far above the frame rate. The default weak form (:mod:`core.model.galerkin`) keeps
+a symmetric mass and is stable for every parameter.
+
 Damping. The paper puts Rayleigh damping ``eta1 M + eta2 K`` on the PDE rows only. In the
 quasi-static regime that applies at camera rate (inertial modes are above 100 Hz), the
 continuum solution of that model is the static one at every instant, ``u(t) = u_s(p(t))``
@@ -346,7 +352,11 @@ class CollocationSystem:
             return gm[a + b] if a + b in gm else gm[b + a].T
 
         K = sum(theta[a] * theta[b] * gram(a, b) for a in keys for b in keys)
-        M = params.rho_kg_mm3 * sum(theta[a] * gm["M" + a] for a in keys)
+        # The projected mass W M_r is not symmetric, and with it implicit Euler is unstable
+        # at parts of PARAM_BOUNDS (spectral radius up to ~40 on the paper layout). Inertia
+        # is negligible at camera rate (inertial modes above 100 Hz), so the collocation
+        # model is quasi-static: no mass, rho and eta1 without effect.
+        M = 0.0 * gm["Ml"]
         F = sum(theta[a] * gm["F" + a] for a in keys)
         if self.config.damping == "kelvin_voigt":
             Kd = sum(theta[a] * theta[b] * gram(a, b) for a in keys for b in "lmk")

@@ -29,7 +29,7 @@ PARAM_BOUNDS: dict[str, tuple[float, float]] = {
     "eta1": (0.0, 100.0),
     "eta2": (0.0, 1.0),
     "alpha": (1e-3, 1e3),
-    "beta": (1e-4, 1e3),
+    "beta": (1e-2, 1e3),
 }
 """Physical bounds (inclusive) of every parameter, in the units of :class:`MaterialParams`.
 
