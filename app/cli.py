@@ -6,6 +6,7 @@ http://127.0.0.1:8080. Subcommands:
 - ``serve [REC] [--host H] [--port P] [--root DIR ...]``: the browser app;
 - ``info REC``: validate a recording and print a summary;
 - ``synth OUT --scenario NAME --seed N``: write a synthetic recording;
+- ``track REC --out DIR [--occlude A:B ...] [--horizon K]``: track a recording;
 
 Errors in the user's input end with one line on stderr (``heart-tracker: error: ...``) and a
 non-zero exit status, never a traceback.
@@ -49,9 +50,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from core.data.synth import SCENARIOS, write_scenario
-
     from app.progress import ProgressBar
+    from core.data.synth import SCENARIOS, write_scenario
 
     if args.scenario not in SCENARIOS:
         raise HeartTrackerError(f"unknown scenario {args.scenario!r}; choose one of "
@@ -65,6 +65,63 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     print(f"wrote {out}")
+    return 0
+
+
+def _cmd_track(args: argparse.Namespace) -> int:
+    import json
+
+    from app.progress import ProgressBar
+    from core.data import load_recording
+    from core.data.estimates import write_estimates
+    from core.tracking.config import TrackingConfig
+    from core.tracking.experiment import run_recording
+    from core.tracking.occlusion import FrameRange
+
+    out = Path(args.out)
+    targets = [out / "estimates.npz", out / "metrics.json", out / "initialization.json"]
+    if not args.overwrite:
+        for t in targets:
+            if t.exists():
+                raise HeartTrackerError(f"{t}: already exists; choose another --out folder or "
+                                        "pass --overwrite")
+    if args.horizon < 0 or args.horizon > 60:
+        raise HeartTrackerError(f"--horizon must lie in 0..60 frames, got {args.horizon}")
+    occl = [FrameRange.parse(o) for o in args.occlude]
+    rec = load_recording(args.recording)
+    try:
+        for r in occl:
+            if r.stop > rec.frame_count:
+                raise HeartTrackerError(f"--occlude {r}: the recording has {rec.frame_count} "
+                                        f"frames (0..{rec.frame_count - 1})")
+        config = TrackingConfig(horizon=args.horizon)
+        bar = ProgressBar("track")
+        print("initializing ...", file=sys.stderr)
+        try:
+            result = run_recording(rec, config, occlusions=occl, progress=bar)
+        finally:
+            bar.close()
+        out.mkdir(parents=True, exist_ok=True)
+        write_estimates(targets[0], result.estimates, overwrite=args.overwrite)
+        (targets[2]).write_text(json.dumps(result.report.summary(), indent=2) + "\n")
+        print(f"wrote {targets[0]}")
+        if result.metrics is not None:
+            targets[1].write_text(json.dumps(result.metrics, indent=2) + "\n")
+            m = result.metrics
+            print(f"wrote {targets[1]}")
+            print(f"landmarks {m['landmarks']} of {m['true_markers']} markers, "
+                  f"{m['false_landmarks']} false; estimate error "
+                  f"{m['estimate_error_mm']['mean']:.3f} mm mean; one-step prediction "
+                  f"{m['one_step_prediction_error_mm']['mean']:.3f} mm; consistency "
+                  f"{m['consistency_3sigma']:.3f}")
+            if m["occluded_frames"]:
+                print(f"occlusion bridging over {m['occluded_frames']} frames: "
+                      f"{m['occlusion_bridging_error_mm']['mean']:.3f} mm mean")
+            t = m["time_per_frame_ms"]["total"]
+            print(f"time per frame {t['median']:.2f} ms median, {t['p99']:.2f} ms p99; "
+                  f"initialization {m['initialization_s']:.2f} s")
+    finally:
+        rec.close()
     return 0
 
 
@@ -100,6 +157,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace an existing recording in OUT")
     s.set_defaults(func=_cmd_synth)
 
+    s = sub.add_parser("track", help="track a recording and write estimates.npz (and "
+                                     "metrics.json when it has ground truth)")
+    s.add_argument("recording", help="recording folder")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--occlude", action="append", default=[], metavar="A:B",
+                   help="withhold all measurements of frames A..B-1 (repeatable)")
+    s.add_argument("--horizon", type=int, default=0, metavar="K",
+                   help="also predict K frames ahead, with covariance (default 0)")
+    s.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    s.set_defaults(func=_cmd_track)
     return p
 
 

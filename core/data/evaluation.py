@@ -10,7 +10,8 @@ false landmark.
 - reconstruction error: accepted measurement vs truth;
 - one-step prediction error: prediction for frame k made at k-1 vs truth at k (tracking
   phase);
-- estimate error: filtered estimate vs truth (tracking phase);
+- estimate error: filtered estimate vs truth (tracking phase; also over the frames that
+  were not occluded on purpose);
 - occlusion-bridging error: estimate (= prediction, no update) vs truth over frames whose
   measurements were withheld;
 - consistency: share of landmark-frames of the tracking phase where the truth lies inside the
@@ -145,6 +146,7 @@ def evaluate(est: TrackerEstimates, truth: GroundTruth, *,
         "reconstruction_error_mm": _stats(recon[np.isfinite(recon)]),
         "one_step_prediction_error_mm": _stats(pred[track_mask]),
         "estimate_error_mm": _stats(estim[track_mask]),
+        "estimate_error_unoccluded_mm": _stats(estim[track_mask & ~occl_mask]),
         "occlusion_bridging_error_mm": _stats(estim[occl_mask]),
         "consistency_3sigma": float(np.mean(cons_vals)) if cons_vals.size else float("nan"),
         "tracking_frames": int(tracking.sum()),

@@ -87,6 +87,16 @@ class ArxModel:
             np.einsum("ci,ic->c", self.a, past_y) + np.einsum("cip,ip->c", self.b, past_u) + self.c
         )
 
+    def predict_at(self, outputs: FloatArray, inputs: FloatArray, k: int) -> FloatArray:
+        """Prediction (d,) of frame ``k`` from ``outputs`` (N, d) of frames < k (no NaN in
+        the last :attr:`lag` of them) and ``inputs`` (N, p) up to frame k.
+
+        For a recursion that feeds its own predictions back where measurements are missing.
+        """
+        if k < self.lag:
+            raise EstimationError(f"frame {k}: the prediction needs {self.lag} past frames")
+        return self._step(outputs, inputs, k)
+
     def predict_one_step(self, outputs: ArrayLike, inputs: ArrayLike) -> FloatArray:
         """One-step predictions from measured history.
 

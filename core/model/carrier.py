@@ -8,29 +8,36 @@ pressure cannot produce such motion, so during an occlusion the pure patch model
 predict it wrong. The carrier adds it as a kinematic layer: every material point ``x`` moves
 with a rigid motion of the patch about its centre ``x_c``,
 
-    u_carrier(x, t) = T(t) + omega(t) x (x - x_c) + a(t) + M(t) (x - x_c) / ell,
+    u_carrier(x, t) = T(t) + M(t) (x - x_c) / ell,        [T; vec M] = G s(t) + z(t),
 
-where ``[T; omega] = G s(t)``: ``s(t)`` holds ``K`` first-order lagged responses of the
-measured pressure (time constants ``tau_i``: ``s_i' = (p - s_i) / tau_i``), ``G`` (6, K) maps
-them to translation (mm) and rotation (rad, small angles). The lagged responses use the exact
-discretization of the first-order lag with the pressure held over a step, in the tracker's
-convention ``s_k = a s_{k-1} + (1 - a) p_k``, ``a = exp(-dt / tau)``.
+an affine displacement field about the patch centre ``x_c`` (a translation and a
+displacement gradient, which holds the rotations, the stretches and the shears; ``ell`` makes
+all twelve modes millimetres at the patch's radius). ``s(t)`` holds ``K`` first-order lagged
+responses of the measured pressure (time constants ``tau_i``: ``s_i' = (p - s_i) / tau_i``),
+and ``G`` (12, K) maps them to the affine modes: a linear combination of lags of different
+time constants (with signs of its own) also makes the overshoot of an underdamped response.
+The lagged responses use the exact discretization of the first-order lag with the pressure
+held over a step, in the tracker's convention ``s_k = a s_{k-1} + (1 - a) p_k``,
+``a = exp(-dt / tau)``. The lagged pressures are known from the measured pressure alone, so
+the tracker computes this part directly (a known, moving offset of each landmark) instead of
+estimating it: a filter that could adjust them would trade them against the measurement
+noise, and the large gains of nearly collinear lags would amplify that.
 
-The second part, ``a`` (3, mm) and ``M`` (3x3, mm at the distance ``ell`` from the centre),
-is an affine motion that the pressure does not explain: respiratory drift, beat-to-beat
+The second part, ``z(t)`` (12 states, the same affine modes), is the affine motion that the
+pressure does not explain: respiratory drift, beat-to-beat
 changes, the part of the deformation the elastic model misses. It has no cause the tracker
 can measure, so it is a first-order autoregressive process ``z_k = phi z_{k-1} + w_k`` (12
 states): measured, the filter follows it; occluded, its prediction decays to zero with
 ``phi``, so the physical model (and the pressure-driven carrier) carry the prediction.
 
 The carrier is identified from the residual of the physical model over the initialization
-window: for every pair of time constants from a grid the gains ``G`` and a constant per
-landmark follow by linear least squares; the pair with the smallest residual wins. The
+window: for every set of ``K`` time constants from a grid the gains ``G`` and a constant per
+landmark follow by linear least squares; the set with the smallest residual wins. The
 remaining residual, projected on the affine modes frame by frame, gives ``phi`` (its lag-one
 autocorrelation) and the variance of ``w`` (its one-step innovations); what is left outside
 the affine modes is the model's representation error (a covariance the filter adds to the
-measurement noise). The carrier's state (``K + 12`` entries: the lagged pressures, then the
-affine modes) is appended to the model's.
+measurement noise). The carrier's state (the twelve affine modes) is appended to the
+model's.
 """
 
 from __future__ import annotations
@@ -44,25 +51,7 @@ from numpy.typing import NDArray
 from core.errors import ModelError
 
 #: Candidate time constants of the lagged pressure responses, s.
-DEFAULT_LAGS_S: tuple[float, ...] = (0.005, 0.02, 0.04, 0.07, 0.1, 0.15, 0.22, 0.32)
-
-
-def rigid_basis(points_mm: NDArray[np.float64], centre_mm: NDArray[np.float64]
-                ) -> NDArray[np.float64]:
-    """Displacement of points under unit rigid motions: (L, 3, 6).
-
-    Columns 0-2: translations along x, y, z (1 mm); 3-5: small rotations about x, y, z
-    through ``centre_mm`` (1 rad, linearized: ``omega x (x - x_c)``).
-    """
-    r = np.asarray(points_mm, np.float64).reshape(-1, 3) - centre_mm
-    L = r.shape[0]
-    out = np.zeros((L, 3, 6))
-    out[:, :, :3] = np.eye(3)
-    # omega x r = -[r]x omega
-    out[:, 0, 4], out[:, 0, 5] = r[:, 2], -r[:, 1]
-    out[:, 1, 3], out[:, 1, 5] = -r[:, 2], r[:, 0]
-    out[:, 2, 3], out[:, 2, 4] = r[:, 1], -r[:, 0]
-    return out
+DEFAULT_LAGS_S: tuple[float, ...] = (0.005, 0.015, 0.03, 0.05, 0.08, 0.12, 0.2)
 
 
 def affine_basis(points_mm: NDArray[np.float64], centre_mm: NDArray[np.float64],
@@ -101,7 +90,7 @@ class CarrierMotion:
     ----------
     centre_mm : (3,) float64, mm, world: centre of the rotations
     lags_s : (K,) float64, s: time constants of the lagged pressures
-    gains : (6, K) float64: translation (mm/kPa) and rotation (rad/kPa) per lagged pressure
+    gains : (12, K) float64: affine modes (mm/kPa) per lagged pressure
     dt_s : float, s: the frame period
     scale_mm : float, mm: the distance ``ell`` of the affine modes
     affine_decay : float: ``phi`` of the affine modes per frame
@@ -128,49 +117,51 @@ class CarrierMotion:
 
     @property
     def n_states(self) -> int:
-        """Lagged pressures, then the twelve affine modes."""
-        return self.n_lags + 12
+        """The twelve autoregressive affine modes (the lagged pressures are not states)."""
+        return 12
 
     @property
     def decay(self) -> NDArray[np.float64]:
+        """(K,) ``a = exp(-dt / tau)`` of the lagged pressures."""
         return np.exp(-self.dt_s / self.lags_s)
 
     def transition(self) -> NDArray[np.float64]:
-        """(K+12, K+12): diag(a) for the lags, ``phi`` for the affine modes."""
-        return np.diag(np.concatenate([self.decay, np.full(12, self.affine_decay)]))
-
-    def input_matrix(self) -> NDArray[np.float64]:
-        """(K+12, 1): how the pressure of a step enters."""
-        return np.concatenate([1.0 - self.decay, np.zeros(12)])[:, None]
+        """(12, 12): ``phi I`` of the affine modes."""
+        return np.eye(12) * self.affine_decay
 
     def noise_matrix(self) -> NDArray[np.float64]:
-        """(K+12, 12): how the affine innovations (mm) enter."""
-        out = np.zeros((self.n_states, 12))
-        out[self.n_lags:] = np.eye(12)
-        return out
+        """(12, 12): how the affine innovations (mm) enter."""
+        return np.eye(12)
 
     def rows(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(3L, K+12): displacement of points per carrier state, rows interleaved per point."""
-        basis = rigid_basis(points_mm, self.centre_mm)  # (L, 3, 6)
-        lag_rows = basis @ self.gains  # (L, 3, K)
+        """(3L, 12): displacement of points per affine state, rows interleaved per point."""
         aff = affine_basis(points_mm, self.centre_mm, self.scale_mm)
-        L = basis.shape[0]
-        return np.concatenate([lag_rows, aff], axis=2).reshape(3 * L, self.n_states)
+        return aff.reshape(-1, 12)
 
-    def initial_state(self, pressure_kpa: float) -> NDArray[np.float64]:
-        """Equilibrium with a constant pressure, affine modes at rest."""
-        return np.concatenate([np.full(self.n_lags, float(pressure_kpa)), np.zeros(12)])
+    def pressure_rows(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(L, 3, K): displacement of points per lagged pressure (mm per kPa)."""
+        return affine_basis(points_mm, self.centre_mm, self.scale_mm) @ self.gains
+
+    def initial_lags(self, pressure_kpa: float) -> NDArray[np.float64]:
+        """(K,) lagged pressures in equilibrium with a constant pressure, kPa."""
+        return np.full(self.n_lags, float(pressure_kpa))
+
+    def step_lags(self, lags_kpa: NDArray[np.float64], pressure_kpa: float
+                  ) -> NDArray[np.float64]:
+        """(K,) lagged pressures one frame on, kPa."""
+        a = self.decay
+        return a * lags_kpa + (1.0 - a) * float(pressure_kpa)
 
     def displacement(self, points_mm: NDArray[np.float64],
                      pressure_kpa: NDArray[np.float64]) -> NDArray[np.float64]:
         """(T, L, 3) mm: carrier displacement of points driven by a pressure series (T,)."""
         s = lagged_pressure(pressure_kpa, self.lags_s, self.dt_s)
-        basis = rigid_basis(points_mm, self.centre_mm)
+        basis = affine_basis(points_mm, self.centre_mm, self.scale_mm)
         return np.einsum("lcm,mk,tk->tlc", basis, self.gains, s)
 
 
 def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float64],
-                points_mm: NDArray[np.float64], dt_s: float, *, n_lags: int = 2,
+                points_mm: NDArray[np.float64], dt_s: float, *, n_lags: int = 4,
                 lags_s: tuple[float, ...] = DEFAULT_LAGS_S) -> CarrierMotion:
     """Identify the carrier from the residual of the physical model.
 
@@ -185,7 +176,7 @@ def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float
     dt_s : float
         Frame period, s.
     n_lags : int
-        How many lagged pressures (1 or 2).
+        How many lagged pressures (1 to 4).
 
     Returns
     -------
@@ -200,13 +191,15 @@ def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float
     """
     R = np.asarray(residual_mm, np.float64)
     T, L, _ = R.shape
-    if n_lags not in (1, 2):
-        raise ModelError(f"n_lags must be 1 or 2, got {n_lags}")
-    if T < 6 * n_lags + 4 or L < 3:
+    if not 1 <= n_lags <= 4:
+        raise ModelError(f"n_lags must lie in 1..4, got {n_lags}")
+    if T * L < 4 * 12 * n_lags or T < 2 * n_lags + 4 or L < 4:
         raise ModelError(f"carrier: {T} frames of {L} landmarks are too few to identify "
-                         f"{6 * n_lags} gains")
+                         f"{12 * n_lags} gains")
     centre = np.nanmean(points_mm, axis=0)
-    basis = rigid_basis(points_mm, centre)  # (L, 3, 6)
+    scale = float(np.sqrt(np.nanmean(np.sum((points_mm - centre) ** 2, axis=1))))
+    scale = max(scale, 1.0)
+    basis = affine_basis(points_mm, centre, scale)  # (L, 3, 12)
     ok = np.isfinite(R).all(axis=2)  # (T, L)
     Rc = np.where(ok[..., None], R, 0.0)
     cnt = np.maximum(ok.sum(axis=0), 1)
@@ -221,11 +214,11 @@ def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float
         sc = np.where(ok[..., None], s[:, None, :], 0.0)  # (T, L, K)
         sc = sc - (sc.sum(axis=0) / cnt[:, None])[None] * ok[..., None]
         D = np.einsum("lcm,tlk->tlcmk", basis, sc)[ok]  # (N, 3, 6, K)
-        A = D.reshape(-1, 6 * n_lags)
+        A = D.reshape(-1, 12 * n_lags)
         g, *_ = np.linalg.lstsq(A, y.reshape(-1), rcond=None)
         err = float(np.mean((A @ g - y.reshape(-1)) ** 2))
         if best is None or err < best[0]:
-            best = (err, lags, g.reshape(6, n_lags))
+            best = (err, lags, g.reshape(12, n_lags))
     assert best is not None
     _, lags, G = best
     # what the pressure does not explain: affine modes frame by frame, then AR(1) statistics
@@ -234,9 +227,7 @@ def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float
     fc = np.where(ok[..., None], fitted, 0.0)
     fc = fc - (fc.sum(axis=0) / cnt[:, None])[None] * ok[..., None]
     rest = np.where(ok[..., None], Rc - fc, np.nan)  # (T, L, 3)
-    scale = float(np.sqrt(np.nanmean(np.sum((points_mm - centre) ** 2, axis=1))))
-    scale = max(scale, 1.0)
-    aff = affine_basis(points_mm, centre, scale)  # (L, 3, 12)
+    aff = basis
     z = np.full((T, 12), np.nan)
     outside = []
     for t in range(T):

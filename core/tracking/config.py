@@ -54,6 +54,10 @@ class TrackingConfig:
     join_after_frames: int = 20
     """A marker found by the measurement-based tracker beside the landmarks joins the model
     after it was reconstructed on this many frames."""
+    join_margin_mm: float = 6.0
+    """A marker may join up to this far outside the intervention area of the initialization
+    (the model's shape functions extrapolate smoothly over a few mm; farther out, the patch
+    would have to be rebuilt)."""
     discovery_every_frames: int = 15
     """The whole-image search for markers that are not landmarks yet runs every this many
     frames (each candidate is then followed on every frame in a small window)."""

@@ -1,7 +1,8 @@
 """Identification at the end of the initialization: parameters, rest positions, noise.
 
-- Parameters theta and each landmark's rest position: :func:`core.model.identify` (bounded
-  weighted least squares of the output error, eq. 8, on the window's tracks).
+- Parameters theta and each landmark's rest position:
+  :func:`core.model.identification.identify_parameters` (bounded weighted least squares of
+  the output error, eq. 8, on the window's tracks).
 - Pixel noise: from the reprojection residuals of the window's three-view reconstructions
   (each point has 2 x 3 - 3 = 3 degrees of freedom), so ``sigma_px^2 = sum |r|^2 / (3 N)``.
 - Measurement covariance: the triangulation covariances of the window's points, rescaled to
@@ -29,6 +30,7 @@ from scipy.ndimage import gaussian_filter1d
 from core.errors import IdentificationError
 from core.estimation import FilterConfig, KalmanFilter, identify_process_noise
 from core.model.carrier import CarrierMotion, fit_carrier
+from core.model.identification import identify_parameters
 from core.model.state_space import HeartModel
 from core.tracking.config import TrackingConfig
 from core.tracking.system import TrackingSystem, build_system
@@ -105,11 +107,16 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
     rounds = 2 if config.carrier_motion else 1
     for _ in range(rounds):
         if config.identify_parameters:
-            from core.model import identify
-
-            res = identify(model, pressure_kpa, target)
+            res = identify_parameters(model, target, pressure_kpa, reference_positions_mm=refs)
             model = res.model
-            report = res.summary()
+            report = {
+                "identified": list(res.identified),
+                "fixed": dict(res.fixed),
+                "singular_values": res.singular_values.tolist(),
+                "physics_residual_rms_mm": res.rms_residual_mm,
+                "iterations": res.iterations,
+                "time_s": res.time_s,
+            }
         else:
             report = {"identified": [], "fixed": "all (identify_parameters=False)"}
         if config.carrier_motion:
@@ -121,10 +128,15 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
     resid = Y - disp - rest[None]
     report["residual_rms_mm"] = float(np.sqrt(np.nanmean(resid**2)))
     if carrier is not None:
+        model_error = carrier.model_error_mm2
+    else:
+        r = resid[np.isfinite(resid).all(axis=2)]
+        model_error = np.cov(r.T) if r.shape[0] > 3 else np.eye(3) * 1e-4
+    if carrier is not None:
         report["carrier"] = {
             "lags_s": carrier.lags_s.tolist(),
             "translation_mm_per_kpa": carrier.gains[:3].tolist(),
-            "rotation_rad_per_kpa": carrier.gains[3:].tolist(),
+            "gradient_mm_per_kpa": carrier.gains[3:].tolist(),
             "residual_rms_without_mm": carrier.rms_before_mm,
             "residual_rms_with_mm": carrier.rms_after_mm,
             "affine_decay_per_frame": carrier.affine_decay,
@@ -149,14 +161,17 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
         R = np.eye(3) * 0.01
     Cw = (config.process_noise_kpa2 if config.process_noise_kpa2 is not None
           else max(pressure_noise_variance(pressure_kpa), 1e-6))
-    system = build_system(model, carrier, reduced_order=config.reduced_order)
+    system = build_system(model, carrier, reduced_order=config.reduced_order,
+                          model_error_mm2=0.5 * (model_error + model_error.T))
     q_aff = carrier.affine_noise_mm2 if carrier is not None else 0.0
-    R = R + system.model_error_mm2()
+    R = R + system.model_error_mm2
     rows = system.rows(refs)
     x0 = system.initial_state(float(pressure_kpa[0]))
     n = system.n_states
     inputs = system.inputs(pressure_kpa)
-    disp_meas = Y - rest[None]
+    known = (carrier.displacement(refs, pressure_kpa) if carrier is not None
+             else np.zeros_like(Y))
+    disp_meas = Y - rest[None] - known
 
     def make_filter(q_state: float, q_affine: float) -> KalmanFilter:
         return KalmanFilter(system.A, system.B, system.process_cov(Cw, q_affine), R, x0,

@@ -32,6 +32,8 @@ class Landmark:
     reference_mm : (3,) float64, mm, world: reference position (mean over its first frames)
     rest_mm : (3,) float64, mm, world: position with zero model displacement
     rows : (3, n) float64: its rows of H
+    pressure_rows : (3, K) float64: its known displacement per lagged pressure (mm/kPa;
+        the carrier's pressure-driven part, K = 0 without a carrier)
     source : where it came from
     joined_frame : int: first frame it was part of the model
     last_measured : int: last frame with an accepted measurement (-1 never)
@@ -41,6 +43,7 @@ class Landmark:
     reference_mm: np.ndarray
     rest_mm: np.ndarray
     rows: np.ndarray
+    pressure_rows: np.ndarray
     source: LandmarkSource
     joined_frame: int
     last_measured: int = -1
@@ -98,3 +101,14 @@ class LandmarkRegistry:
     def rest_positions(self) -> np.ndarray:
         """(L, 3) float64, mm: rest positions in id order."""
         return np.array([self._items[j].rest_mm for j in sorted(self._items)]).reshape(-1, 3)
+
+    def offsets(self, lags_kpa: np.ndarray) -> np.ndarray:
+        """(L, 3) float64, mm: rest positions plus the known pressure-driven displacement."""
+        items = [self._items[j] for j in sorted(self._items)]
+        if not items:
+            return np.zeros((0, 3))
+        rest = np.array([lm.rest_mm for lm in items])
+        if lags_kpa.size == 0:
+            return rest
+        prow = np.array([lm.pressure_rows for lm in items])  # (L, 3, K)
+        return rest + prow @ lags_kpa

@@ -414,7 +414,9 @@ class PaperSimResult:
             f"Pressure p(t) = A + A sin(2 pi {c.pressure_frequency_hz:g} Hz t) with A = "
             f"{self.pressure_amplitude_kpa:.1f} kPa, chosen so that the observed point's static "
             f"z swings by +-{self.pressure_amplitude_kpa * self.static_z_per_kpa_mm:.2f} mm; the "
-            f"paper's 10000 kPa would swing it by +-{1e4 * self.static_z_per_kpa_mm:.0f} mm.",
+            f"paper's 10000 kPa would swing it by +-{1e4 * self.static_z_per_kpa_mm:.0f} mm. "
+            f"A/E = {self.pressure_amplitude_kpa / c.youngs_modulus_kpa:.2g}, the order of a "
+            "physiological 16 kPa over a myocardial modulus of ~100 kPa.",
             f"Pressure noise: the true wall is driven by p + w, w white, variance "
             f"{c.pressure_noise_var_kpa2:g} kPa^2 (sigma {sw:g} kPa) per frame; the filter "
             "and the ARX model know only the noise-free p, and the filter's C^w is that "
@@ -440,6 +442,11 @@ class PaperSimResult:
             f"(sigma sqrt(2/pi) = {sv * np.sqrt(2 / np.pi):.4f} mm matches the paper's "
             "0.0782 mm for one coordinate); the paper's 'second norm' is reported as the "
             "3D-norm columns.",
+            f"Bound: the ARX model can always fall back on the noise-free response to p, whose "
+            f"error is the noise-driven motion; the exact filter cannot beat its one-frame part. "
+            f"With the per-frame pole a = {self.one_step_pole:.3f} their ratio is about "
+            f"1/sqrt(1 - a^2) = {1 / np.sqrt(1 - self.one_step_pole**2):.2f}, plus the ARX "
+            "model's fitting noise.",
         ]
         return out
 

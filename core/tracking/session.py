@@ -125,7 +125,9 @@ class TrackingSession:
         self._discovery: MarkerDiscovery | None = None
         self._measure_cfg = MeasureConfig(window_sigmas=self.config.window_sigmas,
                                           gate_probability=self.config.gate_probability)
-        self._state_means: deque[tuple[int, np.ndarray]] = deque(maxlen=120)
+        self._state_means: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=120)
+        self._lags = np.zeros(0)
+        self._lags_frame = -1
         self._last_result: FrameResult | None = None
         self._lost_after = max(3, int(round(0.5 / self.dt_s)))
 
@@ -230,6 +232,8 @@ class TrackingSession:
         assert self.system is not None
         system = self.system
         x0 = system.initial_state(float(self.pressure_kpa[first_frame]))
+        self._lags = system.initial_lags(float(self.pressure_kpa[first_frame]))
+        self._lags_frame = first_frame
         P0 = np.eye(system.n_states) * self.config.initial_cov_mm2
         self.kf = KalmanFilter(
             system.A, system.B, system.process_cov(self.process_noise_kpa2,
@@ -242,7 +246,8 @@ class TrackingSession:
             lid = self.landmarks.new_id()
             assert lid == j
             rows = system.rows(ref[None])
-            self.landmarks.add(Landmark(lid, ref.copy(), rest.copy(), rows, "initialization",
+            self.landmarks.add(Landmark(lid, ref.copy(), rest.copy(), rows,
+                                        system.pressure_rows(ref)[0], "initialization",
                                         first_frame))
             self.history.set_reference(lid, ref)
             self.kf.add_landmark(lid, rows)
@@ -277,14 +282,17 @@ class TrackingSession:
         kf = self.kf
         t0 = time.perf_counter()
         ids = self.landmarks.ids
-        rest = self.landmarks.rest_positions()
         assert self.system is not None
+        if k > self._lags_frame:
+            self._lags = self.system.step_lags(self._lags, float(self.pressure_kpa[k]))
+            self._lags_frame = k
+        rest = self.landmarks.offsets(self._lags)
         disp = kf.predict(self.system.inputs(float(self.pressure_kpa[k])))
         if not ids.size:
             disp = np.zeros((0, 3))
         pred = disp + rest
         # the true position's uncertainty: the state's, plus what no state explains
-        model_err = self.system.model_error_mm2()
+        model_err = self.system.model_error_mm2
         pred_cov = kf.landmark_covs() + model_err if ids.size else np.zeros((0, 3, 3))
         t1 = time.perf_counter()
         total = self.occlusions.is_total(k)
@@ -323,8 +331,12 @@ class TrackingSession:
         if self.horizon > 0 and ids.size:
             u = self._future_pressure(k, self.horizon)
             m, c = kf.predict_ahead(self.horizon, self.system.inputs(u), project=True)
-            ahead, ahead_cov = m + rest[None], c + model_err
-        self._state_means.append((k, kf.x.copy()))
+            offs, lags = [], self._lags
+            for pk in u:
+                lags = self.system.step_lags(lags, float(pk))
+                offs.append(self.landmarks.offsets(lags))
+            ahead, ahead_cov = m + np.array(offs), c + model_err
+        self._state_means.append((k, kf.x.copy(), self._lags.copy()))
         t4 = time.perf_counter()
         timings["horizon"] = 1e3 * (t4 - t3)
         rec = FrameRecord(k, float(self.time_s[k]), phase, total, ids, est, est_cov, pred,
@@ -422,21 +434,21 @@ class TrackingSession:
     def _add_point(self, X: np.ndarray, k: int, source: LandmarkSource) -> int:
         assert self.model is not None and self.kf is not None
         # a marker that is a landmark already?
-        ids = self.landmarks.ids
-        if ids.size:
-            rec = self.history.last()
-            cur = rec.estimate if rec is not None else self.landmarks.rest_positions()
-            dd = np.linalg.norm(cur - X, axis=1)
+        rec = self.history.last()
+        if rec is not None and rec.landmark_id.size:
+            current = np.isin(rec.landmark_id, self.landmarks.ids)
+            dd = np.where(current, np.linalg.norm(rec.estimate - X, axis=1), np.inf)
             near = int(np.argmin(dd))
             if dd[near] < 0.5 * self.recording.markers.diameter_mm:
-                raise TrackingError(f"this marker is landmark {int(ids[near])} already")
+                raise TrackingError(f"this marker is landmark {int(rec.landmark_id[near])} "
+                                    "already")
         series = self._recent_measurements(X, k)
         return self.join_landmark(series, source=source)
 
     def _recent_measurements(self, X: np.ndarray, k: int) -> list[tuple[int, np.ndarray]]:
         """Measurements of the marker at X (frame k) on recent frames, for its reference."""
         out = [(k, X)]
-        frames = [f for f, _ in self._state_means if f < k][-self.config.join_after_frames:]
+        frames = [f for f, _, _ in self._state_means if f < k][-self.config.join_after_frames:]
         last = X
         for f in reversed(frames):
             dets = self.detector.detect_windows(
@@ -464,18 +476,22 @@ class TrackingSession:
         Y = np.array([y for _, y in series])
         ref = Y.mean(axis=0)
         try:
-            rows = self.system.rows(ref[None])
+            rows = self.system.rows(ref[None], tolerance_mm=self.config.join_margin_mm)
         except ModelError:
             raise TrackingError(
                 f"the marker at ({ref[0]:.1f}, {ref[1]:.1f}, {ref[2]:.1f}) mm lies outside the "
-                "modelled patch (the intervention area of the initialization); only markers "
-                "inside it can become landmarks") from None
-        states = dict(self._state_means)
-        disp = [rows @ states[int(f)] for f in frames if int(f) in states]
-        mean_disp = np.mean(disp, axis=0) if disp else rows @ self.kf.x
+                "modelled patch (more than "
+                f"{self.config.join_margin_mm:g} mm beyond the intervention area of the "
+                "initialization); only markers on the patch can become landmarks") from None
+        prow = self.system.pressure_rows(ref)[0]
+        states = {f: (x, lg) for f, x, lg in self._state_means}
+        disp = [rows @ states[int(f)][0] + prow @ states[int(f)][1] for f in frames
+                if int(f) in states]
+        mean_disp = (np.mean(disp, axis=0) if disp
+                     else rows @ self.kf.x + prow @ self._lags)
         rest = ref - mean_disp
         lid = self.landmarks.new_id()
-        self.landmarks.add(Landmark(lid, ref, rest, rows, source, self.frame + 1,
+        self.landmarks.add(Landmark(lid, ref, rest, rows, prow, source, self.frame + 1,
                                     last_measured=int(frames.max())))
         self.kf.add_landmark(lid, rows)
         self.history.set_reference(lid, ref)

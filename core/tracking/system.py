@@ -1,8 +1,9 @@
 """The state space the tracker's filter runs on: the physical model, optionally its carrier.
 
 State ``[xi; z]``: the heart model's state ``xi`` (6n, velocities and displacements of the MLS
-coefficients) and the carrier's state ``z`` (lagged pressures and the affine modes, see
-:mod:`core.model.carrier`). Inputs ``u = [p, 0, ..., 0]``: the measured pressure, and twelve
+coefficients) and the carrier's state ``z`` (its twelve autoregressive affine modes, see
+:mod:`core.model.carrier`; the carrier's pressure-driven part is a known offset the session
+computes from the pressure). Inputs ``u = [p, 0, ..., 0]``: the measured pressure, and twelve
 noise-only inputs that drive the affine modes (their variance is the affine innovation).
 A landmark at reference position ``x`` has the rows ``[0 Phi(x) | C(x)]`` (eq. 4 extended
 by the carrier's rows ``C``): still only H changes when it joins.
@@ -27,13 +28,19 @@ from core.model.state_space import HeartModel
 
 @dataclass(frozen=True, eq=False)
 class TrackingSystem:
-    """Matrices of the filter's system (full coordinates) and its reduction."""
+    """Matrices of the filter's system (full coordinates) and its reduction.
+
+    ``model_error_mm2`` (3, 3) is the covariance of the residual that no state explains
+    (from the identification); the filter adds it to the measurement noise and the session
+    to the covariances it reports for the true positions.
+    """
 
     model: HeartModel
     carrier: CarrierMotion | None
     A: NDArray[np.float64]
     B: NDArray[np.float64]
     reduction: ReducedModel | None
+    model_error_mm2: NDArray[np.float64]
 
     @property
     def n_states(self) -> int:
@@ -43,9 +50,13 @@ class TrackingSystem:
     def n_inputs(self) -> int:
         return int(self.B.shape[1])
 
-    def rows(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(3L, n) rows of H for landmarks at reference positions ``points_mm`` (L, 3)."""
-        H = self.model.output_matrix(np.atleast_2d(points_mm))
+    def rows(self, points_mm: NDArray[np.float64], *, tolerance_mm: float = 2.0
+             ) -> NDArray[np.float64]:
+        """(3L, n) rows of H for landmarks at reference positions ``points_mm`` (L, 3).
+
+        Raises ModelError for a point farther than ``tolerance_mm`` outside the patch.
+        """
+        H = self.model.output_matrix(np.atleast_2d(points_mm), tolerance_mm=tolerance_mm)
         if self.carrier is None:
             return H
         return np.hstack([H, self.carrier.rows(np.atleast_2d(points_mm))])
@@ -54,7 +65,7 @@ class TrackingSystem:
         x = self.model.static_state(float(pressure_kpa))
         if self.carrier is None:
             return x
-        return np.concatenate([x, self.carrier.initial_state(pressure_kpa)])
+        return np.concatenate([x, np.zeros(self.carrier.n_states)])
 
     def displacement_mask(self) -> NDArray[np.bool_]:
         """States that get the model-mismatch state noise: the heart's displacements."""
@@ -81,15 +92,28 @@ class TrackingSystem:
             c[1:, 1:] = np.eye(self.n_inputs - 1) * affine_noise_mm2
         return c
 
-    def model_error_mm2(self) -> NDArray[np.float64]:
-        """(3, 3): covariance of what no state explains (added to the measurement noise)."""
+    def pressure_rows(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(L, 3, K): the carrier's known pressure-driven displacement per lagged pressure."""
+        pts = np.atleast_2d(points_mm)
         if self.carrier is None:
-            return np.zeros((3, 3))
-        return self.carrier.model_error_mm2
+            return np.zeros((pts.shape[0], 3, 0))
+        return self.carrier.pressure_rows(pts)
+
+    def initial_lags(self, pressure_kpa: float) -> NDArray[np.float64]:
+        if self.carrier is None:
+            return np.zeros(0)
+        return self.carrier.initial_lags(pressure_kpa)
+
+    def step_lags(self, lags_kpa: NDArray[np.float64], pressure_kpa: float
+                  ) -> NDArray[np.float64]:
+        if self.carrier is None:
+            return lags_kpa
+        return self.carrier.step_lags(lags_kpa, pressure_kpa)
 
 
 def build_system(model: HeartModel, carrier: CarrierMotion | None, *,
-                 reduced_order: int | None) -> TrackingSystem:
+                 reduced_order: int | None,
+                 model_error_mm2: NDArray[np.float64] | None = None) -> TrackingSystem:
     """Stack the model and the carrier, and reduce the model part."""
     n = model.n_states
     red = None
@@ -98,18 +122,18 @@ def build_system(model: HeartModel, carrier: CarrierMotion | None, *,
             red = reduce_system(model.A, model.B, tolerance=1e-6, max_states=reduced_order)
         except EstimationError:
             red = reduce_system(model.A, model.B, tolerance=1e-3, max_states=reduced_order)
+    me = np.zeros((3, 3)) if model_error_mm2 is None else np.asarray(model_error_mm2, float)
     if carrier is None:
-        return TrackingSystem(model, None, model.A, model.B, red)
+        return TrackingSystem(model, None, model.A, model.B, red, me)
     m = carrier.n_states
     A = np.zeros((n + m, n + m))
     A[:n, :n] = model.A
     A[n:, n:] = carrier.transition()
-    B = np.zeros((n + m, 13))
+    B = np.zeros((n + m, 1 + m))
     B[:n, 0] = model.B[:, 0]
-    B[n:, :1] = carrier.input_matrix()
     B[n:, 1:] = carrier.noise_matrix()
     if red is None:
-        return TrackingSystem(model, carrier, A, B, None)
+        return TrackingSystem(model, carrier, A, B, None, me)
     k = red.A.shape[0]
     V = np.zeros((n + m, k + m))
     V[:n, :k] = red.V
@@ -121,4 +145,4 @@ def build_system(model: HeartModel, carrier: CarrierMotion | None, *,
     Br = W.T @ B
     aug = ReducedModel(V=V, W=W, A=Ar, B=Br, singular_values=red.singular_values,
                        relative_error=red.relative_error, method=red.method + "+carrier")
-    return TrackingSystem(model, carrier, A, B, aug)
+    return TrackingSystem(model, carrier, A, B, aug, me)

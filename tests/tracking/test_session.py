@@ -1,0 +1,170 @@
+"""End-to-end tests of the tracking session on a short synthetic recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.data import Recording
+from core.data.estimates import read_estimates, write_estimates
+from core.data.evaluation import evaluate, match_landmarks
+from core.errors import TrackingError
+from core.tracking.config import TrackingConfig
+from core.tracking.occlusion import FrameRange
+from core.tracking.session import TrackingSession
+
+CONFIG = TrackingConfig(identify_parameters=False)
+OCCLUSION = FrameRange(115, 145)
+
+
+@pytest.fixture(scope="module")
+def tracked(short_recording_dir: Path) -> tuple[TrackingSession, dict]:
+    from core.data import load_recording
+
+    rec = load_recording(short_recording_dir)
+    s = TrackingSession(rec, CONFIG)
+    s.occlusions.add_total(OCCLUSION)
+    s.start_initialization()
+    s.run()
+    assert rec.ground_truth is not None
+    return s, evaluate(s.estimates(), rec.ground_truth)
+
+
+def test_initialization_finds_the_markers(tracked: tuple[TrackingSession, dict]) -> None:
+    s, _ = tracked
+    rep = s.report
+    assert rep is not None
+    gt = s.recording.ground_truth
+    assert gt is not None
+    a, b = rep.window
+    present = np.isfinite(gt.positions[a:b]).all(axis=(0, 2))
+    # every marker that exists through the window becomes a landmark, at its mean position
+    assert rep.track_ids.size == int(present.sum())
+    truth_means = gt.positions[a:b][:, present].mean(axis=0)
+    d = np.linalg.norm(rep.references_mm[:, None] - truth_means[None], axis=2).min(axis=1)
+    assert d.max() < 0.05
+    summary = rep.summary()
+    assert summary["params"]["E_kpa"] > 0 and summary["pixel_sigma_px"] > 0
+    assert 0 < rep.measurement_cov_mm2[0, 0] < 0.01
+
+
+def test_tracking_follows_the_truth_and_bridges_the_occlusion(
+        tracked: tuple[TrackingSession, dict]) -> None:
+    _, m = tracked
+    assert m["false_landmarks"] == 0
+    assert m["estimate_error_unoccluded_mm"]["mean"] < 0.06
+    assert m["reconstruction_error_mm"]["rms"] < 0.06
+    assert m["occluded_frames"] == OCCLUSION.stop - OCCLUSION.start
+    assert m["occlusion_bridging_error_mm"]["mean"] < 0.3
+    assert 0.9 <= m["consistency_3sigma"] <= 1.0
+
+
+def test_occluded_frames_are_prediction_only(tracked: tuple[TrackingSession, dict]) -> None:
+    s, _ = tracked
+    est = s.estimates()
+    occ = np.arange(OCCLUSION.start, OCCLUSION.stop)
+    assert est.occluded[occ].all() and not est.occluded[OCCLUSION.stop]
+    assert np.isnan(est.measurement[occ]).all()
+    # without measurements the estimate is the prediction, and its uncertainty grows
+    np.testing.assert_allclose(est.estimate[occ], est.prediction[occ], atol=1e-9)
+    var = np.trace(est.estimate_cov[:, 0], axis1=1, axis2=2)
+    assert var[OCCLUSION.stop - 1] > 2 * var[OCCLUSION.start - 1]
+
+
+def test_marker_attached_later_joins_automatically(
+        tracked: tuple[TrackingSession, dict]) -> None:
+    s, m = tracked
+    auto = [lm for lm in s.landmarks.all() if lm.source == "automatic"]
+    assert len(auto) == 1
+    assert m["marker_recall"] == 1.0
+    gt = s.recording.ground_truth
+    assert gt is not None
+    late = int(np.flatnonzero(np.isnan(gt.positions[0, :, 0]))[0])
+    match = match_landmarks(s.estimates(), gt)
+    assert late in match.marker_of_landmark.tolist()
+
+
+def test_output_matches_the_contract(tracked: tuple[TrackingSession, dict],
+                                     tmp_path: Path) -> None:
+    s, _ = tracked
+    est = s.estimates()
+    T = s.recording.frame_count
+    back = read_estimates(write_estimates(tmp_path / "estimates.npz", est))
+    assert back.estimate.shape == (T, est.landmark_id.size, 3)
+    assert back.phase.dtype == np.int8 and set(np.unique(back.phase)) == {0, 1}
+    assert np.array_equal(back.landmark_id, np.unique(back.landmark_id))
+    # a landmark's estimate is NaN before it exists
+    auto = [lm for lm in s.landmarks.all() if lm.source == "automatic"][0]
+    col = int(np.flatnonzero(back.landmark_id == auto.id)[0])
+    assert np.isnan(back.estimate[: auto.joined_frame - 1, col]).all()
+
+
+def _fresh(rec: Recording, steps: int) -> TrackingSession:
+    s = TrackingSession(rec, CONFIG)
+    s.start_initialization()
+    for _ in range(steps):
+        s.step()
+    return s
+
+
+def test_drop_and_add_a_landmark_by_clicking(short_recording: Recording) -> None:
+    s = _fresh(short_recording, 3)
+    lm = 5
+    cam = s.rig.cameras[0]
+    pixel = cam.project(s.last_result.record.estimate[lm][None])[0]  # type: ignore[union-attr]
+    with pytest.raises(TrackingError, match="already"):
+        s.add_landmark_from_pixel(0, pixel)
+    s.drop_landmark(lm)
+    assert lm not in s.landmark_ids()
+    new = s.add_landmark_from_pixel(0, pixel + 2.0)
+    assert new > lm and new not in (lm,) and new in s.landmark_ids()
+    with pytest.raises(TrackingError, match="no landmark"):
+        s.drop_landmark(lm)  # a dropped id is gone for good
+    res = s.step()
+    j = int(np.flatnonzero(res.record.landmark_id == new)[0])
+    assert np.isfinite(res.record.measurement[j]).all()
+
+
+def test_a_click_on_no_marker_changes_nothing(short_recording: Recording) -> None:
+    s = _fresh(short_recording, 1)
+    before = s.landmark_ids().copy()
+    with pytest.raises(TrackingError, match="no marker near pixel"):
+        s.add_landmark_from_pixel(0, (5.0, 5.0))  # the dark corner, far from the patch
+    with pytest.raises(TrackingError, match="outside"):
+        s.add_landmark_from_pixel(1, (-4.0, 10.0))
+    with pytest.raises(TrackingError, match="no marker within"):
+        s.add_landmark_from_point(np.array([0.0, 0.0, 40.0]))
+    np.testing.assert_array_equal(s.landmark_ids(), before)
+
+
+def test_a_blacked_out_camera_falls_back_to_two_views(short_recording: Recording) -> None:
+    s = _fresh(short_recording, 0)
+    k0 = s.frame + 1
+    s.occlusions.add_camera(2, FrameRange(k0, k0 + 10))
+    gt = short_recording.ground_truth
+    assert gt is not None
+    for _ in range(10):
+        res = s.step()
+        measured = np.isfinite(res.record.measurement[:, 0])
+        assert measured.mean() > 0.8
+        assert np.all(res.n_views[measured] == 2)
+        assert res.outcome is not None and res.outcome.views[2].blocked
+    est = s.estimates()
+    m = evaluate(est, gt)
+    assert m["estimate_error_mm"]["mean"] < 0.1
+    res = s.step()
+    assert np.any(res.n_views == 3)
+
+
+def test_state_machine_and_settings_errors(short_recording: Recording) -> None:
+    s = TrackingSession(short_recording, CONFIG)
+    with pytest.raises(TrackingError, match="initialization first"):
+        s.step()
+    with pytest.raises(TrackingError, match="initialization first"):
+        s.add_landmark_from_pixel(0, (100.0, 100.0))
+    with pytest.raises(TrackingError, match="horizon"):
+        s.set_horizon(-1)
+    with pytest.raises(TrackingError, match="non-negative"):
+        s.set_noise(process_kpa2=-1.0)
