@@ -1,5 +1,14 @@
 """Weighted least-squares collocation of the elastodynamic PDE and its boundary conditions.
 
+This is the paper's discretization (Sec. 3.2), made numerically sound. It is kept as
+``HeartModel.build(..., method="collocation")``; the default is the weak form of
+:mod:`core.model.galerkin`, because on this problem collocation turned out physically wrong
+where it matters most: for a patch held at its border and lifted by the pressure, the
+least-squares solution is an order of magnitude too stiff in bending and, on the paper
+layout with a stiff foundation, even moves the wall against the pressure (negative work).
+The Lame cap with prescribed sides does not reveal this (its answer is mostly set by the
+side data); ``benchmarks/model.py`` prints both.
+
 The paper's eqs. (1)-(3), for the displacement ``u = Phi c`` (``c`` interleaved per node,
 ``c[3 i + a]`` = coefficient of node ``i`` along world axis ``a``, mm):
 

@@ -22,8 +22,11 @@ Choices where the paper is vague:
   node layers through the wall, so the through-wall second derivative of a quadratic MLS fit
   is only determined by the curvature of the layers: on a flat patch it is singular and
   :func:`core.model.mls.shape_functions` raises. ``"refined"`` (default of the model) puts
-  ``n_layers`` layers of a triangular node grid over the hull (plus nodes along the hull
-  border), independently of the landmarks.
+  ``n_layers`` layers (default 4) of a triangular node grid over the hull (about
+  ``target_columns`` per layer, plus nodes along the hull border), independently of the
+  landmarks. The paper does not say how many nodes it used beyond the landmarks; with the
+  paper layout the model is about 9 % off Lame's solution, with the default refined layout
+  below 1 % (``benchmarks/model.py``).
 - A landmark enters the model only through ``H = [0 Phi(x_ref)]``, so every point inside the
   patch (tangent coordinates inside the hull, depth within the wall, both with a small
   tolerance) can be observed without rebuilding.

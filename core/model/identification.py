@@ -182,7 +182,7 @@ def _to_z(name: str, value: float) -> float:
 
 def _from_z(name: str, z: float) -> float:
     if name == "nu":
-        return z * _NU_STEP
+        return float(z * _NU_STEP)
     return float(np.exp(z))
 
 

@@ -25,6 +25,12 @@ and implicit Euler is then unconditionally stable (the discrete energy
 response with time constant ``eta2``. For the (non-symmetric) collocation form a test checks
 the spectral radius over a grid of :data:`~core.model.params.PARAM_BOUNDS`.
 
+What the paper leaves open, and the choice made: its ``M``, ``C``, ``K`` are printed as block
+rows (PDE, Neumann, Robin) of ``Phi``, which is square only with exactly one condition per
+node; here they are the square ``3n x 3n`` matrices of the weak form (or of the projected
+collocation rows). ``A`` is ``6n x 6n`` and ``B`` is ``6n x 1`` for the one scalar input
+(the paper's ``6N x L`` mixes the landmark count into it).
+
 Measurement: ``y = H xi`` with ``H = [0 Phi(x_ref)]`` gives the *displacement* of the points
 ``x_ref`` from the unloaded (rest) state, (3 L,), interleaved per point. Positions are
 ``x_rest + y``; see :mod:`core.model.identification` for the rest positions.
