@@ -33,10 +33,17 @@ blob. A highlight wholly inside the marker leaves a hole: the hole is filled and
 of the filled blob is used (exact). A highlight (or the image border) that cuts the marker's
 outline makes the centroid shift towards the uncovered side; for such a blob the ellipse is
 fitted (``cv2.fitEllipse``) to the *outer boundary points that border the tissue only*:
-boundary pixels next to a highlight pixel (``S <= highlight_s_max`` and
-``V >= highlight_v_min``) or on the image border are left out. The blob is rejected when
-less than ``min_boundary_seen`` of its boundary or less than ``min_fill`` of the fitted
-ellipse's area is seen, and its quality is multiplied by the share of the boundary seen.
+boundary pixels next to a highlight pixel (bright, ``V >= highlight_v_min``, and less
+saturated than a marker, ``S < hsv_min[S]``) or on the image border are left out. The blob
+is rejected when less than ``min_boundary_seen`` of its outline or less than ``min_fill`` of
+the fitted ellipse's area is seen, and its quality is multiplied by the share of the outline
+seen. An ellipse fitted to a short arc is ill-determined, so below 70 % of the outline a
+circle is fitted instead (geometric least squares).
+
+Adding white light to a colour keeps its hue and lowers its saturation. Pixels of a marker
+under a partial highlight therefore keep the marker's hue: a bright pixel
+(``V >= highlight_v_min``) with the marker hue and ``S >= highlight_recover_s_min`` counts as
+marker. Only the white core of a highlight (no hue left) is lost, and it is handled as above.
 """
 
 from __future__ import annotations
@@ -71,9 +78,12 @@ class DetectorConfig:
         Least share of the fitted ellipse's area a partly hidden marker must show.
     min_quality : float
         Blobs of lower quality are not reported.
-    highlight_s_max, highlight_v_min : int
-        A pixel with ``S <= highlight_s_max`` and ``V >= highlight_v_min`` (OpenCV HSV) is a
-        specular highlight.
+    highlight_v_min : int
+        A pixel with ``V >= highlight_v_min`` (OpenCV HSV) that is less saturated than the
+        marker range is a specular highlight.
+    highlight_recover_s_min : int
+        A bright pixel (``V >= highlight_v_min``) with the marker hue and at least this
+        saturation is a marker pixel under a highlight.
     target_radius_px : float
         Processing resolution: images are block-averaged by the largest integer factor that
         keeps a frontal marker at the working distance at least this large (radius, px of the
@@ -86,8 +96,8 @@ class DetectorConfig:
     min_boundary_seen: float = 0.5
     min_fill: float = 0.5
     min_quality: float = 0.05
-    highlight_s_max: int = 60
     highlight_v_min: int = 180
+    highlight_recover_s_min: int = 25
     target_radius_px: float = 8.0
 
 
@@ -158,6 +168,13 @@ class MarkerDetector:
             raise VisionError(f"marker HSV range {lo.tolist()}..{hi.tolist()} is empty")
         self._ranges = ([(lo, hi)] if lo[0] <= hi[0] else
                         [(lo, np.array([179, hi[1], hi[2]])), (np.array([0, lo[1], lo[2]]), hi)])
+        c = self.config
+        if c.highlight_recover_s_min < lo[1]:
+            bright = [(np.array([r_lo[0], c.highlight_recover_s_min, c.highlight_v_min]),
+                       np.array([r_hi[0], 255, 255])) for r_lo, r_hi in self._ranges]
+            self._ranges = self._ranges + bright
+        self._hl_range = (np.array([0, 0, c.highlight_v_min]),
+                          np.array([179, max(int(lo[1]) - 1, 0), 255]))
         depths = [float(cam.depth(wp[None])[0]) for cam in self.cameras]
         for cam, z in zip(self.cameras, depths, strict=True):
             if z <= 0:
@@ -347,8 +364,8 @@ class MarkerDetector:
             return [Detections.empty() for _ in images]
         # which window edges a blob touches (pixel counts packed two to a float64), which of
         # those are image edges, and whether a highlight pixel is next to it
-        hl = cv2.inRange(hsv, np.array([0, 0, cfg.highlight_v_min]),
-                         np.array([179, cfg.highlight_s_max, 255])).reshape(sy, total)
+        hl = cv2.inRange(hsv, *self._hl_range).reshape(sy, total)
+        hl[mask > 0] = 0
         near = cv2.dilate(hl, np.ones((3, 3), np.uint8))[ly, colg] > 0
         base = 65536.0
         if sx * sy >= base or max(int(widths.max()), int(heights.max())) * sx * sy >= 1 << 24:
