@@ -78,7 +78,7 @@ class IdentificationConfig:
     min_frames: int = 20
     min_pressure_range_kpa: float = 0.05
     rel_tol: float = 1e-3
-    max_std: float = 0.5
+    max_std: float = 0.2
     fixed: tuple[str, ...] = ()
     max_nfev: int = 200
 
