@@ -7,6 +7,7 @@ http://127.0.0.1:8080. Subcommands:
 - ``info REC``: validate a recording and print a summary;
 - ``synth OUT --scenario NAME --seed N``: write a synthetic recording;
 - ``track REC --out DIR [--occlude A:B ...] [--horizon K]``: track a recording;
+- ``paper-sim [--json] [--plot PNG]``: the paper's simulation and Table 1;
 
 Errors in the user's input end with one line on stderr (``heart-tracker: error: ...``) and a
 non-zero exit status, never a traceback.
@@ -125,6 +126,27 @@ def _cmd_track(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_paper_sim(args: argparse.Namespace) -> int:
+    import json
+
+    from core.tracking.paper_sim import PaperSimConfig, run_paper_simulation, write_figure
+
+    result = run_paper_simulation(PaperSimConfig(), seed=args.seed)
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2))
+    else:
+        print(result.table())
+    if args.plot:
+        plot = Path(args.plot)
+        if plot.exists() and not args.overwrite:
+            raise HeartTrackerError(f"{plot}: already exists; choose another --plot path or "
+                                    "pass --overwrite")
+        write_figure(result, plot)
+        if not args.json:
+            print(f"wrote {plot}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="heart-tracker",
@@ -167,6 +189,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also predict K frames ahead, with covariance (default 0)")
     s.add_argument("--overwrite", action="store_true", help="replace existing output files")
     s.set_defaults(func=_cmd_track)
+
+    s = sub.add_parser("paper-sim", help="the paper's simulation (Section 7.1): Table 1")
+    s.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    s.add_argument("--plot", metavar="PNG", help="write a Fig. 7-style plot")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing plot")
+    s.set_defaults(func=_cmd_paper_sim)
     return p
 
 

@@ -15,7 +15,7 @@ from core.tracking.config import TrackingConfig
 from core.tracking.occlusion import FrameRange
 from core.tracking.session import TrackingSession
 
-CONFIG = TrackingConfig(identify_parameters=False)
+CONFIG = TrackingConfig()
 OCCLUSION = FrameRange(115, 145)
 
 
