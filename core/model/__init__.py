@@ -24,6 +24,7 @@ from core.model.identification import (
 )
 from core.model.mls import ShapeFunctions, shape_functions, support_metrics
 from core.model.params import PARAM_BOUNDS, PARAM_NAMES, MaterialParams
+from core.model.reduction import ReducedHeartModel, reduce_model, response_basis
 from core.model.state_space import HeartModel, discretize
 
 __all__ = [
@@ -39,6 +40,7 @@ __all__ = [
     "LayoutConfig",
     "MaterialParams",
     "PatchGeometry",
+    "ReducedHeartModel",
     "ReducedMatrices",
     "ShapeFunctions",
     "SurfaceFit",
@@ -46,6 +48,8 @@ __all__ = [
     "discretize",
     "identify_parameters",
     "material_matrix",
+    "reduce_model",
+    "response_basis",
     "shape_functions",
     "support_metrics",
 ]

@@ -17,20 +17,22 @@ Choices and why:
   ``beta``; ``eta1`` and ``eta2`` with a floor of 1e-3, so that 0 can be approached), ``nu``
   linear in steps of 0.05. Bounds are :data:`~core.model.params.PARAM_BOUNDS`.
 - Identifiability. ``alpha`` and ``beta`` enter only as ``k = beta/alpha``: ``alpha`` is always
-  fixed at its prior. For the rest, the Jacobian of the scaled residual is computed; while its
-  smallest singular value is below ``max(rel_tol * |signal|, noise / max_std)`` (a unit step of
-  the parameter changes the predicted motion by less than ``rel_tol`` of its size, or the
-  data determine it to worse than ``max_std`` in log units), the parameter with the largest
-  weight in that singular direction is fixed at its prior. At camera rate the inertial modes
-  are far above the frame rate, so ``rho`` and ``eta1`` are expected to be fixed this way.
+  fixed at its prior. For the rest, the Jacobian of the scaled residual is computed; a
+  parameter whose unit step changes the predicted motion by less than ``rel_tol`` of the
+  measured motion is fixed (insensitive); then, while the smallest singular value is below
+  ``noise / max_std`` (a combination determined worse than ``max_std`` scaled units), the
+  parameter with the largest weight in that singular direction is fixed. Fixed parameters
+  stay at their prior. At camera rate the inertial modes are far above the frame rate, so
+  ``rho`` and ``eta1`` are expected to be fixed as insensitive.
   With an uncertain pressure gain only ``E`` over that gain would be identifiable; the
   pressure is taken as exact here.
 - Speed. One scalar pressure drives the model, so its response lies in a low-dimensional
   subspace: static solutions and their inertial corrections over a grid of ``nu`` and ``k/E``
   (``E`` only scales them). The identification simulates the Galerkin projection of the model
-  onto that subspace (a few dozen coordinates instead of ``3 n``), built from the parameter-
-  free products of the collocation rows, so each evaluation costs microseconds. The final cost
-  is recomputed with the full model.
+  onto that subspace (:mod:`core.model.reduction`; a few dozen coordinates instead of
+  ``3 n``), so each evaluation costs well under a millisecond. The subspace is exact at the
+  parameters it is built for and within ~1e-3 elsewhere, so it is rebuilt at the first
+  estimate and the fit refined once; the final cost is recomputed with the full model.
 """
 
 from __future__ import annotations
@@ -40,11 +42,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import cho_factor, cho_solve, lu_factor, lu_solve
+from scipy.linalg import lu_factor, lu_solve
 from scipy.optimize import least_squares
 
 from core.errors import IdentificationError
 from core.model.params import PARAM_BOUNDS, MaterialParams
+from core.model.reduction import _project_blocks, response_basis
 from core.model.state_space import HeartModel
 
 __all__ = ["IdentificationConfig", "IdentificationResult", "identify_parameters"]
@@ -65,10 +68,12 @@ class IdentificationConfig:
     min_pressure_range_kpa : float
         Smallest peak-to-peak pressure variation, kPa, that still excites the model.
     rel_tol : float
-        Relative singular-value threshold for unidentifiable directions (see module doc).
+        A parameter whose unit step (one log unit; 0.05 for ``nu``) changes the predicted
+        motion by less than this fraction of the measured motion is fixed (insensitive).
     max_std : float
-        Largest accepted standard deviation of a free parameter, in its scaled units
-        (log units; ``nu`` in steps of 0.05).
+        Largest accepted standard deviation along a singular direction of the scaled
+        Jacobian, in the scaled units; beyond it the parameter dominating that direction is
+        fixed.
     fixed : tuple of str
         Parameters to keep at the prior in any case.
     max_nfev : int
@@ -77,8 +82,8 @@ class IdentificationConfig:
 
     min_frames: int = 20
     min_pressure_range_kpa: float = 0.05
-    rel_tol: float = 1e-3
-    max_std: float = 0.2
+    rel_tol: float = 1e-2
+    max_std: float = 0.5
     fixed: tuple[str, ...] = ()
     max_nfev: int = 200
 
@@ -129,27 +134,10 @@ class _Projected:
     """Galerkin projection of a model's collocation system onto a response subspace."""
 
     def __init__(self, model: HeartModel, phi_ref: NDArray[np.float64]) -> None:
-        system = model.system
-        prior = model.params
-        snaps = []
-        for nu in (0.0, 0.3, 0.45, 0.49, prior.nu):
-            for kf in (1e-2, 1e-1, 1.0, 10.0, 1e2):
-                beta = min(max(prior.beta * kf, PARAM_BOUNDS["beta"][0]), PARAM_BOUNDS["beta"][1])
-                p = prior.replace(nu=nu, beta=beta, rho_kg_mm3=1e-6, eta1=0.0, eta2=1.0)
-                red = system.reduced(p)
-                fac = cho_factor(red.K)
-                cs = cho_solve(fac, red.F)
-                d1 = cho_solve(fac, red.M @ cs)
-                snaps += [cs, d1, cho_solve(fac, red.M @ d1), cho_solve(fac, red.C @ cs)]
-        S = np.column_stack(snaps)
-        S /= np.linalg.norm(S, axis=0, keepdims=True)
-        u, sv, _ = np.linalg.svd(S, full_matrices=False)
-        V = u[:, sv > 1e-9 * sv[0]]
+        V = response_basis(model)
         self.V = V
-        self.blocks = {
-            k: (V.T @ (b @ V) if b.ndim == 2 else V.T @ b) for k, b in system.blocks.items()
-        }
-        self.system = system
+        self.blocks = _project_blocks(model.system.blocks, V)
+        self.system = model.system
         self.H = phi_ref @ V
         self.dt = model.dt_s
 
@@ -295,7 +283,7 @@ def identify_parameters(
         raise IdentificationError(f"unknown parameter name(s) in config.fixed: {unknown}")
 
     phi = model.shape_matrix(ref)
-    rom = _Projected(model, phi)
+    roms = [_Projected(model, phi)]
     mask = np.repeat(valid[:, :, None], 3, axis=2)
     y = np.where(mask, measured, 0.0)
     y_c = np.where(mask, measured - _masked_mean(measured, valid)[None], 0.0)
@@ -303,7 +291,7 @@ def identify_parameters(
     prior = model.params
 
     def residual_for(p: MaterialParams) -> NDArray[np.float64]:
-        u = rom.outputs(p, pressure).reshape(T, L, 3)
+        u = roms[-1].outputs(p, pressure).reshape(T, L, 3)
         u_c = u - _masked_mean(u, valid)[None]
         return ((y_c - np.where(mask, u_c, 0.0)) * weight)[mask]
 
@@ -328,19 +316,32 @@ def identify_parameters(
     signal = float(np.linalg.norm((y_c * weight)[mask]))
 
     def prune(z_of: dict[str, float], noise: float) -> None:
-        while free:
-            z = np.array([z_of[n] for n in free])
-            J = jacobian(free, z)
+        z = np.array([z_of[n] for n in free])
+        J = jacobian(free, z)
+        # 1. Insensitive parameters: a unit step changes the motion by < rel_tol of it.
+        sens = np.linalg.norm(J, axis=0) / max(signal, 1e-300)
+        for name, s_i in list(zip(free, sens, strict=True)):
+            if s_i < cfg.rel_tol:
+                fixed[name] = (
+                    f"the data are insensitive to it (a unit step in its scaled value changes "
+                    f"the motion by {s_i:.1e} of its size); kept at the prior"
+                )
+        keep = [i for i, n in enumerate(free) if n not in fixed]
+        J = J[:, keep]
+        free[:] = [free[i] for i in keep]
+        # 2. Poorly determined combinations: standard deviation above max_std.
+        while free and noise > 0:
             _, sv, vt = np.linalg.svd(J, full_matrices=False)
-            threshold = max(cfg.rel_tol * signal, noise / cfg.max_std)
+            threshold = noise / cfg.max_std
             if sv[-1] >= threshold:
                 return
-            worst = free[int(np.argmax(np.abs(vt[-1])))]
-            fixed[worst] = (
-                f"not identifiable from these data (singular value {sv[-1]:.2e} below "
-                f"{threshold:.2e}); kept at the prior"
+            worst = int(np.argmax(np.abs(vt[-1])))
+            fixed[free[worst]] = (
+                f"not determined by these data (singular value {sv[-1]:.2e} below "
+                f"{threshold:.2e}, a standard deviation above {cfg.max_std}); kept at the prior"
             )
-            free.remove(worst)
+            J = np.delete(J, worst, axis=1)
+            del free[worst]
 
     z_all = {n: _to_z(n, getattr(prior, n)) for n in _CANDIDATES}
     for n in _CANDIDATES:
@@ -349,9 +350,12 @@ def identify_parameters(
     prune(z_all, 0.0)
     nfev = 0
     params = prior
-    for _ in range(2):
+    for round_ in range(3):
         if not free:
             break
+        if round_ > 0:
+            # Re-centre the projection on the current estimate: it is exact there.
+            roms.append(_Projected(model.with_params(params), phi))
         z0 = np.array([z_all[n] for n in free])
         bounds = np.array([_z_bounds(n) for n in free]).T
         sol = least_squares(
@@ -366,7 +370,7 @@ def identify_parameters(
         noise = float(np.sqrt(np.mean(sol.fun**2)))
         before = len(free)
         prune(z_all, noise)
-        if len(free) == before:
+        if len(free) == before and round_ > 0:
             break
         params = params_of(free, np.array([z_all[n] for n in free]))
         for n in fixed:
@@ -386,7 +390,7 @@ def identify_parameters(
         params=params,
         identified=tuple(free),
         fixed=fixed,
-        singular_values=sv,
+        singular_values=np.asarray(sv, dtype=np.float64),
         cost=float(0.5 * r_w @ r_w),
         rms_residual_mm=float(np.sqrt(np.mean(r_mm**2))),
         iterations=nfev,

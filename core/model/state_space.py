@@ -248,7 +248,7 @@ class HeartModel:
     def static_coefficients(self, pressure_kpa: float) -> NDArray[np.float64]:
         """Static MLS coefficients ``c`` (3n,) mm under a pressure (kPa)."""
         rhs = self.matrices.F * float(pressure_kpa)
-        return np.linalg.solve(self.matrices.K, rhs)
+        return np.asarray(np.linalg.solve(self.matrices.K, rhs), dtype=np.float64)
 
     def static_state(self, pressure_kpa: float) -> NDArray[np.float64]:
         """Equilibrium state ``[0, c_static]`` (6n,) under a constant pressure (kPa)."""

@@ -202,7 +202,7 @@ def displacement_at(
 
 
 def _side_data(
-    case: LameCase, system: CollocationSystem, side: str
+    case: LameCase, system: CollocationSystem | GalerkinSystem, side: str
 ) -> NDArray[np.float64]:
     pts = system.side_points_mm
     u = lame_displacement(case, pts)

@@ -82,3 +82,22 @@ def test_stable_over_the_parameter_bounds(cap_points, method: str) -> None:
         params = MaterialParams(**dict(zip(names, corner, strict=True)))
         radii.append(model.with_params(params).spectral_radius())
     assert max(radii) < 1.0
+
+
+def test_reduced_model_reproduces_the_full_one(paper_model: HeartModel, cap_points,
+                                               heartbeat_pressure) -> None:
+    from core.model.reduction import reduce_model
+
+    small = reduce_model(paper_model)
+    assert small.n_states < 0.5 * paper_model.n_states
+    other = MaterialParams(E_kpa=40.0, nu=0.3, eta2=0.2, beta=5.0)
+    # Exact (to rounding) at its own parameters, close for others inside the bounds.
+    for params, rtol in ((paper_model.params, 1e-8), (other, 2e-3)):
+        full = paper_model.with_params(params)
+        red = small.with_params(params)
+        y_full = full.simulate(heartbeat_pressure) @ full.output_matrix(cap_points).T
+        y_red = red.simulate(heartbeat_pressure) @ red.output_matrix(cap_points).T
+        np.testing.assert_allclose(y_red, y_full, atol=rtol * np.abs(y_full).max())
+    x_full = paper_model.static_state(1.0)
+    np.testing.assert_allclose(small.lift(small.static_state(1.0)), x_full,
+                               atol=1e-8 * np.abs(x_full).max())
