@@ -29,18 +29,23 @@ Two-view fallback (beyond the paper; ``n_views == 2``, larger covariance): point
 are paired across two views within ``two_view_gate_px`` of the epipolar line. Such a pair
 is much more ambiguous than a triplet, so it is accepted only when
 - with predictions: both points lie in the regions of a landmark that has no
-  correspondence yet (nearest such landmark wins, each landmark once);
+  correspondence yet (nearest such landmark wins, each landmark once) and whose predicted
+  position is certain to ``two_view_max_sigma_mm`` (largest standard deviation): two gates
+  along one epipolar line leave a long admissible segment when the region is wide;
 - without a prediction: the match is mutually unique (each point has exactly one partner
   within the gate among *all* points of the other view), the point lies in front of both
-  cameras, and the third camera could not have seen it (it projects behind that camera or
-  outside its image); a point the third camera should have seen but did not is rejected,
-  since its absence there is evidence that the pair is false.
+  cameras, and (``two_view_unpredicted="outside_third"``, the default) the third camera
+  could not have seen it (it projects behind that camera or outside its image); a point the
+  third camera should have seen but did not is rejected, since its absence there is
+  evidence that the pair is false. ``"unique"`` drops that last condition, for callers that
+  confirm such points over time (the measurement tracker's tentative tracks).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -73,6 +78,12 @@ class CorrespondenceConfig:
         Enable the two-view fallback.
     two_view_gate_px : float
         Fallback: largest symmetric epipolar distance of a pair, px.
+    two_view_unpredicted : {"outside_third", "unique"}
+        Fallback without a prediction: also require that the third camera could not have
+        seen the point ("outside_third"), or only the mutual uniqueness ("unique").
+    two_view_max_sigma_mm : float
+        Fallback: a landmark takes a two-view point only if the largest standard deviation
+        of its predicted position is at most this, mm.
     min_transfer_sin : float
         Below this |sin| of the angle between two epipolar lines, transfer by triangulation.
     refine : bool
@@ -87,6 +98,8 @@ class CorrespondenceConfig:
     keep_unassociated: bool = False
     two_view: bool = True
     two_view_gate_px: float = 1.0
+    two_view_unpredicted: Literal["outside_third", "unique"] = "outside_third"
+    two_view_max_sigma_mm: float = 1.5
     min_transfer_sin: float = 0.05
     refine: bool = True
 
@@ -221,7 +234,11 @@ def find_correspondences(
     if C == 3 and all(p.shape[0] for p in pix):
         rows += _triplets(rig, cfg, pix, norm, ideal, d2, inside, used, land_taken, gated)
     if cfg.two_view or C == 2:
-        rows += _pairs(rig, cfg, pix, norm, ideal, d2, inside, used, land_taken, gated)
+        blocked = land_taken.copy()
+        if gated:
+            sig2 = np.linalg.eigvalsh(np.asarray(predicted_cov, np.float64).reshape(-1, 3, 3))
+            blocked |= sig2[:, -1] > cfg.two_view_max_sigma_mm**2
+        rows += _pairs(rig, cfg, pix, norm, ideal, d2, inside, used, blocked, gated)
     if not rows:
         return Correspondences.empty(C)
     idx = np.array([r[0] for r in rows], np.int64)
@@ -355,7 +372,9 @@ def _pairs(rig: Rig, cfg: CorrespondenceConfig, pix: list[np.ndarray], norm: lis
                 for k in ks:
                     uvk = cams[k].project(Xf)
                     seen_by_third |= (cams[k].depth(Xf) > 0) & cams[k].in_image(uvk)
-                ok = unique & front & ~seen_by_third
+                ok = unique & front
+                if cfg.two_view_unpredicted == "outside_third":
+                    ok &= ~seen_by_third
                 if gated:
                     ok &= ~np.any(np.isfinite(_assign_landmarks([a, b], d2, inside, (i, j))[0]),
                                   axis=1)

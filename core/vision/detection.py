@@ -483,7 +483,7 @@ class MarkerDetector:
         if share < 0.7:
             # an ellipse fitted to a short arc is ill-determined: fit a circle instead
             ex, ey, rad = _fit_circle(keep.astype(np.float64))
-            if not np.isfinite(rad) or rad <= 0:
+            if not (np.isfinite(rad) and np.isfinite(ex) and np.isfinite(ey)) or rad <= 0:
                 return None
             d1 = d2 = 2.0 * rad
             share = _outline_share(keep, ex, ey, d1, d2, 0.0)
@@ -513,23 +513,32 @@ def _outline_share(pts: np.ndarray, ex: float, ey: float, d1: float, d2: float,
 
 
 def _fit_circle(pts: np.ndarray) -> tuple[float, float, float]:
-    """Algebraic (Kasa) least-squares circle through (N, 2) points: centre x, y and radius."""
+    """Least-squares circle through (N, 2) points: centre x, y and radius.
+
+    Algebraic (Kasa) start, then Gauss-Newton on the geometric point-to-circle distances.
+    """
     A = np.column_stack([pts, np.ones(pts.shape[0])])
-    rhs = -(pts**2).sum(axis=1)
-    sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+    try:
+        sol = np.linalg.solve(A.T @ A, -A.T @ (pts**2).sum(axis=1))
+    except np.linalg.LinAlgError:  # collinear points
+        return float("nan"), float("nan"), float("nan")
     cx, cy = -0.5 * sol[0], -0.5 * sol[1]
     r2 = cx * cx + cy * cy - sol[2]
     if not r2 > 0:
         return float(cx), float(cy), float("nan")
     p = np.array([cx, cy, np.sqrt(r2)])
-    for _ in range(10):  # geometric refinement: Gauss-Newton on the point-to-circle distances
+    J = np.empty((pts.shape[0], 3))
+    J[:, 2] = -1.0
+    for _ in range(6):
         d = pts - p[:2]
-        dist = np.maximum(np.linalg.norm(d, axis=1), 1e-12)
-        res = dist - p[2]
-        J = np.column_stack([-d / dist[:, None], -np.ones(pts.shape[0])])
-        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        dist = np.maximum(np.sqrt((d * d).sum(axis=1)), 1e-12)
+        J[:, :2] = -d / dist[:, None]
+        try:
+            step = np.linalg.solve(J.T @ J, -J.T @ (dist - p[2]))
+        except np.linalg.LinAlgError:
+            return float("nan"), float("nan"), float("nan")
         p += step
-        if np.abs(step).max() < 1e-9:
+        if np.abs(step).max() < 1e-6:
             break
     return float(p[0]), float(p[1]), float(p[2])
 

@@ -13,6 +13,13 @@ no gated correspondence continued is re-associated with the nearest unclaimed
 reconstruction in 3D inside its (chi-square, 3 dof) region. A track missed for more than
 ``max_missed`` frames ends; a triplet that no track claims starts a new track. Track ids
 are never reused.
+
+Markers that one camera cannot see for a long time (a lasting highlight) would never start a
+track from triplets alone. With ``two_view_tracks`` a mutually unique two-view point that no
+track claims starts a *tentative* track; it is confirmed once measured in
+``confirm_frames`` consecutive frames (or at once by a triplet) and dropped at its first
+miss before that. Only confirmed tracks are reported, so a chance epipolar coincidence,
+which does not persist, makes no track.
 """
 
 from __future__ import annotations
@@ -51,7 +58,11 @@ class MeasurementTrackerConfig:
     gate_probability : float
         Probability mass of a track's 3D region for re-association (chi-square, 3 dof).
     min_views_new : int
-        A new track starts only from a correspondence over this many views.
+        A confirmed track starts at once from a correspondence over this many views.
+    two_view_tracks : bool
+        Let unclaimed two-view points start tentative tracks.
+    confirm_frames : int
+        Consecutive measured frames that confirm a tentative track.
     correspondence : CorrespondenceConfig
         The correspondence analysis (``keep_unassociated`` is forced on).
     """
@@ -62,6 +73,8 @@ class MeasurementTrackerConfig:
     constant_velocity: bool = True
     gate_probability: float = 0.999
     min_views_new: int = 3
+    two_view_tracks: bool = True
+    confirm_frames: int = 5
     correspondence: CorrespondenceConfig = field(default_factory=CorrespondenceConfig)
 
 
@@ -83,6 +96,8 @@ class Track:
         Frames since it was last measured.
     active : bool
         False once it has been missed for more than ``max_missed`` frames.
+    confirmed : bool
+        False while a track started from two-view points is tentative.
     """
 
     id: int
@@ -91,6 +106,7 @@ class Track:
     n_views: list[int] = field(default_factory=list)
     missed: int = 0
     active: bool = True
+    confirmed: bool = True
 
     @property
     def first_frame(self) -> int:
@@ -135,15 +151,40 @@ class MeasurementTracker:
     def __init__(self, rig: Rig, config: MeasurementTrackerConfig | None = None) -> None:
         self.rig = rig
         self.config = config or MeasurementTrackerConfig()
-        self._corr_cfg = replace(self.config.correspondence, keep_unassociated=True)
-        self.tracks: list[Track] = []
+        self._corr_cfg = replace(
+            self.config.correspondence, keep_unassociated=True,
+            two_view_unpredicted="unique" if self.config.two_view_tracks else "outside_third")
+        self._tracks: list[Track] = []
         self._next_id = 0
         self._last_frame: int | None = None
+        self._seen: list[Track] = []
         self.last_correspondences: Correspondences | None = None
 
     @property
+    def tracks(self) -> list[Track]:
+        """Every confirmed track, the ended ones included."""
+        return [t for t in self._tracks if t.confirmed]
+
+    @property
     def active_tracks(self) -> list[Track]:
-        return [t for t in self.tracks if t.active]
+        """Tracks still followed, tentative ones included."""
+        return [t for t in self._tracks if t.active]
+
+    def last_measurements(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The points of confirmed tracks measured in the last frame.
+
+        Returns
+        -------
+        points_world : (N, 3) float64, mm
+        n_views : (N,) int64
+        track_id : (N,) int64
+        """
+        seen = [t for t in self._seen if t.confirmed]
+        if not seen:
+            return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return (np.array([t.points[-1] for t in seen]),
+                np.array([t.n_views[-1] for t in seen], np.int64),
+                np.array([t.id for t in seen], np.int64))
 
     def update(self, frame_index: int,
                detections_per_camera: Sequence[Detections | np.ndarray]) -> list[Track]:
@@ -202,24 +243,39 @@ class MeasurementTracker:
         for n in range(len(corr)):
             if owner[n] >= 0:
                 tr = alive[owner[n]]
-            elif corr.n_views[n] >= cfg.min_views_new:
-                tr = Track(id=self._next_id)
-                self._next_id += 1
-                self.tracks.append(tr)
+            elif corr.n_views[n] >= cfg.min_views_new or cfg.two_view_tracks:
+                tr = Track(id=-1, confirmed=bool(corr.n_views[n] >= cfg.min_views_new))
+                self._tracks.append(tr)
             else:
                 continue
             tr.frames.append(frame_index)
             tr.points.append(corr.points_world[n].copy())
             tr.n_views.append(int(corr.n_views[n]))
             tr.missed = 0
+            if not tr.confirmed and (corr.n_views[n] >= cfg.min_views_new
+                                     or _consecutive(tr.frames) >= cfg.confirm_frames):
+                tr.confirmed = True
+            if tr.confirmed and tr.id < 0:
+                tr.id = self._next_id
+                self._next_id += 1
             seen.append(tr)
         for ti, tr in enumerate(alive):
             if not claimed[ti]:
                 tr.missed = frame_index - tr.last_frame
-                if tr.missed > cfg.max_missed:
+                if tr.missed > cfg.max_missed or not tr.confirmed:
                     tr.active = False
+        self._tracks = [t for t in self._tracks if t.active or t.confirmed]
         self._last_frame = frame_index
-        return seen
+        self._seen = seen
+        return [t for t in seen if t.confirmed]
+
+
+def _consecutive(frames: list[int]) -> int:
+    """Length of the run of consecutive frames at the end of ``frames``."""
+    n = 1
+    while n < len(frames) and frames[-n - 1] == frames[-n] - 1:
+        n += 1
+    return n
 
 
 def track_recording(recording: Recording, frames: Iterable[int] | None = None, *,

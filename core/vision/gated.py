@@ -1,0 +1,150 @@
+"""Correspondences of predicted landmarks: the tracking-mode correspondence analysis.
+
+When every landmark comes with a predicted position and covariance (physics-based tracking),
+the paper's prediction gate (Section 4.2, third selection procedure) leaves at most a few 2D
+points per landmark and view, so the correspondence analysis reduces to an assignment:
+
+1. each landmark is projected into every view with the exact projection Jacobian; a 2D point
+   is a candidate of the landmark when its squared Mahalanobis distance under
+   ``S = J P J^T + sigma_px^2 I`` lies below the chi-square quantile (2 dof) of
+   ``gate_probability``;
+2. in each view, every 2D point goes to at most one landmark and every landmark gets at most
+   one point: the assignment of smallest total distance (Hungarian method) among the
+   candidates, so two markers close together cannot swap or share a point;
+3. each landmark's points are reconstructed together (least squares on all its views,
+   vectorized over the landmarks). The consistency of the triplet (the role of the paper's C1
+   and C2 in the general analysis) is checked by the reprojection error: a point whose RMS
+   exceeds ``max_rms_px`` loses the view with the largest residual and is reconstructed from
+   the other two (flagged ``n_views == 2``, with its larger covariance), or is dropped when
+   that does not help either.
+
+This is the same selection as :func:`core.vision.correspondence.find_correspondences` with
+a prediction, for the case where every candidate triplet is gated by a landmark; it is
+faster because it never forms the triplets of points that no landmark claims.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from core.errors import VisionError
+from core.vision.detection import Detections
+from core.vision.rig import Rig
+from core.vision.triangulation import triangulate
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkMeasurements:
+    """One reconstructed measurement per predicted landmark (NaN where none).
+
+    Attributes
+    ----------
+    points_world : (L, 3) float64, mm
+    cov : (L, 3, 3) float64, mm^2 (from the pixel noise)
+    n_views : (L,) int64: 0 (none), 2 or 3
+    rms_px : (L,) float64: reprojection RMS
+    pixel_index : (L, C) int64: the detection used in each view, -1 for none
+    """
+
+    points_world: np.ndarray
+    cov: np.ndarray
+    n_views: np.ndarray
+    rms_px: np.ndarray
+    pixel_index: np.ndarray
+
+
+def measure_landmarks(
+    rig: Rig,
+    detections: Sequence[Detections | np.ndarray],
+    predicted: np.ndarray,
+    predicted_cov: np.ndarray,
+    *,
+    sigma_px: float = 0.15,
+    gate_probability: float = 0.999,
+    max_rms_px: float = 1.5,
+    two_view: bool = True,
+) -> LandmarkMeasurements:
+    """Assign detections to predicted landmarks per view and reconstruct each landmark.
+
+    Parameters
+    ----------
+    rig : Rig
+    detections : C Detections or (n_c, 2) float64 arrays, px, measured image
+    predicted : (L, 3) float64, mm, world: predicted landmark positions
+    predicted_cov : (L, 3, 3) float64, mm^2: their covariances
+    sigma_px : float: pixel noise per coordinate, px
+    gate_probability : float: probability mass of each view's gate
+    max_rms_px : float: largest reprojection RMS of an accepted point, px
+    two_view : bool: allow points seen (or kept) in two views only
+    """
+    X = np.asarray(predicted, np.float64).reshape(-1, 3)
+    P = np.asarray(predicted_cov, np.float64).reshape(-1, 3, 3)
+    L, C = X.shape[0], rig.size
+    if len(detections) != C:
+        raise VisionError(f"expected detections of {C} cameras, got {len(detections)}")
+    if P.shape[0] != L:
+        raise VisionError(f"predicted_cov has {P.shape[0]} entries for {L} landmarks")
+    gate = float(chi2.ppf(gate_probability, 2))
+    idx = np.full((L, C), -1, np.int64)
+    uv = np.full((L, C, 2), np.nan)
+    for c, (cam, det) in enumerate(zip(rig.cameras, detections, strict=True)):
+        pix = det.centers_px if isinstance(det, Detections) else np.asarray(det, np.float64)
+        pix = pix.reshape(-1, 2)
+        if pix.shape[0] == 0 or L == 0:
+            continue
+        mu, J = cam.project_jacobian(X)
+        S = J @ P @ np.swapaxes(J, 1, 2) + sigma_px**2 * np.eye(2)
+        Sinv = np.linalg.inv(S)
+        diff = pix[None, :, :] - mu[:, None, :]
+        d2 = np.einsum("lni,lij,lnj->ln", diff, Sinv, diff)
+        d2[cam.depth(X) <= 0] = np.inf
+        inside = d2 <= gate
+        if not inside.any():
+            continue
+        rows = np.flatnonzero(inside.any(axis=1))
+        cols = np.flatnonzero(inside.any(axis=0))
+        cost = np.where(inside[np.ix_(rows, cols)], d2[np.ix_(rows, cols)], 1e9)
+        r, k = linear_sum_assignment(cost)
+        ok = cost[r, k] < 1e9
+        li, pi = rows[r[ok]], cols[k[ok]]
+        idx[li, c] = pi
+        uv[li, c] = pix[pi]
+    nv = (idx >= 0).sum(axis=1)
+    min_views = 2 if (two_view or C == 2) else 3
+    cand = np.flatnonzero(nv >= min_views)
+    pts = np.full((L, 3), np.nan)
+    cov = np.full((L, 3, 3), np.nan)
+    rms = np.full(L, np.nan)
+    n_out = np.zeros(L, np.int64)
+    if cand.size:
+        tri = triangulate(rig.cameras, uv[cand], sigma_px=sigma_px)
+        good = tri.in_front & (tri.rms_px <= max_rms_px)
+        bad3 = ~good & (tri.n_views == 3) & (two_view or C == 2) & tri.in_front
+        if np.any(bad3):  # drop each bad triplet's worst view and try the pair
+            sub = cand[bad3]
+            worst = np.nanargmax(tri.residuals_px[bad3], axis=1)
+            uv2 = uv[sub].copy()
+            uv2[np.arange(sub.size), worst] = np.nan
+            tri2 = triangulate(rig.cameras, uv2, sigma_px=sigma_px)
+            ok2 = tri2.in_front & (tri2.rms_px <= max_rms_px)
+            keep = sub[ok2]
+            pts[keep] = tri2.points_world[ok2]
+            cov[keep] = tri2.cov[ok2]
+            rms[keep] = tri2.rms_px[ok2]
+            n_out[keep] = 2
+            idx[sub[ok2], worst[ok2]] = -1
+            idx[sub[~ok2]] = -1
+        sel = cand[good]
+        pts[sel] = tri.points_world[good]
+        cov[sel] = tri.cov[good]
+        rms[sel] = tri.rms_px[good]
+        n_out[sel] = tri.n_views[good]
+        drop = cand[~good & ~bad3]
+        idx[drop] = -1
+    idx[n_out == 0] = -1
+    return LandmarkMeasurements(pts, cov, n_out, rms, idx)
