@@ -84,3 +84,43 @@ def test_track_recording_over_written_frames(tmp_path) -> None:
     err = [np.linalg.norm(t.positions - gt.positions[:, np.linalg.norm(
         X0 - t.positions[0], axis=1).argmin()], axis=1).max() for t in tracker.tracks]
     assert max(err) < 0.1
+
+
+def test_marker_seen_in_two_views_only_gets_a_track_after_confirmation() -> None:
+    rig = make_rig()
+    X0 = marker_field(8, seed=6)
+    cfg = MeasurementTrackerConfig(confirm_frames=4)
+    tr = MeasurementTracker(rig, cfg)
+    only_two = 2  # this marker is never seen by camera 2 (a lasting highlight there)
+    for k in range(10):
+        X = _motion(X0, k)
+        dets = [c.project(X) for c in rig.cameras]
+        dets[2] = np.delete(dets[2], only_two, axis=0)
+        seen = tr.update(k, dets)
+        assert len(seen) == (7 if k < cfg.confirm_frames - 1 else 8)
+    assert len(tr.tracks) == 8
+    t = min(tr.tracks, key=lambda t: np.linalg.norm(t.positions[-1] - _motion(X0, 9)[only_two]))
+    assert t.first_frame == 0 and set(t.n_views) == {2}
+    assert np.linalg.norm(t.positions[-1] - _motion(X0, 9)[only_two]) < 1e-6
+    # without tentative tracks it is never followed
+    plain = MeasurementTracker(rig, MeasurementTrackerConfig(two_view_tracks=False))
+    for k in range(10):
+        X = _motion(X0, k)
+        dets = [c.project(X) for c in rig.cameras]
+        dets[2] = np.delete(dets[2], only_two, axis=0)
+        plain.update(k, dets)
+    assert len(plain.tracks) == 7
+
+
+def test_a_chance_two_view_point_makes_no_track() -> None:
+    rig = make_rig()
+    X0 = marker_field(8, seed=7)
+    tr = MeasurementTracker(rig, MeasurementTrackerConfig(confirm_frames=4))
+    rng = np.random.default_rng(8)
+    for k in range(8):
+        X = _motion(X0, k)
+        dets = [c.project(X) for c in rig.cameras]
+        # clutter: a different random point in each view every frame
+        dets = [np.vstack([d, [rng.uniform(0, 640), rng.uniform(0, 480)]]) for d in dets]
+        tr.update(k, dets)
+    assert len(tr.tracks) == 8
