@@ -25,7 +25,7 @@ Choices where the paper is vague:
   ``n_layers`` layers (default 4) of a triangular node grid over the hull (about
   ``target_columns`` per layer, plus nodes along the hull border), independently of the
   landmarks. The paper does not say how many nodes it used beyond the landmarks; with the
-  paper layout the model is about 9 % off Lame's solution, with the default refined layout
+  paper layout the model is about 3 % off Lame's solution, with the default refined layout
   below 1 % (``benchmarks/model.py``).
 - A landmark enters the model only through ``H = [0 Phi(x_ref)]``, so every point inside the
   patch (tangent coordinates inside the hull, depth within the wall, both with a small
@@ -77,6 +77,9 @@ class LayoutConfig:
         many nodes cover a point.
     support_factor : float
         See ``support_neighbours``.
+    paper_support_neighbours, paper_support_factor : int, float
+        The same for the paper layout: with only two layers, larger supports are needed
+        (Lame cap, 30 landmarks: 9 % error with the refined-layout values, 3 % with these).
     normal_support_factor : float
         Support radius through the wall, in node-layer spacings (> 2, so that a support
         at the outer or inner surface reaches two more layers, as a quadratic needs). With
@@ -93,6 +96,8 @@ class LayoutConfig:
     support_neighbours: int = 50
     support_factor: float = 1.3
     normal_support_factor: float = 3.2
+    paper_support_neighbours: int = 60
+    paper_support_factor: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -494,9 +499,12 @@ def build_geometry(
     # Supports: tangential radius from the column spacing, normal radius spanning the wall.
     layer_spacing = wall_thickness_mm / (n_lay - 1)
     layers_covered = min(n_lay, int(np.floor(cfg.normal_support_factor)) + 1)
-    k = min(n_col - 1, max(6, int(np.ceil(cfg.support_neighbours / layers_covered))))
+    paper = layout == "paper"
+    neighbours = cfg.paper_support_neighbours if paper else cfg.support_neighbours
+    factor = cfg.paper_support_factor if paper else cfg.support_factor
+    k = min(n_col - 1, max(6, int(np.ceil(neighbours / layers_covered))))
     dist, _ = cKDTree(columns).query(columns, k=k + 1)
-    rt_col = cfg.support_factor * dist[:, -1]
+    rt_col = factor * dist[:, -1]
     metrics = support_metrics(
         col_normals[col_idx], rt_col[col_idx], cfg.normal_support_factor * layer_spacing
     )

@@ -51,10 +51,11 @@ def test_static_solution_scaling_and_robin_ratio(cap_geometry, system_type) -> N
     c1 = system.static_coefficients(p, 1.0)
     # Doubling E and the foundation stiffness halves the displacement exactly.
     c2 = system.static_coefficients(p.replace(E_kpa=40.0, beta=1.2), 1.0)
-    np.testing.assert_allclose(c2, 0.5 * c1, rtol=1e-8, atol=1e-12)
+    tol = 1e-7 * np.abs(c1).max()  # the collocation's normal equations square cond(K)
+    np.testing.assert_allclose(c2, 0.5 * c1, atol=tol)
     # Only beta/alpha matters.
     c3 = system.static_coefficients(p.replace(alpha=3.0, beta=1.8), 1.0)
-    np.testing.assert_allclose(c3, c1, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(c3, c1, atol=tol)
 
 
 def test_pressure_does_positive_work(cap_geometry) -> None:

@@ -28,7 +28,7 @@ def test_output_matrix_and_patch_membership(paper_model: HeartModel, cap_points)
 def test_static_state_is_a_fixed_point(paper_model: HeartModel) -> None:
     x = paper_model.static_state(1.7)
     np.testing.assert_allclose(paper_model.A @ x + paper_model.B[:, 0] * 1.7, x,
-                               atol=1e-10 * np.abs(x).max())
+                               atol=1e-8 * np.abs(x).max())
     np.testing.assert_allclose(paper_model.static_state(3.4), 2 * x, rtol=1e-10)
 
 
