@@ -1,4 +1,4 @@
-"""Validation of the collocated model against exact linear elasticity.
+"""Validation of the discretized model (weak form or collocation) against exact elasticity.
 
 Lame's thick-walled sphere (inner radius ``a``, outer ``b``, internal pressure ``p``,
 traction-free outside) has the exact radial displacement ``u_r = A r + B / r^2`` with
@@ -15,6 +15,11 @@ exact field is prescribed, either
   Lame field satisfies a *homogeneous* Robin condition on a cone: there ``N sigma`` is
   tangential and ``u`` radial. The inhomogeneous data test the very rows the heart model
   uses on its sides.)
+
+The Lame cap is mostly driven by its side data: even a model that gets the pressure's own
+effect wrong (the collocation, whose pressure response is far too stiff in bending) stays
+within a few per cent there. :class:`SlabCase` therefore adds an exact solution whose answer
+*is* the pressure's bending response: a flat wall loaded from below, held by its sides.
 
 The error measure is the relative RMS error of the displacement on the outer surface, over
 points that cover the intervention area.
@@ -150,6 +155,8 @@ def lame_cap_error(
     method: Literal["galerkin", "collocation"] = "galerkin",
 ) -> dict[str, float]:
     """Relative error of the model's static outer-surface displacement on a Lame cap.
+
+    ``method`` picks the discretization; ``layout``/``layout_config`` the nodes.
 
     Returns
     -------
