@@ -255,6 +255,10 @@ class HeartModel:
         c = self.static_coefficients(pressure_kpa)
         return np.concatenate([np.zeros_like(c), c])
 
+    def static_solution(self, pressure_kpa: float) -> NDArray[np.float64]:
+        """Alias of :meth:`static_state` (the initial state of a tracking run)."""
+        return self.static_state(pressure_kpa)
+
     def displacement(
         self, points_world: NDArray[np.float64], state: NDArray[np.float64]
     ) -> NDArray[np.float64]:
