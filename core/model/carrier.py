@@ -23,26 +23,27 @@ the tracker computes this part directly (a known, moving offset of each landmark
 estimating it: a filter that could adjust them would trade them against the measurement
 noise, and the large gains of nearly collinear lags would amplify that.
 
-The second part, ``z(t)`` (12 states, the same affine modes), is the affine motion that the
-pressure does not explain: respiratory drift, beat-to-beat
-changes, the part of the deformation the elastic model misses. It has no cause the tracker
-can measure, so it is a first-order autoregressive process ``z_k = phi z_{k-1} + w_k`` (12
-states): measured, the filter follows it; occluded, its prediction decays to zero with
-``phi``, so the physical model (and the pressure-driven carrier) carry the prediction.
+The pressure-driven part may also use the eighteen quadratic modes (``degree=2``, the
+default with enough landmarks), which bend and bulge the patch. The second part, ``z(t)``
+(12 states, the affine modes), is the affine motion that the pressure does not explain:
+respiratory drift, beat-to-beat changes, the part of the deformation the elastic model
+misses. It has no cause the tracker can measure, so it is a first-order autoregressive
+process ``z_k = phi z_{k-1} + w_k`` (12 states): measured, the filter follows it; occluded,
+its prediction decays to zero with ``phi``, so the physical model (and the pressure-driven
+carrier) carry the prediction.
 
 The carrier is identified from the residual of the physical model over the initialization
-window: for every set of ``K`` time constants from a grid the gains ``G`` and a constant per
-landmark follow by linear least squares; the set with the smallest residual wins. The
-remaining residual, projected on the affine modes frame by frame, gives ``phi`` (its lag-one
-autocorrelation) and the variance of ``w`` (its one-step innovations); what is left outside
-the affine modes is the model's representation error (a covariance the filter adds to the
-measurement noise). The carrier's state (the twelve affine modes) is appended to the
-model's.
+window: ``K`` responses are chosen by forward selection from a grid of first-order lags and
+second-order (possibly underdamped) responses; for each choice the gains ``G`` and a
+constant per landmark follow by linear least squares. The remaining residual, projected on
+the affine modes frame by frame, gives ``phi`` (its lag-one autocorrelation) and the
+variance of ``w`` (its one-step innovations); what is left outside the affine modes is the
+model's representation error (a covariance the filter adds to the measurement noise). The
+carrier's state (the twelve affine modes) is appended to the model's.
 """
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,8 +51,100 @@ from numpy.typing import NDArray
 
 from core.errors import ModelError
 
-#: Candidate time constants of the lagged pressure responses, s.
-DEFAULT_LAGS_S: tuple[float, ...] = (0.005, 0.015, 0.03, 0.05, 0.08, 0.12, 0.2)
+#: Candidate responses of the pressure: ("lag", tau_s) first-order lags and
+#: ("oscillator", frequency_hz, damping_ratio) second-order responses, all of unit gain.
+DEFAULT_RESPONSES: tuple[tuple[float | str, ...], ...] = (
+    *(("lag", tau) for tau in (0.005, 0.015, 0.03, 0.05, 0.08, 0.12, 0.2)),
+    *(("oscillator", f, z) for f in (2.0, 3.0, 5.0, 7.0, 10.0) for z in (0.3, 0.5, 0.8)),
+)
+
+
+def response_system(spec: tuple[float | str, ...], dt_s: float
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Discrete unit-gain response ``z_k = Ad z_{k-1} + Bd p_k``, ``r_k = Cd z_k``.
+
+    First-order lag: the exact step of ``tau r' = p - r``. Second-order response
+    ``r'' + 2 zeta w r' + w^2 r = w^2 p``: its zero-order-hold discretization, with the
+    pressure of the step's end (the tracker's convention for every input).
+    """
+    from scipy.signal import cont2discrete
+
+    if spec[0] == "lag":
+        a = float(np.exp(-dt_s / float(spec[1])))
+        return np.array([[a]]), np.array([1.0 - a]), np.array([1.0])
+    if spec[0] == "oscillator":
+        w = 2.0 * np.pi * float(spec[1])
+        zeta = float(spec[2])
+        Ac = np.array([[0.0, 1.0], [-w * w, -2.0 * zeta * w]])
+        Bc = np.array([[0.0], [w * w]])
+        Ad, Bd, *_ = cont2discrete((Ac, Bc, np.array([[1.0, 0.0]]), np.zeros((1, 1))), dt_s,
+                                   method="zoh")
+        return np.asarray(Ad), np.asarray(Bd)[:, 0], np.array([1.0, 0.0])
+    raise ModelError(f"unknown pressure response {spec!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class PressureResponses:
+    """Several unit-gain responses of the pressure, stacked (block-diagonal)."""
+
+    specs: tuple[tuple[float | str, ...], ...]
+    Ad: NDArray[np.float64]
+    Bd: NDArray[np.float64]
+    Cd: NDArray[np.float64]  # (K, m)
+
+    @classmethod
+    def build(cls, specs: tuple[tuple[float | str, ...], ...], dt_s: float
+              ) -> PressureResponses:
+        parts = [response_system(sp, dt_s) for sp in specs]
+        m = sum(a.shape[0] for a, _, _ in parts)
+        Ad, Bd, Cd = np.zeros((m, m)), np.zeros(m), np.zeros((len(parts), m))
+        i = 0
+        for k, (a, b, c) in enumerate(parts):
+            n = a.shape[0]
+            Ad[i:i + n, i:i + n], Bd[i:i + n], Cd[k, i:i + n] = a, b, c
+            i += n
+        return cls(tuple(specs), Ad, Bd, Cd)
+
+    def equilibrium(self, pressure_kpa: float) -> NDArray[np.float64]:
+        """(m,) state at rest under a constant pressure."""
+        m = self.Ad.shape[0]
+        return np.linalg.solve(np.eye(m) - self.Ad, self.Bd * float(pressure_kpa))
+
+    def step(self, z: NDArray[np.float64], pressure_kpa: float) -> NDArray[np.float64]:
+        return self.Ad @ z + self.Bd * float(pressure_kpa)
+
+    def simulate(self, pressure_kpa: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(T, K) responses to a pressure series (T,), starting at rest with p[0]."""
+        p = np.asarray(pressure_kpa, np.float64).reshape(-1)
+        z = self.equilibrium(p[0])
+        out = np.empty((p.size, self.Cd.shape[0]))
+        out[0] = self.Cd @ z
+        for k in range(1, p.size):
+            z = self.Ad @ z + self.Bd * p[k]
+            out[k] = self.Cd @ z
+        return out
+
+
+def mode_basis(points_mm: NDArray[np.float64], centre_mm: NDArray[np.float64],
+               scale_mm: float, degree: int = 1) -> NDArray[np.float64]:
+    """Displacement of points under unit polynomial modes: (L, 3, M).
+
+    Degree 1: the twelve affine modes (:func:`affine_basis`); degree 2 adds the eighteen
+    quadratic ones (each displacement component times ``r_i r_j / ell^2``), M = 30: a field
+    that also bends and bulges the patch.
+    """
+    aff = affine_basis(points_mm, centre_mm, scale_mm)
+    if degree == 1:
+        return aff
+    if degree != 2:
+        raise ModelError(f"degree must be 1 or 2, got {degree}")
+    r = (np.asarray(points_mm, np.float64).reshape(-1, 3) - centre_mm) / scale_mm
+    q = np.stack([r[:, 0] ** 2, r[:, 1] ** 2, r[:, 2] ** 2, r[:, 0] * r[:, 1],
+                  r[:, 0] * r[:, 2], r[:, 1] * r[:, 2]], axis=1)
+    quad = np.zeros((r.shape[0], 3, 18))
+    for i in range(3):
+        quad[:, i, 6 * i:6 * i + 6] = q
+    return np.concatenate([aff, quad], axis=2)
 
 
 def affine_basis(points_mm: NDArray[np.float64], centre_mm: NDArray[np.float64],
@@ -70,18 +163,6 @@ def affine_basis(points_mm: NDArray[np.float64], centre_mm: NDArray[np.float64],
     return out
 
 
-def lagged_pressure(pressure_kpa: NDArray[np.float64], lags_s: NDArray[np.float64],
-                    dt_s: float) -> NDArray[np.float64]:
-    """First-order lagged responses (T, K) of a pressure series (T,), starting at rest."""
-    p = np.asarray(pressure_kpa, np.float64).reshape(-1)
-    a = np.exp(-dt_s / np.asarray(lags_s, np.float64))
-    s = np.empty((p.size, a.size))
-    s[0] = p[0]
-    for k in range(1, p.size):
-        s[k] = a * s[k - 1] + (1.0 - a) * p[k]
-    return s
-
-
 @dataclass(frozen=True, eq=False)
 class CarrierMotion:
     """An identified carrier motion (see the module docstring).
@@ -89,8 +170,10 @@ class CarrierMotion:
     Attributes
     ----------
     centre_mm : (3,) float64, mm, world: centre of the rotations
-    lags_s : (K,) float64, s: time constants of the lagged pressures
-    gains : (12, K) float64: affine modes (mm/kPa) per lagged pressure
+    responses : PressureResponses: the K pressure responses chosen
+    gains : (M, K) float64: modes (mm/kPa) per response
+    degree : int: modes of the pressure-driven part: 1 (M = 12 affine modes) or 2 (M = 30,
+        with the quadratic ones); the autoregressive part is always affine
     dt_s : float, s: the frame period
     scale_mm : float, mm: the distance ``ell`` of the affine modes
     affine_decay : float: ``phi`` of the affine modes per frame
@@ -101,68 +184,72 @@ class CarrierMotion:
     """
 
     centre_mm: NDArray[np.float64]
-    lags_s: NDArray[np.float64]
+    responses: PressureResponses
     gains: NDArray[np.float64]
     dt_s: float
     scale_mm: float = 20.0
     affine_decay: float = 0.9
     affine_noise_mm2: float = 1e-4
     model_error_mm2: NDArray[np.float64] = field(default_factory=lambda: np.eye(3) * 1e-4)
+    degree: int = 1
     rms_before_mm: float = float("nan")
     rms_after_mm: float = float("nan")
 
     @property
     def n_lags(self) -> int:
-        return int(self.lags_s.size)
+        """Number of pressure responses K."""
+        return int(self.responses.Cd.shape[0])
 
     @property
     def n_states(self) -> int:
-        """The twelve autoregressive affine modes (the lagged pressures are not states)."""
+        """The twelve autoregressive affine modes (the pressure responses are not states)."""
         return 12
 
-    @property
-    def decay(self) -> NDArray[np.float64]:
-        """(K,) ``a = exp(-dt / tau)`` of the lagged pressures."""
-        return np.exp(-self.dt_s / self.lags_s)
+    def basis(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(L, 3, M) displacement of points per pressure-driven mode."""
+        return mode_basis(points_mm, self.centre_mm, self.scale_mm, self.degree)
 
     def transition(self) -> NDArray[np.float64]:
         """(12, 12): ``phi I`` of the affine modes."""
-        return np.eye(12) * self.affine_decay
+        return np.eye(self.n_states) * self.affine_decay
 
     def noise_matrix(self) -> NDArray[np.float64]:
         """(12, 12): how the affine innovations (mm) enter."""
-        return np.eye(12)
+        return np.eye(self.n_states)
 
     def rows(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
         """(3L, 12): displacement of points per affine state, rows interleaved per point."""
-        aff = affine_basis(points_mm, self.centre_mm, self.scale_mm)
-        return aff.reshape(-1, 12)
+        return affine_basis(points_mm, self.centre_mm, self.scale_mm).reshape(-1, 12)
 
     def pressure_rows(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
         """(L, 3, K): displacement of points per lagged pressure (mm per kPa)."""
-        return affine_basis(points_mm, self.centre_mm, self.scale_mm) @ self.gains
+        return self.basis(points_mm) @ self.gains
 
     def initial_lags(self, pressure_kpa: float) -> NDArray[np.float64]:
-        """(K,) lagged pressures in equilibrium with a constant pressure, kPa."""
-        return np.full(self.n_lags, float(pressure_kpa))
+        """State of the pressure responses at rest under a constant pressure."""
+        return self.responses.equilibrium(pressure_kpa)
 
-    def step_lags(self, lags_kpa: NDArray[np.float64], pressure_kpa: float
+    def step_lags(self, lags_state: NDArray[np.float64], pressure_kpa: float
                   ) -> NDArray[np.float64]:
-        """(K,) lagged pressures one frame on, kPa."""
-        a = self.decay
-        return a * lags_kpa + (1.0 - a) * float(pressure_kpa)
+        """The pressure responses' state one frame on."""
+        return self.responses.step(lags_state, pressure_kpa)
+
+    def lag_outputs(self, lags_state: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(K,) the responses (kPa) of a state."""
+        return self.responses.Cd @ lags_state
 
     def displacement(self, points_mm: NDArray[np.float64],
                      pressure_kpa: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(T, L, 3) mm: carrier displacement of points driven by a pressure series (T,)."""
-        s = lagged_pressure(pressure_kpa, self.lags_s, self.dt_s)
-        basis = affine_basis(points_mm, self.centre_mm, self.scale_mm)
-        return np.einsum("lcm,mk,tk->tlc", basis, self.gains, s)
+        """(T, L, 3) mm: the pressure-driven displacement of points over a pressure series."""
+        s = self.responses.simulate(pressure_kpa)
+        return np.einsum("lcm,mk,tk->tlc", self.basis(points_mm), self.gains, s)
 
 
 def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float64],
-                points_mm: NDArray[np.float64], dt_s: float, *, n_lags: int = 4,
-                lags_s: tuple[float, ...] = DEFAULT_LAGS_S) -> CarrierMotion:
+                points_mm: NDArray[np.float64], dt_s: float, *, n_responses: int = 4,
+                degree: int = 2,
+                candidates: tuple[tuple[float | str, ...], ...] = DEFAULT_RESPONSES
+                ) -> CarrierMotion:
     """Identify the carrier from the residual of the physical model.
 
     Parameters
@@ -175,14 +262,16 @@ def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float
         The landmarks' reference positions.
     dt_s : float
         Frame period, s.
-    n_lags : int
-        How many lagged pressures (1 to 4).
+    n_responses : int
+        How many pressure responses (1 to 4), chosen by forward selection from
+        ``candidates``: each step adds the response that lowers the least-squares residual
+        most.
 
     Returns
     -------
     CarrierMotion
-        With the gains of the best pair of lags; a constant per landmark is removed (it
-        belongs to the rest positions, not to the motion).
+        A constant per landmark is removed (it belongs to the rest positions, not to the
+        motion).
 
     Raises
     ------
@@ -191,48 +280,62 @@ def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float
     """
     R = np.asarray(residual_mm, np.float64)
     T, L, _ = R.shape
-    if not 1 <= n_lags <= 4:
-        raise ModelError(f"n_lags must lie in 1..4, got {n_lags}")
-    if T * L < 4 * 12 * n_lags or T < 2 * n_lags + 4 or L < 4:
+    K = n_responses
+    if not 1 <= K <= 4:
+        raise ModelError(f"n_responses must lie in 1..4, got {K}")
+    M = 12 if degree == 1 else 30
+    if L < M // 3 + 2 and degree == 2:
+        degree, M = 1, 12  # too few landmarks for the quadratic modes
+    if T * L < 4 * M * K or T < 2 * K + 4 or L < 6:
         raise ModelError(f"carrier: {T} frames of {L} landmarks are too few to identify "
-                         f"{12 * n_lags} gains")
+                         f"{M * K} gains")
     centre = np.nanmean(points_mm, axis=0)
     scale = float(np.sqrt(np.nanmean(np.sum((points_mm - centre) ** 2, axis=1))))
     scale = max(scale, 1.0)
-    basis = affine_basis(points_mm, centre, scale)  # (L, 3, 12)
+    basis = mode_basis(points_mm, centre, scale, degree)  # (L, 3, M)
     ok = np.isfinite(R).all(axis=2)  # (T, L)
-    Rc = np.where(ok[..., None], R, 0.0)
     cnt = np.maximum(ok.sum(axis=0), 1)
-    Rc = Rc - (Rc.sum(axis=0) / cnt[:, None])[None] * ok[..., None]
-    y = Rc[ok]  # (N, 3)
+
+    def centred(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        xc = np.where(ok[..., None], x, 0.0)
+        return xc - (xc.sum(axis=0) / cnt[:, None])[None] * ok[..., None]
+
+    Rc = centred(R)
+    y = Rc[ok].reshape(-1)
     rms_before = float(np.sqrt(np.mean(y**2))) if y.size else float("nan")
-    best: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
-    for combo in itertools.combinations(lags_s, n_lags):
-        lags = np.array(combo)
-        s = lagged_pressure(pressure_kpa, lags, dt_s)  # (T, K)
-        # design: x_{t,l,c} = sum_m,k basis[l,c,m] G[m,k] s_c[t,k], s centred per landmark
-        sc = np.where(ok[..., None], s[:, None, :], 0.0)  # (T, L, K)
-        sc = sc - (sc.sum(axis=0) / cnt[:, None])[None] * ok[..., None]
-        D = np.einsum("lcm,tlk->tlcmk", basis, sc)[ok]  # (N, 3, 6, K)
-        A = D.reshape(-1, 12 * n_lags)
-        g, *_ = np.linalg.lstsq(A, y.reshape(-1), rcond=None)
-        err = float(np.mean((A @ g - y.reshape(-1)) ** 2))
-        if best is None or err < best[0]:
-            best = (err, lags, g.reshape(12, n_lags))
+    signals = {sp: PressureResponses.build((sp,), dt_s).simulate(pressure_kpa)[:, 0]
+               for sp in candidates}
+    chosen: list[tuple[float | str, ...]] = []
+    best: tuple[float, NDArray[np.float64]] | None = None
+    for _ in range(K):
+        step_best: tuple[float, tuple[float | str, ...], NDArray[np.float64]] | None = None
+        for sp, sig in signals.items():
+            if sp in chosen:
+                continue
+            S = np.stack([signals[c] for c in chosen] + [sig], axis=1)  # (T, k)
+            sc = centred(np.broadcast_to(S[:, None, None, :], (T, L, 3, S.shape[1]))
+                         .reshape(T, L, -1)).reshape(T, L, 3, -1)
+            D = np.einsum("lcm,tlck->tlcmk", basis, sc)[ok].reshape(-1, M * S.shape[1])
+            g, *_ = np.linalg.lstsq(D, y, rcond=None)
+            err = float(np.mean((D @ g - y) ** 2))
+            if step_best is None or err < step_best[0]:
+                step_best = (err, sp, g)
+        assert step_best is not None
+        chosen.append(step_best[1])
+        best = (step_best[0], step_best[2])
     assert best is not None
-    _, lags, G = best
+    G = best[1].reshape(M, K)
+    responses = PressureResponses.build(tuple(chosen), dt_s)
     # what the pressure does not explain: affine modes frame by frame, then AR(1) statistics
-    s = lagged_pressure(pressure_kpa, lags, dt_s)
-    fitted = np.einsum("lcm,mk,tk->tlc", basis, G, s)
-    fc = np.where(ok[..., None], fitted, 0.0)
-    fc = fc - (fc.sum(axis=0) / cnt[:, None])[None] * ok[..., None]
-    rest = np.where(ok[..., None], Rc - fc, np.nan)  # (T, L, 3)
-    aff = basis
+    s = responses.simulate(pressure_kpa)
+    fitted = centred(np.einsum("lcm,mk,tk->tlc", basis, G, s))
+    rest = np.where(ok[..., None], Rc - fitted, np.nan)  # (T, L, 3)
+    aff = affine_basis(points_mm, centre, scale)
     z = np.full((T, 12), np.nan)
     outside = []
     for t in range(T):
         m = ok[t]
-        if m.sum() < 5:
+        if m.sum() < 6:
             continue
         Am = aff[m].reshape(-1, 12)
         zt, *_ = np.linalg.lstsq(Am, rest[t, m].reshape(-1), rcond=None)
@@ -251,5 +354,5 @@ def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float
         me = np.cov(o.T) if o.shape[0] > 3 else np.eye(3) * 1e-4
     else:
         me = np.eye(3) * 1e-4
-    return CarrierMotion(centre, lags, G, float(dt_s), scale, phi, max(q_aff, 1e-8),
-                         0.5 * (me + me.T), rms_before, float(np.sqrt(best[0])))
+    return CarrierMotion(centre, responses, G, float(dt_s), scale, phi, max(q_aff, 1e-8),
+                         0.5 * (me + me.T), degree, rms_before, float(np.sqrt(best[0])))

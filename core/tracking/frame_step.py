@@ -4,8 +4,9 @@
 2. project the predictions into each camera that is not blocked; look for markers only in
    windows around them (the window covers ``window_sigmas`` projected standard deviations
    plus the marker radius);
-3. trinocular correspondence with the prediction gate, least-squares reconstruction, the
-   two-view fallback for a camera that does not see a marker;
+3. trinocular correspondence with the prediction gate (:mod:`core.vision.gated`),
+   least-squares reconstruction, the two-view fallback for a camera that does not see a
+   marker;
 4. a per-landmark Mahalanobis gate of the reconstructed point against the prediction; the
    Kalman update with whatever was accepted. Nothing accepted: the prediction is the
    estimate, with its growing covariance.
@@ -22,12 +23,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from core.estimation import KalmanFilter, mahalanobis_gate
-from core.vision.correspondence import (
-    CorrespondenceConfig,
-    Correspondences,
-    find_correspondences,
-)
+from core.vision.correspondence import CorrespondenceConfig
 from core.vision.detection import MarkerDetector
+from core.vision.gated import LandmarkMeasurements, measure_landmarks
 from core.vision.rig import Rig
 
 
@@ -62,7 +60,7 @@ class StepOutcome:
     n_views : (L,) int64: views of the accepted measurement (0 none, 2 or 3)
     gate_distance_sq : (L,) float64: squared Mahalanobis distance (NaN where no candidate)
     views : list of CameraView, one per camera
-    correspondences : Correspondences: everything reconstructed in the windows
+    reconstruction : LandmarkMeasurements: each landmark's reconstruction before the gate
     timings_ms : dict of stage -> ms
     """
 
@@ -71,7 +69,7 @@ class StepOutcome:
     n_views: np.ndarray
     gate_distance_sq: np.ndarray
     views: list[CameraView]
-    correspondences: Correspondences | None
+    reconstruction: LandmarkMeasurements | None
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
@@ -138,20 +136,22 @@ def measure_frame(
     dets = detector.detect_windows(images, centres, radius)
     t2 = time.perf_counter()
     timings["detect"] = 1e3 * (t2 - t1)
-    corr = find_correspondences(rig, dets, corr_config, predicted=predicted_mm,
-                                predicted_cov=predicted_cov_mm2)
+    corr = measure_landmarks(rig, dets, predicted_mm, predicted_cov_mm2,
+                             sigma_px=corr_config.sigma_px,
+                             gate_probability=corr_config.gate_probability,
+                             max_rms_px=corr_config.max_rms_px, two_view=corr_config.two_view)
     t3 = time.perf_counter()
     timings["correspond"] = 1e3 * (t3 - t2)
 
-    hit = corr.landmark >= 0
+    hit = corr.n_views > 0
     if hit.any():
-        lm = corr.landmark[hit]
+        lm = np.flatnonzero(hit)
         y = corr.points_world[hit]
         nv = corr.n_views[hit]
         R = np.broadcast_to(measurement_cov_mm2, (lm.size, 3, 3)).copy()
         two = nv == 2
-        if two.any():  # the fallback's own (larger) covariance, never below the filter's
-            R[two] = np.maximum(corr.cov[hit][two] * cfg.two_view_cov_factor, 0) + R[two]
+        if two.any():  # the fallback's own (larger) covariance, on top of the filter's
+            R[two] = corr.cov[hit][two] * cfg.two_view_cov_factor + R[two]
         g = mahalanobis_gate(y, predicted_mm[lm], predicted_cov_mm2[lm], R,
                              probability=cfg.gate_probability)
         gate_d2[lm] = g.distance_sq

@@ -134,7 +134,7 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
         model_error = np.cov(r.T) if r.shape[0] > 3 else np.eye(3) * 1e-4
     if carrier is not None:
         report["carrier"] = {
-            "lags_s": carrier.lags_s.tolist(),
+            "pressure_responses": [list(sp) for sp in carrier.responses.specs],
             "translation_mm_per_kpa": carrier.gains[:3].tolist(),
             "gradient_mm_per_kpa": carrier.gains[3:].tolist(),
             "residual_rms_without_mm": carrier.rms_before_mm,

@@ -286,7 +286,7 @@ class TrackingSession:
         if k > self._lags_frame:
             self._lags = self.system.step_lags(self._lags, float(self.pressure_kpa[k]))
             self._lags_frame = k
-        rest = self.landmarks.offsets(self._lags)
+        rest = self.landmarks.offsets(self.system.lag_outputs(self._lags))
         disp = kf.predict(self.system.inputs(float(self.pressure_kpa[k])))
         if not ids.size:
             disp = np.zeros((0, 3))
@@ -334,9 +334,9 @@ class TrackingSession:
             offs, lags = [], self._lags
             for pk in u:
                 lags = self.system.step_lags(lags, float(pk))
-                offs.append(self.landmarks.offsets(lags))
+                offs.append(self.landmarks.offsets(self.system.lag_outputs(lags)))
             ahead, ahead_cov = m + np.array(offs), c + model_err
-        self._state_means.append((k, kf.x.copy(), self._lags.copy()))
+        self._state_means.append((k, kf.x.copy(), self.system.lag_outputs(self._lags)))
         t4 = time.perf_counter()
         timings["horizon"] = 1e3 * (t4 - t3)
         rec = FrameRecord(k, float(self.time_s[k]), phase, total, ids, est, est_cov, pred,
@@ -488,7 +488,7 @@ class TrackingSession:
         disp = [rows @ states[int(f)][0] + prow @ states[int(f)][1] for f in frames
                 if int(f) in states]
         mean_disp = (np.mean(disp, axis=0) if disp
-                     else rows @ self.kf.x + prow @ self._lags)
+                     else rows @ self.kf.x + prow @ self.system.lag_outputs(self._lags))
         rest = ref - mean_disp
         lid = self.landmarks.new_id()
         self.landmarks.add(Landmark(lid, ref, rest, rows, prow, source, self.frame + 1,

@@ -104,11 +104,17 @@ class TrackingSystem:
             return np.zeros(0)
         return self.carrier.initial_lags(pressure_kpa)
 
-    def step_lags(self, lags_kpa: NDArray[np.float64], pressure_kpa: float
+    def step_lags(self, lags_state: NDArray[np.float64], pressure_kpa: float
                   ) -> NDArray[np.float64]:
         if self.carrier is None:
-            return lags_kpa
-        return self.carrier.step_lags(lags_kpa, pressure_kpa)
+            return lags_state
+        return self.carrier.step_lags(lags_state, pressure_kpa)
+
+    def lag_outputs(self, lags_state: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(K,) kPa: the carrier's pressure responses (empty without a carrier)."""
+        if self.carrier is None:
+            return np.zeros(0)
+        return self.carrier.lag_outputs(lags_state)
 
 
 def build_system(model: HeartModel, carrier: CarrierMotion | None, *,
