@@ -222,7 +222,7 @@ def find_correspondences(
     if gated:
         if predicted_cov is None:
             raise VisionError("predicted_cov is required with predicted positions")
-        d2, inside = prediction_gates(rig, pix, predicted, predicted_cov, cfg.sigma_px,
+        d2, inside = prediction_gates(rig, pix, np.asarray(predicted), predicted_cov, cfg.sigma_px,
                                       cfg.gate_probability)
         n_land = d2[0].shape[0]
     else:
@@ -305,7 +305,7 @@ def _triplets(rig: Rig, cfg: CorrespondenceConfig, pix: list[np.ndarray],
     del e2
     if gated:
         cost, ok = _assign_landmarks([a, b, c], d2, inside, (0, 1, 2))
-        in_any = ok.any(axis=1)
+        in_any: np.ndarray = np.asarray(ok.any(axis=1))
         if not cfg.keep_unassociated:
             a, b, c, c1, cost = a[in_any], b[in_any], c[in_any], c1[in_any], cost[in_any]
             in_any = in_any[in_any]

@@ -308,9 +308,9 @@ class MarkerDetector:
 
     def _in_range(self, hsv: np.ndarray) -> np.ndarray:
         lo, hi = self._ranges[0]
-        mask = cv2.inRange(hsv, lo, hi)
+        mask: np.ndarray = cv2.inRange(hsv, lo, hi)
         for lo, hi in self._ranges[1:]:
-            mask |= cv2.inRange(hsv, lo, hi)
+            mask = cv2.bitwise_or(mask, cv2.inRange(hsv, lo, hi))
         return mask
 
     def _measure(self, images: Sequence[np.ndarray], cam_idx: np.ndarray, origins: np.ndarray,
@@ -336,13 +336,13 @@ class MarkerDetector:
             buf[:, w, :sx * s] = images[cam_idx[w]][oy[w] * s:(oy[w] + sy) * s,
                                                     ox[w] * s:(ox[w] + sx) * s]
         total = n_win * pitch
-        small = buf.reshape(sy * s, total * s, 3)
+        small: np.ndarray = buf.reshape(sy * s, total * s, 3)
         if s > 1:
             small = cv2.resize(small, (total, sy), interpolation=cv2.INTER_AREA)
         hsv = cv2.cvtColor(small.reshape(1, sy * total, 3), cv2.COLOR_BGR2HSV)
-        mask = self._in_range(hsv).reshape(sy, n_win, pitch)
-        mask[:, :, sx] = 0
-        mask = mask.reshape(sy, total)
+        mask3 = self._in_range(hsv).reshape(sy, n_win, pitch)
+        mask3[:, :, sx] = 0
+        mask = mask3.reshape(sy, total)
         # (connectedComponentsWithStats is several times slower than the labelling alone)
         n_lab, lab = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
         if n_lab <= 1:
@@ -494,10 +494,11 @@ class MarkerDetector:
         if not (0 <= cy < filled.shape[0] and 0 <= cx < filled.shape[1]) or not filled[cy, cx]:
             return None
         # boundary pixel centres lie half a pixel inside the true outline
-        a, b = 0.5 * max(d1, d2) + 0.5, 0.5 * min(d1, d2) + 0.5
-        if a > lim.radius_max * 1.5:
+        a_fit = 0.5 * max(d1, d2) + 0.5
+        b_fit = 0.5 * min(d1, d2) + 0.5
+        if a_fit > lim.radius_max * 1.5:
             return None
-        return ex + ox, ey + oy, area, a, b, share, True
+        return float(ex + ox), float(ey + oy), area, float(a_fit), float(b_fit), share, True
 
 
 def _outline_share(pts: np.ndarray, ex: float, ey: float, d1: float, d2: float,

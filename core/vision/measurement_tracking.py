@@ -155,7 +155,7 @@ class MeasurementTracker:
             self.config.correspondence, keep_unassociated=True,
             two_view_unpredicted="unique" if self.config.two_view_tracks else "outside_third")
         self._tracks: list[Track] = []
-        self._next_id = 0
+        self._next_id: int = 0
         self._last_frame: int | None = None
         self._seen: list[Track] = []
         self.last_correspondences: Correspondences | None = None
@@ -227,18 +227,19 @@ class MeasurementTracker:
         free = np.flatnonzero(owner < 0)
         if free.size and (~claimed).any():
             g = _chi2_quantile(cfg.gate_probability, 3)
-            cand = []
-            for ti in np.flatnonzero(~claimed):
+            cand: list[tuple[float, int, int]] = []
+            for t_idx in np.flatnonzero(~claimed):
+                ti = int(t_idx)
                 S = cov[ti] + corr.cov[free]
                 d = corr.points_world[free] - pred[ti]
                 m2 = np.einsum("ni,nij,nj->n", d, np.linalg.inv(S), d)
                 for k in np.flatnonzero(m2 <= g):
-                    cand.append((float(m2[k]), int(ti), int(free[k])))
-            for _, ti, n in sorted(cand):
-                if claimed[ti] or owner[n] >= 0:
+                    cand.append((float(m2[k]), ti, int(free[k])))
+            for _, t_i, n_i in sorted(cand):
+                if claimed[t_i] or owner[n_i] >= 0:
                     continue
-                claimed[ti] = True
-                owner[n] = ti
+                claimed[t_i] = True
+                owner[n_i] = t_i
         seen: list[Track] = []
         for n in range(len(corr)):
             if owner[n] >= 0:
@@ -256,11 +257,11 @@ class MeasurementTracker:
                                      or _consecutive(tr.frames) >= cfg.confirm_frames):
                 tr.confirmed = True
             if tr.confirmed and tr.id < 0:
-                tr.id = self._next_id
+                tr.id = int(self._next_id)
                 self._next_id += 1
             seen.append(tr)
-        for ti, tr in enumerate(alive):
-            if not claimed[ti]:
+        for t_j, tr in enumerate(alive):
+            if not claimed[t_j]:
                 tr.missed = frame_index - tr.last_frame
                 if tr.missed > cfg.max_missed or not tr.confirmed:
                     tr.active = False
