@@ -21,8 +21,11 @@ blob approximated by a circle whose centre is the measurement):
    shrinks the area by ``cos(tilt)`` and the roundness (minor/major axis) to ``cos(tilt)``.
 4. Centre: the centroid of the binary blob (first moments); the axes from the second moments
    (corrected for the pixel grid, ``a = 2 sqrt(lambda - 1/12)``). For a disk sampled on
-   the pixel grid the binary centroid is unbiased and its error is a few hundredths of a
-   pixel for the radii at hand (checked in the tests against rendered anti-aliased disks).
+   the pixel grid the binary centroid is unbiased; with sensor noise its error is about
+   0.1 px RMS (checked in the tests against rendered anti-aliased disks). Large markers are
+   measured on an image block-averaged by the integer ``scale`` that keeps their radius at
+   least ``target_radius_px`` (windows are aligned to the blocks, so both modes see the same
+   reduced pixels); centres are mapped back with ``x = (x' + 1/2) scale - 1/2``.
 5. Quality in 0..1: the product of the area ratio to a frontal marker at the working distance
    (``min(A/A0, A0/A)``), the roundness (minor/major axis), the fill (blob area over the area
    of its moment ellipse, folded to ``<= 1``) and the share of the boundary that was seen.
@@ -38,7 +41,8 @@ saturated than a marker, ``S < hsv_min[S]``) or on the image border are left out
 is rejected when less than ``min_boundary_seen`` of its outline or less than ``min_fill`` of
 the fitted ellipse's area is seen, and its quality is multiplied by the share of the outline
 seen. An ellipse fitted to a short arc is ill-determined, so below 70 % of the outline a
-circle is fitted instead (geometric least squares).
+circle is fitted instead (geometric least squares); the fitted centre must lie on the
+visible part of the blob (true for a marker seen more than half).
 
 Adding white light to a colour keeps its hue and lowers its saturation. Pixels of a marker
 under a partial highlight therefore keep the marker's hue: a bright pixel
@@ -208,12 +212,14 @@ class MarkerDetector:
         """Radius of a frontal marker at the working distance in camera ``camera``, px."""
         return float(np.sqrt(self.limits[camera].area_nominal / np.pi)) * self.scale
 
-    def _reduce(self, img: np.ndarray) -> np.ndarray:
+    def _subsample(self, img: np.ndarray) -> np.ndarray:
+        """Every ``scale``-th pixel: enough to find the blobs, which are then measured on
+        properly block-averaged windows."""
         s = self.scale
         if s == 1:
             return img
         h, w = img.shape[0] // s, img.shape[1] // s
-        return cv2.resize(img[:h * s, :w * s], (w, h), interpolation=cv2.INTER_AREA)
+        return np.ascontiguousarray(img[s // 2:h * s:s, s // 2:w * s:s])
 
     # ------------------------------------------------------------------ public API
     def detect(self, images: Sequence[np.ndarray]) -> list[Detections]:
@@ -231,7 +237,7 @@ class MarkerDetector:
         cams, origins, sizes = [], [], []
         for c, img in enumerate(images):
             lim = self.limits[c]
-            mask = self._in_range(cv2.cvtColor(self._reduce(img), cv2.COLOR_BGR2HSV))
+            mask = self._in_range(cv2.cvtColor(self._subsample(img), cv2.COLOR_BGR2HSV))
             contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             if not contours:
                 continue
@@ -350,10 +356,13 @@ class MarkerDetector:
         xy = cv2.findNonZero(mask).reshape(-1, 2)
         colg, ly = xy[:, 0], xy[:, 1]
         lbl = lab[ly, colg]
-        win, col = np.divmod(colg, pitch)
         cnt = np.bincount(lbl, minlength=n_lab).astype(np.float64)
         m = np.maximum(cnt, 1.0)
-        lab_win = np.round(np.bincount(lbl, weights=win, minlength=n_lab) / m).astype(np.int64)
+        fx = colg.astype(np.float64)  # stacked-image coordinates
+        fy = ly.astype(np.float64)
+        sum_x = np.bincount(lbl, weights=fx, minlength=n_lab)
+        # every pixel of a blob lies in one window, so does its mean
+        lab_win = np.minimum((sum_x / m) // pitch, n_win - 1).astype(np.int64)
         lab_cam = cam_idx[lab_win]
         # size gate on the visible area before any further work
         a_min = np.array([lim.area_min for lim in self.limits])[lab_cam] * cfg.min_fill
@@ -362,21 +371,25 @@ class MarkerDetector:
         cand[0] = False
         if not np.any(cand):
             return [Detections.empty() for _ in images]
-        # which window edges a blob touches (pixel counts packed two to a float64), which of
-        # those are image edges, and whether a highlight pixel is next to it
-        hl = cv2.inRange(hsv, *self._hl_range).reshape(sy, total)
-        hl[mask > 0] = 0
-        near = cv2.dilate(hl, np.ones((3, 3), np.uint8))[ly, colg] > 0
-        base = 65536.0
-        if sx * sy >= base or max(int(widths.max()), int(heights.max())) * sx * sy >= 1 << 24:
+        # which window edges a blob touches, which of those are image edges, and whether a
+        # highlight pixel is next to it
+        lab3 = lab.reshape(sy, n_win, pitch)
+        e_top = _labels_in(lab3[0, :, :sx], n_lab)
+        e_bottom = _labels_in(lab3[sy - 1, :, :sx], n_lab)
+        e_left = _labels_in(lab3[:, :, 0], n_lab)
+        e_right = _labels_in(lab3[:, :, sx - 1], n_lab)
+        hl = cv2.bitwise_and(cv2.inRange(hsv, *self._hl_range).reshape(sy, total),
+                             cv2.bitwise_not(mask))
+        near = cv2.bitwise_and(cv2.dilate(hl, np.ones((3, 3), np.uint8)), mask)
+        near_xy = cv2.findNonZero(near)
+        if near_xy is None:
+            touch_hl = np.zeros(n_lab, bool)
+        else:
+            near_xy = near_xy.reshape(-1, 2)
+            touch_hl = _labels_in(lab[near_xy[:, 1], near_xy[:, 0]], n_lab)
+        if max(int(widths.max()), int(heights.max())) * sx * sy >= 1 << 24:
             raise VisionError(f"search windows of {sx}x{sy} px are too large; use a smaller "
                               "window radius")
-        p1 = np.bincount(lbl, weights=(col == 0) + base * (col == sx - 1), minlength=n_lab)
-        p2 = np.bincount(lbl, weights=(ly == 0) + base * (ly == sy - 1), minlength=n_lab)
-        p3 = np.bincount(lbl, weights=near, minlength=n_lab)
-        e_right, e_left = np.divmod(p1, base)
-        e_bottom, e_top = np.divmod(p2, base)
-        e_left, e_right, e_top, e_bottom = e_left > 0, e_right > 0, e_top > 0, e_bottom > 0
         wx, wy = ox[lab_win], oy[lab_win]
         W = widths[lab_cam]
         H = heights[lab_cam]
@@ -385,23 +398,19 @@ class MarkerDetector:
         touch_win = ((e_left & ~i_left) | (e_top & ~i_top) | (e_right & ~i_right)
                      | (e_bottom & ~i_bottom))
         touch_img = i_left | i_top | i_right | i_bottom
-        touch_hl = p3 > 0
-        # first and second moments per blob (window coordinates)
-        fx = col.astype(np.float64)
-        fy = ly.astype(np.float64)
-        sum_x = np.bincount(lbl, weights=fx, minlength=n_lab)
+        # first and second moments per blob
         sum_y = np.bincount(lbl, weights=fy, minlength=n_lab)
         mx = sum_x / m
         my = sum_y / m
         cxx = np.bincount(lbl, weights=fx * fx, minlength=n_lab) / m - mx * mx
         cyy = np.bincount(lbl, weights=fy * fy, minlength=n_lab) / m - my * my
         cxy = np.bincount(lbl, weights=fx * fy, minlength=n_lab) / m - mx * my
+        mx = mx - lab_win * pitch + wx  # image coordinates (reduced image)
+        my = my + wy
         # identity of a blob across overlapping windows: camera, area, summed image coords
         keys = (lab_cam.astype(np.int64) << 14) + cnt.astype(np.int64)
-        keys = (keys << 24) + np.round(sum_x + cnt * wx).astype(np.int64)
-        keys = (keys << 24) + np.round(sum_y + cnt * wy).astype(np.int64)
-        mx = mx + wx  # image coordinates (reduced image)
-        my = my + wy
+        keys = (keys << 24) + np.round(mx * cnt).astype(np.int64)
+        keys = (keys << 24) + np.round(my * cnt).astype(np.int64)
         labels = np.flatnonzero(cand & ~touch_win)
         # one blob seen through several overlapping windows is reported once
         _, uniq = np.unique(keys[labels], return_index=True)
@@ -499,6 +508,14 @@ class MarkerDetector:
         if a_fit > lim.radius_max * 1.5:
             return None
         return float(ex + ox), float(ey + oy), area, float(a_fit), float(b_fit), share, True
+
+
+def _labels_in(labels: np.ndarray, n_lab: int) -> np.ndarray:
+    """(n_lab,) bool: which labels occur in ``labels`` (the background label 0 never)."""
+    out = np.zeros(n_lab, bool)
+    out[labels.ravel()] = True
+    out[0] = False
+    return out
 
 
 def _outline_share(pts: np.ndarray, ex: float, ey: float, d1: float, d2: float,
