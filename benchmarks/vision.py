@@ -16,7 +16,9 @@ not there) and on the ``hard`` and ``fast`` scenarios (generated into a temporar
   and the speed of the batched linear reconstruction against a per-point
   ``cv2.triangulatePoints`` loop (ratio, same run).
 
-BLAS runs on one thread. Timings on a shared machine are noisy; medians are reported.
+BLAS runs on one thread. Timings on a shared machine are noisy; medians over the frames are
+reported, as wall-clock time and as the process's CPU time (all threads, so an upper bound
+of the work done; less disturbed by other processes than the wall clock).
 
 Usage: ``python benchmarks/vision.py [--frames-hard N] [--frames-fast N] [--frames-sample N]``
 """
@@ -108,15 +110,18 @@ def evaluate(folder: Path, max_frames: int | None) -> dict[str, object]:
     n = rec.frame_count if max_frames is None else min(max_frames, rec.frame_count)
     plain, tracked = _Score(), _Score()
     t_whole, t_win, t_corr = [], [], []
+    c_whole, c_win = [], []
     radius = 1.5 * max(det.expected_radius_px(c) for c in range(len(rig)))
     for k in range(n):
         images = rec.images(k)
         truth = gt.positions[k]
         exists = np.all(np.isfinite(truth), axis=1)
         visible2 = (gt.visible[k].sum(axis=0) >= 2) & exists
+        c0 = time.process_time()
         t0 = time.perf_counter()
         dets = det.detect(images)
         t1 = time.perf_counter()
+        c_whole.append(time.process_time() - c0)
         corr = find_correspondences(rig, dets)
         t2 = time.perf_counter()
         t_whole.append(t1 - t0)
@@ -127,9 +132,11 @@ def evaluate(folder: Path, max_frames: int | None) -> dict[str, object]:
         tracked.add(pts, nv, truth, visible2)
         centres = [cam.project(truth[exists & gt.visible[k, c]])
                    for c, cam in enumerate(rig.cameras)]
+        c3 = time.process_time()
         t3 = time.perf_counter()
         det.detect_windows(images, centres, radius)
         t_win.append(time.perf_counter() - t3)
+        c_win.append(time.process_time() - c3)
     rec.close()
     return {
         "frames": n,
@@ -140,7 +147,9 @@ def evaluate(folder: Path, max_frames: int | None) -> dict[str, object]:
         "with_measurement_tracking": tracked.result(),
         "tracks": len(tracker.tracks),
         "whole_image_ms_per_frame": 1e3 * float(np.median(t_whole)),
+        "whole_image_cpu_ms_per_frame": 1e3 * float(np.median(c_whole)),
         "windowed_ms_per_frame": 1e3 * float(np.median(t_win)),
+        "windowed_cpu_ms_per_frame": 1e3 * float(np.median(c_win)),
         "window_radius_px": round(radius, 1),
         "correspondence_ms_per_frame": 1e3 * float(np.median(t_corr)),
     }
