@@ -34,7 +34,7 @@ from app.viewer.overlay import (
     FrameAnnotator,
     GroundTruthAnnotator,
     OverlayLayer,
-    draw_overlay,
+    draw_annotations,
 )
 from app.viewer.paths import (
     DEFAULT_SAMPLE,
@@ -51,8 +51,10 @@ from app.viewer.scene import (
     set_initial_camera,
     stop_quietly,
 )
+from app.viewer.tracking_panel import TrackingPanel
 from core.data import Recording, load_recording
 from core.errors import HeartTrackerError, RecordingError
+from core.tracking.config import TrackingConfig
 
 PixelClickHandler = Callable[[int, np.ndarray, "viser.ClientHandle | None"], None]
 """``handler(camera index, (2,) float64 pixel, clicking browser or None)``."""
@@ -93,6 +95,9 @@ class App:
         Where static HTML exports go; default ``static/exports``.
     sample_root : Path
         Folder of the bundled sample recordings (offered in a dropdown, always allowed).
+    tracking_config : TrackingConfig, optional
+        Configuration of the tracking sessions started from the page; default the
+        tracker's.
     """
 
     def __init__(
@@ -104,6 +109,7 @@ class App:
         roots: Sequence[Path] = (),
         export_dir: Path | None = None,
         sample_root: Path = SAMPLE_ROOT,
+        tracking_config: TrackingConfig | None = None,
     ) -> None:
         self.sample_root = Path(sample_root)
         self._default = self.sample_root / DEFAULT_SAMPLE.name
@@ -122,6 +128,7 @@ class App:
         self._last_plot_s = 0.0
         self._images: list[viser.GuiImageHandle] = []
         self.worker = PlaybackWorker(self._render, self._on_worker_error, self._on_state)
+        self.tracking = TrackingPanel(self, tracking_config)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -239,7 +246,8 @@ class App:
                 title="Pressure (kPa) over time (s)",
                 aspect=2.0,
             )
-        with gui.add_folder("Recording"):
+        self.tracking.build(gui)
+        with gui.add_folder("Recording", expand_by_default=False):
             self._samples = gui.add_dropdown("Sample", (NO_SAMPLE,), initial_value=NO_SAMPLE)
             self._folder = gui.add_text("Folder", "", hint="Path of a recording folder")
             self._open = gui.add_button("Open folder", icon=viser.Icon.FOLDER_OPEN)
@@ -282,6 +290,15 @@ class App:
         self._gt_scene.on_update(lambda _: self.worker.submit(self._redraw))
         self._frusta_images.on_update(lambda _: self.worker.submit(self._frusta_changed))
         self._export.on_click(self._on_export)
+
+    def notify(self, client: viser.ClientHandle | None, title: str, body: str, *,
+               error: bool = False) -> None:
+        """Tell one browser (or all, for ``client=None``); errors stay until closed."""
+        self._notify(client, title, body, error=error)
+
+    def redraw(self) -> None:
+        """Draw the current frame again (call in the worker thread)."""
+        self._redraw()
 
     def _notify(self, client: viser.ClientHandle | None, title: str, body: str, *,
                 error: bool = False, seconds: float | None = 6.0) -> None:
@@ -437,6 +454,7 @@ class App:
         self._plot.scales = {"x": {"time": False}, "y": {"range": (lo - pad, hi + pad)}}
         self._plot.data = (self._plot_time, self._plot_p, np.full(n, np.nan))
         self._sync_sample_dropdown()
+        self.tracking.on_recording(rec)
         self.worker.set_recording(n, rec.fps)
 
     def _sync_sample_dropdown(self) -> None:
@@ -503,8 +521,8 @@ class App:
         if rec is None or view is None or self.server is None:
             return
         ann = self._annotations(rec, k)
-        rgb = [cv2.cvtColor(draw_overlay(img, layers), cv2.COLOR_BGR2RGB)
-               for img, layers in zip(rec.images(k), ann.cameras, strict=True)]
+        rgb = [cv2.cvtColor(draw_annotations(img, ann, c), cv2.COLOR_BGR2RGB)
+               for c, img in enumerate(rec.images(k))]
         p = rec.signals.pressure_kpa[k]
         p_text = f"{p:.2f} kPa" if np.isfinite(p) else "missing"
         state = self.worker.state()
@@ -524,6 +542,7 @@ class App:
                 cursor[k] = self._plot_p[k]
                 self._plot.data = (self._plot_time, self._plot_p, cursor)
                 self._last_plot_s = now
+            self.tracking.render(rec, k, ann, state.playing)
 
     def _export_range(self, first: int, last: int, client: viser.ClientHandle | None) -> None:
         rec = self.recording

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import cv2
 
-from app.viewer.overlay import FrameAnnotations, FrameAnnotator, draw_overlay
+from app.viewer.overlay import FrameAnnotations, FrameAnnotator, draw_annotations
 from app.viewer.scene import RecordingScene, quiet_server, set_initial_camera, stop_quietly
 from core.data import Recording
 
@@ -79,8 +79,8 @@ def export_static_html(
             ann = FrameAnnotations.empty(recording.camera_count)
             for a in annotators:
                 ann = ann.merged(a.annotate(recording, k))
-            images = [cv2.cvtColor(draw_overlay(img, layers), cv2.COLOR_BGR2RGB)
-                      for img, layers in zip(recording.images(k), ann.cameras, strict=True)]
+            images = [cv2.cvtColor(draw_annotations(img, ann, c), cv2.COLOR_BGR2RGB)
+                      for c, img in enumerate(recording.images(k))]
             view.set_images(images)
             view.set_landmarks(ann.landmarks)
             serializer.insert_sleep(1.0 / recording.fps)

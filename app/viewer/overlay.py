@@ -31,7 +31,7 @@ import numpy as np
 from core.data import CameraCalibration, Recording
 
 ColorBGR = tuple[int, int, int]
-Style = Literal["circle", "cross", "dot"]
+Style = Literal["circle", "cross", "dot", "square"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,16 +45,21 @@ class OverlayLayer:
         with a non-finite value are not drawn.
     color_bgr : (3,) tuple of int
         Colour, OpenCV BGR order.
-    style : {"circle", "cross", "dot"}
-        Marker drawn at each point.
+    style : {"circle", "cross", "dot", "square"}
+        Marker drawn at each point (``"square"``: an outline of half side ``radius_px``,
+        e.g. a search window).
     radius_px : float
-        Marker radius at a 640 px wide image, px (scaled with the image width).
+        Marker radius at a 640 px wide image, px (scaled with the image width unless
+        ``absolute``).
     labels : tuple of str
         Empty, or one text per point, drawn beside it.
     covariances_px2 : (N, 2, 2) float64, px^2, optional
         Uncertainty of each point; drawn as an ellipse at ``n_sigma``.
     n_sigma : float
         Ellipse size in standard deviations.
+    absolute : bool
+        ``radius_px`` is in image pixels (not scaled with the image width): for sizes that
+        mean something in the image, such as a search window.
     """
 
     points_px: np.ndarray
@@ -64,6 +69,7 @@ class OverlayLayer:
     labels: tuple[str, ...] = ()
     covariances_px2: np.ndarray | None = None
     n_sigma: float = 3.0
+    absolute: bool = False
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points_px, dtype=np.float64).reshape(-1, 2)
@@ -110,10 +116,14 @@ class FrameAnnotations:
         Layers per camera, in camera order.
     landmarks : dict of str to Landmarks3D
         Named groups of 3D points for the scene (e.g. ``"truth"``).
+    banners : dict of int to str
+        A warning written across the top of a camera's image (e.g. that it is occluded),
+        by camera index.
     """
 
     cameras: tuple[tuple[OverlayLayer, ...], ...]
     landmarks: dict[str, Landmarks3D] = field(default_factory=dict)
+    banners: dict[int, str] = field(default_factory=dict)
 
     @staticmethod
     def empty(camera_count: int) -> FrameAnnotations:
@@ -123,9 +133,13 @@ class FrameAnnotations:
         """Both annotations together (layers of ``other`` drawn on top)."""
         if len(self.cameras) != len(other.cameras):
             raise ValueError("cannot merge annotations of different camera counts")
+        banners = dict(self.banners)
+        for c, text in other.banners.items():
+            banners[c] = f"{banners[c]} | {text}" if c in banners else text
         return FrameAnnotations(
             cameras=tuple(a + b for a, b in zip(self.cameras, other.cameras, strict=True)),
             landmarks={**self.landmarks, **other.landmarks},
+            banners=banners,
         )
 
 
@@ -248,7 +262,7 @@ def draw_overlay(image_bgr: np.ndarray, layers: Sequence[OverlayLayer]) -> np.nd
     thick = max(1, round(1.5 * gain))
     font_scale = max(0.45 * gain, 0.35)
     for layer in layers:
-        r = layer.radius_px * gain
+        r = layer.radius_px * (1.0 if layer.absolute else gain)
         color = tuple(int(c) for c in layer.color_bgr)
         pts = layer.points_px
         finite = np.all(np.isfinite(pts), axis=1)
@@ -260,6 +274,10 @@ def draw_overlay(image_bgr: np.ndarray, layers: Sequence[OverlayLayer]) -> np.nd
             elif layer.style == "dot":
                 cv2.circle(out, c, round(max(r * 0.4, 1.5) * _ONE), color, -1, cv2.LINE_AA,
                            _SHIFT)
+            elif layer.style == "square":
+                d = round(r * _ONE)
+                cv2.rectangle(out, (c[0] - d, c[1] - d), (c[0] + d, c[1] + d), color,
+                              max(1, thick - 1), cv2.LINE_AA, _SHIFT)
             else:
                 d = round(r * _ONE)
                 cv2.line(out, (c[0] - d, c[1]), (c[0] + d, c[1]), color, thick, cv2.LINE_AA,
@@ -278,6 +296,50 @@ def draw_overlay(image_bgr: np.ndarray, layers: Sequence[OverlayLayer]) -> np.nd
                 cv2.putText(out, layer.labels[i], org, cv2.FONT_HERSHEY_SIMPLEX, font_scale,
                             color, thick, cv2.LINE_AA)
     return out
+
+
+BANNER_BGR: ColorBGR = (40, 30, 200)
+"""Background of a warning banner, BGR (red)."""
+
+
+def draw_banner(image_bgr: np.ndarray, text: str, *, color_bgr: ColorBGR = BANNER_BGR
+                ) -> np.ndarray:
+    """Write ``text`` in white on a coloured band across the top of a copy of the image.
+
+    Parameters
+    ----------
+    image_bgr : (H, W, 3) uint8
+        Image, BGR; not modified.
+    text : str
+        The warning; shrunk to fit the width.
+
+    Returns
+    -------
+    (H, W, 3) uint8
+        The image with the banner.
+    """
+    out = np.array(image_bgr, copy=True)
+    h, w = out.shape[:2]
+    gain = max(w / 640.0, 0.5)
+    scale = 0.75 * gain
+    thick = max(1, round(2 * gain))
+    (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)
+    if tw > 0.94 * w:
+        scale *= 0.94 * w / tw
+        (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)
+    band = min(h, round(th * 2.2))
+    out[:band] = (0.25 * out[:band] + 0.75 * np.array(color_bgr)).astype(np.uint8)
+    cv2.putText(out, text, (round((w - tw) / 2), round((band + th) / 2)),
+                cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), thick, cv2.LINE_AA)
+    return out
+
+
+def draw_annotations(image_bgr: np.ndarray, annotations: FrameAnnotations, camera: int
+                     ) -> np.ndarray:
+    """One camera's layers and (on top) its banner, drawn on a copy of ``image_bgr``."""
+    out = draw_overlay(image_bgr, annotations.cameras[camera])
+    text = annotations.banners.get(camera)
+    return draw_banner(out, text) if text else out
 
 
 @dataclass(frozen=True)

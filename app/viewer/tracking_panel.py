@@ -1,0 +1,671 @@
+"""The app's tracking controls: initialization, landmarks, occlusions, noise, plots, export.
+
+One :class:`TrackingPanel` belongs to the :class:`app.server.App`. It owns at most one
+:class:`core.tracking.session.TrackingSession` (for the recording shown), which
+:class:`SessionAnnotator` plugs into the app's frame annotators: showing frame ``k`` while
+tracking steps the session up to ``k`` (in the app's worker thread, never in a viser
+callback); frames already processed come from what was kept. The initialization runs in a
+thread of its own, so playback and the page stay live meanwhile.
+
+Every action of a browser is queued on the worker (:meth:`PlaybackWorker.submit`), so that
+the session sees one thing at a time in a defined order; a ``TrackingError`` becomes a
+notification to the browser that asked.
+
+(viser's type stubs declare ``handle.value`` read-only; its assignments carry
+``type: ignore[misc]``.)
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import viser
+import viser.uplot
+
+from app.viewer.export import fresh_path
+from app.viewer.overlay import FrameAnnotations
+from app.viewer.tracking_scene import TrackingScene
+from app.viewer.tracking_view import (
+    landmark_plot,
+    match_truth,
+    padded_range,
+    record_annotations,
+    record_states,
+    result_annotations,
+    tracking_metrics,
+)
+from core.data import Recording
+from core.data.estimates import write_estimates
+from core.errors import HeartTrackerError, TrackingError
+from core.tracking.config import TrackingConfig
+from core.tracking.occlusion import FrameRange
+from core.tracking.session import FrameResult, TrackingSession
+
+if TYPE_CHECKING:
+    from app.server import App
+
+CLICK_READ = "reads the pixel"
+CLICK_ADD = "adds a landmark"
+CLICK_REPLACE = "replaces the selected"
+NO_LANDMARK = "(none)"
+PLOT_REFRESH_S = 0.3
+AXES = ("x", "y", "z")
+
+
+class SessionAnnotator:
+    """Frame annotator of a tracking session; steps the session up to the frame shown.
+
+    ``annotate`` may be called more than once per frame: each frame is stepped once, and
+    the results (with their camera views) are kept for every frame processed here.
+    """
+
+    def __init__(self, session: TrackingSession) -> None:
+        self.session = session
+        self.results: dict[int, FrameResult] = {}
+        self.timings_ms: list[float] = []
+        self._lock = threading.Lock()
+
+    def advance_to(self, k: int) -> None:
+        """Step the session until it has processed frame ``k`` (or the recording ends)."""
+        s = self.session
+        while s.state == "tracking" and s.frame < k and not s.finished:
+            res = s.step()
+            with self._lock:
+                self.results[res.frame] = res
+                self.timings_ms.append(float(res.timings_ms.get("total", np.nan)))
+
+    def result(self, k: int) -> FrameResult | None:
+        with self._lock:
+            return self.results.get(k)
+
+    def annotate(self, recording: Recording, k: int) -> FrameAnnotations:
+        s = self.session
+        empty = FrameAnnotations.empty(recording.camera_count)
+        if recording is not s.recording or s.state != "tracking":
+            return empty
+        self.advance_to(k)
+        res = self.result(k)
+        if res is not None and res.outcome is not None and res.outcome.views:
+            return result_annotations(res)
+        rec = s.history.at(k)
+        if rec is None:
+            return empty
+        return record_annotations(rec, recording.cameras, record_states(rec))
+
+
+class TrackingPanel:
+    """Widgets and actions of the tracking session (see the module docstring).
+
+    Parameters
+    ----------
+    app : App
+        The app (its server, worker and notifications).
+    config : TrackingConfig, optional
+        The session's configuration; default the tracker's.
+    """
+
+    def __init__(self, app: App, config: TrackingConfig | None = None) -> None:
+        self.app = app
+        self.config = config or TrackingConfig()
+        self.session: TrackingSession | None = None
+        self.annotator: SessionAnnotator | None = None
+        self.scene: TrackingScene | None = None
+        self.init_seconds: float | None = None
+        self._generation = 0
+        self._matched: dict[int, int] = {}
+        self._last_plot_s = 0.0
+        self._last_metrics_s = 0.0
+        self._table_md = ""
+        self._ids: tuple[int, ...] = ()
+
+    # ------------------------------------------------------------------ GUI
+
+    def build(self, gui: viser.GuiApi) -> None:
+        """Add the tracking folder to ``gui`` (called once, by the app)."""
+        with gui.add_folder("Tracking"):
+            self.state_md = gui.add_markdown("State: **idle**")
+            tabs = gui.add_tab_group()
+            with tabs.add_tab("Run", viser.Icon.PLAYER_PLAY):
+                self.start_btn = gui.add_button(
+                    "Start initialization", icon=viser.Icon.ROCKET,
+                    hint="Measurement-based tracking over the first heartbeats, then the "
+                         "model, its parameters and the noise are identified")
+                self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
+                self.progress_md = gui.add_markdown("")
+                self.reset_btn = gui.add_button("Reset tracking", icon=viser.Icon.REFRESH,
+                                                color="gray", disabled=True)
+                self.show_nodes = gui.add_checkbox("Model nodes", False,
+                                                   hint="The model's nodes in 3D")
+                self.show_ellipsoids = gui.add_checkbox(
+                    "3-sigma ellipsoids", True, hint="The estimates' 3-sigma ellipsoids in 3D")
+                self.params_md = gui.add_markdown("")
+            with tabs.add_tab("Landmarks", viser.Icon.MAP_PIN):
+                self.landmark = gui.add_dropdown("Landmark", (NO_LANDMARK,),
+                                                 initial_value=NO_LANDMARK)
+                self.lm_buttons = gui.add_button_group("Selected", ("Drop", "Replace"))
+                self.click_mode = gui.add_dropdown(
+                    "Camera click", (CLICK_READ, CLICK_ADD, CLICK_REPLACE),
+                    initial_value=CLICK_READ,
+                    hint="What a click on a camera image in the 3D view does")
+                self.table_md = gui.add_markdown("No landmarks yet.")
+            with tabs.add_tab("Occlusion", viser.Icon.EYE_OFF):
+                self.occ_n = gui.add_number("Frames", 80, min=1, step=1)
+                self.occ_next = gui.add_button("Occlude next N frames",
+                                               icon=viser.Icon.EYE_OFF)
+                self.occ_range = gui.add_text("Range A:B", "", hint="Frames A to B-1")
+                self.occ_range_btn = gui.add_button("Occlude range")
+                self.occ_cams: list[viser.GuiCheckboxHandle] = []
+                self.occ_cams_md = gui.add_markdown("Only these cameras (none: all):")
+                self.occ_cam_folder = gui.add_folder("Cameras", expand_by_default=True)
+                self.occ_clear = gui.add_button("Clear occlusions", color="gray")
+                self.occ_md = gui.add_markdown("Occlusions: none")
+            with tabs.add_tab("Noise", viser.Icon.ADJUSTMENTS):
+                self.noise_process = gui.add_text("Process (kPa²)", "",
+                                                  hint="Variance of the pressure noise")
+                self.noise_meas = gui.add_text("Measurement (mm²)", "",
+                                               hint="Variance per coordinate of a 3D point")
+                self.noise_state = gui.add_text("State (mm²)", "",
+                                                hint="Model-mismatch state noise")
+                self.horizon = gui.add_slider("Horizon (frames)", min=0, max=30, step=1,
+                                              initial_value=int(min(self.config.horizon, 30)))
+            with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
+                self.plot_md = gui.add_markdown("Select a landmark (Landmarks tab).")
+                self.plots = [self._new_plot(f"{a} (mm) over time (s)") for a in AXES]
+                self.err_plot = gui.add_uplot(
+                    (np.zeros(2), np.full(2, np.nan), np.full(2, np.nan)),
+                    (viser.uplot.Series(label="t (s)"),
+                     viser.uplot.Series(label="error", stroke="#b22234", width=1.5,
+                                        points={"show": False}),
+                     viser.uplot.Series(label="occluded", stroke="rgba(0,0,0,0)", width=0,
+                                        fill="rgba(200,40,40,0.15)", points={"show": False})),
+                    scales={"x": {"time": False}}, title="error vs truth (mm)",
+                    legend={"show": False}, aspect=2.2)
+            with tabs.add_tab("Metrics", viser.Icon.REPORT_ANALYTICS):
+                self.metrics_md = gui.add_markdown("Start the initialization first.")
+                self.save_btn = gui.add_button("Save results", icon=viser.Icon.DEVICE_FLOPPY,
+                                               disabled=True)
+                self.save_md = gui.add_markdown("")
+
+        self.start_btn.on_click(self._on_start)
+        self.reset_btn.on_click(lambda ev: self._submit(self._reset, ev.client))
+        self.show_nodes.on_update(lambda _: self.app.worker.submit(self.app.redraw))
+        self.show_ellipsoids.on_update(lambda _: self.app.worker.submit(self.app.redraw))
+        self.lm_buttons.on_click(self._on_landmark_button)
+        self.landmark.on_update(lambda _: self.app.worker.submit(self._refresh_plots_now))
+        self.occ_next.on_click(self._on_occlude_next)
+        self.occ_range_btn.on_click(self._on_occlude_range)
+        self.occ_clear.on_click(lambda ev: self._submit(self._clear_occlusions, ev.client))
+        for h in (self.noise_process, self.noise_meas, self.noise_state):
+            h.on_update(self._on_noise)
+        self.horizon.on_update(self._on_horizon)
+        self.save_btn.on_click(lambda ev: self._submit(lambda c: self._save(c), ev.client))
+        app = self.app
+        app.add_pixel_click_handler(self._on_pixel)
+
+    def _new_plot(self, title: str) -> viser.GuiUplotHandle:
+        assert self.app.server is not None
+        n = np.full(2, np.nan)
+        return self.app.server.gui.add_uplot(
+            (np.zeros(2), n, n, n, n, n, n),
+            (viser.uplot.Series(label="t (s)"),
+             viser.uplot.Series(label="measured", stroke="#1c4fa0", width=0,
+                                points={"show": True, "size": 4, "fill": "#1c4fa0"}),
+             viser.uplot.Series(label="estimate", stroke="#2a9d3a", width=1.5,
+                                points={"show": False}),
+             viser.uplot.Series(label="-3σ", stroke="#2a9d3a", width=0.8, dash=(4, 3),
+                                points={"show": False}),
+             viser.uplot.Series(label="+3σ", stroke="#2a9d3a", width=0.8, dash=(4, 3),
+                                points={"show": False}),
+             viser.uplot.Series(label="truth", stroke="#222222", width=1.0,
+                                points={"show": False}),
+             viser.uplot.Series(label="occluded", stroke="rgba(0,0,0,0)", width=0,
+                                fill="rgba(200,40,40,0.15)", points={"show": False})),
+            bands=({"series": (4, 3), "fill": "rgba(42,157,58,0.12)"},),
+            scales={"x": {"time": False}}, title=title, legend={"show": False}, aspect=2.2)
+
+    def set_cameras(self, names: list[str]) -> None:
+        """One "occlude" checkbox per camera of the recording shown."""
+        for h in self.occ_cams:
+            h.remove()
+        with self.occ_cam_folder:
+            assert self.app.server is not None
+            self.occ_cams = [self.app.server.gui.add_checkbox(n, False) for n in names]
+
+    # ------------------------------------------------------------------ helpers
+
+    def _notify(self, client: viser.ClientHandle | None, title: str, body: str, *,
+                error: bool = False) -> None:
+        self.app.notify(client, title, body, error=error)
+
+    def _submit(self, task: Callable[[viser.ClientHandle | None], None],
+                client: viser.ClientHandle | None) -> None:
+        """Run ``task(client)`` in the worker; a HeartTrackerError becomes a notification."""
+        def run() -> None:
+            try:
+                task(client)
+            except HeartTrackerError as e:
+                self._notify(client, "Not possible", str(e), error=True)
+        self.app.worker.submit(run)
+
+    def _tracking_session(self) -> TrackingSession:
+        s = self.session
+        if s is None or s.state != "tracking":
+            raise TrackingError("start the initialization first (Tracking, Run)")
+        return s
+
+    # ------------------------------------------------------------------ recording
+
+    def on_recording(self, recording: Recording) -> None:
+        """A new recording is shown: forget the session (worker thread)."""
+        self._generation += 1
+        self._drop_session()
+        self.set_cameras([c.name for c in recording.cameras])
+
+    def _drop_session(self) -> None:
+        self.app.set_annotator("tracking", None)
+        if self.scene is not None:
+            self.scene.remove()
+        self.scene = None
+        self.session = None
+        self.annotator = None
+        self._matched = {}
+        self._table_md = ""
+        self._ids = ()
+        self.start_btn.disabled = False
+        self.reset_btn.disabled = True
+        self.save_btn.disabled = True
+        self.progress.visible = False
+        self.progress_md.content = ""
+        self.params_md.content = ""
+        self.table_md.content = "No landmarks yet."
+        self.metrics_md.content = "Start the initialization first."
+        self.landmark.options = (NO_LANDMARK,)
+        self.landmark.value = NO_LANDMARK  # type: ignore[misc]
+        self.state_md.content = "State: **idle**"
+
+    def _reset(self, client: viser.ClientHandle | None) -> None:
+        if self.session is not None and self.session.state == "initializing":
+            raise TrackingError("the initialization is running; wait for it to end")
+        self._generation += 1
+        self._drop_session()
+        self.app.redraw()
+
+    # ------------------------------------------------------------------ initialization
+
+    def _on_start(self, event: viser.GuiEvent) -> None:
+        rec = self.app.recording
+        if rec is None:
+            return
+        if self.session is not None:
+            self._notify(event.client, "Not possible",
+                         f"the session is {self.session.state}; reset it first", error=True)
+            return
+        try:
+            session = TrackingSession(rec, self.config)
+        except HeartTrackerError as e:
+            self._notify(event.client, "Cannot track this recording", str(e), error=True)
+            return
+        self.session = session
+        gen = self._generation
+        self.start_btn.disabled = True
+        self.progress.value = 0.0  # type: ignore[misc]
+        self.progress.visible = True
+        self.state_md.content = "State: **initializing**"
+        threading.Thread(target=self._initialize, args=(session, gen, event.client),
+                         name="initialization", daemon=True).start()
+
+    def _on_progress(self, gen: int, fraction: float, message: str) -> None:
+        if gen != self._generation:
+            return
+        self.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))  # type: ignore[misc]
+        self.progress_md.content = message
+
+    def _initialize(self, session: TrackingSession, gen: int,
+                    client: viser.ClientHandle | None) -> None:
+        t0 = time.perf_counter()
+        try:
+            report = session.start_initialization(
+                progress=lambda f, m: self._on_progress(gen, f, m))
+        except HeartTrackerError as e:
+            if gen == self._generation:
+                self.app.worker.submit(self._drop_session)
+                self._notify(client, "Initialization failed", str(e), error=True)
+            return
+        except Exception as e:  # shown, never a traceback in the page
+            if gen == self._generation:
+                self.app.worker.submit(self._drop_session)
+                self._notify(client, "Initialization failed", f"{type(e).__name__}: {e}",
+                             error=True)
+            return
+        self.init_seconds = time.perf_counter() - t0
+
+        def adopt() -> None:
+            if gen != self._generation or self.session is not session:
+                return
+            self._adopt_session(session, report.summary())
+            self._notify(client, "Tracking",
+                         f"initialized in {self.init_seconds:.1f} s; "
+                         f"{len(session.landmark_ids())} landmarks")
+        self.app.worker.submit(adopt)
+
+    def _adopt_session(self, session: TrackingSession, summary: dict[str, Any]) -> None:
+        """The initialization is done (worker thread): show its values, start drawing."""
+        assert self.app.server is not None and session.system is not None
+        rec = session.recording
+        geom = session.system.model.geometry
+        self.scene = TrackingScene(self.app.server.scene, geom.mesh, geom.nodes_mm,
+                                   0.5 * rec.markers.diameter_mm)
+        self.annotator = SessionAnnotator(session)
+        self.progress.visible = False
+        self.progress_md.content = ""
+        self.reset_btn.disabled = False
+        self.save_btn.disabled = False
+        self.params_md.content = summary_markdown(summary)
+        self.noise_process.value = f"{session.process_noise_kpa2:.4g}"  # type: ignore[misc]
+        self.noise_meas.value = (  # type: ignore[misc]
+            f"{float(np.mean(np.diag(session.measurement_cov_mm2))):.4g}")
+        self.noise_state.value = f"{session.state_noise_mm2:.4g}"  # type: ignore[misc]
+        self.horizon.value = int(min(session.horizon, 30))  # type: ignore[misc]
+        self._update_matches()
+        self.app.set_annotator("tracking", self.annotator)
+
+    def _update_matches(self) -> None:
+        s = self.session
+        rec = self.app.recording
+        if s is None or rec is None or rec.ground_truth is None:
+            self._matched = {}
+            return
+        refs = s.history.references
+        ids = sorted(refs)
+        if not ids:
+            self._matched = {}
+            return
+        idx = match_truth(np.array([refs[i] for i in ids]), rec.ground_truth.positions,
+                          rec.markers.diameter_mm)
+        self._matched = {i: int(j) for i, j in zip(ids, idx, strict=True) if j >= 0}
+
+    # ------------------------------------------------------------------ landmarks
+
+    def _selected(self) -> int:
+        v = self.landmark.value
+        if v == NO_LANDMARK:
+            raise TrackingError("select a landmark first")
+        return int(v)
+
+    def _on_landmark_button(self, event: viser.GuiEvent) -> None:
+        which = event.target.value
+        if which == "Drop":
+            def drop(client: viser.ClientHandle | None) -> None:
+                lid = self._selected()
+                self._tracking_session().drop_landmark(lid)
+                self._notify(client, "Landmark dropped", f"landmark {lid}")
+                self._refresh_landmarks(force=True)
+                self.app.redraw()
+            self._submit(drop, event.client)
+        else:
+            try:
+                lid = self._selected()
+                self._tracking_session()
+            except TrackingError as e:
+                self._notify(event.client, "Not possible", str(e), error=True)
+                return
+            self.click_mode.value = CLICK_REPLACE  # type: ignore[misc]
+            self._notify(event.client, f"Replace landmark {lid}",
+                         "click the new marker in a camera image (3D view)")
+
+    def _on_pixel(self, camera: int, pixel: np.ndarray, client: viser.ClientHandle | None
+                  ) -> None:
+        mode = self.click_mode.value
+        if mode == CLICK_READ:
+            return
+        s = self._tracking_session()
+        shown = self.app.current_frame
+        if shown != s.frame:
+            raise TrackingError(f"landmarks are added on the newest processed frame ({s.frame});"
+                                f" frame {shown} is shown: step forward to it first")
+        if mode == CLICK_ADD:
+            lid = s.add_landmark_from_pixel(camera, pixel)
+            self._notify(client, "Landmark added", f"landmark {lid} (camera "
+                                                   f"{s.recording.cameras[camera].name})")
+        else:
+            old = self._selected()
+            lid = s.replace_landmark(old, camera, pixel)
+            self.click_mode.value = CLICK_READ  # type: ignore[misc]
+            self._notify(client, "Landmark replaced", f"landmark {old} -> {lid}")
+        self._update_matches()
+        self._refresh_landmarks(force=True)
+        self.landmark.value = str(lid)  # type: ignore[misc]
+
+    def _refresh_landmarks(self, force: bool = False) -> None:
+        s = self.session
+        if s is None or s.state != "tracking":
+            return
+        rows = s.landmark_table()
+        md = landmarks_markdown(rows)
+        if force or md != self._table_md:
+            self.table_md.content = md
+            self._table_md = md
+        ids = tuple(int(r["id"]) for r in rows)
+        if ids != self._ids:
+            self._ids = ids
+            cur = self.landmark.value
+            opts = tuple(str(i) for i in ids) or (NO_LANDMARK,)
+            self.landmark.options = opts
+            self.landmark.value = cur if cur in opts else opts[0]  # type: ignore[misc]
+
+    # ------------------------------------------------------------------ occlusion, noise
+
+    def _cameras_checked(self) -> list[int]:
+        return [i for i, h in enumerate(self.occ_cams) if h.value]
+
+    def _occlude(self, r: FrameRange, client: viser.ClientHandle | None) -> None:
+        s = self._tracking_session()
+        cams = self._cameras_checked()
+        if cams:
+            for c in cams:
+                s.occlusions.add_camera(c, r)
+        else:
+            s.occlusions.add_total(r)
+        self.occ_md.content = f"Occlusions: {s.occlusions.describe()}"
+        who = ("cameras " + ", ".join(s.recording.cameras[c].name for c in cams)) if cams \
+            else "all cameras"
+        self._notify(client, "Occlusion added", f"frames {r.start}..{r.stop - 1}, {who}")
+
+    def _on_occlude_next(self, event: viser.GuiEvent) -> None:
+        n = int(self.occ_n.value)
+
+        def task(client: viser.ClientHandle | None) -> None:
+            s = self._tracking_session()
+            a = max(s.frame, self.app.current_frame) + 1
+            self._occlude(FrameRange(a, a + max(n, 1)), client)
+        self._submit(task, event.client)
+
+    def _on_occlude_range(self, event: viser.GuiEvent) -> None:
+        text = self.occ_range.value
+        self._submit(lambda c: self._occlude(FrameRange.parse(text.strip()), c), event.client)
+
+    def _clear_occlusions(self, client: viser.ClientHandle | None) -> None:
+        s = self._tracking_session()
+        s.occlusions.clear()
+        self.occ_md.content = "Occlusions: none"
+        self._notify(client, "Occlusions cleared", "every measurement is used again")
+
+    def _on_noise(self, event: viser.GuiEvent) -> None:
+        if event.client is None:
+            return
+        texts = (self.noise_process.value, self.noise_meas.value, self.noise_state.value)
+
+        def task(client: viser.ClientHandle | None) -> None:
+            s = self._tracking_session()
+            try:
+                p, m, q = (float(t) for t in texts)
+            except ValueError:
+                raise TrackingError(f"noise variances must be numbers, got {texts}") from None
+            s.set_noise(process_kpa2=p, measurement_mm2=m, state_mm2=q)
+        self._submit(task, event.client)
+
+    def _on_horizon(self, event: viser.GuiEvent) -> None:
+        if event.client is None:
+            return
+        k = int(self.horizon.value)
+        self._submit(lambda c: self._tracking_session().set_horizon(k), event.client)
+
+    # ------------------------------------------------------------------ export
+
+    def _save(self, client: viser.ClientHandle | None) -> Path:
+        s = self._tracking_session()
+        folder = self.app.export_dir
+        folder.mkdir(parents=True, exist_ok=True)
+        est = s.estimates()
+        while True:
+            out = fresh_path(folder, f"{s.recording.path.name}-estimates", ".npz")
+            try:
+                out.open("x").close()  # take the name: never replace a file
+            except FileExistsError:
+                continue
+            break
+        out.unlink()
+        write_estimates(out, est)
+        self.save_md.content = f"Saved `{out}`"
+        self._notify(client, "Results saved", f"Saved {out}")
+        return out
+
+    # ------------------------------------------------------------------ drawing (worker)
+
+    def render(self, recording: Recording, k: int, annotations: FrameAnnotations,
+               playing: bool) -> None:
+        """Draw the session's part of frame ``k`` (after the annotators ran)."""
+        s, a = self.session, self.annotator
+        if s is None:
+            return
+        if s.state != "tracking" or a is None:
+            self.state_md.content = f"State: **{s.state}**"
+            return
+        res = a.result(k)
+        record = res.record if res is not None else s.history.at(k)
+        states = res.states if res is not None else (record_states(record) if record
+                                                     else [])
+        occluded = bool(annotations.banners)
+        if record is None:
+            line = (f"State: **tracking** · frame {k} is before the tracked frames "
+                    f"(processed up to {s.frame})")
+        else:
+            what = "initialization window" if record.phase == 0 else "tracking"
+            line = f"State: **tracking** · frame **{k}** ({what}; processed up to {s.frame})"
+            if record.occluded:
+                line += " · **OCCLUDED - prediction only**"
+            elif occluded:
+                line += " · some cameras **OCCLUDED**"
+        self.state_md.content = line
+        if self.scene is not None:
+            refs = (np.array([s.history.references[int(i)] for i in record.landmark_id])
+                    .reshape(-1, 3) if record is not None else np.zeros((0, 3)))
+            self.scene.update(record, states, refs, show_nodes=self.show_nodes.value,
+                              show_ellipsoids=self.show_ellipsoids.value)
+        now = time.monotonic()
+        self._refresh_landmarks()
+        if not playing or now - self._last_plot_s >= PLOT_REFRESH_S:
+            self._refresh_plots_now()
+            self._last_plot_s = now
+        if not playing or now - self._last_metrics_s >= 1.0:
+            self._refresh_metrics()
+            self._last_metrics_s = now
+
+    def _refresh_plots_now(self) -> None:
+        s, rec = self.session, self.app.recording
+        if s is None or rec is None or s.state != "tracking":
+            return
+        v = self.landmark.value
+        if v == NO_LANDMARK:
+            return
+        lid = int(v)
+        truth = None
+        j = self._matched.get(lid)
+        if j is not None and rec.ground_truth is not None:
+            truth = rec.ground_truth.positions[:, j]
+        lp = landmark_plot(s.history.landmark_series(lid), truth)
+        t = lp.time_s
+        if t.size < 2:
+            return
+        self.plot_md.content = (f"Landmark **{lid}**" + (f" (true marker m{j})" if j is not None
+                                                        else " (no true marker)"))
+        for a, plot in enumerate(self.plots):
+            cols = [lp.measurement[:, a], lp.estimate[:, a], lp.lower[:, a], lp.upper[:, a],
+                    lp.truth[:, a] if lp.truth is not None else np.full(t.size, np.nan)]
+            lo, hi = padded_range(*cols)
+            shade = np.where(lp.occluded, hi, np.nan)
+            plot.scales = {"x": {"time": False}, "y": {"range": (lo, hi)}}
+            plot.data = (t, *cols, shade)
+        err = lp.error_mm if lp.error_mm is not None else np.full(t.size, np.nan)
+        lo, hi = padded_range(err, np.zeros(1))
+        self.err_plot.scales = {"x": {"time": False}, "y": {"range": (0.0, hi)}}
+        self.err_plot.data = (t, err, np.where(lp.occluded, hi, np.nan))
+
+    def _refresh_metrics(self) -> None:
+        s, a, rec = self.session, self.annotator, self.app.recording
+        if s is None or a is None or rec is None:
+            return
+        truth = rec.ground_truth.positions if rec.ground_truth is not None else None
+        m = tracking_metrics(s.history.records, truth, self._matched, a.timings_ms)
+        self.metrics_md.content = metrics_markdown(m, self.init_seconds)
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, float):
+        return "n/a" if not np.isfinite(v) else f"{v:.4g}"
+    if isinstance(v, (list, tuple)):
+        return ", ".join(_fmt(x) for x in v)
+    return str(v)
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """The identified values of an initialization (``InitializationReport.summary()``)."""
+    params = summary.get("params", {})
+    ident = summary.get("identification", {})
+    identified = set(ident.get("identified", ())) if isinstance(ident, dict) else set()
+    lines = ["**Identified model** (window frames "
+             f"{_fmt(summary.get('window_frames', '?'))}, "
+             f"{summary.get('landmarks', '?')} landmarks)", "",
+             "| parameter | value | |", "|---|---|---|"]
+    for name, value in params.items():
+        lines.append(f"| {name} | {_fmt(value)} | {'identified' if name in identified else ''} |")
+    lines += ["", "| noise | value |", "|---|---|",
+              f"| pixel sigma (px) | {_fmt(summary.get('pixel_sigma_px'))} |",
+              f"| measurement (mm²) | {_fmt(summary.get('measurement_cov_mm2'))} |",
+              f"| process (kPa²) | {_fmt(summary.get('process_noise_kpa2'))} |",
+              f"| state (mm²) | {_fmt(summary.get('state_noise_mm2'))} |",
+              f"| affine (mm²) | {_fmt(summary.get('affine_noise_mm2'))} |"]
+    if isinstance(ident, dict) and "residual_rms_mm" in ident:
+        lines.append(f"| fit residual RMS (mm) | {_fmt(ident['residual_rms_mm'])} |")
+    return "\n".join(lines)
+
+
+def landmarks_markdown(rows: list[dict[str, Any]]) -> str:
+    """The landmark list as a markdown table (id, source, state)."""
+    if not rows:
+        return "No landmarks."
+    out = [f"{len(rows)} landmarks", "", "| id | source | state |", "|---|---|---|"]
+    out += [f"| {r['id']} | {r['source']} | {r['state']} |" for r in rows]
+    return "\n".join(out)
+
+
+def metrics_markdown(m: dict[str, float | int], init_seconds: float | None) -> str:
+    """The metrics table (:func:`tracking_metrics`)."""
+    lines = ["| metric | value |", "|---|---|",
+             f"| tracked frames | {m['frames']} ({m['occluded_frames']} occluded) |",
+             f"| time per frame (median) | {_fmt(float(m['median_ms']))} ms |"]
+    if init_seconds is not None:
+        lines.append(f"| initialization | {init_seconds:.1f} s |")
+    for key, label in (("estimate_rms_mm", "estimate error RMS"),
+                       ("prediction_rms_mm", "one-step prediction error RMS"),
+                       ("bridging_rms_mm", "occlusion-bridging error RMS")):
+        if key in m:
+            lines.append(f"| {label} | {_fmt(float(m[key]))} mm |")
+    if "estimate_rms_mm" not in m:
+        lines.append("| errors | no ground truth in this recording |")
+    return "\n".join(lines)

@@ -1,0 +1,341 @@
+"""What a tracking session's frames look like: overlays, 3D shapes, plot series, metrics.
+
+Pure functions of the session's outputs (:class:`core.tracking.session.FrameResult`,
+:class:`core.tracking.history.FrameRecord`); the app's tracking panel
+(:mod:`app.viewer.tracking_panel`) sends their results to the browser.
+
+Choices made here (display only; the tracker itself is not affected):
+
+- A frame processed by the physics-based loop is drawn from its ``FrameResult``: search
+  windows (squares), detections (crosses), and the landmarks' projected predictions with
+  their projected ``n_sigma`` covariance ellipses, coloured by state. A frame of the
+  initialization window (replayed from the measurement-based tracks, no camera views) is
+  drawn from its record: the estimates projected into each camera, without ellipses.
+- The patch surface is coloured by the magnitude of the displacement of the landmarks from
+  their reference positions, interpolated to the mesh vertices by inverse-distance
+  weighting (power 2): the filter's state lives in a reduced basis the app does not
+  evaluate, and the landmarks are where the displacement is actually estimated.
+- A landmark is matched to the true marker whose mean position (over all frames) is nearest
+  its reference position, if nearer than one marker diameter; otherwise it has no truth.
+- Error figures follow DESIGN.md: 3D Euclidean norms in mm, the estimate error over frames
+  of the physics-based loop, the one-step prediction error over the same frames, the
+  bridging error over the frames whose measurements were all withheld.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app.viewer.overlay import (
+    STATUS_COLORS_BGR,
+    FrameAnnotations,
+    OverlayLayer,
+    landmark_layers,
+    project_points,
+)
+from core.data import CameraCalibration
+from core.tracking.history import FrameRecord
+from core.tracking.session import FrameResult
+
+STATE_COLORS_RGB: dict[str, tuple[int, int, int]] = {
+    s: (c[2], c[1], c[0]) for s, c in STATUS_COLORS_BGR.items()
+}
+"""3D colour of a landmark by tracking state, RGB (the overlay colours)."""
+
+WINDOW_BGR = (230, 230, 230)
+DETECTION_BGR = (255, 0, 255)
+OCCLUDED_TEXT = "OCCLUDED - prediction only"
+
+
+def record_states(record: FrameRecord) -> list[str]:
+    """States of a stored record's landmarks: measured ("tracked") or not ("predicted")."""
+    return ["tracked" if np.isfinite(m[0]) else "predicted" for m in record.measurement]
+
+
+def result_annotations(
+    result: FrameResult,
+    *,
+    n_sigma: float = 3.0,
+    windows: bool = True,
+    detections: bool = True,
+) -> FrameAnnotations:
+    """Camera overlays of a frame processed by the physics-based loop.
+
+    Parameters
+    ----------
+    result : FrameResult
+        The frame; its ``outcome.views`` give each camera's detections and projections.
+    n_sigma : float
+        Size of the prediction ellipses, standard deviations.
+    windows, detections : bool
+        Draw the search windows, the detected marker centres.
+
+    Returns
+    -------
+    FrameAnnotations
+        Layers per camera, and a banner on every camera whose image was withheld (all of
+        them on a totally occluded frame).
+    """
+    assert result.outcome is not None
+    ids = [int(i) for i in result.record.landmark_id]
+    per_cam: list[tuple[OverlayLayer, ...]] = []
+    banners: dict[int, str] = {}
+    for c, view in enumerate(result.outcome.views):
+        layers: list[OverlayLayer] = []
+        if windows and not view.blocked and len(view.predicted_px):
+            layers.append(OverlayLayer(view.predicted_px, WINDOW_BGR, "square",
+                                       radius_px=float(view.window_radius_px), absolute=True))
+        if detections and len(view.detections_px):
+            layers.append(OverlayLayer(view.detections_px, DETECTION_BGR, "cross",
+                                       radius_px=5.0))
+        if ids:
+            layers.extend(landmark_layers(view.predicted_px, view.predicted_cov_px, ids,
+                                          result.states, n_sigma=n_sigma))
+        if view.blocked or result.record.occluded:
+            banners[c] = OCCLUDED_TEXT
+        per_cam.append(tuple(layers))
+    return FrameAnnotations(cameras=tuple(per_cam), banners=banners)
+
+
+def record_annotations(record: FrameRecord, cameras: Sequence[CameraCalibration],
+                       states: Sequence[str] | None = None) -> FrameAnnotations:
+    """Camera overlays of a stored frame without camera views: projected estimates."""
+    ids = [int(i) for i in record.landmark_id]
+    st = list(states) if states is not None else record_states(record)
+    per_cam = tuple(landmark_layers(project_points(cam, record.estimate), None, ids, st)
+                    if ids else () for cam in cameras)
+    banners = {c: OCCLUDED_TEXT for c in range(len(cameras))} if record.occluded else {}
+    return FrameAnnotations(cameras=per_cam, banners=banners)
+
+
+# ---------------------------------------------------------------------- 3D
+
+
+def ellipsoid_axes(covariances_mm2: np.ndarray, n_sigma: float = 3.0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Orientation and half axes of the ``n_sigma`` ellipsoids of 3x3 covariances.
+
+    Parameters
+    ----------
+    covariances_mm2 : (L, 3, 3) float64, mm^2
+        Covariances (symmetrized; negative eigenvalues clipped to 0).
+    n_sigma : float
+        Size in standard deviations.
+
+    Returns
+    -------
+    wxyz : (L, 4) float64
+        Rotation of a unit sphere's axes onto the principal axes (scalar first).
+    half_axes_mm : (L, 3) float64, mm
+        ``n_sigma * sqrt(eigenvalue)`` along the rotated x, y, z axes.
+    """
+    import viser.transforms as vtf
+
+    cov = np.asarray(covariances_mm2, np.float64).reshape(-1, 3, 3)
+    w, v = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, 1, 2)))
+    det = np.linalg.det(v)
+    v[:, :, 2] *= np.where(det < 0, -1.0, 1.0)[:, None]  # proper rotations
+    wxyz = np.array([vtf.SO3.from_matrix(r).wxyz for r in v]).reshape(-1, 4)
+    return wxyz, n_sigma * np.sqrt(np.clip(w, 0.0, None))
+
+
+def idw_displacement(targets_mm: np.ndarray, points_mm: np.ndarray,
+                     displacement_mm: np.ndarray, power: float = 2.0) -> np.ndarray:
+    """Inverse-distance-weighted interpolation of point displacements.
+
+    Parameters
+    ----------
+    targets_mm : (V, 3) float64, mm
+        Where to interpolate (e.g. mesh vertices).
+    points_mm : (L, 3) float64, mm
+        Where the displacement is known; rows with a non-finite displacement are ignored.
+    displacement_mm : (L, 3) float64, mm
+        The known displacements.
+    power : float
+        Weight ``1 / d^power``.
+
+    Returns
+    -------
+    (V, 3) float64, mm
+        Interpolated displacements; exact at a target that coincides with a point; zeros
+        when no point has a finite displacement.
+    """
+    tgt = np.asarray(targets_mm, np.float64).reshape(-1, 3)
+    pts = np.asarray(points_mm, np.float64).reshape(-1, 3)
+    disp = np.asarray(displacement_mm, np.float64).reshape(-1, 3)
+    ok = np.all(np.isfinite(disp), axis=1) & np.all(np.isfinite(pts), axis=1)
+    if not ok.any():
+        return np.zeros_like(tgt)
+    pts, disp = pts[ok], disp[ok]
+    d = np.linalg.norm(tgt[:, None, :] - pts[None, :, :], axis=2)
+    w = 1.0 / np.maximum(d, 1e-9) ** power
+    return (w @ disp) / w.sum(axis=1, keepdims=True)
+
+
+def magnitude_colors(values: np.ndarray, vmax: float) -> np.ndarray:
+    """(N, 3) uint8 RGB colours (viridis) of ``values`` on the scale ``0 .. vmax``."""
+    v = np.asarray(values, np.float64).reshape(-1)
+    t = np.clip(np.nan_to_num(v / max(vmax, 1e-9)), 0.0, 1.0)
+    lut = cv2.applyColorMap(np.round(t * 255).astype(np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)
+    return lut.reshape(-1, 3)[:, ::-1].copy()
+
+
+# ---------------------------------------------------------------------- truth, plots, metrics
+
+
+def match_truth(references_mm: np.ndarray, truth_positions_mm: np.ndarray,
+                max_distance_mm: float) -> np.ndarray:
+    """The true marker of each landmark: nearest mean true position to its reference.
+
+    Parameters
+    ----------
+    references_mm : (L, 3) float64, mm
+        Landmark reference positions.
+    truth_positions_mm : (T, M, 3) float64, mm
+        True marker positions per frame (NaN where unknown).
+    max_distance_mm : float
+        Farther than this, a landmark has no truth.
+
+    Returns
+    -------
+    (L,) int64
+        Marker index per landmark, -1 where none lies within ``max_distance_mm``.
+    """
+    ref = np.asarray(references_mm, np.float64).reshape(-1, 3)
+    with warnings.catch_warnings():  # a marker never seen: its mean is NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(np.asarray(truth_positions_mm, np.float64), axis=0)
+    if not len(ref) or not len(mean):
+        return np.full(len(ref), -1, np.int64)
+    d = np.linalg.norm(ref[:, None, :] - mean[None, :, :], axis=2)
+    d = np.where(np.isfinite(d), d, np.inf)
+    j = np.argmin(d, axis=1)
+    return np.where(d[np.arange(len(ref)), j] <= max_distance_mm, j, -1).astype(np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkPlot:
+    """One landmark's series for the plots, over the frames processed so far.
+
+    Attributes
+    ----------
+    time_s : (F,) float64, s
+    measurement, estimate, lower, upper : (F, 3) float64, mm
+        Accepted measurement (NaN where none), estimate, and estimate -/+ ``n_sigma`` sigma.
+    truth : (F, 3) float64 or None, mm
+    error_mm : (F,) float64 or None, mm: |estimate - truth|
+    occluded : (F,) bool: every measurement of the frame was withheld
+    """
+
+    time_s: np.ndarray
+    measurement: np.ndarray
+    estimate: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    truth: np.ndarray | None
+    error_mm: np.ndarray | None
+    occluded: np.ndarray
+
+
+def landmark_plot(series: dict[str, np.ndarray], truth_mm: np.ndarray | None,
+                  n_sigma: float = 3.0) -> LandmarkPlot:
+    """Plot series from ``RunHistory.landmark_series`` and the matched marker's truth.
+
+    Parameters
+    ----------
+    series : dict
+        ``frame`` (F,), ``time_s`` (F,), ``estimate`` and ``sigma`` and ``measurement``
+        (F, 3) mm, ``occluded`` (F,).
+    truth_mm : (T, 3) float64 or None, mm
+        The matched marker's true positions over all frames of the recording.
+    """
+    est = np.asarray(series["estimate"], np.float64).reshape(-1, 3)
+    sig = np.asarray(series["sigma"], np.float64).reshape(-1, 3)
+    truth = err = None
+    if truth_mm is not None:
+        truth = np.asarray(truth_mm, np.float64)[np.asarray(series["frame"], np.int64)]
+        err = np.linalg.norm(est - truth, axis=1)
+    return LandmarkPlot(np.asarray(series["time_s"], np.float64),
+                        np.asarray(series["measurement"], np.float64).reshape(-1, 3), est,
+                        est - n_sigma * sig, est + n_sigma * sig, truth, err,
+                        np.asarray(series["occluded"], bool))
+
+
+def padded_range(*arrays: np.ndarray | None, pad: float = 0.08, floor: float = 1e-3
+                 ) -> tuple[float, float]:
+    """A y range holding every finite value of ``arrays``, padded (``(0, 1)`` if none)."""
+    vals = [np.asarray(a, np.float64).ravel() for a in arrays if a is not None]
+    v = np.concatenate(vals) if vals else np.zeros(0)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return 0.0, 1.0
+    lo, hi = float(v.min()), float(v.max())
+    d = pad * max(hi - lo, floor)
+    return lo - d, hi + d
+
+
+def _cat(xs: list[np.ndarray]) -> np.ndarray:
+    return np.concatenate(xs) if xs else np.zeros(0)
+
+
+def _rms(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
+
+
+def tracking_metrics(records: Sequence[FrameRecord], truth_positions_mm: np.ndarray | None,
+                     matched: dict[int, int], timings_total_ms: Sequence[float]
+                     ) -> dict[str, float | int]:
+    """Errors so far against the truth and the time per frame.
+
+    Parameters
+    ----------
+    records : sequence of FrameRecord
+        The run so far; only physics-based frames (phase 1) count for the errors.
+    truth_positions_mm : (T, M, 3) float64 or None, mm
+        The recording's ground truth.
+    matched : dict of int to int
+        Landmark id -> true marker index (landmarks without truth left out).
+    timings_total_ms : sequence of float, ms
+        ``timings_ms["total"]`` of the frames processed by the loop.
+
+    Returns
+    -------
+    dict
+        ``frames`` (phase-1 frames), ``occluded_frames``, ``median_ms``; with truth also
+        ``estimate_rms_mm``, ``prediction_rms_mm``, ``bridging_rms_mm`` (NaN where there is
+        nothing to measure).
+    """
+    phase1 = [r for r in records if r.phase == 1]
+    out: dict[str, float | int] = {
+        "frames": len(phase1),
+        "occluded_frames": sum(1 for r in phase1 if r.occluded),
+        "median_ms": float(np.median(timings_total_ms)) if len(timings_total_ms)
+        else float("nan"),
+    }
+    if truth_positions_mm is None:
+        return out
+    est_e: list[np.ndarray] = []
+    pred_e: list[np.ndarray] = []
+    bridge_e: list[np.ndarray] = []
+    for r in phase1:
+        cols = [(j, matched[int(i)]) for j, i in enumerate(r.landmark_id) if int(i) in matched]
+        if not cols:
+            continue
+        js = np.array([c[0] for c in cols])
+        ms = np.array([c[1] for c in cols])
+        truth = truth_positions_mm[r.frame, ms]
+        est_e.append(np.linalg.norm(r.estimate[js] - truth, axis=1))
+        pe = np.linalg.norm(r.prediction[js] - truth, axis=1)
+        pred_e.append(pe)
+        if r.occluded:
+            bridge_e.append(pe)
+    out["estimate_rms_mm"] = _rms(_cat(est_e))
+    out["prediction_rms_mm"] = _rms(_cat(pred_e))
+    out["bridging_rms_mm"] = _rms(_cat(bridge_e))
+    return out
