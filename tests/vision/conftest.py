@@ -1,4 +1,4 @@
-"""Make the synthetic-image helpers of this folder importable as ``tests.vision.synthetic``
+"""Make the synthetic-image utilities of this folder importable as ``tests.vision.synthetic``
 (the suite runs in importlib mode, which does not put the repository root on the path)."""
 
 from __future__ import annotations
