@@ -91,7 +91,9 @@ class DetectorConfig:
     target_radius_px : float
         Processing resolution: images are block-averaged by the largest integer factor that
         keeps a frontal marker at the working distance at least this large (radius, px of the
-        reduced image). A larger value is slower and (slightly) more precise.
+        reduced image). A larger value is slower and more precise: on the bundled sample
+        (markers of ~21 px radius) 6 gives a reduction by 3 and a reconstruction RMS of
+        ~0.03 mm, 8 a reduction by 2, ~0.02 mm and about 1.5 times the detection time.
     """
 
     depth_tolerance_mm: float = 40.0
@@ -102,7 +104,7 @@ class DetectorConfig:
     min_quality: float = 0.05
     highlight_v_min: int = 180
     highlight_recover_s_min: int = 25
-    target_radius_px: float = 8.0
+    target_radius_px: float = 6.0
 
 
 @dataclass(frozen=True, eq=False)
