@@ -25,7 +25,7 @@ Choices where the paper is vague:
   ``n_layers`` layers (default 4) of a triangular node grid over the hull (about
   ``target_columns`` per layer, plus nodes along the hull border), independently of the
   landmarks. The paper does not say how many nodes it used beyond the landmarks; with the
-  paper layout the model is about 3 % off Lame's solution, with the default refined layout
+  paper layout the model is about 5 % off Lame's solution, with the default refined layout
   below 1 % (``benchmarks/model.py``).
 - A landmark enters the model only through ``H = [0 Phi(x_ref)]``, so every point inside the
   patch (tangent coordinates inside the hull, depth within the wall, both with a small
@@ -79,7 +79,8 @@ class LayoutConfig:
         See ``support_neighbours``.
     paper_support_neighbours, paper_support_factor : int, float
         The same for the paper layout: with only two layers, larger supports are needed
-        (Lame cap, 30 landmarks: 9 % error with the refined-layout values, 3 % with these).
+        (Lame cap, 30 landmarks: 9 % error with the refined-layout values, 5 % with these;
+        3 % with 60 and 2.0, at the price of a ten times worse conditioned K).
     normal_support_factor : float
         Support radius through the wall, in node-layer spacings (> 2, so that a support
         at the outer or inner surface reaches two more layers, as a quadratic needs). With
@@ -96,8 +97,8 @@ class LayoutConfig:
     support_neighbours: int = 50
     support_factor: float = 1.3
     normal_support_factor: float = 3.2
-    paper_support_neighbours: int = 60
-    paper_support_factor: float = 2.0
+    paper_support_neighbours: int = 50
+    paper_support_factor: float = 1.6
 
 
 @dataclass(frozen=True)
