@@ -296,6 +296,10 @@ class App:
         """Tell one browser (or all, for ``client=None``); errors stay until closed."""
         self._notify(client, title, body, error=error)
 
+    def show_truth_in_images(self, show: bool) -> None:
+        """Set the "Truth in images" toggle (the redraw follows)."""
+        self._gt_images.value = show  # type: ignore[misc]
+
     def redraw(self) -> None:
         """Draw the current frame again (call in the worker thread)."""
         self._redraw()

@@ -381,7 +381,7 @@ class GroundTruthAnnotator:
                         if self.labels else (),
                     ))
             per_cam.append(tuple(layers))
-        radius = 0.5 * recording.markers.diameter_mm
+        radius = 0.3 * recording.markers.diameter_mm  # smaller than the tracked estimates
         return FrameAnnotations(
             cameras=tuple(per_cam),
             landmarks={"truth": Landmarks3D(pos, (255, 210, 40), radius, names)},

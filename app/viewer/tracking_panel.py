@@ -62,10 +62,15 @@ class SessionAnnotator:
 
     ``annotate`` may be called more than once per frame: each frame is stepped once, and
     the results (with their camera views) are kept for every frame processed here.
+    ``windows`` and ``detections`` are checkboxes (anything with a boolean ``value``) that
+    say whether to draw the search windows and the detections; default: detections only.
     """
 
-    def __init__(self, session: TrackingSession) -> None:
+    def __init__(self, session: TrackingSession, windows: Any = None,
+                 detections: Any = None) -> None:
         self.session = session
+        self._windows = windows
+        self._detections = detections
         self.results: dict[int, FrameResult] = {}
         self.timings_ms: list[float] = []
         self._lock = threading.Lock()
@@ -91,7 +96,9 @@ class SessionAnnotator:
         self.advance_to(k)
         res = self.result(k)
         if res is not None and res.outcome is not None and res.outcome.views:
-            return result_annotations(res)
+            return result_annotations(
+                res, windows=bool(self._windows is not None and self._windows.value),
+                detections=bool(self._detections is None or self._detections.value))
         rec = s.history.at(k)
         if rec is None:
             return empty
@@ -139,6 +146,10 @@ class TrackingPanel:
                 self.progress_md = gui.add_markdown("")
                 self.reset_btn = gui.add_button("Reset tracking", icon=viser.Icon.REFRESH,
                                                 color="gray", disabled=True)
+                self.show_windows = gui.add_checkbox(
+                    "Search windows", False, hint="The windows searched around each prediction")
+                self.show_detections = gui.add_checkbox(
+                    "Detections", True, hint="Marker centres found in the windows (crosses)")
                 self.show_nodes = gui.add_checkbox("Model nodes", False,
                                                    hint="The model's nodes in 3D")
                 self.show_ellipsoids = gui.add_checkbox(
@@ -181,8 +192,8 @@ class TrackingPanel:
                     (viser.uplot.Series(label="t (s)"),
                      viser.uplot.Series(label="error", stroke="#b22234", width=1.5,
                                         points={"show": False}),
-                     viser.uplot.Series(label="occluded", stroke="rgba(0,0,0,0)", width=0,
-                                        fill="rgba(200,40,40,0.15)", points={"show": False})),
+                     viser.uplot.Series(label="occluded", stroke="rgba(200,40,40,0.7)",
+                                        width=6, points={"show": False})),
                     scales={"x": {"time": False}}, title="error vs truth (mm)",
                     legend={"show": False}, aspect=2.2)
             with tabs.add_tab("Metrics", viser.Icon.REPORT_ANALYTICS):
@@ -193,7 +204,8 @@ class TrackingPanel:
 
         self.start_btn.on_click(self._on_start)
         self.reset_btn.on_click(lambda ev: self._submit(self._reset, ev.client))
-        self.show_nodes.on_update(lambda _: self.app.worker.submit(self.app.redraw))
+        for h in (self.show_nodes, self.show_windows, self.show_detections):
+            h.on_update(lambda _: self.app.worker.submit(self.app.redraw))
         self.show_ellipsoids.on_update(lambda _: self.app.worker.submit(self.app.redraw))
         self.lm_buttons.on_click(self._on_landmark_button)
         self.landmark.on_update(lambda _: self.app.worker.submit(self._refresh_plots_now))
@@ -223,9 +235,8 @@ class TrackingPanel:
                                 points={"show": False}),
              viser.uplot.Series(label="truth", stroke="#222222", width=1.0,
                                 points={"show": False}),
-             viser.uplot.Series(label="occluded", stroke="rgba(0,0,0,0)", width=0,
-                                fill="rgba(200,40,40,0.15)", points={"show": False})),
-            bands=({"series": (4, 3), "fill": "rgba(42,157,58,0.12)"},),
+             viser.uplot.Series(label="occluded", stroke="rgba(200,40,40,0.7)", width=6,
+                                points={"show": False})),
             scales={"x": {"time": False}}, title=title, legend={"show": False}, aspect=2.2)
 
     def set_cameras(self, names: list[str]) -> None:
@@ -359,8 +370,9 @@ class TrackingPanel:
         rec = session.recording
         geom = session.system.model.geometry
         self.scene = TrackingScene(self.app.server.scene, geom.mesh, geom.nodes_mm,
-                                   0.5 * rec.markers.diameter_mm)
-        self.annotator = SessionAnnotator(session)
+                                   0.45 * rec.markers.diameter_mm)
+        self.annotator = SessionAnnotator(session, self.show_windows, self.show_detections)
+        self.app.show_truth_in_images(False)  # the tracker's own overlays take their place
         self.progress.visible = False
         self.progress_md.content = ""
         self.reset_btn.disabled = False
@@ -597,14 +609,14 @@ class TrackingPanel:
         for a, plot in enumerate(self.plots):
             cols = [lp.measurement[:, a], lp.estimate[:, a], lp.lower[:, a], lp.upper[:, a],
                     lp.truth[:, a] if lp.truth is not None else np.full(t.size, np.nan)]
-            lo, hi = padded_range(*cols)
-            shade = np.where(lp.occluded, hi, np.nan)
+            lo, hi = padded_range(*cols, pad=0.12)
+            shade = np.where(lp.occluded, lo + 0.02 * (hi - lo), np.nan)
             plot.scales = {"x": {"time": False}, "y": {"range": (lo, hi)}}
             plot.data = (t, *cols, shade)
         err = lp.error_mm if lp.error_mm is not None else np.full(t.size, np.nan)
-        lo, hi = padded_range(err, np.zeros(1))
-        self.err_plot.scales = {"x": {"time": False}, "y": {"range": (0.0, hi)}}
-        self.err_plot.data = (t, err, np.where(lp.occluded, hi, np.nan))
+        _, hi = padded_range(err, np.zeros(1))
+        self.err_plot.scales = {"x": {"time": False}, "y": {"range": (-0.04 * hi, hi)}}
+        self.err_plot.data = (t, err, np.where(lp.occluded, -0.02 * hi, np.nan))
 
     def _refresh_metrics(self) -> None:
         s, a, rec = self.session, self.annotator, self.app.recording

@@ -2,7 +2,7 @@
 
 All nodes live below ``/tracking``:
 
-- ``estimates``: one sphere per landmark at its estimate, coloured by state;
+- ``estimates``: one translucent sphere per landmark at its estimate, coloured by state;
 - ``ellipsoids``: the estimates' 3-sigma ellipsoids (translucent, per-axis scaled spheres);
 - ``patch``: the convex-hull patch of the model, moved and coloured by the landmarks'
   displacement (:func:`app.viewer.tracking_view.idw_displacement`), on a colour scale
@@ -42,7 +42,8 @@ class TrackingScene:
     nodes_mm : (n, 3) float64, mm
         Model nodes, world.
     radius_mm : float
-        Radius of the estimate spheres, mm.
+        Radius of the estimate spheres, mm (translucent, so that the true markers, drawn
+        smaller, show through).
     """
 
     def __init__(self, scene: viser.SceneApi, mesh: trimesh.Trimesh, nodes_mm: np.ndarray,
@@ -100,7 +101,7 @@ class TrackingScene:
         if self._estimates is None or len(self._estimates.batched_positions) != L:
             if self._estimates is not None:
                 self._estimates.remove()
-            self._estimates = self._batched("estimates", L, None)
+            self._estimates = self._batched("estimates", L, 0.6)
         h = self._estimates
         h.batched_positions = pos
         h.batched_scales = np.repeat(np.where(ok, self.radius_mm, 0.0)[:, None], 3,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -112,3 +113,29 @@ def recording_factory(tmp_path: Path) -> Callable[..., Path]:
     def make(name: str = "rec", **kwargs: int) -> Path:
         return write_recording(tmp_path / name, **kwargs)
     return make
+
+
+@pytest.fixture(scope="session")
+def standard_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 100-frame recording of the synthetic world's "standard" scenario (seed 0)."""
+    from core.data.synth import write_scenario
+
+    return write_scenario(tmp_path_factory.mktemp("std") / "standard100", "standard", 0,
+                          frame_count=100)
+
+
+def screen_from_world(camera: Any, point: np.ndarray, width: float, height: float
+                      ) -> np.ndarray:
+    """Screen position (px, canvas) of a world point in a browser's view (OpenCV camera)."""
+    import viser.transforms as vtf
+
+    R_world_cam = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    p = R_world_cam.T @ (point - np.asarray(camera.position))
+    f = 0.5 * height / np.tan(0.5 * camera.fov)
+    return np.array([f * p[0] / p[2] + 0.5 * width, f * p[1] / p[2] + 0.5 * height])
+
+
+@pytest.fixture
+def project_to_screen() -> Callable[[Any, np.ndarray, float, float], np.ndarray]:
+    """:func:`screen_from_world`, for the browser tests."""
+    return screen_from_world

@@ -1,0 +1,232 @@
+"""The tracking controls in a real browser: Playwright drives Debian's Chromium.
+
+One app serves a 100-frame recording of the synthetic world; the tests run in order on it:
+initialization, stepping, dropping a landmark and adding it back by clicking its marker in a
+camera image, an occlusion. Each prints the time from the click to the visible change
+(wall clock on a shared machine: reported, never asserted); screenshots go to
+``tests/app/screenshots/``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.server import App
+from app.viewer.overlay import project_points
+from core.tracking.config import TrackingConfig
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync"]
+SHOTS = Path(__file__).parent / "screenshots"
+VIEWPORT = {"width": 1400, "height": 900}
+# A short initialization (20 frames, prior parameters, no carrier): the controls are under
+# test here, not the identification.
+FAST = TrackingConfig(init_frames=(0, 20), identify_parameters=False, state_noise_mm2=0.01,
+                      carrier_motion=False)
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(),
+                       reason="Chromium is not installed at /usr/bin/chromium "
+                              "(apt-get install chromium)"),
+]
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float = 20.0, what: str = "") -> None:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if pred():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what or pred}")
+
+
+def shot(page: Any, name: str) -> Path:
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    path = SHOTS / f"{name}.png"
+    page.screenshot(path=str(path))
+    return path
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory: pytest.TempPathFactory, standard_recording: Path) -> Iterator[App]:
+    a = App(standard_recording, port=0, export_dir=tmp_path_factory.mktemp("exports"),
+            tracking_config=FAST)
+    a.start()
+    yield a
+    a.stop()
+
+
+@pytest.fixture(scope="module")
+def page(app: App) -> Iterator[Any]:
+    sync_api = pytest.importorskip("playwright.sync_api",
+                                   reason="Playwright is not installed (pip install playwright)")
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        pg = b.new_page(viewport=VIEWPORT)
+        pg.goto(app.url)
+        pg.wait_for_function(
+            "() => document.querySelectorAll(\"img[src^='blob:']\").length >= 3",
+            timeout=20_000)
+        yield pg
+        b.close()
+
+
+def state_text(page: Any) -> str:
+    return str(page.get_by_text("State:", exact=False).first.inner_text())
+
+
+def test_start_initialization_reaches_tracking(app: App, page: Any) -> None:
+    t0 = time.perf_counter()
+    page.get_by_role("button", name="Start initialization").click()
+    page.get_by_text("initializing", exact=False).first.wait_for(timeout=10_000)
+    t_first = time.perf_counter() - t0
+    page.get_by_text("State: tracking", exact=False).first.wait_for(timeout=120_000)
+    t_done = time.perf_counter() - t0
+    assert app.tracking.session is not None and app.tracking.session.state == "tracking"
+    page.get_by_text("E_kpa", exact=False).first.wait_for(timeout=10_000)
+    time.sleep(0.5)
+    print(f"\n'Start initialization' -> 'initializing' shown: {1e3 * t_first:.0f} ms; "
+          f"-> 'tracking' shown: {t_done:.1f} s (initialization "
+          f"{app.tracking.init_seconds:.1f} s); screenshot {shot(page, 'tracking_initialized')}")
+
+
+def test_frames_advance_with_overlays(app: App, page: Any) -> None:
+    s = app.tracking.session
+    assert s is not None
+    first = s.frame + 1
+    app.worker.seek(first)
+    page.get_by_text(f"frame {first} (tracking", exact=False).first.wait_for(timeout=20_000)
+    t0 = time.perf_counter()
+    page.get_by_role("button", name="Forward").click()
+    page.get_by_text(f"frame {first + 1} (tracking", exact=False).first.wait_for(
+        timeout=20_000)
+    dt = time.perf_counter() - t0
+    res = app.tracking.annotator.result(first + 1)  # type: ignore[union-attr]
+    assert res is not None and res.outcome is not None
+    assert sum(st == "tracked" for st in res.states) >= 0.8 * len(res.states)
+    # Scrub back: the stored result is shown, nothing is processed again.
+    processed = s.frame
+    app.worker.seek(first - 3)
+    page.get_by_text(f"frame {first - 3} (", exact=False).first.wait_for(timeout=20_000)
+    assert s.frame == processed
+    app.worker.seek(first + 1)
+    page.get_by_text(f"frame {first + 1} (tracking", exact=False).first.wait_for(
+        timeout=20_000)
+    time.sleep(0.8)
+    print(f"\n'Forward' while tracking -> next frame's state shown: {1e3 * dt:.0f} ms; "
+          f"screenshot {shot(page, 'tracking_frame')}")
+
+
+def _click_image_pixel(app: App, page: Any, camera: int, pixel: np.ndarray,
+                       project: Callable[..., np.ndarray]) -> None:
+    """Look at ``camera``'s frustum image from just in front, click ``pixel`` of it."""
+    assert app.server is not None and app.view is not None
+    client = next(iter(app.server.get_clients().values()))
+    cam, plane = app.recording.cameras[camera], app.view.planes[camera]
+    target = cam.R.T @ (plane.local_from_pixel(pixel[None])[0] - cam.t)
+    eye = cam.center_world + 0.55 * plane.depth_mm * cam.R[2]
+    eye = eye + (target - (cam.R.T @ (np.array([0.0, 0.0, plane.depth_mm]) - cam.t)))
+    client.camera.up_direction = -cam.R[1]
+    client.camera.position = eye
+    client.camera.look_at = target
+    wait_until(lambda: np.allclose(client.camera.look_at, target, atol=1e-3)
+               and np.allclose(client.camera.position, eye, atol=1e-3),
+               what="the browser's camera")
+    time.sleep(0.5)
+    canvas = page.locator("canvas").first.bounding_box()
+    sx, sy = project(client.camera, target, canvas["width"], canvas["height"])
+    page.mouse.click(canvas["x"] + sx, canvas["y"] + sy)
+
+
+def test_drop_a_landmark_and_add_it_back_by_clicking_its_marker(
+        app: App, page: Any, project_to_screen: Callable[..., np.ndarray]) -> None:
+    panel = app.tracking
+    s = panel.session
+    assert s is not None
+    page.get_by_role("tab", name="Landmarks").click()
+    lid = 5
+    assert lid in s.landmark_ids()
+    marker_world = s.history.last().estimate[list(s.landmark_ids()).index(lid)]  # type: ignore[union-attr]
+    panel.landmark.value = str(lid)  # type: ignore[misc]
+    wait_until(lambda: panel.landmark.value == str(lid), what="selection")
+    time.sleep(0.3)
+    t0 = time.perf_counter()
+    page.get_by_role("button", name="Drop").click()
+    page.get_by_text("Landmark dropped", exact=False).first.wait_for(timeout=20_000)
+    dt_drop = time.perf_counter() - t0
+    wait_until(lambda: lid not in s.landmark_ids(), what="landmark dropped")
+    assert f"| {lid} |" not in panel.table_md.content
+    shot(page, "landmark_dropped")
+
+    panel.click_mode.value = "adds a landmark"  # type: ignore[misc]
+    time.sleep(0.3)
+    cam = app.recording.cameras[0]
+    pixel = project_points(cam, marker_world[None])[0]
+    n_before = len(s.landmark_ids())
+    t0 = time.perf_counter()
+    _click_image_pixel(app, page, 0, pixel, project_to_screen)
+    page.get_by_text("Landmark added", exact=False).first.wait_for(timeout=20_000)
+    dt_add = time.perf_counter() - t0
+    new = max(s.landmark_ids())
+    assert len(s.landmark_ids()) == n_before + 1 and new > lid
+    page.get_by_text(f"{new}", exact=True).first.wait_for(timeout=10_000)
+    assert f"| {new} | user |" in panel.table_md.content
+    time.sleep(0.5)
+    print(f"\n'Drop' -> notification: {1e3 * dt_drop:.0f} ms; click on the marker -> "
+          f"'Landmark added' shown (incl. moving the view, ~0.5 s): {1e3 * dt_add:.0f} ms; "
+          f"screenshot {shot(page, 'landmark_added')}")
+    panel.click_mode.value = "reads the pixel"  # type: ignore[misc]
+
+
+def test_occlusion_shows_and_predictions_go_on(app: App, page: Any) -> None:
+    panel = app.tracking
+    s = panel.session
+    assert s is not None
+    assert app.server is not None
+    client = next(iter(app.server.get_clients().values()))
+    assert app.view is not None
+    ov = app.view.view  # look at the patch from above, a little from the images' bottom
+    centre = np.nanmean(s.history.last().estimate, axis=0)  # type: ignore[union-attr]
+    client.camera.up_direction = ov.up
+    client.camera.position = centre + 110.0 * ov.up - 60.0 * ov.image_up
+    client.camera.look_at = centre
+    page.get_by_role("tab", name="Occlusion").click()
+    k0 = s.frame
+    page.get_by_role("button", name="Occlude next N frames").click()
+    page.get_by_text("Occlusion added", exact=False).first.wait_for(timeout=20_000)
+    t0 = time.perf_counter()
+    page.get_by_role("button", name="Forward").click()
+    page.get_by_text("OCCLUDED - prediction only", exact=False).first.wait_for(
+        timeout=20_000)
+    dt = time.perf_counter() - t0
+    for _ in range(4):
+        page.get_by_role("button", name="Forward").click()
+    wait_until(lambda: s.frame >= k0 + 5, what="five occluded frames")
+    page.get_by_text(f"frame {k0 + 5} (tracking", exact=False).first.wait_for(timeout=20_000)
+    for k in range(k0 + 1, k0 + 6):
+        rec = s.history.at(k)
+        assert rec is not None and rec.occluded
+        assert np.isnan(rec.measurement).all()
+        np.testing.assert_allclose(rec.estimate, rec.prediction, atol=1e-9)
+    res = panel.annotator.result(k0 + 5)  # type: ignore[union-attr]
+    assert res is not None and set(res.states) <= {"predicted", "lost"}
+    page.get_by_role("tab", name="Plots").click()
+    time.sleep(1.0)
+    print(f"\n'Forward' into the occlusion -> 'OCCLUDED' shown: {1e3 * dt:.0f} ms; "
+          f"screenshot {shot(page, 'occluded')}")
+    page.get_by_role("tab", name="Metrics").click()
+    page.get_by_text("occlusion-bridging", exact=False).first.wait_for(timeout=10_000)
+    shot(page, "metrics")
+    page.get_by_role("button", name="Save results").click()
+    page.get_by_text("Results saved", exact=False).first.wait_for(timeout=20_000)
+    saved = sorted(app.export_dir.glob("*.npz"))
+    assert len(saved) == 1
