@@ -247,7 +247,7 @@ class App:
                 aspect=2.0,
             )
         self.tracking.build(gui)
-        with gui.add_folder("Recording", expand_by_default=False):
+        with gui.add_folder("Recording"):
             self._samples = gui.add_dropdown("Sample", (NO_SAMPLE,), initial_value=NO_SAMPLE)
             self._folder = gui.add_text("Folder", "", hint="Path of a recording folder")
             self._open = gui.add_button("Open folder", icon=viser.Icon.FOLDER_OPEN)

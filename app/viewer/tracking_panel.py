@@ -124,6 +124,8 @@ class TrackingPanel:
         self.scene: TrackingScene | None = None
         self.init_seconds: float | None = None
         self._generation = 0
+        self._starting = False
+        self._start_lock = threading.Lock()
         self._matched: dict[int, int] = {}
         self._last_plot_s = 0.0
         self._last_metrics_s = 0.0
@@ -300,7 +302,8 @@ class TrackingPanel:
         self.state_md.content = "State: **idle**"
 
     def _reset(self, client: viser.ClientHandle | None) -> None:
-        if self.session is not None and self.session.state == "initializing":
+        if self._starting or (self.session is not None
+                              and self.session.state == "initializing"):
             raise TrackingError("the initialization is running; wait for it to end")
         self._generation += 1
         self._drop_session()
@@ -312,22 +315,20 @@ class TrackingPanel:
         rec = self.app.recording
         if rec is None:
             return
-        if self.session is not None:
-            self._notify(event.client, "Not possible",
-                         f"the session is {self.session.state}; reset it first", error=True)
-            return
-        try:
-            session = TrackingSession(rec, self.config)
-        except HeartTrackerError as e:
-            self._notify(event.client, "Cannot track this recording", str(e), error=True)
-            return
-        self.session = session
+        with self._start_lock:
+            if self.session is not None or self._starting:
+                state = self.session.state if self.session is not None else "initializing"
+                self._notify(event.client, "Not possible",
+                             f"the session is {state}; reset it first", error=True)
+                return
+            self._starting = True
         gen = self._generation
         self.start_btn.disabled = True
         self.progress.value = 0.0  # type: ignore[misc]
         self.progress.visible = True
+        self.progress_md.content = "preparing the cameras and the detector"
         self.state_md.content = "State: **initializing**"
-        threading.Thread(target=self._initialize, args=(session, gen, event.client),
+        threading.Thread(target=self._initialize, args=(rec, gen, event.client),
                          name="initialization", daemon=True).start()
 
     def _on_progress(self, gen: int, fraction: float, message: str) -> None:
@@ -336,10 +337,19 @@ class TrackingPanel:
         self.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))  # type: ignore[misc]
         self.progress_md.content = message
 
-    def _initialize(self, session: TrackingSession, gen: int,
+    def _initialize(self, rec: Recording, gen: int,
                     client: viser.ClientHandle | None) -> None:
+        """The initialization thread: a new session for ``rec``, initialized."""
         t0 = time.perf_counter()
         try:
+            try:
+                session = TrackingSession(rec, self.config)
+            finally:
+                with self._start_lock:
+                    self._starting = False
+            if gen != self._generation:
+                return
+            self.session = session
             report = session.start_initialization(
                 progress=lambda f, m: self._on_progress(gen, f, m))
         except HeartTrackerError as e:

@@ -76,25 +76,34 @@ def page(app: App) -> Iterator[Any]:
         pg.wait_for_function(
             "() => document.querySelectorAll(\"img[src^='blob:']\").length >= 3",
             timeout=20_000)
+        pg.evaluate(WATCH_JS)
         yield pg
         b.close()
 
 
-def state_text(page: Any) -> str:
-    return str(page.get_by_text("State:", exact=False).first.inner_text())
+WATCH_JS = """() => {
+  window.__lastClick = null;
+  document.addEventListener('pointerdown', () => { window.__lastClick = performance.now(); },
+                            true);
+}"""
+
+
+def ms_until_text(page: Any, text: str, timeout_ms: float = 20_000) -> float:
+    """Wait until ``text`` is on the page; ms from the last pointer-down to that, in the
+    page's own clock (polled every animation frame)."""
+    page.wait_for_function("t => document.body.innerText.includes(t)", arg=text,
+                           polling="raf", timeout=timeout_ms)
+    return float(page.evaluate("() => performance.now() - window.__lastClick"))
 
 
 def test_start_initialization_reaches_tracking(app: App, page: Any) -> None:
-    t0 = time.perf_counter()
     page.get_by_role("button", name="Start initialization").click()
-    page.get_by_text("initializing", exact=False).first.wait_for(timeout=10_000)
-    t_first = time.perf_counter() - t0
-    page.get_by_text("State: tracking", exact=False).first.wait_for(timeout=120_000)
-    t_done = time.perf_counter() - t0
+    t_first = ms_until_text(page, "initializing")
+    t_done = ms_until_text(page, "State: tracking", timeout_ms=120_000) / 1e3
     assert app.tracking.session is not None and app.tracking.session.state == "tracking"
     page.get_by_text("E_kpa", exact=False).first.wait_for(timeout=10_000)
     time.sleep(0.5)
-    print(f"\n'Start initialization' -> 'initializing' shown: {1e3 * t_first:.0f} ms; "
+    print(f"\n'Start initialization' -> 'initializing' shown: {t_first:.0f} ms; "
           f"-> 'tracking' shown: {t_done:.1f} s (initialization "
           f"{app.tracking.init_seconds:.1f} s); screenshot {shot(page, 'tracking_initialized')}")
 
@@ -105,11 +114,8 @@ def test_frames_advance_with_overlays(app: App, page: Any) -> None:
     first = s.frame + 1
     app.worker.seek(first)
     page.get_by_text(f"frame {first} (tracking", exact=False).first.wait_for(timeout=20_000)
-    t0 = time.perf_counter()
     page.get_by_role("button", name="Forward").click()
-    page.get_by_text(f"frame {first + 1} (tracking", exact=False).first.wait_for(
-        timeout=20_000)
-    dt = time.perf_counter() - t0
+    dt = ms_until_text(page, f"frame {first + 1} (tracking")
     res = app.tracking.annotator.result(first + 1)  # type: ignore[union-attr]
     assert res is not None and res.outcome is not None
     assert sum(st == "tracked" for st in res.states) >= 0.8 * len(res.states)
@@ -122,7 +128,7 @@ def test_frames_advance_with_overlays(app: App, page: Any) -> None:
     page.get_by_text(f"frame {first + 1} (tracking", exact=False).first.wait_for(
         timeout=20_000)
     time.sleep(0.8)
-    print(f"\n'Forward' while tracking -> next frame's state shown: {1e3 * dt:.0f} ms; "
+    print(f"\n'Forward' while tracking -> next frame's state shown: {dt:.0f} ms; "
           f"screenshot {shot(page, 'tracking_frame')}")
 
 
@@ -159,10 +165,8 @@ def test_drop_a_landmark_and_add_it_back_by_clicking_its_marker(
     panel.landmark.value = str(lid)  # type: ignore[misc]
     wait_until(lambda: panel.landmark.value == str(lid), what="selection")
     time.sleep(0.3)
-    t0 = time.perf_counter()
     page.get_by_role("button", name="Drop").click()
-    page.get_by_text("Landmark dropped", exact=False).first.wait_for(timeout=20_000)
-    dt_drop = time.perf_counter() - t0
+    dt_drop = ms_until_text(page, "Landmark dropped")
     wait_until(lambda: lid not in s.landmark_ids(), what="landmark dropped")
     assert f"| {lid} |" not in panel.table_md.content
     shot(page, "landmark_dropped")
@@ -172,17 +176,15 @@ def test_drop_a_landmark_and_add_it_back_by_clicking_its_marker(
     cam = app.recording.cameras[0]
     pixel = project_points(cam, marker_world[None])[0]
     n_before = len(s.landmark_ids())
-    t0 = time.perf_counter()
     _click_image_pixel(app, page, 0, pixel, project_to_screen)
-    page.get_by_text("Landmark added", exact=False).first.wait_for(timeout=20_000)
-    dt_add = time.perf_counter() - t0
+    dt_add = ms_until_text(page, "Landmark added")
     new = max(s.landmark_ids())
     assert len(s.landmark_ids()) == n_before + 1 and new > lid
     page.get_by_text(f"{new}", exact=True).first.wait_for(timeout=10_000)
     assert f"| {new} | user |" in panel.table_md.content
     time.sleep(0.5)
-    print(f"\n'Drop' -> notification: {1e3 * dt_drop:.0f} ms; click on the marker -> "
-          f"'Landmark added' shown (incl. moving the view, ~0.5 s): {1e3 * dt_add:.0f} ms; "
+    print(f"\n'Drop' -> notification: {dt_drop:.0f} ms; click on the marker -> "
+          f"'Landmark added' shown: {dt_add:.0f} ms; "
           f"screenshot {shot(page, 'landmark_added')}")
     panel.click_mode.value = "reads the pixel"  # type: ignore[misc]
 
@@ -203,11 +205,8 @@ def test_occlusion_shows_and_predictions_go_on(app: App, page: Any) -> None:
     k0 = s.frame
     page.get_by_role("button", name="Occlude next N frames").click()
     page.get_by_text("Occlusion added", exact=False).first.wait_for(timeout=20_000)
-    t0 = time.perf_counter()
     page.get_by_role("button", name="Forward").click()
-    page.get_by_text("OCCLUDED - prediction only", exact=False).first.wait_for(
-        timeout=20_000)
-    dt = time.perf_counter() - t0
+    dt = ms_until_text(page, "OCCLUDED - prediction only")
     for _ in range(4):
         page.get_by_role("button", name="Forward").click()
     wait_until(lambda: s.frame >= k0 + 5, what="five occluded frames")
@@ -219,10 +218,14 @@ def test_occlusion_shows_and_predictions_go_on(app: App, page: Any) -> None:
         np.testing.assert_allclose(rec.estimate, rec.prediction, atol=1e-9)
     res = panel.annotator.result(k0 + 5)  # type: ignore[union-attr]
     assert res is not None and set(res.states) <= {"predicted", "lost"}
+    shot(page, "occlusion_tab")
     page.get_by_role("tab", name="Plots").click()
     time.sleep(1.0)
-    print(f"\n'Forward' into the occlusion -> 'OCCLUDED' shown: {1e3 * dt:.0f} ms; "
+    print(f"\n'Forward' into the occlusion -> 'OCCLUDED' shown: {dt:.0f} ms; "
           f"screenshot {shot(page, 'occluded')}")
+    page.get_by_text("z (mm) over time", exact=False).first.scroll_into_view_if_needed()
+    time.sleep(0.5)
+    shot(page, "plots")
     page.get_by_role("tab", name="Metrics").click()
     page.get_by_text("occlusion-bridging", exact=False).first.wait_for(timeout=10_000)
     shot(page, "metrics")

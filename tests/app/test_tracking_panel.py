@@ -1,0 +1,190 @@
+"""The tracking panel's actions, without a browser: a real session on a short recording.
+
+The actions are called as viser would (with a stand-in event), and the worker is flushed
+before each check.
+"""
+
+from __future__ import annotations
+
+import threading
+import types
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from app.server import App
+from app.viewer.overlay import project_points
+from app.viewer.tracking_view import OCCLUDED_TEXT
+from core.errors import TrackingError
+from core.tracking.config import TrackingConfig
+from core.tracking.occlusion import FrameRange
+
+FAST = TrackingConfig(init_frames=(0, 20), identify_parameters=False, state_noise_mm2=0.01,
+                      carrier_motion=False)
+CLIENT = object()  # a stand-in for the browser that asked
+
+
+def flush(app: App, timeout_s: float = 60.0) -> None:
+    """Wait until the worker has run everything queued so far."""
+    done = threading.Event()
+    app.worker.submit(done.set)
+    assert done.wait(timeout_s), "the worker did not get through its queue"
+
+
+def show(app: App, k: int, timeout_s: float = 60.0) -> None:
+    """Seek frame ``k`` and wait until it is drawn (tasks run before frames)."""
+    app.worker.seek(k)
+    done = threading.Event()
+
+    def check() -> None:
+        while app.current_frame != k:
+            threading.Event().wait(0.02)
+        done.set()
+    threading.Thread(target=check, daemon=True).start()
+    assert done.wait(timeout_s), f"frame {k} was not shown"
+    flush(app)
+
+
+def event(**kw: Any) -> Any:
+    return types.SimpleNamespace(client=CLIENT, **kw)
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory: pytest.TempPathFactory, standard_recording: Path
+            ) -> Iterator[tuple[App, list[tuple[str, str, bool]]]]:
+    app = App(standard_recording, port=0, export_dir=tmp_path_factory.mktemp("out"),
+              tracking_config=FAST)
+    told: list[tuple[str, str, bool]] = []
+    app.start()
+    app.notify = lambda client, title, body, error=False: told.append(  # type: ignore[method-assign]
+        (title, body, error))
+    panel = app.tracking
+    panel._on_start(event())
+    done = threading.Event()
+
+    def wait() -> None:
+        while panel.annotator is None and not any(t[2] for t in told):
+            threading.Event().wait(0.05)
+        done.set()
+    threading.Thread(target=wait, daemon=True).start()
+    assert done.wait(180), "the initialization did not end"
+    flush(app)
+    yield app, told
+    app.stop()
+
+
+def test_initialization_shows_the_values_and_hides_the_truth(tracked: Any) -> None:
+    app, told = tracked
+    panel = app.tracking
+    assert panel.session.state == "tracking"
+    assert ("Tracking", f"initialized in {panel.init_seconds:.1f} s; "
+            f"{len(panel.session.landmark_ids())} landmarks", False) in told
+    assert "E_kpa" in panel.params_md.content and "process (kPa²)" in panel.params_md.content
+    assert not app._gt_images.value
+    assert panel.start_btn.disabled and not panel.reset_btn.disabled
+    panel._on_start(event())  # a second start is refused
+    assert told[-1][0] == "Not possible" and "reset it first" in told[-1][1]
+
+
+def test_showing_a_frame_steps_once_and_scrubbing_back_uses_the_store(tracked: Any) -> None:
+    app, _ = tracked
+    s, ann = app.tracking.session, app.tracking.annotator
+    k = s.frame + 3
+    show(app, k)
+    assert s.frame == k and app.current_frame == k
+    assert {k - 2, k - 1, k} <= set(ann.results)
+    n = len(s.history)
+    a1 = ann.annotate(app.recording, k)
+    a2 = ann.annotate(app.recording, k - 10)  # the initialization window: from the record
+    assert s.frame == k and len(s.history) == n
+    assert len(a1.cameras) == 3 and any(a1.cameras) and any(a2.cameras)
+    assert f"frame **{k}** (tracking" in app.tracking.state_md.content
+
+
+def test_noise_and_horizon_are_applied_live(tracked: Any) -> None:
+    app, told = tracked
+    panel, s = app.tracking, app.tracking.session
+    panel.noise_process.value = "0.25"
+    panel.noise_meas.value = "0.02"
+    panel.noise_state.value = "0.003"
+    panel._on_noise(event())
+    flush(app)
+    assert s.process_noise_kpa2 == 0.25 and s.state_noise_mm2 == 0.003
+    np.testing.assert_allclose(s.measurement_cov_mm2, np.eye(3) * 0.02)
+    panel.noise_meas.value = "lots"
+    panel._on_noise(event())
+    flush(app)
+    assert told[-1][2] and "must be numbers" in told[-1][1]
+    np.testing.assert_allclose(s.measurement_cov_mm2, np.eye(3) * 0.02)
+    panel.noise_meas.value = "0.02"
+    panel.horizon.value = 7
+    panel._on_horizon(event())
+    flush(app)
+    assert s.horizon == 7
+
+
+def test_camera_occlusion_marks_only_that_camera_and_clears(tracked: Any) -> None:
+    app, told = tracked
+    panel, s = app.tracking, app.tracking.session
+    a = s.frame + 1
+    panel.occ_cams[1].value = True
+    panel.occ_range.value = f"{a}:{a + 2}"
+    panel._on_occlude_range(event())
+    flush(app)
+    assert s.occlusions.cameras == {1: [FrameRange(a, a + 2)]} and not s.occlusions.total
+    show(app, a)
+    ann = panel.annotator.annotate(app.recording, a)
+    assert ann.banners == {1: OCCLUDED_TEXT}
+    assert "cameras **OCCLUDED**" in panel.state_md.content
+    panel.occ_cams[1].value = False
+    panel.occ_range.value = "9:3"
+    panel._on_occlude_range(event())
+    flush(app)
+    assert told[-1][2] and "empty or negative" in told[-1][1]
+    panel._clear_occlusions(None)
+    assert s.occlusions.describe() == "none"
+
+
+def test_replace_and_refusals_change_nothing(tracked: Any) -> None:
+    app, _ = tracked
+    panel, s = app.tracking, app.tracking.session
+    ids = list(s.landmark_ids())
+    est = s.history.last().estimate
+    cam = app.recording.cameras[0]
+    px_of = {i: project_points(cam, est[j][None])[0] for j, i in enumerate(ids)}
+    panel.landmark.value = str(ids[1])
+    panel.click_mode.value = "replaces the selected"
+    # the same marker: refused, nothing changes
+    with pytest.raises(TrackingError, match="already"):
+        panel._on_pixel(0, px_of[ids[1]], None)
+    assert list(s.landmark_ids()) == ids
+    # drop another landmark, then replace the selected one by that marker
+    s.drop_landmark(ids[2])
+    panel._on_pixel(0, px_of[ids[2]], None)
+    now = list(s.landmark_ids())
+    assert ids[1] not in now and ids[2] not in now and max(now) > max(ids)
+    assert panel.click_mode.value == "reads the pixel"
+    assert f"| {max(now)} | user |" in panel.table_md.content
+    # adding on a frame that is not the newest processed one is refused
+    panel.click_mode.value = "adds a landmark"
+    show(app, s.frame - 5)
+    with pytest.raises(TrackingError, match="newest processed frame"):
+        panel._on_pixel(0, px_of[ids[3]], None)
+    panel.click_mode.value = "reads the pixel"
+    show(app, s.frame)
+
+
+def test_save_never_overwrites(tracked: Any) -> None:
+    app, told = tracked
+    panel = app.tracking
+    first = panel._save(None)
+    second = panel._save(None)
+    assert first != second and first.exists() and second.exists()
+    with np.load(first) as z:
+        T, L = app.recording.frame_count, len(panel.session.history.references)
+        assert z["estimate"].shape == (T, L, 3)
+        assert np.isfinite(z["estimate"][panel.session.frame]).any()
+    assert str(second) in panel.save_md.content
