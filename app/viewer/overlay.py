@@ -384,5 +384,5 @@ class GroundTruthAnnotator:
         radius = 0.3 * recording.markers.diameter_mm  # smaller than the tracked estimates
         return FrameAnnotations(
             cameras=tuple(per_cam),
-            landmarks={"truth": Landmarks3D(pos, (255, 210, 40), radius, names)},
+            landmarks={"truth": Landmarks3D(pos, (0, 215, 255), radius, names)},  # cyan
         )

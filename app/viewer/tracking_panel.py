@@ -504,7 +504,10 @@ class TrackingPanel:
         def task(client: viser.ClientHandle | None) -> None:
             s = self._tracking_session()
             a = max(s.frame, self.app.current_frame) + 1
-            self._occlude(FrameRange(a, a + max(n, 1)), client)
+            if a >= s.frame_count:
+                raise TrackingError(f"the recording ends at frame {s.frame_count - 1}: there "
+                                    "are no next frames to occlude")
+            self._occlude(FrameRange(a, min(a + max(n, 1), s.frame_count)), client)
         self._submit(task, event.client)
 
     def _on_occlude_range(self, event: viser.GuiEvent) -> None:
