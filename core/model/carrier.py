@@ -172,6 +172,9 @@ class CarrierMotion:
     centre_mm : (3,) float64, mm, world: centre of the rotations
     responses : PressureResponses: the K pressure responses chosen
     gains : (M, K) float64: modes (mm/kPa) per response
+    reference_pressure_kpa : float, kPa: the responses are taken relative to this pressure
+        (the window's mean), so the carrier's displacement is the motion about the mean
+        state, small and smooth in space (the constant part belongs to the rest positions)
     degree : int: modes of the pressure-driven part: 1 (M = 12 affine modes) or 2 (M = 30,
         with the quadratic ones); the autoregressive part is always affine
     dt_s : float, s: the frame period
@@ -192,6 +195,7 @@ class CarrierMotion:
     affine_noise_mm2: float = 1e-4
     model_error_mm2: NDArray[np.float64] = field(default_factory=lambda: np.eye(3) * 1e-4)
     degree: int = 1
+    reference_pressure_kpa: float = 0.0
     rms_before_mm: float = float("nan")
     rms_after_mm: float = float("nan")
 
@@ -235,13 +239,13 @@ class CarrierMotion:
         return self.responses.step(lags_state, pressure_kpa)
 
     def lag_outputs(self, lags_state: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(K,) the responses (kPa) of a state."""
-        return self.responses.Cd @ lags_state
+        """(K,) the responses (kPa) of a state, relative to the reference pressure."""
+        return self.responses.Cd @ lags_state - self.reference_pressure_kpa
 
     def displacement(self, points_mm: NDArray[np.float64],
                      pressure_kpa: NDArray[np.float64]) -> NDArray[np.float64]:
         """(T, L, 3) mm: the pressure-driven displacement of points over a pressure series."""
-        s = self.responses.simulate(pressure_kpa)
+        s = self.responses.simulate(pressure_kpa) - self.reference_pressure_kpa
         return np.einsum("lcm,mk,tk->tlc", self.basis(points_mm), self.gains, s)
 
 
@@ -355,4 +359,6 @@ def fit_carrier(residual_mm: NDArray[np.float64], pressure_kpa: NDArray[np.float
     else:
         me = np.eye(3) * 1e-4
     return CarrierMotion(centre, responses, G, float(dt_s), scale, phi, max(q_aff, 1e-8),
-                         0.5 * (me + me.T), degree, rms_before, float(np.sqrt(best[0])))
+                         0.5 * (me + me.T), degree,
+                         float(np.nanmean(np.asarray(pressure_kpa, np.float64))),
+                         rms_before, float(np.sqrt(best[0])))

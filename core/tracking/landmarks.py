@@ -13,7 +13,7 @@ Ids are stable for the whole session and a dropped id is never reused.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -37,6 +37,10 @@ class Landmark:
     source : where it came from
     joined_frame : int: first frame it was part of the model
     last_measured : int: last frame with an accepted measurement (-1 never)
+    rest_cov_mm2 : (3, 3) float64, mm^2: uncertainty of the rest position. Zero for the
+        landmarks of the initialization (identified over whole beats); a landmark that joins
+        later starts with the scatter of its first frames and refines its rest position with
+        every accepted measurement (a three-state filter of its own, see the session)
     """
 
     id: int
@@ -47,6 +51,7 @@ class Landmark:
     source: LandmarkSource
     joined_frame: int
     last_measured: int = -1
+    rest_cov_mm2: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
     def state(self, frame: int, lost_after: int) -> LandmarkState:
         """"tracked" if measured on ``frame``, "lost" if not for ``lost_after`` frames."""
@@ -101,6 +106,11 @@ class LandmarkRegistry:
     def rest_positions(self) -> np.ndarray:
         """(L, 3) float64, mm: rest positions in id order."""
         return np.array([self._items[j].rest_mm for j in sorted(self._items)]).reshape(-1, 3)
+
+    def rest_covs(self) -> np.ndarray:
+        """(L, 3, 3) float64, mm^2: rest-position uncertainties in id order."""
+        return np.array([self._items[j].rest_cov_mm2
+                         for j in sorted(self._items)]).reshape(-1, 3, 3)
 
     def offsets(self, lags_kpa: np.ndarray) -> np.ndarray:
         """(L, 3) float64, mm: rest positions plus the known pressure-driven displacement."""

@@ -293,7 +293,8 @@ class TrackingSession:
         pred = disp + rest
         # the true position's uncertainty: the state's, plus what no state explains
         model_err = self.system.model_error_mm2
-        pred_cov = kf.landmark_covs() + model_err if ids.size else np.zeros((0, 3, 3))
+        pred_cov = (kf.landmark_covs() + model_err + self.landmarks.rest_covs() if ids.size
+                    else np.zeros((0, 3, 3)))
         t1 = time.perf_counter()
         total = self.occlusions.is_total(k)
         outcome: StepOutcome | None = None
@@ -315,6 +316,7 @@ class TrackingSession:
                 if self.occlusions.landmark_blocked(int(lid), k):
                     outcome.measurement[j] = np.nan
                     outcome.n_views[j] = 0
+            rest = self._refine_rest(ids, outcome, pred, pred_cov, rest)
         t2 = time.perf_counter()
         if ids.size:
             kalman_update(kf, ids, rest, outcome, self.measurement_cov_mm2)
@@ -350,6 +352,31 @@ class TrackingSession:
         res = FrameResult(rec, states, outcome.n_views, outcome, timings)
         self._last_result = res
         return res
+
+    def _refine_rest(self, ids: np.ndarray, outcome: StepOutcome, pred: np.ndarray,
+                     pred_cov: np.ndarray, rest: np.ndarray) -> np.ndarray:
+        """Refine the rest position of landmarks that joined late (their own small filter).
+
+        The rest position is a constant with covariance ``P_r``; a measurement updates it by
+        ``K = P_r S^-1`` of the innovation, ``S`` the innovation covariance, before the main
+        filter sees what is left. Landmarks of the initialization have ``P_r = 0``.
+        """
+        out = rest
+        for j, lid in enumerate(ids):
+            lm = self.landmarks[int(lid)]
+            Pr = lm.rest_cov_mm2
+            if not np.isfinite(outcome.measurement[j, 0]) or np.trace(Pr) <= 1e-10:
+                continue
+            S = pred_cov[j] + outcome.measurement_cov[j]
+            K = np.linalg.solve(S.T, Pr.T).T
+            delta = K @ (outcome.measurement[j] - pred[j])
+            lm.rest_mm = lm.rest_mm + delta
+            Pr = (np.eye(3) - K) @ Pr
+            lm.rest_cov_mm2 = 0.5 * (Pr + Pr.T) if np.trace(Pr) > 1e-8 else np.zeros((3, 3))
+            if out is rest:
+                out = rest.copy()
+            out[j] = out[j] + delta
+        return out
 
     def _future_pressure(self, k: int, horizon: int) -> np.ndarray:
         """Pressure for frames k+1..k+horizon as the tracker knows it at frame k.
@@ -485,14 +512,20 @@ class TrackingSession:
                 "initialization); only markers on the patch can become landmarks") from None
         prow = self.system.pressure_rows(ref)[0]
         states = {f: (x, lg) for f, x, lg in self._state_means}
-        disp = [rows @ states[int(f)][0] + prow @ states[int(f)][1] for f in frames
-                if int(f) in states]
+        pairs = [(y, rows @ states[int(f)][0] + prow @ states[int(f)][1])
+                 for f, y in zip(frames, Y, strict=True) if int(f) in states]
+        disp = [d for _, d in pairs]
         mean_disp = (np.mean(disp, axis=0) if disp
                      else rows @ self.kf.x + prow @ self.system.lag_outputs(self._lags))
         rest = ref - mean_disp
+        # how well those frames fix the rest position: the scatter of the per-frame values
+        # (reference error and model error included), never below a tenth of a millimetre
+        per_frame = np.array([y - d for y, d in pairs]) if pairs else Y - mean_disp
+        spread = np.cov(per_frame.T) if per_frame.shape[0] > 3 else np.zeros((3, 3))
+        rest_cov = spread + np.eye(3) * 0.1**2
         lid = self.landmarks.new_id()
         self.landmarks.add(Landmark(lid, ref, rest, rows, prow, source, self.frame + 1,
-                                    last_measured=int(frames.max())))
+                                    last_measured=int(frames.max()), rest_cov_mm2=rest_cov))
         self.kf.add_landmark(lid, rows)
         self.history.set_reference(lid, ref)
         self.messages.append(f"landmark {lid} joined ({source}) at frame {self.frame}")
