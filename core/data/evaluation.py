@@ -66,12 +66,12 @@ def match_landmarks(est: TrackerEstimates, truth: GroundTruth, *,
         if not have.any():
             continue
         mean_l = src[have].mean(axis=0)
-        with np.errstate(invalid="ignore"):
-            tr = gt[have]  # (F, M, 3)
-            ok = np.isfinite(tr).all(axis=2).all(axis=0)  # markers existing on all those frames
-            mean_t = np.nanmean(tr, axis=0)
-        d = np.linalg.norm(mean_t - mean_l, axis=1)
-        cost[j, ok] = d[ok]
+        tr = gt[have]  # (F, M, 3)
+        ok = np.isfinite(tr).all(axis=2).all(axis=0)  # markers existing on all those frames
+        if not ok.any():
+            continue
+        mean_t = tr[:, ok].mean(axis=0)
+        cost[j, ok] = np.linalg.norm(mean_t - mean_l, axis=1)
     rows, cols = linear_sum_assignment(cost)
     marker = np.full(L, -1, np.int64)
     dist = np.full(L, np.inf)
