@@ -55,6 +55,8 @@ CLICK_REPLACE = "replaces the selected"
 NO_LANDMARK = "(none)"
 PLOT_REFRESH_S = 0.3
 AXES = ("x", "y", "z")
+CATCH_UP_REPORT = 10
+"""A jump forward of more frames than this reports its progress every so many frames."""
 
 
 class SessionAnnotator:
@@ -74,11 +76,19 @@ class SessionAnnotator:
         self.results: dict[int, FrameResult] = {}
         self.timings_ms: list[float] = []
         self._lock = threading.Lock()
+        self.progress: Callable[[int, int], None] | None = None
 
     def advance_to(self, k: int) -> None:
-        """Step the session until it has processed frame ``k`` (or the recording ends)."""
+        """Step the session until it has processed frame ``k`` (or the recording ends).
+
+        A long catch-up (a jump forward) tells :attr:`progress` ``(frame, target)`` every
+        ``CATCH_UP_REPORT`` frames.
+        """
         s = self.session
+        long_jump = k - s.frame > CATCH_UP_REPORT
         while s.state == "tracking" and s.frame < k and not s.finished:
+            if long_jump and self.progress is not None and s.frame % CATCH_UP_REPORT == 0:
+                self.progress(s.frame + 1, k)
             res = s.step()
             with self._lock:
                 self.results[res.frame] = res
@@ -206,8 +216,8 @@ class TrackingPanel:
 
         self.start_btn.on_click(self._on_start)
         self.reset_btn.on_click(lambda ev: self._submit(self._reset, ev.client))
-        for h in (self.show_nodes, self.show_windows, self.show_detections):
-            h.on_update(lambda _: self.app.worker.submit(self.app.redraw))
+        for box in (self.show_nodes, self.show_windows, self.show_detections):
+            box.on_update(lambda _: self.app.worker.submit(self.app.redraw))
         self.show_ellipsoids.on_update(lambda _: self.app.worker.submit(self.app.redraw))
         self.lm_buttons.on_click(self._on_landmark_button)
         self.landmark.on_update(lambda _: self.app.worker.submit(self._refresh_plots_now))
@@ -217,7 +227,9 @@ class TrackingPanel:
         for h in (self.noise_process, self.noise_meas, self.noise_state):
             h.on_update(self._on_noise)
         self.horizon.on_update(self._on_horizon)
-        self.save_btn.on_click(lambda ev: self._submit(lambda c: self._save(c), ev.client))
+        def save(client: viser.ClientHandle | None) -> None:
+            self._save(client)
+        self.save_btn.on_click(lambda ev: self._submit(save, ev.client))
         app = self.app
         app.add_pixel_click_handler(self._on_pixel)
 
@@ -380,8 +392,12 @@ class TrackingPanel:
         rec = session.recording
         geom = session.system.model.geometry
         self.scene = TrackingScene(self.app.server.scene, geom.mesh, geom.nodes_mm,
-                                   0.45 * rec.markers.diameter_mm)
+                                   0.45 * rec.markers.diameter_mm,
+                                   on_click=self._on_estimate_click)
         self.annotator = SessionAnnotator(session, self.show_windows, self.show_detections)
+        self.annotator.progress = lambda j, k: setattr(
+            self.state_md, "content",
+            f"State: **tracking** · processing frame {j} of {k} (catching up)")
         self.app.show_truth_in_images(False)  # the tracker's own overlays take their place
         self.progress.visible = False
         self.progress_md.content = ""
@@ -439,6 +455,13 @@ class TrackingPanel:
             self.click_mode.value = CLICK_REPLACE  # type: ignore[misc]
             self._notify(event.client, f"Replace landmark {lid}",
                          "click the new marker in a camera image (3D view)")
+
+    def _on_estimate_click(self, landmark_id: int, event: viser.SceneNodePointerEvent) -> None:
+        """A click on an estimate's sphere selects that landmark (for the plots)."""
+        if str(landmark_id) in self.landmark.options:
+            self.landmark.value = str(landmark_id)  # type: ignore[misc]
+        self._notify(event.client, f"Landmark {landmark_id}", "selected (Landmarks, Plots)")
+        self.app.worker.submit(self._refresh_plots_now)
 
     def _on_pixel(self, camera: int, pixel: np.ndarray, client: viser.ClientHandle | None
                   ) -> None:

@@ -12,7 +12,7 @@ All nodes live below ``/tracking``:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import trimesh
@@ -44,11 +44,17 @@ class TrackingScene:
     radius_mm : float
         Radius of the estimate spheres, mm (translucent, so that the true markers, drawn
         smaller, show through).
+    on_click : callable (landmark id, event) -> None, optional
+        Called when an estimate's sphere is clicked.
     """
 
     def __init__(self, scene: viser.SceneApi, mesh: trimesh.Trimesh, nodes_mm: np.ndarray,
-                 radius_mm: float) -> None:
+                 radius_mm: float, *,
+                 on_click: Callable[[int, viser.SceneNodePointerEvent], None] | None = None
+                 ) -> None:
         self.scene = scene
+        self.on_click = on_click
+        self.ids = np.zeros(0, np.int64)
         self.vertices_mm = np.asarray(mesh.vertices, np.float64)
         self.faces = np.asarray(mesh.faces, np.uint32)
         self.radius_mm = float(radius_mm)
@@ -56,7 +62,7 @@ class TrackingScene:
         self._sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
         self._estimates: viser.BatchedMeshHandle | None = None
         self._ellipsoids: viser.BatchedMeshHandle | None = None
-        self._patch: viser.MeshHandle | None = None
+        self._patch: viser.GlbHandle | None = None
         self._nodes = scene.add_point_cloud(
             f"{ROOT}/nodes", np.asarray(nodes_mm, np.float32), colors=(40, 40, 40),
             point_size=max(0.4 * self.radius_mm, 0.3), point_shape="circle",
@@ -102,7 +108,9 @@ class TrackingScene:
             if self._estimates is not None:
                 self._estimates.remove()
             self._estimates = self._batched("estimates", L, 0.6)
+            self._estimates.on_click(self._clicked)
         h = self._estimates
+        self.ids = np.asarray(record.landmark_id, np.int64).copy()
         h.batched_positions = pos
         h.batched_scales = np.repeat(np.where(ok, self.radius_mm, 0.0)[:, None], 3,
                                      axis=1).astype(np.float32)
@@ -126,13 +134,19 @@ class TrackingScene:
         disp = est - np.asarray(references_mm, np.float64).reshape(-1, 3)
         self._show_patch(idw_displacement(self.vertices_mm, references_mm, disp))
 
+    def _clicked(self, event: viser.SceneNodePointerEvent) -> None:
+        i = event.instance_index
+        if self.on_click is not None and i is not None and 0 <= i < len(self.ids):
+            self.on_click(int(self.ids[i]), event)
+
     def _show_patch(self, vertex_disp_mm: np.ndarray) -> None:
         mag = np.linalg.norm(vertex_disp_mm, axis=1)
         if mag.size and np.isfinite(mag).any():
             self.colour_max_mm = max(self.colour_max_mm, float(np.nanmax(mag)))
-        mesh = trimesh.Trimesh(self.vertices_mm + vertex_disp_mm, self.faces, process=False)
-        mesh.visual.vertex_colors = np.column_stack(
-            [magnitude_colors(mag, self.colour_max_mm), np.full(len(mag), 255, np.uint8)])
+        colors = np.column_stack([magnitude_colors(mag, self.colour_max_mm),
+                                  np.full(len(mag), 255, np.uint8)])
+        mesh = trimesh.Trimesh(self.vertices_mm + vertex_disp_mm, self.faces,
+                               vertex_colors=colors, process=False)
         self._patch = self.scene.add_mesh_trimesh(f"{ROOT}/patch", mesh)
 
     def remove(self) -> None:

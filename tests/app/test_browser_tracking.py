@@ -135,7 +135,7 @@ def test_frames_advance_with_overlays(app: App, page: Any) -> None:
 def _click_image_pixel(app: App, page: Any, camera: int, pixel: np.ndarray,
                        project: Callable[..., np.ndarray]) -> None:
     """Look at ``camera``'s frustum image from just in front, click ``pixel`` of it."""
-    assert app.server is not None and app.view is not None
+    assert app.server is not None and app.view is not None and app.recording is not None
     client = next(iter(app.server.get_clients().values()))
     cam, plane = app.recording.cameras[camera], app.view.planes[camera]
     target = cam.R.T @ (plane.local_from_pixel(pixel[None])[0] - cam.t)
@@ -173,6 +173,7 @@ def test_drop_a_landmark_and_add_it_back_by_clicking_its_marker(
 
     panel.click_mode.value = "adds a landmark"  # type: ignore[misc]
     time.sleep(0.3)
+    assert app.recording is not None
     cam = app.recording.cameras[0]
     pixel = project_points(cam, marker_world[None])[0]
     n_before = len(s.landmark_ids())

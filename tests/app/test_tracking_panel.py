@@ -59,7 +59,7 @@ def tracked(tmp_path_factory: pytest.TempPathFactory, standard_recording: Path
               tracking_config=FAST)
     told: list[tuple[str, str, bool]] = []
     app.start()
-    app.notify = lambda client, title, body, error=False: told.append(  # type: ignore[method-assign]
+    app.notify = lambda client, title, body, error=False: told.append(  # type: ignore[method-assign,misc]
         (title, body, error))
     panel = app.tracking
     panel._on_start(event())
@@ -175,6 +175,26 @@ def test_replace_and_refusals_change_nothing(tracked: Any) -> None:
         panel._on_pixel(0, px_of[ids[3]], None)
     panel.click_mode.value = "reads the pixel"
     show(app, s.frame)
+
+
+def test_a_jump_forward_reports_its_progress_and_a_sphere_click_selects(tracked: Any
+                                                                         ) -> None:
+    app, _ = tracked
+    panel, s = app.tracking, app.tracking.session
+    seen: list[tuple[int, int]] = []
+    keep = panel.annotator.progress
+    panel.annotator.progress = lambda j, k: seen.append((j, k))
+    try:
+        target = s.frame + 25
+        show(app, target)
+    finally:
+        panel.annotator.progress = keep
+    assert s.frame == target and len(seen) >= 2
+    assert all(k == target for _, k in seen) and [j for j, _ in seen] == sorted(
+        j for j, _ in seen)
+    lid = int(panel.scene.ids[3])
+    panel.scene._clicked(types.SimpleNamespace(instance_index=3, client=None))
+    assert panel.landmark.value == str(lid)
 
 
 def test_save_never_overwrites(tracked: Any) -> None:
