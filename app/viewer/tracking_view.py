@@ -1,6 +1,7 @@
 """What a tracking session's frames look like: overlays, 3D shapes, plot series, metrics.
 
-Pure functions of the session's outputs (:class:`core.tracking.session.FrameResult`,
+:class:`SessionAnnotator` is the session's frame annotator; the rest are pure functions of
+the session's outputs (:class:`core.tracking.session.FrameResult`,
 :class:`core.tracking.history.FrameRecord`); the app's tracking panel
 (:mod:`app.viewer.tracking_panel`) sends their results to the browser.
 
@@ -24,9 +25,11 @@ Choices made here (display only; the tracker itself is not affected):
 
 from __future__ import annotations
 
+import threading
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -38,9 +41,9 @@ from app.viewer.overlay import (
     landmark_layers,
     project_points,
 )
-from core.data import CameraCalibration
+from core.data import CameraCalibration, Recording
 from core.tracking.history import FrameRecord
-from core.tracking.session import FrameResult
+from core.tracking.session import FrameResult, TrackingSession
 
 STATE_COLORS_RGB: dict[str, tuple[int, int, int]] = {
     s: (c[2], c[1], c[0]) for s, c in STATUS_COLORS_BGR.items()
@@ -339,3 +342,122 @@ def tracking_metrics(records: Sequence[FrameRecord], truth_positions_mm: np.ndar
     out["prediction_rms_mm"] = _rms(_cat(pred_e))
     out["bridging_rms_mm"] = _rms(_cat(bridge_e))
     return out
+
+
+CATCH_UP_REPORT = 10
+"""A jump forward of more frames than this reports its progress every so many frames."""
+
+
+class SessionAnnotator:
+    """Frame annotator of a tracking session; steps the session up to the frame shown.
+
+    ``annotate`` may be called more than once per frame: each frame is stepped once, and
+    the results (with their camera views) are kept for every frame processed here.
+    ``windows`` and ``detections`` are checkboxes (anything with a boolean ``value``) that
+    say whether to draw the search windows and the detections; default: detections only.
+    """
+
+    def __init__(self, session: TrackingSession, windows: Any = None,
+                 detections: Any = None) -> None:
+        self.session = session
+        self._windows = windows
+        self._detections = detections
+        self.results: dict[int, FrameResult] = {}
+        self.timings_ms: list[float] = []
+        self._lock = threading.Lock()
+        self.progress: Callable[[int, int], None] | None = None
+
+    def advance_to(self, k: int) -> None:
+        """Step the session until it has processed frame ``k`` (or the recording ends).
+
+        A long catch-up (a jump forward) tells :attr:`progress` ``(frame, target)`` every
+        ``CATCH_UP_REPORT`` frames.
+        """
+        s = self.session
+        long_jump = k - s.frame > CATCH_UP_REPORT
+        while s.state == "tracking" and s.frame < k and not s.finished:
+            if long_jump and self.progress is not None and s.frame % CATCH_UP_REPORT == 0:
+                self.progress(s.frame + 1, k)
+            res = s.step()
+            with self._lock:
+                self.results[res.frame] = res
+                self.timings_ms.append(float(res.timings_ms.get("total", np.nan)))
+
+    def result(self, k: int) -> FrameResult | None:
+        with self._lock:
+            return self.results.get(k)
+
+    def annotate(self, recording: Recording, k: int) -> FrameAnnotations:
+        s = self.session
+        empty = FrameAnnotations.empty(recording.camera_count)
+        if recording is not s.recording or s.state != "tracking":
+            return empty
+        self.advance_to(k)
+        res = self.result(k)
+        if res is not None and res.outcome is not None and res.outcome.views:
+            return result_annotations(
+                res, windows=bool(self._windows is not None and self._windows.value),
+                detections=bool(self._detections is None or self._detections.value))
+        rec = s.history.at(k)
+        if rec is None:
+            return empty
+        return record_annotations(rec, recording.cameras, record_states(rec))
+
+
+# ---------------------------------------------------------------------- markdown
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, float):
+        return "n/a" if not np.isfinite(v) else f"{v:.4g}"
+    if isinstance(v, (list, tuple)):
+        return ", ".join(_fmt(x) for x in v)
+    return str(v)
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """The identified values of an initialization (``InitializationReport.summary()``)."""
+    params = summary.get("params", {})
+    ident = summary.get("identification", {})
+    identified = set(ident.get("identified", ())) if isinstance(ident, dict) else set()
+    lines = ["**Identified model** (window frames "
+             f"{_fmt(summary.get('window_frames', '?'))}, "
+             f"{summary.get('landmarks', '?')} landmarks)", "",
+             "| parameter | value | |", "|---|---|---|"]
+    for name, value in params.items():
+        lines.append(f"| {name} | {_fmt(value)} | {'identified' if name in identified else ''} |")
+    lines += ["", "| noise | value |", "|---|---|",
+              f"| pixel sigma (px) | {_fmt(summary.get('pixel_sigma_px'))} |",
+              f"| measurement (mm²) | {_fmt(summary.get('measurement_cov_mm2'))} |",
+              f"| process (kPa²) | {_fmt(summary.get('process_noise_kpa2'))} |",
+              f"| state (mm²) | {_fmt(summary.get('state_noise_mm2'))} |",
+              f"| affine (mm²) | {_fmt(summary.get('affine_noise_mm2'))} |"]
+    if isinstance(ident, dict) and "residual_rms_mm" in ident:
+        lines.append(f"| fit residual RMS (mm) | {_fmt(ident['residual_rms_mm'])} |")
+    return "\n".join(lines)
+
+
+def landmarks_markdown(rows: list[dict[str, Any]]) -> str:
+    """The landmark list as a markdown table (id, source, state)."""
+    if not rows:
+        return "No landmarks."
+    out = [f"{len(rows)} landmarks", "", "| id | source | state |", "|---|---|---|"]
+    out += [f"| {r['id']} | {r['source']} | {r['state']} |" for r in rows]
+    return "\n".join(out)
+
+
+def metrics_markdown(m: dict[str, float | int], init_seconds: float | None) -> str:
+    """The metrics table (:func:`tracking_metrics`)."""
+    lines = ["| metric | value |", "|---|---|",
+             f"| tracked frames | {m['frames']} ({m['occluded_frames']} occluded) |",
+             f"| time per frame (median) | {_fmt(float(m['median_ms']))} ms |"]
+    if init_seconds is not None:
+        lines.append(f"| initialization | {init_seconds:.1f} s |")
+    for key, label in (("estimate_rms_mm", "estimate error RMS"),
+                       ("prediction_rms_mm", "one-step prediction error RMS"),
+                       ("bridging_rms_mm", "occlusion-bridging error RMS")):
+        if key in m:
+            lines.append(f"| {label} | {_fmt(float(m[key]))} mm |")
+    if "estimate_rms_mm" not in m:
+        lines.append("| errors | no ground truth in this recording |")
+    return "\n".join(lines)

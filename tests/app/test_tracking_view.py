@@ -12,7 +12,6 @@ from app.viewer.overlay import (
     draw_banner,
     draw_overlay,
 )
-from app.viewer.tracking_panel import landmarks_markdown, metrics_markdown, summary_markdown
 from app.viewer.tracking_view import (
     DETECTION_BGR,
     OCCLUDED_TEXT,
@@ -20,12 +19,15 @@ from app.viewer.tracking_view import (
     ellipsoid_axes,
     idw_displacement,
     landmark_plot,
+    landmarks_markdown,
     magnitude_colors,
     match_truth,
+    metrics_markdown,
     padded_range,
     record_annotations,
     record_states,
     result_annotations,
+    summary_markdown,
     tracking_metrics,
 )
 from core.data import CameraCalibration
