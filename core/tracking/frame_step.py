@@ -114,9 +114,11 @@ def measure_frame(
     timings: dict[str, float] = {}
 
     centres: list[np.ndarray] = []
+    projections: list[tuple[np.ndarray, np.ndarray]] = []
     radius = 0.0
     for c, cam in enumerate(rig.cameras):
         mu, J = cam.project_jacobian(predicted_mm)
+        projections.append((mu.copy(), J))
         S = J @ predicted_cov_mm2 @ np.swapaxes(J, 1, 2)
         behind = cam.depth(predicted_mm) <= 0
         mu[behind] = np.nan
@@ -139,7 +141,8 @@ def measure_frame(
     corr = measure_landmarks(rig, dets, predicted_mm, predicted_cov_mm2,
                              sigma_px=corr_config.sigma_px,
                              gate_probability=corr_config.gate_probability,
-                             max_rms_px=corr_config.max_rms_px, two_view=corr_config.two_view)
+                             max_rms_px=corr_config.max_rms_px, two_view=corr_config.two_view,
+                             projections=projections)
     t3 = time.perf_counter()
     timings["correspond"] = 1e3 * (t3 - t2)
 

@@ -68,6 +68,8 @@ def measure_landmarks(
     gate_probability: float = 0.999,
     max_rms_px: float = 1.5,
     two_view: bool = True,
+    projections: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
+    refine_iterations: int = 1,
 ) -> LandmarkMeasurements:
     """Assign detections to predicted landmarks per view and reconstruct each landmark.
 
@@ -81,6 +83,11 @@ def measure_landmarks(
     gate_probability : float: probability mass of each view's gate
     max_rms_px : float: largest reprojection RMS of an accepted point, px
     two_view : bool: allow points seen (or kept) in two views only
+    projections : per camera ``(mu (L, 2), J (L, 2, 3))`` of ``predicted``, when the caller
+        has them already (``Camera.project_jacobian``)
+    refine_iterations : int: Gauss-Newton steps after the linear reconstruction (the linear
+        solution on undistorted coordinates is close: one step reaches the optimum to far
+        below the pixel noise)
     """
     X = np.asarray(predicted, np.float64).reshape(-1, 3)
     P = np.asarray(predicted_cov, np.float64).reshape(-1, 3, 3)
@@ -97,7 +104,7 @@ def measure_landmarks(
         pix = pix.reshape(-1, 2)
         if pix.shape[0] == 0 or L == 0:
             continue
-        mu, J = cam.project_jacobian(X)
+        mu, J = cam.project_jacobian(X) if projections is None else projections[c]
         S = J @ P @ np.swapaxes(J, 1, 2) + sigma_px**2 * np.eye(2)
         Sinv = np.linalg.inv(S)
         diff = pix[None, :, :] - mu[:, None, :]
@@ -122,7 +129,8 @@ def measure_landmarks(
     rms = np.full(L, np.nan)
     n_out = np.zeros(L, np.int64)
     if cand.size:
-        tri = triangulate(rig.cameras, uv[cand], sigma_px=sigma_px)
+        tri = triangulate(rig.cameras, uv[cand], sigma_px=sigma_px,
+                          iterations=refine_iterations)
         good = tri.in_front & (tri.rms_px <= max_rms_px)
         bad3 = ~good & (tri.n_views == 3) & (two_view or C == 2) & tri.in_front
         if np.any(bad3):  # drop each bad triplet's worst view and try the pair
@@ -130,7 +138,8 @@ def measure_landmarks(
             worst = np.nanargmax(tri.residuals_px[bad3], axis=1)
             uv2 = uv[sub].copy()
             uv2[np.arange(sub.size), worst] = np.nan
-            tri2 = triangulate(rig.cameras, uv2, sigma_px=sigma_px)
+            tri2 = triangulate(rig.cameras, uv2, sigma_px=sigma_px,
+                               iterations=refine_iterations)
             ok2 = tri2.in_front & (tri2.rms_px <= max_rms_px)
             keep = sub[ok2]
             pts[keep] = tri2.points_world[ok2]
