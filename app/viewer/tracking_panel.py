@@ -85,6 +85,7 @@ class TrackingPanel:
         self._last_metrics_s = 0.0
         self._table_md = ""
         self._ids: tuple[int, ...] = ()
+        self._ranges: dict[int, tuple[float, float]] = {}
 
     # ------------------------------------------------------------------ GUI
 
@@ -591,12 +592,25 @@ class TrackingPanel:
                     lp.truth[:, a] if lp.truth is not None else np.full(t.size, np.nan)]
             lo, hi = padded_range(*cols, pad=0.12)
             shade = np.where(lp.occluded, lo + 0.02 * (hi - lo), np.nan)
-            plot.scales = {"x": {"time": False}, "y": {"range": (lo, hi)}}
+            self._set_range(plot, lo, hi)
             plot.data = (t, *cols, shade)
         err = lp.error_mm if lp.error_mm is not None else np.full(t.size, np.nan)
         _, hi = padded_range(err, np.zeros(1))
-        self.err_plot.scales = {"x": {"time": False}, "y": {"range": (-0.04 * hi, hi)}}
+        self._set_range(self.err_plot, -0.04 * hi, hi)
         self.err_plot.data = (t, err, np.where(lp.occluded, -0.02 * hi, np.nan))
+
+    def _set_range(self, plot: viser.GuiUplotHandle, lo: float, hi: float) -> None:
+        """Give ``plot`` the y range ``lo..hi`` unless its range is close to it already.
+
+        A new range rebuilds the chart in the browser, so it is sent only when the data
+        leave the current range or fill less than 60 % of it.
+        """
+        old = self._ranges.get(id(plot))
+        if old is not None and old[0] <= lo and hi <= old[1] \
+                and hi - lo >= 0.6 * (old[1] - old[0]):
+            return
+        self._ranges[id(plot)] = (lo, hi)
+        plot.scales = {"x": {"time": False}, "y": {"range": (lo, hi)}}
 
     def _refresh_metrics(self) -> None:
         s, a, rec = self.session, self.annotator, self.app.recording

@@ -208,3 +208,16 @@ def test_save_never_overwrites(tracked: Any) -> None:
         assert z["estimate"].shape == (T, L, 3)
         assert np.isfinite(z["estimate"][panel.session.frame]).any()
     assert str(second) in panel.save_md.content
+
+
+def test_reset_forgets_the_session(tracked: Any) -> None:
+    app, _ = tracked
+    panel = app.tracking
+    panel._reset(None)
+    flush(app)
+    assert panel.session is None and panel.annotator is None and panel.scene is None
+    assert "tracking" not in app._annotators
+    assert panel.state_md.content == "State: **idle**" and not panel.start_btn.disabled
+    with pytest.raises(TrackingError, match="start the initialization"):
+        panel._on_pixel(0, np.zeros(2), None) if panel.click_mode.value != "reads the pixel" \
+            else panel._tracking_session()
