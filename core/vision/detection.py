@@ -54,6 +54,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -94,6 +95,9 @@ class DetectorConfig:
         reduced image). A larger value is slower and more precise: on the bundled sample
         (markers of ~21 px radius) 6 gives a reduction by 3 and a reconstruction RMS of
         ~0.03 mm, 8 a reduction by 2, ~0.02 mm and about 1.5 times the detection time.
+    reduction : {"area", "subsample"}
+        How the image is reduced: block averages ("area", less sensor noise) or every
+        ``scale``-th pixel ("subsample", a little faster, a little noisier).
     """
 
     depth_tolerance_mm: float = 40.0
@@ -105,6 +109,7 @@ class DetectorConfig:
     highlight_v_min: int = 180
     highlight_recover_s_min: int = 25
     target_radius_px: float = 6.0
+    reduction: Literal["area", "subsample"] = "area"
 
 
 @dataclass(frozen=True, eq=False)
@@ -339,14 +344,22 @@ class MarkerDetector:
         # windows side by side in one wide image, one empty column between neighbours
         # (OpenCV is fast on wide images and slow on tall narrow ones)
         pitch = sx + 1
-        buf = np.zeros((sy * s, n_win, pitch * s, 3), np.uint8)
-        for w in range(n_win):
-            buf[:, w, :sx * s] = images[cam_idx[w]][oy[w] * s:(oy[w] + sy) * s,
-                                                    ox[w] * s:(ox[w] + sx) * s]
         total = n_win * pitch
-        small: np.ndarray = buf.reshape(sy * s, total * s, 3)
-        if s > 1:
-            small = cv2.resize(small, (total, sy), interpolation=cv2.INTER_AREA)
+        small: np.ndarray
+        if s == 1 or cfg.reduction == "subsample":
+            h0 = s // 2
+            buf = np.zeros((sy, n_win, pitch, 3), np.uint8)
+            for w in range(n_win):
+                buf[:, w, :sx] = images[cam_idx[w]][oy[w] * s + h0:(oy[w] + sy) * s:s,
+                                                    ox[w] * s + h0:(ox[w] + sx) * s:s]
+            small = buf.reshape(sy, total, 3)
+        else:
+            buf = np.zeros((sy * s, n_win, pitch * s, 3), np.uint8)
+            for w in range(n_win):
+                buf[:, w, :sx * s] = images[cam_idx[w]][oy[w] * s:(oy[w] + sy) * s,
+                                                        ox[w] * s:(ox[w] + sx) * s]
+            small = cv2.resize(buf.reshape(sy * s, total * s, 3), (total, sy),
+                               interpolation=cv2.INTER_AREA)
         hsv = cv2.cvtColor(small.reshape(1, sy * total, 3), cv2.COLOR_BGR2HSV)
         mask3 = self._in_range(hsv).reshape(sy, n_win, pitch)
         mask3[:, :, sx] = 0

@@ -94,14 +94,17 @@ def test_wrong_images_raise_clear_errors(scene: tuple) -> None:
         det.detect_windows(imgs, [np.zeros((1, 2))] * 3, 0.0)
 
 
-@pytest.mark.parametrize("f_px, distance_mm", [(800.0, 300.0), (4200.0, 500.0)])
-def test_windowed_equals_whole_image(f_px: float, distance_mm: float) -> None:
+@pytest.mark.parametrize("f_px, distance_mm, reduction", [(800.0, 300.0, "area"),
+                                                          (4200.0, 500.0, "area"),
+                                                          (4200.0, 500.0, "subsample")])
+def test_windowed_equals_whole_image(f_px: float, distance_mm: float, reduction: str) -> None:
     rig = make_rig(f_px=f_px, distance_mm=distance_mm)
     spread, spacing = (30.0, 8.0) if f_px < 1000 else (15.0, 7.0)
     X = marker_field(12, seed=5, spread_mm=spread, spacing_mm=spacing)
     normals = np.tile([0.0, 0.0, 1.0], (12, 1))
     imgs = [render(c, X, normals, noise=2.0, seed=i, ss=4) for i, c in enumerate(rig.cameras)]
-    det = MarkerDetector(rig)
+    det = MarkerDetector(rig, config=DetectorConfig(reduction=reduction))  # type: ignore[arg-type]
+    assert det.scale == (1 if f_px < 1000 else 3)
     whole = det.detect(imgs)
     rng = np.random.default_rng(1)
     r = det.expected_radius_px(0)
