@@ -41,6 +41,11 @@ class Landmark:
         landmarks of the initialization (identified over whole beats); a landmark that joins
         later starts with the scatter of its first frames and refines its rest position with
         every accepted measurement (a three-state filter of its own, see the session)
+    extra_error_mm2 : (3, 3) float64, mm^2: model error of this landmark beyond the model's
+        common one (a landmark on the patch's edge, evaluated a little inside it, moves a
+        little differently from its evaluation point: the scatter of its first frames). Its
+        rest position then follows a random walk of that size per frame, so that measured it
+        follows its marker, and unmeasured its uncertainty grows honestly
     """
 
     id: int
@@ -52,6 +57,7 @@ class Landmark:
     joined_frame: int
     last_measured: int = -1
     rest_cov_mm2: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    extra_error_mm2: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
     def state(self, frame: int, lost_after: int) -> LandmarkState:
         """"tracked" if measured on ``frame``, "lost" if not for ``lost_after`` frames."""
@@ -111,6 +117,12 @@ class LandmarkRegistry:
         """(L, 3, 3) float64, mm^2: rest-position uncertainties in id order."""
         return np.array([self._items[j].rest_cov_mm2
                          for j in sorted(self._items)]).reshape(-1, 3, 3)
+
+    def rest_time_update(self) -> None:
+        """One frame of the rest positions' random walk (landmarks with an own error)."""
+        for lm in self._items.values():
+            if lm.extra_error_mm2.any():
+                lm.rest_cov_mm2 = lm.rest_cov_mm2 + lm.extra_error_mm2
 
     def offsets(self, lags_kpa: np.ndarray) -> np.ndarray:
         """(L, 3) float64, mm: rest positions plus the known pressure-driven displacement."""

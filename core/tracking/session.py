@@ -291,8 +291,10 @@ class TrackingSession:
         if not ids.size:
             disp = np.zeros((0, 3))
         pred = disp + rest
-        # the true position's uncertainty: the state's, plus what no state explains
+        # the true position's uncertainty: the state's, plus what no state explains, plus the
+        # uncertainty of a late landmark's rest position
         model_err = self.system.model_error_mm2
+        self.landmarks.rest_time_update()
         pred_cov = (kf.landmark_covs() + model_err + self.landmarks.rest_covs() if ids.size
                     else np.zeros((0, 3, 3)))
         t1 = time.perf_counter()
@@ -324,7 +326,7 @@ class TrackingSession:
         if ids.size:
             kalman_update(kf, ids, rest, outcome, self.measurement_cov_mm2)
             est = kf.landmark_means() + rest
-            est_cov = kf.landmark_covs() + model_err
+            est_cov = kf.landmark_covs() + model_err + self.landmarks.rest_covs()
         else:
             est, est_cov = np.zeros((0, 3)), np.zeros((0, 3, 3))
         t3 = time.perf_counter()
@@ -370,14 +372,15 @@ class TrackingSession:
         for j, lid in enumerate(ids):
             lm = self.landmarks[int(lid)]
             Pr = lm.rest_cov_mm2
-            if not np.isfinite(outcome.measurement[j, 0]) or np.trace(Pr) <= 1e-10:
+            if not np.isfinite(outcome.measurement[j, 0]) or np.trace(Pr) <= 1e-12:
                 continue
             S = pred_cov[j] + outcome.measurement_cov[j]
             K = np.linalg.solve(S.T, Pr.T).T
             delta = K @ (outcome.measurement[j] - pred[j])
             lm.rest_mm = lm.rest_mm + delta
             Pr = (np.eye(3) - K) @ Pr
-            lm.rest_cov_mm2 = 0.5 * (Pr + Pr.T) if np.trace(Pr) > 1e-8 else np.zeros((3, 3))
+            keep = np.trace(Pr) > 1e-8 or lm.extra_error_mm2.any()
+            lm.rest_cov_mm2 = 0.5 * (Pr + Pr.T) if keep else np.zeros((3, 3))
             if out is rest:
                 out = rest.copy()
             out[j] = out[j] + delta
@@ -507,14 +510,34 @@ class TrackingSession:
         frames = np.array([f for f, _ in series])
         Y = np.array([y for _, y in series])
         ref = Y.mean(axis=0)
-        try:
-            rows = self.system.rows(ref[None], tolerance_mm=self.config.join_margin_mm)
-        except ModelError:
+        geom = self.system.model.geometry
+        margin = self.config.join_margin_mm
+        if not geom.contains(ref[None], tolerance_mm=margin)[0]:
             raise TrackingError(
                 f"the marker at ({ref[0]:.1f}, {ref[1]:.1f}, {ref[2]:.1f}) mm lies outside the "
-                "modelled patch (more than "
-                f"{self.config.join_margin_mm:g} mm beyond the intervention area of the "
-                "initialization); only markers on the patch can become landmarks") from None
+                f"modelled patch (more than {margin:g} mm beyond the intervention area of the "
+                "initialization); only markers on the patch can become landmarks")
+        # a marker just beyond the patch's edge: the model is evaluated at the nearest point
+        # inside (the shape functions must not extrapolate), its own error is estimated below
+        at = ref
+        inside_mm = 1.0  # "inside": within 1 mm of the hull and of the wall's surfaces
+        if not geom.contains(ref[None], tolerance_mm=inside_mm)[0]:
+            centre = geom.reference_positions_mm.mean(axis=0)
+            lo, hi = 0.0, 1.0
+            for _ in range(20):
+                mid = 0.5 * (lo + hi)
+                if geom.contains((ref + mid * (centre - ref))[None],
+                                 tolerance_mm=inside_mm)[0]:
+                    hi = mid
+                else:
+                    lo = mid
+            at = ref + hi * (centre - ref)
+        try:
+            rows = self.system.rows(at[None])
+        except ModelError:
+            raise TrackingError(
+                f"the marker at ({ref[0]:.1f}, {ref[1]:.1f}, {ref[2]:.1f}) mm cannot be "
+                "modelled (it lies outside the patch's wall)") from None
         prow = self.system.pressure_rows(ref)[0]
         states = {f: (x, lg) for f, x, lg in self._state_means}
         pairs = [(y, rows @ states[int(f)][0] + prow @ states[int(f)][1])
@@ -526,11 +549,16 @@ class TrackingSession:
         # how well those frames fix the rest position: the scatter of the per-frame values
         # (reference error and model error included), never below a tenth of a millimetre
         per_frame = np.array([y - d for y, d in pairs]) if pairs else Y - mean_disp
-        spread = np.cov(per_frame.T) if per_frame.shape[0] > 3 else np.zeros((3, 3))
-        rest_cov = spread + np.eye(3) * 0.1**2
+        spread = np.cov(per_frame.T) if per_frame.shape[0] > 3 else np.eye(3) * 0.1**2
+        n = max(per_frame.shape[0], 1)
+        rest_cov = spread / n + np.eye(3) * 0.05**2
+        # the landmark's own error beyond the model's common one; as a random walk of the rest
+        # position, a tenth of it per frame (it changes over a few frames, like the motion)
+        extra = 0.1 * np.clip(spread - self.system.model_error_mm2, 0.0, None) * np.eye(3)
         lid = self.landmarks.new_id()
         self.landmarks.add(Landmark(lid, ref, rest, rows, prow, source, self.frame + 1,
-                                    last_measured=int(frames.max()), rest_cov_mm2=rest_cov))
+                                    last_measured=int(frames.max()), rest_cov_mm2=rest_cov,
+                                    extra_error_mm2=extra))
         self.kf.add_landmark(lid, rows)
         self.history.set_reference(lid, ref)
         self.messages.append(f"landmark {lid} joined ({source}) at frame {self.frame}")
