@@ -144,8 +144,8 @@ class FrameAnnotations:
 
 
 STATUS_COLORS_BGR: dict[str, ColorBGR] = {
-    "tracked": (80, 220, 80),     # green: measured this frame
-    "predicted": (0, 170, 255),   # orange: bridged by the model (no accepted measurement)
+    "tracked": (0, 235, 255),     # yellow: measured this frame (stands out on green markers)
+    "predicted": (0, 120, 255),   # orange: bridged by the model (no accepted measurement)
     "lost": (160, 160, 160),      # grey
 }
 """Overlay colour of a landmark by tracking status, BGR."""
@@ -185,7 +185,7 @@ def landmark_layers(
         m = st == status
         if m.any():
             cov = None if covariances_px2 is None else np.asarray(covariances_px2)[m]
-            layers.append(OverlayLayer(pts[m], color, "circle", radius_px=4.0,
+            layers.append(OverlayLayer(pts[m], color, "circle", radius_px=6.0,
                                        labels=tuple(str(i) for i, k in zip(ids, m, strict=True)
                                                     if k),
                                        covariances_px2=cov, n_sigma=n_sigma))

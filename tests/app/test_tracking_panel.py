@@ -34,6 +34,25 @@ def flush(app: App, timeout_s: float = 60.0) -> None:
     assert done.wait(timeout_s), "the worker did not get through its queue"
 
 
+def in_worker(app: App, fn: Any, *args: Any, timeout_s: float = 60.0) -> Any:
+    """Run ``fn(*args)`` in the app's worker (as the app does); its result or its error."""
+    box: dict[str, Any] = {}
+    done = threading.Event()
+
+    def task() -> None:
+        try:
+            box["value"] = fn(*args)
+        except BaseException as e:  # handed to the test thread
+            box["error"] = e
+        finally:
+            done.set()
+    app.worker.submit(task)
+    assert done.wait(timeout_s), "the worker did not run the task"
+    if "error" in box:
+        raise box["error"]
+    return box.get("value")
+
+
 def show(app: App, k: int, timeout_s: float = 60.0) -> None:
     """Seek frame ``k`` and wait until it is drawn (tasks run before frames)."""
     app.worker.seek(k)
@@ -144,7 +163,7 @@ def test_camera_occlusion_marks_only_that_camera_and_clears(tracked: Any) -> Non
     panel._on_occlude_range(event())
     flush(app)
     assert told[-1][2] and "empty or negative" in told[-1][1]
-    panel._clear_occlusions(None)
+    in_worker(app, panel._clear_occlusions, None)
     assert s.occlusions.describe() == "none"
 
 
@@ -159,11 +178,11 @@ def test_replace_and_refusals_change_nothing(tracked: Any) -> None:
     panel.click_mode.value = "replaces the selected"
     # the same marker: refused, nothing changes
     with pytest.raises(TrackingError, match="already"):
-        panel._on_pixel(0, px_of[ids[1]], None)
+        in_worker(app, panel._on_pixel, 0, px_of[ids[1]], None)
     assert list(s.landmark_ids()) == ids
     # drop another landmark, then replace the selected one by that marker
     s.drop_landmark(ids[2])
-    panel._on_pixel(0, px_of[ids[2]], None)
+    in_worker(app, panel._on_pixel, 0, px_of[ids[2]], None)
     now = list(s.landmark_ids())
     assert ids[1] not in now and ids[2] not in now and max(now) > max(ids)
     assert panel.click_mode.value == "reads the pixel"
@@ -172,7 +191,7 @@ def test_replace_and_refusals_change_nothing(tracked: Any) -> None:
     panel.click_mode.value = "adds a landmark"
     show(app, s.frame - 5)
     with pytest.raises(TrackingError, match="newest processed frame"):
-        panel._on_pixel(0, px_of[ids[3]], None)
+        in_worker(app, panel._on_pixel, 0, px_of[ids[3]], None)
     panel.click_mode.value = "reads the pixel"
     show(app, s.frame)
 
@@ -200,8 +219,8 @@ def test_a_jump_forward_reports_its_progress_and_a_sphere_click_selects(tracked:
 def test_save_never_overwrites(tracked: Any) -> None:
     app, told = tracked
     panel = app.tracking
-    first = panel._save(None)
-    second = panel._save(None)
+    first = in_worker(app, panel._save, None)
+    second = in_worker(app, panel._save, None)
     assert first != second and first.exists() and second.exists()
     with np.load(first) as z:
         T, L = app.recording.frame_count, len(panel.session.history.references)
@@ -213,11 +232,9 @@ def test_save_never_overwrites(tracked: Any) -> None:
 def test_reset_forgets_the_session(tracked: Any) -> None:
     app, _ = tracked
     panel = app.tracking
-    panel._reset(None)
-    flush(app)
+    in_worker(app, panel._reset, None)
     assert panel.session is None and panel.annotator is None and panel.scene is None
     assert "tracking" not in app._annotators
     assert panel.state_md.content == "State: **idle**" and not panel.start_btn.disabled
     with pytest.raises(TrackingError, match="start the initialization"):
-        panel._on_pixel(0, np.zeros(2), None) if panel.click_mode.value != "reads the pixel" \
-            else panel._tracking_session()
+        panel._tracking_session()
