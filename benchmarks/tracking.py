@@ -1,0 +1,120 @@
+"""The paper's experiment (Section 7.2) on the synthetic laboratory: prints one JSON object.
+
+For the bundled sample and each synthetic scenario: initialization (identified parameters,
+noise, time), then physics-based tracking with an 80-frame total occlusion, and
+
+- the occlusion-bridging error (mean 3D error of the prediction over the withheld frames);
+- the one-step prediction of the physics-based filter against ARX(9) and holding the last
+  measurement (frames with a clean measured history, and the occluded frames);
+- consistency (truth inside the 3-sigma ellipsoid), marker recall, false landmarks;
+- the time per frame by stage (median, p99) and the initialization time;
+- with ``--ablation``: the same run with the paper's model alone (no carrier motion).
+
+Usage::
+
+    python benchmarks/tracking.py [--scenarios standard,hard,...] [--occlude 100:180]
+                                  [--ablation] [--out results.json]
+
+Scenarios other than the bundled sample are generated (seed 0) into a temporary folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from core.blas import single_threaded_blas  # noqa: E402
+
+single_threaded_blas()
+
+from core.data import load_recording  # noqa: E402
+from core.data.synth import write_scenario  # noqa: E402
+from core.tracking.config import TrackingConfig  # noqa: E402
+from core.tracking.experiment import run_recording  # noqa: E402
+from core.tracking.occlusion import FrameRange  # noqa: E402
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_data" / "standard"
+SCENARIOS = ("sample", "standard", "breathing", "hard", "stereo", "fast")
+
+
+def summarize(metrics: dict[str, Any], init_s: float) -> dict[str, Any]:
+    cmp = metrics["one_step_prediction_comparison"]
+    ident = metrics["initialization"]
+    return {
+        "identified_params": ident["params"],
+        "identified": ident["identification"].get("identified"),
+        "noise": {k: ident[k] for k in ("pixel_sigma_px", "measurement_cov_mm2",
+                                        "process_noise_kpa2", "state_noise_mm2",
+                                        "affine_noise_mm2")},
+        "initialization_s": round(init_s, 3),
+        "landmarks": metrics["landmarks"],
+        "true_markers": metrics["true_markers"],
+        "marker_recall": metrics["marker_recall"],
+        "false_landmarks": metrics["false_landmarks"],
+        "occluded_frames": metrics["occluded_frames"],
+        "occlusion_bridging_mean_mm": metrics["occlusion_bridging_error_mm"]["mean"],
+        "occlusion_bridging_p95_mm": metrics["occlusion_bridging_error_mm"]["p95"],
+        "estimate_error_unoccluded_mean_mm": metrics["estimate_error_unoccluded_mm"]["mean"],
+        "reconstruction_rms_mm": metrics["reconstruction_error_mm"]["rms"],
+        "consistency_3sigma": metrics["consistency_3sigma"],
+        "one_step_visible_mean_mm": {k: v["visible_mean_mm"] for k, v in cmp.items()},
+        "one_step_visible_rms_mm": {k: v["visible_rms_mm"] for k, v in cmp.items()},
+        "one_step_occluded_mean_mm": {k: v["occluded_mean_mm"] for k, v in cmp.items()},
+        "time_per_frame_ms": {k: {"median": round(v["median"], 3), "p99": round(v["p99"], 3)}
+                              for k, v in metrics["time_per_frame_ms"].items()},
+    }
+
+
+def run_one(path: Path, occlusion: FrameRange, config: TrackingConfig) -> dict[str, Any]:
+    rec = load_recording(path)
+    try:
+        res = run_recording(rec, config, occlusions=[occlusion])
+    finally:
+        rec.close()
+    assert res.metrics is not None
+    return summarize(res.metrics, res.init_seconds)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--occlude", default="100:180", help="total occlusion A:B (80 frames)")
+    ap.add_argument("--ablation", action="store_true",
+                    help="also run the paper's model alone (carrier_motion=False)")
+    ap.add_argument("--out", help="also write the JSON to this file")
+    args = ap.parse_args(argv)
+    occl = FrameRange.parse(args.occlude)
+    out: dict[str, Any] = {"occlusion": str(occl), "scenarios": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.scenarios.split(","):
+            t0 = time.perf_counter()
+            if name == "sample":
+                path = SAMPLE
+            else:
+                path = write_scenario(Path(tmp) / name, name, seed=0)
+            synth_s = time.perf_counter() - t0
+            row = run_one(path, occl, TrackingConfig())
+            row["synth_s"] = round(synth_s, 2)
+            if args.ablation:
+                row["paper_model_only"] = run_one(path, occl,
+                                                  TrackingConfig(carrier_motion=False))
+            out["scenarios"][name] = row
+            print(f"{name}: bridging {row['occlusion_bridging_mean_mm']:.3f} mm, "
+                  f"{row['time_per_frame_ms']['total']['median']:.2f} ms/frame",
+                  file=sys.stderr)
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
