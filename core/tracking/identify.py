@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -121,7 +122,10 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
             report = {"identified": [], "fixed": "all (identify_parameters=False)"}
         if config.carrier_motion:
             phys = _positions(model, None, pressure_kpa, refs)
-            carrier = fit_carrier(Y - phys, pressure_kpa, refs, model.dt_s)
+            # the second round keeps the responses the first one chose, refitting the gains
+            carrier = fit_carrier(Y - phys, pressure_kpa, refs, model.dt_s,
+                                  **({} if carrier is None else
+                                     {"candidates": carrier.responses.specs}))
             target = Y - carrier.displacement(refs, pressure_kpa)
     disp = _positions(model, carrier, pressure_kpa, refs)
     rest = np.nanmean(Y - disp, axis=0)
@@ -173,13 +177,20 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
              else np.zeros_like(Y))
     disp_meas = Y - rest[None] - known
 
+    q_aff_start = q_aff
+    base = KalmanFilter(system.A, system.B, system.process_cov(Cw, q_aff_start), R, x0,
+                        np.eye(n) * config.initial_cov_mm2,
+                        landmark_rows={j: rows[3 * j:3 * j + 3] for j in range(refs.shape[0])},
+                        state_noise_mask=system.displacement_mask(),
+                        config=FilterConfig(state_noise_mm2=1e-8),
+                        reduction=system.reduction)
+
     def make_filter(q_state: float, q_affine: float) -> KalmanFilter:
-        return KalmanFilter(system.A, system.B, system.process_cov(Cw, q_affine), R, x0,
-                            np.eye(n) * config.initial_cov_mm2,
-                            landmark_rows={j: rows[3 * j:3 * j + 3] for j in range(refs.shape[0])},
-                            state_noise_mask=system.displacement_mask(),
-                            config=FilterConfig(state_noise_mm2=q_state),
-                            reduction=system.reduction)
+        # a copy of one filter (building one checks its full initial covariance, which is
+        # what costs), with the noise of this trial
+        kf = copy.deepcopy(base)
+        kf.set_noise(system.process_cov(Cw, q_affine), None, q_state)
+        return kf
 
     def search(factory: Callable[[float], KalmanFilter], lo: float, hi: float) -> float:
         try:
