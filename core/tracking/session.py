@@ -19,7 +19,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -626,6 +626,3 @@ class TrackingSession:
     def _require_tracking(self) -> None:
         if self.state != "tracking":
             raise TrackingError(f"start the initialization first: the session is {self.state}")
-
-    def with_config(self, **changes: Any) -> TrackingConfig:
-        return replace(self.config, **changes)
