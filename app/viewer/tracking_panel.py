@@ -455,6 +455,11 @@ class TrackingPanel:
 
     def _occlude(self, r: FrameRange, client: viser.ClientHandle | None) -> None:
         s = self._tracking_session()
+        if r.stop <= s.frame + 1:
+            raise TrackingError(
+                f"frames {r.start}..{r.stop - 1} are tracked already (the session has processed "
+                f"up to frame {s.frame}); press Reset tracking and Start initialization, then "
+                "occlude before playing past them")
         cams = self._cameras_checked()
         if cams:
             for c in cams:
@@ -464,7 +469,9 @@ class TrackingPanel:
         self.occ_md.content = f"Occlusions: {s.occlusions.describe()}"
         who = ("cameras " + ", ".join(s.recording.cameras[c].name for c in cams)) if cams \
             else "all cameras"
-        self._notify(client, "Occlusion added", f"frames {r.start}..{r.stop - 1}, {who}")
+        first = max(r.start, s.frame + 1)
+        note = "" if first == r.start else f" (frames up to {s.frame} are tracked already)"
+        self._notify(client, "Occlusion added", f"frames {first}..{r.stop - 1}, {who}{note}")
 
     def _on_occlude_next(self, event: viser.GuiEvent) -> None:
         n = int(self.occ_n.value)
@@ -473,8 +480,10 @@ class TrackingPanel:
             s = self._tracking_session()
             a = max(s.frame, self.app.current_frame) + 1
             if a >= s.frame_count:
-                raise TrackingError(f"the recording ends at frame {s.frame_count - 1}: there "
-                                    "are no next frames to occlude")
+                raise TrackingError(f"the session has tracked the recording to its last frame "
+                                    f"({s.frame_count - 1}): there are no next frames to "
+                                    "occlude; press Reset tracking and Start initialization "
+                                    "to track it again with an occlusion")
             self._occlude(FrameRange(a, min(a + max(n, 1), s.frame_count)), client)
         self._submit(task, event.client)
 

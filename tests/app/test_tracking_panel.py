@@ -165,6 +165,12 @@ def test_camera_occlusion_marks_only_that_camera_and_clears(tracked: Any) -> Non
     assert told[-1][2] and "empty or negative" in told[-1][1]
     in_worker(app, panel._clear_occlusions, None)
     assert s.occlusions.describe() == "none"
+    # frames the session has tracked already cannot be occluded any more: a clear refusal
+    panel.occ_range.value = f"{max(0, s.frame - 3)}:{s.frame + 1}"
+    panel._on_occlude_range(event())
+    flush(app)
+    assert told[-1][2] and "tracked already" in told[-1][1] and "Reset tracking" in told[-1][1]
+    assert s.occlusions.describe() == "none"
 
 
 def test_replace_and_refusals_change_nothing(tracked: Any) -> None:
