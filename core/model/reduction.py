@@ -20,10 +20,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import cho_factor, cho_solve
 
-from core.errors import ModelError
 from core.model.collocation import ReducedMatrices
 from core.model.params import PARAM_BOUNDS, MaterialParams
-from core.model.state_space import HeartModel, discretize
+from core.model.state_space import HeartModel, discretize, simulate_states
 
 __all__ = ["ReducedHeartModel", "reduce_model", "response_basis"]
 
@@ -118,19 +117,7 @@ class ReducedHeartModel:
         self, pressure_kpa: NDArray[np.float64], x0: NDArray[np.float64] | None = None
     ) -> NDArray[np.float64]:
         """States (T, 2r); ``states[0] = x0`` (default static at ``pressure_kpa[0]``)."""
-        p = np.asarray(pressure_kpa, dtype=float).reshape(-1)
-        if p.shape[0] < 1 or not np.all(np.isfinite(p)):
-            raise ModelError("pressure_kpa must be a non-empty finite series")
-        x = self.static_state(p[0]) if x0 is None else np.asarray(x0, dtype=float).copy()
-        if x.shape != (self.n_states,):
-            raise ModelError(f"x0 must have shape ({self.n_states},), got {x.shape}")
-        out = np.empty((p.shape[0], self.n_states))
-        out[0] = x
-        b = self.B[:, 0]
-        for k in range(1, p.shape[0]):
-            x = self.A @ x + b * p[k]
-            out[k] = x
-        return out
+        return simulate_states(self.A, self.B, self.static_state, pressure_kpa, x0)
 
     def lift(self, state: NDArray[np.float64]) -> NDArray[np.float64]:
         """Full state (6n,) of a reduced state (2r,)."""

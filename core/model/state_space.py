@@ -38,6 +38,7 @@ Measurement: ``y = H xi`` with ``H = [0 Phi(x_ref)]`` gives the *displacement* o
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -52,7 +53,7 @@ from core.model.geometry import LayoutConfig, PatchGeometry, build_geometry
 from core.model.mls import shape_functions
 from core.model.params import MaterialParams
 
-__all__ = ["HeartModel", "discretize", "simulate_coefficients"]
+__all__ = ["HeartModel", "discretize", "simulate_coefficients", "simulate_states"]
 
 
 def discretize(
@@ -68,6 +69,33 @@ def discretize(
     A = np.block([[gm, -dt_s * gk], [dt_s * gm, np.eye(n3) - dt_s**2 * gk]])
     B = np.concatenate([dt_s * gf, dt_s**2 * gf])[:, None]
     return A, B
+
+
+def simulate_states(
+    A: NDArray[np.float64],
+    B: NDArray[np.float64],
+    static_state: Callable[[float], NDArray[np.float64]],
+    pressure_kpa: NDArray[np.float64],
+    x0: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """States (T, n) of ``x_k = A x_{k-1} + B p_k`` for a pressure series (T,) kPa.
+
+    ``states[0] = x0`` (default: ``static_state(pressure_kpa[0])``).
+    """
+    p = np.asarray(pressure_kpa, dtype=float).reshape(-1)
+    if p.shape[0] < 1 or not np.all(np.isfinite(p)):
+        raise ModelError("pressure_kpa must be a non-empty finite series")
+    n = A.shape[0]
+    x = static_state(p[0]) if x0 is None else np.asarray(x0, dtype=float).copy()
+    if x.shape != (n,):
+        raise ModelError(f"x0 must have shape ({n},), got {x.shape}")
+    out = np.empty((p.shape[0], n))
+    out[0] = x
+    b = B[:, 0]
+    for k in range(1, p.shape[0]):
+        x = A @ x + b * p[k]
+        out[k] = x
+    return out
 
 
 def simulate_coefficients(
@@ -277,19 +305,7 @@ class HeartModel:
         ``states[0] = x0`` (default: the static state at ``pressure_kpa[0]``) and
         ``states[k] = A states[k-1] + B pressure_kpa[k]``.
         """
-        p = np.asarray(pressure_kpa, dtype=float).reshape(-1)
-        if p.shape[0] < 1 or not np.all(np.isfinite(p)):
-            raise ModelError("pressure_kpa must be a non-empty finite series")
-        x = self.static_state(p[0]) if x0 is None else np.asarray(x0, dtype=float).copy()
-        if x.shape != (self.n_states,):
-            raise ModelError(f"x0 must have shape ({self.n_states},), got {x.shape}")
-        out = np.empty((p.shape[0], self.n_states))
-        out[0] = x
-        b = self.B[:, 0]
-        for k in range(1, p.shape[0]):
-            x = self.A @ x + b * p[k]
-            out[k] = x
-        return out
+        return simulate_states(self.A, self.B, self.static_state, pressure_kpa, x0)
 
     def spectral_radius(self) -> float:
         """Largest modulus of the eigenvalues of ``A`` (< 1: stable)."""
