@@ -191,6 +191,19 @@ class ReducedMatrices:
     g: NDArray[np.float64]
 
 
+def static_solve(red: ReducedMatrices, pressure_kpa: float,
+                 singular_message: str) -> NDArray[np.float64]:
+    """Static coefficients ``c`` (3n,): ``K c = F p + g`` by Cholesky.
+
+    Raises ModelError with ``singular_message`` when ``K`` is not positive definite.
+    """
+    try:
+        factor = cho_factor(red.K)
+    except np.linalg.LinAlgError as exc:
+        raise ModelError(singular_message) from exc
+    return cho_solve(factor, red.F * pressure_kpa + red.g)
+
+
 class CollocationSystem:
     """Scaled collocation rows of the model, affine in ``(lambda, mu, k)``.
 
@@ -410,13 +423,7 @@ class CollocationSystem:
         side_data: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Weighted least-squares static solution ``c`` (3n,) for a pressure (kPa)."""
-        red = self.reduced(params, side_data)
-        rhs = red.F * pressure_kpa + red.g
-        try:
-            factor = cho_factor(red.K)
-        except np.linalg.LinAlgError as exc:
-            raise ModelError(
-                "the collocated stiffness is singular: the patch is not held (no Robin or "
-                "displacement side, or zero foundation stiffness)"
-            ) from exc
-        return cho_solve(factor, rhs)
+        return static_solve(
+            self.reduced(params, side_data), pressure_kpa,
+            "the collocated stiffness is singular: the patch is not held (no Robin or "
+            "displacement side, or zero foundation stiffness)")

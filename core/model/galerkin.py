@@ -33,11 +33,10 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import cho_factor, cho_solve
 from scipy.spatial import Delaunay
 
 from core.errors import ModelError
-from core.model.collocation import _Q_LAMBDA, _Q_MU, ReducedMatrices
+from core.model.collocation import _Q_LAMBDA, _Q_MU, ReducedMatrices, static_solve
 from core.model.geometry import PatchGeometry, _hull_edges
 from core.model.mls import shape_functions
 from core.model.params import MaterialParams
@@ -246,12 +245,7 @@ class GalerkinSystem:
         side_data: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Static solution ``c`` (3n,) for a pressure (kPa)."""
-        red = self.reduced(params, side_data)
-        try:
-            factor = cho_factor(red.K)
-        except np.linalg.LinAlgError as exc:
-            raise ModelError(
-                "the stiffness is singular: the patch is not held (zero foundation "
-                "stiffness) or the MLS space is degenerate"
-            ) from exc
-        return cho_solve(factor, red.F * pressure_kpa + red.g)
+        return static_solve(
+            self.reduced(params, side_data), pressure_kpa,
+            "the stiffness is singular: the patch is not held (zero foundation stiffness) "
+            "or the MLS space is degenerate")

@@ -128,6 +128,7 @@ class TrackingSession:
         self._state_means: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=120)
         self._lags = np.zeros(0)
         self._lags_frame = -1
+        self._beat_period: tuple[int, int] | None = None  # (frame found, period in frames)
         self._last_result: FrameResult | None = None
         self._lost_after = max(3, int(round(0.5 / self.dt_s)))
 
@@ -398,13 +399,20 @@ class TrackingSession:
         return self.pressure_kpa[idx]
 
     def _beat_period_frames(self, k: int) -> int:
+        """The recent beat period, frames; found again once per half second, not per frame."""
         from core.tracking.heartbeats import beat_onsets
 
+        cached = self._beat_period
+        if cached is not None and k - cached[0] < max(1, int(round(0.5 / self.dt_s))):
+            return cached[1]
         lo = max(0, k - int(round(6.0 / self.dt_s)))
         on = beat_onsets(self.time_s[lo:k + 1], self.pressure_kpa[lo:k + 1])
         if on.size >= 2:
-            return max(1, int(round(np.median(np.diff(on)))))
-        return max(1, int(round(0.8 / self.dt_s)))
+            period = max(1, int(round(np.median(np.diff(on)))))
+        else:
+            period = max(1, int(round(0.8 / self.dt_s)))
+        self._beat_period = (k, period)
+        return period
 
     # ------------------------------------------------------------------ landmarks live
 
