@@ -9,6 +9,7 @@ the landmark falls inside the gate with that probability.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +53,12 @@ def chi2_threshold(probability: float, dof: int = 3) -> float:
         raise EstimationError(f"probability must lie in (0, 1), got {probability}")
     if dof < 1:
         raise EstimationError(f"dof must be >= 1, got {dof}")
+    return _chi2_ppf(float(probability), int(dof))
+
+
+@functools.lru_cache(maxsize=64)
+def _chi2_ppf(probability: float, dof: int) -> float:
+    # scipy's ppf costs ~0.2 ms a call; the tracking loop asks for the same few every frame
     return float(chi2.ppf(probability, dof))
 
 

@@ -114,20 +114,22 @@ def measure_frame(
     timings: dict[str, float] = {}
 
     centres: list[np.ndarray] = []
-    projections: list[tuple[np.ndarray, np.ndarray]] = []
+    mu_all, J_all = rig.stack.project_jacobian(predicted_mm)  # (C, L, 2), (C, L, 2, 3)
+    S_all = J_all @ predicted_cov_mm2[None] @ np.swapaxes(J_all, 2, 3)
+    # largest eigenvalue of each 2x2 projected covariance, in closed form
+    half_tr = 0.5 * (S_all[..., 0, 0] + S_all[..., 1, 1])
+    lam = half_tr + np.sqrt(np.maximum(0.25 * (S_all[..., 0, 0] - S_all[..., 1, 1]) ** 2
+                                       + S_all[..., 0, 1] ** 2, 0.0))
+    sig = np.sqrt(np.clip(lam, 0, None))  # (C, L)
+    shown = mu_all.copy()
+    shown[rig.stack.depth(predicted_mm) <= 0] = np.nan
     radius = 0.0
-    for c, cam in enumerate(rig.cameras):
-        mu, J = cam.project_jacobian(predicted_mm)
-        projections.append((mu.copy(), J))
-        S = J @ predicted_cov_mm2 @ np.swapaxes(J, 1, 2)
-        behind = cam.depth(predicted_mm) <= 0
-        mu[behind] = np.nan
-        sig = np.sqrt(np.clip(np.linalg.eigvalsh(S)[:, -1], 0, None)) if L else np.zeros(0)
-        r = detector.expected_radius_px(c) * 1.6 + cfg.window_sigmas * (sig.max() if L else 0)
+    for c in range(rig.size):
+        r = detector.expected_radius_px(c) * 1.6 + cfg.window_sigmas * (sig[c].max() if L else 0)
         radius = max(radius, min(r, cfg.max_window_px))
-        views.append(CameraView(bool(blocked[c]) or images is None, np.zeros((0, 2)), mu, S,
-                                0.0))
-        centres.append(mu if not (blocked[c] or images is None) else np.zeros((0, 2)))
+        cut = bool(blocked[c]) or images is None
+        views.append(CameraView(cut, np.zeros((0, 2)), shown[c], S_all[c], 0.0))
+        centres.append(shown[c] if not cut else np.zeros((0, 2)))
     t1 = time.perf_counter()
     timings["project"] = 1e3 * (t1 - t0)
     if images is None or L == 0 or all(blocked):
@@ -142,7 +144,7 @@ def measure_frame(
                              sigma_px=corr_config.sigma_px,
                              gate_probability=corr_config.gate_probability,
                              max_rms_px=corr_config.max_rms_px, two_view=corr_config.two_view,
-                             projections=projections)
+                             projections=(mu_all, J_all))
     t3 = time.perf_counter()
     timings["correspond"] = 1e3 * (t3 - t2)
 

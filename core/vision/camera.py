@@ -2,9 +2,10 @@
 
 The camera model is OpenCV's (``x_c = R X + t``, then the full distortion model with up to 14
 coefficients ``k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [tau_x tau_y]]]]``, then ``K``), written
-in plain vectorized numpy so that it can be evaluated for complex arguments. The Jacobian of
-the projection is computed by the complex-step method (one complex evaluation of the same
-code, exact to machine precision, no separate derivative code to keep in sync).
+in plain vectorized numpy. The Jacobian of the projection is written out analytically (the
+tracking loop evaluates it ten times a frame); the forward model also evaluates for complex
+arguments, and the tests check the analytic derivative against its complex-step derivative
+to machine precision.
 
 Choices where OpenCV is silent or differs:
 
@@ -18,6 +19,8 @@ Choices where OpenCV is silent or differs:
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +29,6 @@ from core.data.recording import CameraCalibration
 from core.errors import VisionError
 
 _DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
-_STEP = 1e-30  # complex-step size; exact for analytic functions, no cancellation
 
 
 def _tilt_matrix(tau_x: float, tau_y: float) -> np.ndarray:
@@ -97,6 +99,8 @@ class Camera:
         object.__setattr__(self, "_tilt", _tilt_matrix(full[12], full[13])
                            if np.any(full[12:] != 0) else None)
         object.__setattr__(self, "_K_inv", np.linalg.inv(K))
+        object.__setattr__(self, "_lens", _Lens.of([self]).squeezed())
+        object.__setattr__(self, "_stack", CameraStack([self]))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -146,24 +150,8 @@ class Camera:
 
     def _distort_to_pixels(self, xn: np.ndarray, yn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalized undistorted coordinates -> pixels (works for complex input)."""
-        K = self.K
-        if self._has_dist:  # type: ignore[attr-defined]
-            k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = self.dist[:12]
-            r2 = xn * xn + yn * yn
-            r4 = r2 * r2
-            r6 = r4 * r2
-            radial = (1 + k1 * r2 + k2 * r4 + k3 * r6) / (1 + k4 * r2 + k5 * r4 + k6 * r6)
-            a1 = 2 * xn * yn
-            xd = xn * radial + p1 * a1 + p2 * (r2 + 2 * xn * xn) + s1 * r2 + s2 * r4
-            yd = yn * radial + p1 * (r2 + 2 * yn * yn) + p2 * a1 + s3 * r2 + s4 * r4
-            T = self._tilt  # type: ignore[attr-defined]
-            if T is not None:
-                w = T[2, 0] * xd + T[2, 1] * yd + T[2, 2]
-                xd, yd = ((T[0, 0] * xd + T[0, 1] * yd + T[0, 2]) / w,
-                          (T[1, 0] * xd + T[1, 1] * yd + T[1, 2]) / w)
-        else:
-            xd, yd = xn, yn
-        return K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]
+        u, v, _ = _distort(self._lens, xn, yn, jacobian=False)  # type: ignore[attr-defined]
+        return u, v
 
     def _project_any(self, points_world: np.ndarray) -> np.ndarray:
         pc = points_world @ self.R.T + self.t
@@ -198,14 +186,8 @@ class Camera:
         pixels : (N, 2) float64, px
         jacobian : (N, 2, 3) float64, px/mm: ``d pixel / d X``.
         """
-        X = _points(points_world)
-        n = X.shape[0]
-        Xc = np.repeat(X[None].astype(np.complex128), 3, axis=0)  # (3, N, 3)
-        Xc[0, :, 0] += 1j * _STEP
-        Xc[1, :, 1] += 1j * _STEP
-        Xc[2, :, 2] += 1j * _STEP
-        out = self._project_any(Xc.reshape(3 * n, 3)).reshape(3, n, 2)
-        return out[0].real.copy(), np.moveaxis(out.imag / _STEP, 0, -1)
+        uv, J = self._stack.project_jacobian(_points(points_world))  # type: ignore[attr-defined]
+        return uv[0], J[0]
 
     def normalized_to_pixels(self, normalized: np.ndarray) -> np.ndarray:
         """(N, 2) normalized undistorted coordinates -> (N, 2) distorted pixels, px."""
@@ -237,19 +219,11 @@ class Camera:
 
         x = cv2.undistortPoints(uv.reshape(-1, 1, 2), self.K, self.dist).reshape(-1, 2)
         x = x.astype(np.float64)
-        n = x.shape[0]
         for _ in range(iterations):
-            xc = np.repeat(x[None].astype(np.complex128), 2, axis=0)
-            xc[0, :, 0] += 1j * _STEP
-            xc[1, :, 1] += 1j * _STEP
-            u, v = self._distort_to_pixels(xc[..., 0].reshape(-1), xc[..., 1].reshape(-1))
-            u, v = u.reshape(2, n), v.reshape(2, n)
-            r = np.stack([u[0].real - uv[:, 0], v[0].real - uv[:, 1]], axis=-1)  # (N, 2)
-            J = np.empty((n, 2, 2))
-            J[:, 0, 0] = u[0].imag / _STEP
-            J[:, 0, 1] = u[1].imag / _STEP
-            J[:, 1, 0] = v[0].imag / _STEP
-            J[:, 1, 1] = v[1].imag / _STEP
+            u, v, (j00, j01, j10, j11) = _distort(self._lens, x[:, 0], x[:, 1],  # type: ignore[attr-defined]
+                                                  jacobian=True)
+            r = np.stack([u - uv[:, 0], v - uv[:, 1]], axis=-1)  # (N, 2)
+            J = np.stack([np.stack([j00, j01], -1), np.stack([j10, j11], -1)], -2)
             det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
             ok = np.abs(det) > 1e-300
             det = np.where(ok, det, 1.0)
@@ -296,3 +270,164 @@ def _pixels(pixels: np.ndarray) -> np.ndarray:
     if uv.ndim != 2 or uv.shape[1] != 2:
         raise VisionError(f"pixels must have shape (N, 2), got {uv.shape}")
     return uv
+
+
+# ---------------------------------------------------------------------- the shared numeric core
+
+
+@dataclass(frozen=True, eq=False)
+class _Lens:
+    """Intrinsics and distortion of C cameras as (C, 1) columns (scalars for one camera)
+    that broadcast against (C, N) coordinates. Coefficient groups that are zero in every
+    camera are skipped (``rational``: k4-k6, ``prism``: s1-s4, ``tilt``: tau_x, tau_y)."""
+
+    fx: np.ndarray
+    fy: np.ndarray
+    skew: np.ndarray
+    cx: np.ndarray
+    cy: np.ndarray
+    coef: tuple[np.ndarray, ...]  # k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4
+    tilt: tuple[np.ndarray, ...] | None  # the 9 entries of the tilt matrix
+    distorted: bool
+    rational: bool
+    prism: bool
+
+    @staticmethod
+    def of(cameras: Sequence[Camera]) -> _Lens:
+        K = np.stack([c.K for c in cameras])
+        d = np.stack([c.dist for c in cameras])
+        tilt = None
+        if np.any(d[:, 12:] != 0):
+            T = np.stack([_tilt_matrix(c.dist[12], c.dist[13]) for c in cameras])
+            tilt = tuple(T[:, i, j, None] for i in range(3) for j in range(3))
+        return _Lens(K[:, 0, 0, None], K[:, 1, 1, None], K[:, 0, 1, None], K[:, 0, 2, None],
+                     K[:, 1, 2, None], tuple(d[:, i, None] for i in range(12)), tilt,
+                     bool(np.any(d != 0)), bool(np.any(d[:, 5:8] != 0)),
+                     bool(np.any(d[:, 8:12] != 0)))
+
+    def squeezed(self) -> _Lens:
+        """The one-camera lens with scalar coefficients (for (N,) coordinates)."""
+        def one(a: np.ndarray) -> np.ndarray:
+            return a.reshape(())
+        return _Lens(one(self.fx), one(self.fy), one(self.skew), one(self.cx), one(self.cy),
+                     tuple(one(c) for c in self.coef),
+                     None if self.tilt is None else tuple(one(c) for c in self.tilt),
+                     self.distorted, self.rational, self.prism)
+
+
+def _distort(p: _Lens, xn: np.ndarray, yn: np.ndarray, *, jacobian: bool
+             ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...] | None]:
+    """Normalized undistorted coordinates -> pixels ``u, v``, and with ``jacobian`` the four
+    entries ``du/dxn, du/dyn, dv/dxn, dv/dyn`` (OpenCV's model, differentiated term by
+    term). Works for complex input (the tests' complex-step check of the derivative)."""
+    if p.distorted:
+        k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = p.coef
+        r2 = xn * xn + yn * yn
+        xy = xn * yn
+        num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        if p.rational:
+            den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+            radial = num / den
+        else:
+            radial = num
+        xd = xn * radial + 2 * p1 * xy + p2 * (r2 + 2 * xn * xn)
+        yd = yn * radial + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xy
+        if p.prism:
+            xd = xd + r2 * (s1 + s2 * r2)
+            yd = yd + r2 * (s3 + s4 * r2)
+        if jacobian:
+            d_radial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+            if p.rational:
+                d_radial = (d_radial - radial * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) / den
+            a = radial + 2 * xn * xn * d_radial + 2 * p1 * yn + 6 * p2 * xn
+            b = 2 * xy * d_radial + 2 * p1 * xn + 2 * p2 * yn
+            c = b
+            d = radial + 2 * yn * yn * d_radial + 6 * p1 * yn + 2 * p2 * xn
+            if p.prism:
+                d_sx = 2 * (s1 + 2 * s2 * r2)  # d(s1 r2 + s2 r4) / d r2, times 2
+                d_sy = 2 * (s3 + 2 * s4 * r2)
+                a, b, c, d = a + xn * d_sx, b + yn * d_sx, c + xn * d_sy, d + yn * d_sy
+        if p.tilt is not None:
+            t00, t01, t02, t10, t11, t12, t20, t21, t22 = p.tilt
+            w = t20 * xd + t21 * yd + t22
+            xt = (t00 * xd + t01 * yd + t02) / w
+            yt = (t10 * xd + t11 * yd + t12) / w
+            if jacobian:
+                g00, g01 = (t00 - xt * t20) / w, (t01 - xt * t21) / w
+                g10, g11 = (t10 - yt * t20) / w, (t11 - yt * t21) / w
+                a, b, c, d = (g00 * a + g01 * c, g00 * b + g01 * d,
+                              g10 * a + g11 * c, g10 * b + g11 * d)
+            xd, yd = xt, yt
+    else:
+        xd, yd = xn, yn
+        if jacobian:
+            a = d = np.ones(np.shape(xn))
+            b = c = np.zeros(np.shape(xn))
+    u = p.fx * xd + p.skew * yd + p.cx
+    v = p.fy * yd + p.cy
+    if not jacobian:
+        return u, v, None
+    return u, v, (p.fx * a + p.skew * c, p.fx * b + p.skew * d, p.fy * c, p.fy * d)
+
+
+class CameraStack:
+    """The cameras of a rig evaluated together: one pass of numpy operations for all views
+    (the tracking loop projects its landmarks into every camera several times a frame, and
+    at a few dozen points numpy's cost is per operation, not per point).
+
+    Parameters
+    ----------
+    cameras : sequence of C Camera
+    """
+
+    def __init__(self, cameras: Sequence[Camera]) -> None:
+        self.cameras = tuple(cameras)
+        self.R = np.stack([c.R for c in self.cameras])  # (C, 3, 3)
+        self.t = np.stack([c.t for c in self.cameras])  # (C, 3)
+        self._RT = np.ascontiguousarray(np.swapaxes(self.R, 1, 2))
+        self._lens = _Lens.of(self.cameras)
+
+    def __len__(self) -> int:
+        return len(self.cameras)
+
+    def depth(self, points_world: np.ndarray) -> np.ndarray:
+        """(C, N) float64, mm: the points' depth in every camera."""
+        return self.R[:, 2] @ _points(points_world).T + self.t[:, 2, None]
+
+    def project(self, points_world: np.ndarray) -> np.ndarray:
+        """(C, N, 2) float64, px: the points in every (distorted) image."""
+        pc = _points(points_world) @ self._RT + self.t[:, None]
+        u, v, _ = _distort(self._lens, pc[..., 0] / pc[..., 2], pc[..., 1] / pc[..., 2],
+                           jacobian=False)
+        return np.stack([u, v], axis=-1)
+
+    def project_jacobian(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Projections (C, N, 2), px, and their Jacobians ``d pixel / d X`` (C, N, 2, 3),
+        px/mm, of (N, 3) world points in every camera."""
+        pc = _points(points_world) @ self._RT + self.t[:, None]  # (C, N, 3)
+        inv_z = 1.0 / pc[..., 2]
+        xn = pc[..., 0] * inv_z
+        yn = pc[..., 1] * inv_z
+        u, v, jac = _distort(self._lens, xn, yn, jacobian=True)
+        assert jac is not None
+        j00, j01, j10, j11 = jac
+        # d(xn, yn)/dX: rows (R_0 - xn R_2) / z and (R_1 - yn R_2) / z
+        R = self.R[:, None]  # (C, 1, 3, 3)
+        A = (R[..., 0, :] - xn[..., None] * R[..., 2, :]) * inv_z[..., None]  # (C, N, 3)
+        B = (R[..., 1, :] - yn[..., None] * R[..., 2, :]) * inv_z[..., None]
+        J = np.empty(pc.shape[:2] + (2, 3))
+        J[..., 0, :] = j00[..., None] * A + j01[..., None] * B
+        J[..., 1, :] = j10[..., None] * A + j11[..., None] * B
+        return np.stack([u, v], axis=-1), J
+
+
+def stack_of(cameras: Sequence[Camera] | CameraStack) -> CameraStack:
+    """The :class:`CameraStack` of these cameras (built once per tuple of cameras)."""
+    if isinstance(cameras, CameraStack):
+        return cameras
+    return _stack_of(tuple(cameras))
+
+
+@functools.lru_cache(maxsize=64)
+def _stack_of(cameras: tuple[Camera, ...]) -> CameraStack:
+    return CameraStack(cameras)

@@ -43,6 +43,7 @@ is much more ambiguous than a triplet, so it is accepted only when
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -137,7 +138,9 @@ class Correspondences:
                                np.zeros(0), np.zeros(0, np.int64), np.zeros(0))
 
 
+@functools.lru_cache(maxsize=64)
 def _chi2_quantile(p: float, dof: int) -> float:
+    # scipy's ppf costs ~0.2 ms a call; the tracking loop asks for the same few every frame
     from scipy.stats import chi2
 
     return float(chi2.ppf(p, dof))

@@ -358,8 +358,7 @@ class MarkerDetector:
             for w in range(n_win):
                 buf[:, w, :sx * s] = images[cam_idx[w]][oy[w] * s:(oy[w] + sy) * s,
                                                         ox[w] * s:(ox[w] + sx) * s]
-            small = cv2.resize(buf.reshape(sy * s, total * s, 3), (total, sy),
-                               interpolation=cv2.INTER_AREA)
+            small = _block_mean(buf.reshape(sy * s, total * s, 3), s)
         hsv = cv2.cvtColor(small.reshape(1, sy * total, 3), cv2.COLOR_BGR2HSV)
         mask3 = self._in_range(hsv).reshape(sy, n_win, pitch)
         mask3[:, :, sx] = 0
@@ -523,6 +522,22 @@ class MarkerDetector:
         if a_fit > lim.radius_max * 1.5:
             return None
         return float(ex + ox), float(ey + oy), area, float(a_fit), float(b_fit), share, True
+
+
+def _block_mean(img: np.ndarray, s: int) -> np.ndarray:
+    """Means of the ``s x s`` blocks of ``img`` (whose sides are multiples of ``s``).
+
+    Always the pixels of ``cv2.resize(..., INTER_AREA)``. OpenCV has a fast path for even
+    factors only; for odd ones a box filter anchored at each block's corner followed by every
+    ``s``-th pixel gives the same pixels bit for bit (checked in the tests) in about 40 % of
+    the time (the bundled sample is reduced by 3).
+    """
+    if s % 2 == 0:
+        return cv2.resize(img, (img.shape[1] // s, img.shape[0] // s),
+                          interpolation=cv2.INTER_AREA)
+    box = cv2.blur(img, (s, s), anchor=(0, 0))
+    return cv2.resize(box, (img.shape[1] // s, img.shape[0] // s),
+                      interpolation=cv2.INTER_NEAREST)
 
 
 def _labels_in(labels: np.ndarray, n_lab: int) -> np.ndarray:

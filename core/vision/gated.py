@@ -30,12 +30,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.stats import chi2
 
 from core.errors import VisionError
+from core.vision.correspondence import _chi2_quantile
 from core.vision.detection import Detections
 from core.vision.rig import Rig
 from core.vision.triangulation import triangulate
+
+_TOL_MM = 1e-3  # Gauss-Newton stops when no point moves further (the noise is ~0.03 mm)
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,7 +71,7 @@ def measure_landmarks(
     max_rms_px: float = 1.5,
     two_view: bool = True,
     projections: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
-    refine_iterations: int = 1,
+    refine_iterations: int = 3,
 ) -> LandmarkMeasurements:
     """Assign detections to predicted landmarks per view and reconstruct each landmark.
 
@@ -83,11 +85,12 @@ def measure_landmarks(
     gate_probability : float: probability mass of each view's gate
     max_rms_px : float: largest reprojection RMS of an accepted point, px
     two_view : bool: allow points seen (or kept) in two views only
-    projections : per camera ``(mu (L, 2), J (L, 2, 3))`` of ``predicted``, when the caller
-        has them already (``Camera.project_jacobian``)
-    refine_iterations : int: Gauss-Newton steps after the linear reconstruction (the linear
-        solution on undistorted coordinates is close: one step reaches the optimum to far
-        below the pixel noise)
+    projections : ``(mu (C, L, 2), J (C, L, 2, 3))`` of ``predicted`` in every camera, when
+        the caller has them already (``CameraStack.project_jacobian``)
+    refine_iterations : int: most Gauss-Newton steps. The reconstruction starts from the
+        prediction (no undistortion, no linear step): the reprojection error is nearly
+        quadratic around it, and two steps reach the minimum to far below the pixel noise;
+        iterating stops once no point moves by more than a micrometre
     """
     X = np.asarray(predicted, np.float64).reshape(-1, 3)
     P = np.asarray(predicted_cov, np.float64).reshape(-1, 3, 3)
@@ -96,29 +99,42 @@ def measure_landmarks(
         raise VisionError(f"expected detections of {C} cameras, got {len(detections)}")
     if P.shape[0] != L:
         raise VisionError(f"predicted_cov has {P.shape[0]} entries for {L} landmarks")
-    gate = float(chi2.ppf(gate_probability, 2))
+    gate = _chi2_quantile(float(gate_probability), 2)
     idx = np.full((L, C), -1, np.int64)
     uv = np.full((L, C, 2), np.nan)
-    for c, (cam, det) in enumerate(zip(rig.cameras, detections, strict=True)):
+    if L == 0:
+        return LandmarkMeasurements(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0, np.int64),
+                                    np.zeros(0), idx)
+    mu_all, J_all = rig.stack.project_jacobian(X) if projections is None else projections
+    # projected covariance of every landmark in every view, plus the pixel noise
+    S_all = J_all @ P[None] @ np.swapaxes(J_all, 2, 3)
+    S_all[..., 0, 0] += sigma_px**2
+    S_all[..., 1, 1] += sigma_px**2
+    behind = rig.stack.depth(X) <= 0  # (C, L)
+    for c, det in enumerate(detections):
         pix = det.centers_px if isinstance(det, Detections) else np.asarray(det, np.float64)
         pix = pix.reshape(-1, 2)
-        if pix.shape[0] == 0 or L == 0:
+        if pix.shape[0] == 0:
             continue
-        mu, J = cam.project_jacobian(X) if projections is None else projections[c]
-        S = J @ P @ np.swapaxes(J, 1, 2) + sigma_px**2 * np.eye(2)
-        Sinv = np.linalg.inv(S)
-        diff = pix[None, :, :] - mu[:, None, :]
-        d2 = np.einsum("lni,lij,lnj->ln", diff, Sinv, diff)
-        d2[cam.depth(X) <= 0] = np.inf
+        S = S_all[c]
+        det_s = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+        dx = pix[None, :, 0] - mu_all[c, :, None, 0]  # (L, n)
+        dy = pix[None, :, 1] - mu_all[c, :, None, 1]
+        d2 = (S[:, 1, 1, None] * dx * dx - 2 * S[:, 0, 1, None] * dx * dy
+              + S[:, 0, 0, None] * dy * dy) / det_s[:, None]
+        d2[behind[c]] = np.inf
         inside = d2 <= gate
         if not inside.any():
             continue
         rows = np.flatnonzero(inside.any(axis=1))
         cols = np.flatnonzero(inside.any(axis=0))
-        cost = np.where(inside[np.ix_(rows, cols)], d2[np.ix_(rows, cols)], 1e9)
-        r, k = linear_sum_assignment(cost)
-        ok = cost[r, k] < 1e9
-        li, pi = rows[r[ok]], cols[k[ok]]
+        if rows.size == inside.sum() and cols.size == rows.size:
+            li, pi = rows, np.argmax(inside[rows], axis=1)  # no landmark or point shared
+        else:
+            cost = np.where(inside[np.ix_(rows, cols)], d2[np.ix_(rows, cols)], 1e9)
+            r, k = linear_sum_assignment(cost)
+            ok = cost[r, k] < 1e9
+            li, pi = rows[r[ok]], cols[k[ok]]
         idx[li, c] = pi
         uv[li, c] = pix[pi]
     nv = (idx >= 0).sum(axis=1)
@@ -129,8 +145,8 @@ def measure_landmarks(
     rms = np.full(L, np.nan)
     n_out = np.zeros(L, np.int64)
     if cand.size:
-        tri = triangulate(rig.cameras, uv[cand], sigma_px=sigma_px,
-                          iterations=refine_iterations)
+        tri = triangulate(rig.stack, uv[cand], sigma_px=sigma_px, initial=X[cand],
+                          iterations=refine_iterations, tol_mm=_TOL_MM)
         good = tri.in_front & (tri.rms_px <= max_rms_px)
         bad3 = ~good & (tri.n_views == 3) & (two_view or C == 2) & tri.in_front
         if np.any(bad3):  # drop each bad triplet's worst view and try the pair
@@ -138,8 +154,8 @@ def measure_landmarks(
             worst = np.nanargmax(tri.residuals_px[bad3], axis=1)
             uv2 = uv[sub].copy()
             uv2[np.arange(sub.size), worst] = np.nan
-            tri2 = triangulate(rig.cameras, uv2, sigma_px=sigma_px,
-                               iterations=refine_iterations)
+            tri2 = triangulate(rig.stack, uv2, sigma_px=sigma_px, initial=X[sub],
+                               iterations=refine_iterations, tol_mm=_TOL_MM)
             ok2 = tri2.in_front & (tri2.rms_px <= max_rms_px)
             keep = sub[ok2]
             pts[keep] = tri2.points_world[ok2]

@@ -20,7 +20,7 @@ import numpy as np
 
 from core.data.recording import CameraCalibration
 from core.errors import VisionError
-from core.vision.camera import Camera
+from core.vision.camera import Camera, CameraStack, stack_of
 from core.vision.triangulation import linear_triangulate
 
 
@@ -59,6 +59,8 @@ class Rig:
         n = len(cams)
         self._F = [[fundamental_matrix(cams[i], cams[j]) if i != j else None
                     for j in range(n)] for i in range(n)]
+        #: all cameras evaluated together (projections and Jacobians in one pass)
+        self.stack: CameraStack = stack_of(cams)
 
     @property
     def size(self) -> int:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.errors import VisionError
-from core.vision.camera import Camera
+from core.vision.camera import Camera, CameraStack, stack_of
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,19 +97,21 @@ def linear_triangulate(
 
 
 def triangulate(
-    cameras: Sequence[Camera],
+    cameras: Sequence[Camera] | CameraStack,
     pixels: np.ndarray,
     *,
     sigma_px: float = 0.3,
     refine: bool = True,
     iterations: int = 3,
     normalized: np.ndarray | None = None,
+    initial: np.ndarray | None = None,
+    tol_mm: float = 0.0,
 ) -> Triangulation:
     """Reconstruct points from their measured pixels in 2 or 3 views.
 
     Parameters
     ----------
-    cameras : sequence of C Camera
+    cameras : sequence of C Camera (or their CameraStack)
     pixels : (N, C, 2) float64, px, measured (distorted) image coordinates; NaN where a view
         does not see the point.
     sigma_px : float
@@ -117,54 +119,72 @@ def triangulate(
     refine : bool
         Gauss-Newton refinement of the reprojection error after the linear step.
     iterations : int
-        Gauss-Newton iterations.
+        Most Gauss-Newton iterations.
     normalized : (N, C, 2) float64 or None
         The undistorted normalized coordinates of ``pixels`` when the caller has them already.
+    initial : (N, 3) float64, mm, or None
+        Starting points for Gauss-Newton instead of the linear solution (tracking has a
+        prediction within a fraction of a millimetre, so the undistortion and the linear
+        step can be skipped; the reprojection error is nearly quadratic in the point there
+        and two iterations reach its minimum). Requires ``refine``.
+    tol_mm : float
+        Stop iterating once no point moves by more than this, mm (0: always ``iterations``).
 
     Returns
     -------
     Triangulation
     """
+    stack = stack_of(cameras)
     uv = np.asarray(pixels, np.float64)
-    if uv.ndim != 3 or uv.shape[1] != len(cameras) or uv.shape[2] != 2:
-        raise VisionError(f"pixels must have shape (N, {len(cameras)}, 2), got {uv.shape}")
+    if uv.ndim != 3 or uv.shape[1] != len(stack) or uv.shape[2] != 2:
+        raise VisionError(f"pixels must have shape (N, {len(stack)}, 2), got {uv.shape}")
     if not sigma_px > 0:
         raise VisionError(f"sigma_px must be positive, got {sigma_px}")
     n, c = uv.shape[0], uv.shape[1]
     used = np.all(np.isfinite(uv), axis=2)
-    if normalized is None:
-        normalized = np.zeros_like(uv)
-        for k, cam in enumerate(cameras):
-            sel = used[:, k]
-            if np.any(sel):
-                normalized[sel, k] = cam.undistort_points(uv[sel, k])
-    X = linear_triangulate(cameras, normalized, used)
+    nv = used.sum(axis=1)
+    if initial is not None:
+        if not refine:
+            raise VisionError("a start point needs the Gauss-Newton refinement (refine=True)")
+        X = np.array(initial, np.float64).reshape(n, 3)
+        X[nv < 2] = np.nan
+    else:
+        if normalized is None:
+            normalized = np.zeros_like(uv)
+            for k, cam in enumerate(stack.cameras):
+                sel = used[:, k]
+                if np.any(sel):
+                    normalized[sel, k] = cam.undistort_points(uv[sel, k])
+        X = linear_triangulate(stack.cameras, normalized, used)
     valid = np.all(np.isfinite(X), axis=1)
     Xv = np.where(valid[:, None], X, 0.0)
+    w = used.T  # (C, N)
+    uv_c = np.where(w[..., None], np.swapaxes(uv, 0, 1), 0.0)  # (C, N, 2)
     JtJ = np.zeros((n, 3, 3))
-    res = np.full((n, c), np.nan)
+    res_c = np.zeros((c, n))
     for it in range(iterations + 1 if refine else 1):
-        JtJ = np.zeros((n, 3, 3))
-        Jtr = np.zeros((n, 3))
-        for k, cam in enumerate(cameras):
-            proj, J = cam.project_jacobian(Xv)
-            e = np.where(used[:, k, None], uv[:, k] - proj, 0.0)
-            J = J * used[:, k, None, None]
-            JtJ += np.einsum("nai,naj->nij", J, J)
-            Jtr += np.einsum("nai,na->ni", J, e)
-            res[:, k] = np.where(used[:, k], np.linalg.norm(e, axis=1), np.nan)
+        proj, J = stack.project_jacobian(Xv)  # (C, N, 2), (C, N, 2, 3)
+        e = np.where(w[..., None], uv_c - proj, 0.0)
+        J = J * w[..., None, None]
+        JtJ = np.einsum("cnai,cnaj->nij", J, J)
+        res_c = np.sqrt(np.einsum("cna,cna->cn", e, e))
         if not refine or it == iterations:
             break
         good = valid & (np.abs(np.linalg.det(JtJ)) > 1e-300)
-        if np.any(good):
-            Xv[good] += np.linalg.solve(JtJ[good], Jtr[good][..., None])[..., 0]
+        if not np.any(good):
+            break
+        step = np.linalg.solve(JtJ[good], np.einsum("cnai,cna->ni", J, e)[good][..., None])
+        Xv[good] += step[..., 0]
+        if tol_mm > 0 and np.abs(step).max() <= tol_mm:
+            tol_mm = np.inf  # one more evaluation at the final point, then stop
+            iterations = it + 1
+    res = np.where(used, res_c.T, np.nan)
     cov = np.full((n, 3, 3), np.nan)
     good = valid & (np.abs(np.linalg.det(JtJ)) > 1e-300)
     if np.any(good):
         cov[good] = sigma_px**2 * np.linalg.inv(JtJ[good])
-    nv = used.sum(axis=1)
     rms = np.sqrt(np.nansum(res**2, axis=1) / np.maximum(nv, 1))
-    depth = np.stack([cam.depth(Xv) for cam in cameras], axis=1)
+    depth = stack.depth(Xv).T  # (N, C)
     in_front = np.all((depth > 0) | ~used, axis=1) & valid
     pts = np.where(valid[:, None], Xv, np.nan)
     res[~valid] = np.nan

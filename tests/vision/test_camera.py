@@ -78,3 +78,23 @@ def test_bad_camera_input() -> None:
     cam = Camera("c", 10, 10, K, np.zeros(0), np.eye(3), np.zeros(3))
     with pytest.raises(VisionError, match=r"\(N, 3\)"):
         cam.project(np.zeros((4, 2)))
+
+
+@pytest.mark.parametrize("dist", DISTS, ids=lambda d: f"{len(d)}coef")
+def test_analytic_jacobian_equals_the_complex_step_derivative(dist: list[float]) -> None:
+    """The written-out derivative against the forward model evaluated at complex points (exact
+    to rounding), with a skewed K so that every term of the chain is exercised."""
+    cam0, _ = _camera(dist)
+    K = cam0.K.copy()
+    K[0, 1] = 1.5
+    cam = Camera("c", 640, 480, K, np.array(dist), cam0.R, cam0.t)
+    X = np.random.default_rng(3).normal(0, 40, (40, 3))
+    uv, J = cam.project_jacobian(X)
+    step = 1e-30
+    ref = np.empty_like(J)
+    for i in range(3):
+        Xc = X.astype(np.complex128)
+        Xc[:, i] += 1j * step
+        ref[:, :, i] = cam._project_any(Xc).imag / step
+    assert np.allclose(uv, cam.project(X), rtol=0, atol=1e-12)
+    assert np.abs(J - ref).max() <= 1e-10 * np.abs(ref).max()
