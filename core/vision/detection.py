@@ -228,6 +228,16 @@ class MarkerDetector:
         h, w = img.shape[0] // s, img.shape[1] // s
         return np.ascontiguousarray(img[s // 2:h * s:s, s // 2:w * s:s])
 
+    def _reduce(self, img: np.ndarray) -> np.ndarray:
+        """The processing resolution of an image region whose sides are multiples of
+        ``scale``: block means (``reduction="area"``) or every ``scale``-th pixel."""
+        s = self.scale
+        if s == 1:
+            return img
+        if self.config.reduction == "subsample":
+            return img[s // 2::s, s // 2::s]
+        return _block_mean(img, s)
+
     # ------------------------------------------------------------------ public API
     def detect(self, images: Sequence[np.ndarray]) -> list[Detections]:
         """Whole-image mode: every marker in one image per camera.
@@ -345,20 +355,18 @@ class MarkerDetector:
         # (OpenCV is fast on wide images and slow on tall narrow ones)
         pitch = sx + 1
         total = n_win * pitch
-        small: np.ndarray
-        if s == 1 or cfg.reduction == "subsample":
-            h0 = s // 2
-            buf = np.zeros((sy, n_win, pitch, 3), np.uint8)
-            for w in range(n_win):
-                buf[:, w, :sx] = images[cam_idx[w]][oy[w] * s + h0:(oy[w] + sy) * s:s,
-                                                    ox[w] * s + h0:(ox[w] + sx) * s:s]
-            small = buf.reshape(sy, total, 3)
-        else:
-            buf = np.zeros((sy * s, n_win, pitch * s, 3), np.uint8)
-            for w in range(n_win):
-                buf[:, w, :sx * s] = images[cam_idx[w]][oy[w] * s:(oy[w] + sy) * s,
-                                                        ox[w] * s:(ox[w] + sx) * s]
-            small = _block_mean(buf.reshape(sy * s, total * s, 3), s)
+        # each camera's windows are cut from one reduced crop of the region they span (the
+        # reduction costs per pixel; windows of neighbouring markers overlap, the crop counts
+        # every pixel once)
+        buf = np.zeros((sy, n_win, pitch, 3), np.uint8)
+        for c in np.unique(cam_idx):
+            sel = np.flatnonzero(cam_idx == c)
+            x0, y0 = int(ox[sel].min()), int(oy[sel].min())
+            x1, y1 = int(ox[sel].max()) + sx, int(oy[sel].max()) + sy
+            red = self._reduce(images[c][y0 * s:y1 * s, x0 * s:x1 * s])
+            for w in sel:
+                buf[:, w, :sx] = red[oy[w] - y0:oy[w] - y0 + sy, ox[w] - x0:ox[w] - x0 + sx]
+        small = buf.reshape(sy, total, 3)
         hsv = cv2.cvtColor(small.reshape(1, sy * total, 3), cv2.COLOR_BGR2HSV)
         mask3 = self._in_range(hsv).reshape(sy, n_win, pitch)
         mask3[:, :, sx] = 0
@@ -367,9 +375,9 @@ class MarkerDetector:
         n_lab, lab = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
         if n_lab <= 1:
             return [Detections.empty() for _ in images]
-        xy = cv2.findNonZero(mask).reshape(-1, 2)
-        colg, ly = xy[:, 0], xy[:, 1]
-        lbl = lab[ly, colg]
+        pix = np.flatnonzero(mask)
+        lbl = lab.ravel()[pix]
+        ly, colg = np.divmod(pix, total)
         cnt = np.bincount(lbl, minlength=n_lab).astype(np.float64)
         m = np.maximum(cnt, 1.0)
         fx = colg.astype(np.float64)  # stacked-image coordinates
