@@ -146,6 +146,7 @@ def measure_landmarks(
     n_out = np.zeros(L, np.int64)
     if cand.size:
         tri = triangulate(rig.stack, uv[cand], sigma_px=sigma_px, initial=X[cand],
+                          initial_projection=(mu_all[:, cand], J_all[:, cand]),
                           iterations=refine_iterations, tol_mm=_TOL_MM)
         good = tri.in_front & (tri.rms_px <= max_rms_px)
         bad3 = ~good & (tri.n_views == 3) & (two_view or C == 2) & tri.in_front
@@ -155,6 +156,7 @@ def measure_landmarks(
             uv2 = uv[sub].copy()
             uv2[np.arange(sub.size), worst] = np.nan
             tri2 = triangulate(rig.stack, uv2, sigma_px=sigma_px, initial=X[sub],
+                               initial_projection=(mu_all[:, sub], J_all[:, sub]),
                                iterations=refine_iterations, tol_mm=_TOL_MM)
             ok2 = tri2.in_front & (tri2.rms_px <= max_rms_px)
             keep = sub[ok2]

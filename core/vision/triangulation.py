@@ -105,6 +105,7 @@ def triangulate(
     iterations: int = 3,
     normalized: np.ndarray | None = None,
     initial: np.ndarray | None = None,
+    initial_projection: tuple[np.ndarray, np.ndarray] | None = None,
     tol_mm: float = 0.0,
 ) -> Triangulation:
     """Reconstruct points from their measured pixels in 2 or 3 views.
@@ -127,8 +128,11 @@ def triangulate(
         prediction within a fraction of a millimetre, so the undistortion and the linear
         step can be skipped; the reprojection error is nearly quadratic in the point there
         and two iterations reach its minimum). Requires ``refine``.
+    initial_projection : ``(pixels (C, N, 2), jacobians (C, N, 2, 3))`` of ``initial`` in
+        every camera (``CameraStack.project_jacobian``) when the caller has them, or None
     tol_mm : float
-        Stop iterating once no point moves by more than this, mm (0: always ``iterations``).
+        Stop once no point moves by more than this, mm (0: always ``iterations``); the
+        residuals of that last step are then updated to first order, not re-evaluated.
 
     Returns
     -------
@@ -161,23 +165,32 @@ def triangulate(
     w = used.T  # (C, N)
     uv_c = np.where(w[..., None], np.swapaxes(uv, 0, 1), 0.0)  # (C, N, 2)
     JtJ = np.zeros((n, 3, 3))
-    res_c = np.zeros((c, n))
+    e = np.zeros((c, n, 2))
+    given = initial_projection if initial is not None else None
     for it in range(iterations + 1 if refine else 1):
-        proj, J = stack.project_jacobian(Xv)  # (C, N, 2), (C, N, 2, 3)
+        if given is not None:  # the caller projected the start points already
+            proj, J = given[0], given[1]
+            given = None
+        else:
+            proj, J = stack.project_jacobian(Xv)  # (C, N, 2), (C, N, 2, 3)
         e = np.where(w[..., None], uv_c - proj, 0.0)
         J = J * w[..., None, None]
         JtJ = np.einsum("cnai,cnaj->nij", J, J)
-        res_c = np.sqrt(np.einsum("cna,cna->cn", e, e))
         if not refine or it == iterations:
             break
         good = valid & (np.abs(np.linalg.det(JtJ)) > 1e-300)
         if not np.any(good):
             break
-        step = np.linalg.solve(JtJ[good], np.einsum("cnai,cna->ni", J, e)[good][..., None])
-        Xv[good] += step[..., 0]
+        step = np.zeros((n, 3))
+        step[good] = np.linalg.solve(JtJ[good],
+                                     np.einsum("cnai,cna->ni", J, e)[good][..., None])[..., 0]
+        Xv += step
         if tol_mm > 0 and np.abs(step).max() <= tol_mm:
-            tol_mm = np.inf  # one more evaluation at the final point, then stop
-            iterations = it + 1
+            # converged: the residuals at the final point to first order (the step is far
+            # below the noise), the normal matrix of the last evaluation
+            e = e - np.einsum("cnai,ni->cna", J, step)
+            break
+    res_c = np.sqrt(np.einsum("cna,cna->cn", e, e))
     res = np.where(used, res_c.T, np.nan)
     cov = np.full((n, 3, 3), np.nan)
     good = valid & (np.abs(np.linalg.det(JtJ)) > 1e-300)

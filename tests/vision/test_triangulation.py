@@ -78,3 +78,27 @@ def test_triangulation_errors() -> None:
         triangulate(rig.cameras, np.zeros((1, 3, 2)), sigma_px=0.0)
     with pytest.raises(VisionError, match="views"):
         linear_triangulate(rig.cameras, np.zeros((1, 2, 2)))
+
+
+@pytest.mark.parametrize("given_projection", [False, True])
+def test_start_from_a_prediction_reaches_the_same_optimum(given_projection: bool) -> None:
+    """Tracking starts Gauss-Newton from the predicted point (no undistortion, no linear
+    step) and stops at a micrometre: the same least-squares point, residuals and covariance
+    as the linear start iterated to convergence, for 3 and 2 views."""
+    rig = make_rig(distortion=True)
+    rng = np.random.default_rng(5)
+    X = rng.normal(0, 25, (80, 3))
+    uv = np.stack([cam.project(X) for cam in rig.cameras], axis=1) + rng.normal(0, 0.15,
+                                                                              (80, 3, 2))
+    uv[::4, 1] = np.nan
+    ref = triangulate(rig.cameras, uv, sigma_px=0.15, iterations=8)
+    start = X + rng.normal(0, 0.3, X.shape)  # a prediction 0.3 mm off
+    proj = rig.stack.project_jacobian(start) if given_projection else None
+    got = triangulate(rig.stack, uv, sigma_px=0.15, initial=start, initial_projection=proj,
+                      iterations=3, tol_mm=1e-3)
+    assert np.abs(got.points_world - ref.points_world).max() < 1e-5
+    assert np.nanmax(np.abs(got.residuals_px - ref.residuals_px)) < 1e-4
+    assert np.abs(got.cov - ref.cov).max() < 1e-3 * np.abs(ref.cov).max()
+    assert (got.n_views == ref.n_views).all()
+    with pytest.raises(VisionError, match="refine"):
+        triangulate(rig.cameras, uv, initial=start, refine=False)
