@@ -375,9 +375,9 @@ class MarkerDetector:
         n_lab, lab = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
         if n_lab <= 1:
             return [Detections.empty() for _ in images]
-        pix = np.flatnonzero(mask)
-        lbl = lab.ravel()[pix]
-        ly, colg = np.divmod(pix, total)
+        xy = cv2.findNonZero(mask).reshape(-1, 2)
+        colg, ly = xy[:, 0], xy[:, 1]
+        lbl = lab[ly, colg]
         cnt = np.bincount(lbl, minlength=n_lab).astype(np.float64)
         m = np.maximum(cnt, 1.0)
         fx = colg.astype(np.float64)  # stacked-image coordinates
