@@ -446,8 +446,10 @@ def landmarks_markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
-def metrics_markdown(m: dict[str, float | int], init_seconds: float | None) -> str:
-    """The metrics table (:func:`tracking_metrics`)."""
+def metrics_markdown(m: dict[str, float | int], init_seconds: float | None,
+                     residual_offsets: dict[str, Any] | str | None = None) -> str:
+    """The metrics table (:func:`tracking_metrics`), and the state of the landmarks'
+    coloured model error (``ResidualStates.summary()``) when there is one."""
     lines = ["| metric | value |", "|---|---|",
              f"| tracked frames | {m['frames']} ({m['occluded_frames']} occluded) |",
              f"| time per frame (median) | {_fmt(float(m['median_ms']))} ms |"]
@@ -460,4 +462,10 @@ def metrics_markdown(m: dict[str, float | int], init_seconds: float | None) -> s
             lines.append(f"| {label} | {_fmt(float(m[key]))} mm |")
     if "estimate_rms_mm" not in m:
         lines.append("| errors | no ground truth in this recording |")
+    if isinstance(residual_offsets, dict):
+        lines.append(f"| model-error offsets | decay {_fmt(residual_offsets['decay_per_frame'])}"
+                     f"/frame, std {_fmt(residual_offsets['stationary_std_mm'])} mm (fit at "
+                     f"frame {residual_offsets['fitted_at_frame']}) |")
+    elif residual_offsets is not None:
+        lines.append(f"| model-error offsets | {residual_offsets} |")
     return "\n".join(lines)

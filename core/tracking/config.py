@@ -38,6 +38,10 @@ class TrackingConfig:
     carrier_motion: bool = True
     """Model the rigid motion of the patch with the whole heart (beyond the paper, see
     core/model/carrier.py); off: the paper's model alone."""
+    residual_states: bool = True
+    """Model the part of each landmark's motion that the states do not explain as a
+    decaying offset (AR(1), identified from the initialization window; beyond the paper,
+    see core/tracking/residuals.py); off: that error is white, as in the paper."""
     initial_cov_mm2: float = 3.0
     """Initial state covariance (diagonal), mm^2 (the paper's Section 7.2.3: 3 mm^2)."""
     gate_probability: float = 0.999

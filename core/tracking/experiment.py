@@ -150,6 +150,8 @@ def run_recording(recording: Recording, config: TrackingConfig | None = None, *,
                                                                        report.window)
         metrics["initialization"] = report.summary()
         metrics["initialization_s"] = init_s
+        if session.residuals is not None:
+            metrics["residual_offsets"] = session.residuals.summary()
         metrics["time_per_frame_ms"] = timings
         metrics["occlusions"] = [str(r) for r in occlusions]
     return RunResult(est, report, metrics, timings, init_s, list(session.messages))

@@ -45,6 +45,7 @@ from core.tracking.initialization import (
 )
 from core.tracking.landmarks import Landmark, LandmarkRegistry, LandmarkSource
 from core.tracking.occlusion import OcclusionSchedule
+from core.tracking.residuals import ResidualStates
 from core.tracking.system import TrackingSystem
 from core.vision.camera import Camera
 from core.vision.correspondence import CorrespondenceConfig, find_correspondences
@@ -123,6 +124,7 @@ class TrackingSession:
         self.messages: deque[str] = deque(maxlen=50)
         self._lock = threading.RLock()
         self._discovery: MarkerDiscovery | None = None
+        self.residuals: ResidualStates | None = None
         self._measure_cfg = MeasureConfig(window_sigmas=self.config.window_sigmas,
                                           gate_probability=self.config.gate_probability)
         self._state_means: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=120)
@@ -221,6 +223,8 @@ class TrackingSession:
             # replay the window through the filter: the phase-0 records, and a settled state
             for i, k in enumerate(range(a, b)):
                 self._track_frame(k, phase=0, given=Y[i])
+            if cfg.residual_states:
+                self._start_residuals(report)
             self._discovery = MarkerDiscovery(self, col.tracker, b)
             self.report = report
             self.state = "tracking"
@@ -228,6 +232,16 @@ class TrackingSession:
         if progress is not None:
             progress(1.0, "tracking")
         return report
+
+    def _start_residuals(self, report: InitializationReport) -> None:
+        """Tracking starts learning the landmarks' coloured model error
+        (:mod:`core.tracking.residuals`): a fit after one second, then every second on the
+        last four."""
+        every = max(30, int(round(1.0 / self.dt_s)))
+        self.residuals = ResidualStates(every, 4 * every)
+        self.residuals.sync(self.landmarks.ids)
+        report.identification["residual_offsets"] = (
+            f"identified online: after the first {every} tracked frames, then every {every}")
 
     def _start_filter(self, report: InitializationReport, first_frame: int) -> None:
         assert self.system is not None
@@ -291,13 +305,20 @@ class TrackingSession:
         disp = kf.predict(self.system.inputs(float(self.pressure_kpa[k])))
         if not ids.size:
             disp = np.zeros((0, 3))
-        pred = disp + rest
         # the true position's uncertainty: the state's, plus what no state explains, plus the
         # uncertainty of a late landmark's rest position
         model_err = self.system.model_error_mm2
         self.landmarks.rest_time_update()
         pred_cov = (kf.landmark_covs() + model_err + self.landmarks.rest_covs() if ids.size
                     else np.zeros((0, 3, 3)))
+        res = self.residuals if given is None else None
+        if res is not None:  # the coloured part of the model error, predicted
+            res.sync(ids)
+            res.predict()
+            rest = rest + res.mean
+            pred_cov = pred_cov + res.cov
+            offset_prior = res.mean
+        pred = disp + rest
         t1 = time.perf_counter()
         total = self.occlusions.is_total(k)
         outcome: StepOutcome | None = None
@@ -322,12 +343,21 @@ class TrackingSession:
                 if self.occlusions.landmark_blocked(int(lid), k):
                     outcome.measurement[j] = np.nan
                     outcome.n_views[j] = 0
-            rest = self._refine_rest(ids, outcome, pred, pred_cov, rest)
+            refined = self._refine_rest(ids, outcome, pred, pred_cov, rest)
+            if res is not None:
+                ok = np.isfinite(outcome.measurement[:, 0])
+                res.observe(k, outcome.measurement - (pred - offset_prior))
+                innov = np.where(ok[:, None], outcome.measurement - pred, 0.0)
+                S = pred_cov + np.where(ok[:, None, None], outcome.measurement_cov, 0.0)
+                refined = refined + res.update(ok, innov, S)
+            rest = refined
         t2 = time.perf_counter()
         if ids.size:
             kalman_update(kf, ids, rest, outcome, self.measurement_cov_mm2)
             est = kf.landmark_means() + rest
             est_cov = kf.landmark_covs() + model_err + self.landmarks.rest_covs()
+            if res is not None:
+                est_cov = est_cov + res.cov
         else:
             est, est_cov = np.zeros((0, 3)), np.zeros((0, 3, 3))
         t3 = time.perf_counter()
@@ -344,6 +374,11 @@ class TrackingSession:
                 lags = self.system.step_lags(lags, float(pk))
                 offs.append(self.landmarks.offsets(self.system.lag_outputs(lags)))
             ahead, ahead_cov = m + np.array(offs), c + model_err
+            if res is not None:  # the offsets decay towards zero
+                steps = np.arange(1, self.horizon + 1)
+                ahead = ahead + res.model.decay ** steps[:, None, None] * res.mean[None]
+                ahead_cov = ahead_cov + np.array([res.model.ahead_cov(res.cov, h)
+                                                  for h in steps])
         self._state_means.append((k, kf.x.copy(), self.system.lag_outputs(self._lags)))
         t4 = time.perf_counter()
         timings["horizon"] = 1e3 * (t4 - t3)

@@ -196,6 +196,10 @@ def test_metrics_against_truth() -> None:
     md = metrics_markdown(m, 2.5)
     assert "0.3 mm" in md and "2.5 s" in md
     assert "no ground truth" in metrics_markdown(no_truth, None)
+    fitted = {"decay_per_frame": 0.9, "stationary_std_mm": [0.1, 0.2, 0.3], "fitted_at_frame": 80}
+    assert "decay 0.9/frame, std 0.1, 0.2, 0.3 mm (fit at frame 80)" in metrics_markdown(
+        m, 2.5, fitted)
+    assert "| model-error offsets | learning |" in metrics_markdown(m, 2.5, "learning")
 
 
 def test_markdown_tables_carry_the_values() -> None:

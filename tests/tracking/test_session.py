@@ -168,3 +168,26 @@ def test_state_machine_and_settings_errors(short_recording: Recording) -> None:
         s.set_horizon(-1)
     with pytest.raises(TrackingError, match="non-negative"):
         s.set_noise(process_kpa2=-1.0)
+
+
+def test_coloured_model_error_is_learnt_while_tracking(
+        tracked: tuple[TrackingSession, dict]) -> None:
+    s, _ = tracked
+    res = s.residuals
+    assert res is not None
+    # fits after each second of tracking (30 frames here): the last one lies within the run
+    assert res.fitted_frame is not None and res.fitted_frame > s.report.window[1]
+    assert np.array_equal(res.ids, s.landmarks.ids)
+    assert np.all(np.isfinite(res.mean)) and np.all(np.isfinite(res.cov))
+    if res.model is not None:
+        assert 0.3 <= res.model.decay < 1.0
+        assert np.all(np.linalg.eigvalsh(res.cov) >= 0)
+    assert "residual_offsets" in s.report.identification
+
+
+def test_coloured_model_error_can_be_switched_off(short_recording: Recording) -> None:
+    s = TrackingSession(short_recording, TrackingConfig(residual_states=False))
+    s.start_initialization()
+    s.run(until=s.frame + 40)
+    assert s.residuals is None
+    assert np.all(np.isfinite(s.last_result.record.estimate))
