@@ -211,6 +211,11 @@ class ResidualStates:
         K = np.swapaxes(np.linalg.solve(innovation_cov[j], P), 1, 2)
         delta[j] = np.einsum("lij,lj->li", K, innovation[j])
         self.mean = self.mean + delta
-        P = P - K @ P
+        # Joseph form, (I - K) P (I - K)^T + K O K^T with O = S - P the rest of the innovation
+        # covariance: positive semidefinite even when P dwarfs O (a poor model, a long
+        # occlusion), where P - K P loses it to rounding
+        IK = np.eye(3) - K
+        O = innovation_cov[j] - P
+        P = IK @ P @ np.swapaxes(IK, 1, 2) + K @ O @ np.swapaxes(K, 1, 2)
         self.cov[j] = 0.5 * (P + np.swapaxes(P, 1, 2))
         return delta
