@@ -455,11 +455,17 @@ class TrackingPanel:
 
     def _occlude(self, r: FrameRange, client: viser.ClientHandle | None) -> None:
         s = self._tracking_session()
-        if r.stop <= s.frame + 1:
+        first = s.first_tracked_frame
+        if r.stop <= first:
             raise TrackingError(
-                f"frames {r.start}..{r.stop - 1} are tracked already (the session has processed "
-                f"up to frame {s.frame}); press Reset tracking and Start initialization, then "
-                "occlude before playing past them")
+                f"frames {r.start}..{r.stop - 1} belong to the initialization window (tracking "
+                f"starts at frame {first}); occlude frames from {first} on")
+        start = max(r.start, first)
+        rewound = start <= s.frame
+        if rewound:  # frames tracked already: go back and track them again, occluded
+            s.rewind(start)
+            if self.annotator is not None:
+                self.annotator.forget_from(start)
         cams = self._cameras_checked()
         if cams:
             for c in cams:
@@ -469,9 +475,11 @@ class TrackingPanel:
         self.occ_md.content = f"Occlusions: {s.occlusions.describe()}"
         who = ("cameras " + ", ".join(s.recording.cameras[c].name for c in cams)) if cams \
             else "all cameras"
-        first = max(r.start, s.frame + 1)
-        note = "" if first == r.start else f" (frames up to {s.frame} are tracked already)"
-        self._notify(client, "Occlusion added", f"frames {first}..{r.stop - 1}, {who}{note}")
+        note = (f"; tracking went back to frame {start} to track them again (landmark "
+                 "changes made after that frame are undone)" if rewound else "")
+        self._notify(client, "Occlusion added", f"frames {start}..{r.stop - 1}, {who}{note}")
+        if rewound:
+            self.app.worker.seek(start)
 
     def _on_occlude_next(self, event: viser.GuiEvent) -> None:
         n = int(self.occ_n.value)

@@ -383,6 +383,12 @@ class SessionAnnotator:
                 self.results[res.frame] = res
                 self.timings_ms.append(float(res.timings_ms.get("total", np.nan)))
 
+    def forget_from(self, k: int) -> None:
+        """Drop the results of frames ``k`` and later (the session was rewound)."""
+        with self._lock:
+            for f in [f for f in self.results if f >= k]:
+                del self.results[f]
+
     def result(self, k: int) -> FrameResult | None:
         with self._lock:
             return self.results.get(k)

@@ -66,6 +66,11 @@ class RunHistory:
             raise ValueError(f"frame {rec.frame} is not after frame {self._records[-1].frame}")
         self._records.append(rec)
 
+    def truncate(self, after_frame: int) -> None:
+        """Forget the records of the frames after ``after_frame`` (a rewound session)."""
+        while self._records and self._records[-1].frame > after_frame:
+            self._records.pop()
+
     def set_reference(self, landmark_id: int, reference: np.ndarray) -> None:
         self.references[int(landmark_id)] = np.asarray(reference, np.float64).copy()
 

@@ -81,6 +81,14 @@ class LandmarkRegistry:
         self._next_id += 1
         return j
 
+    @property
+    def next_id(self) -> int:
+        return self._next_id
+
+    def reserve_ids(self, next_id: int) -> None:
+        """Never hand out an id below ``next_id`` (ids used before a rewind stay used)."""
+        self._next_id = max(self._next_id, int(next_id))
+
     def add(self, lm: Landmark) -> None:
         if lm.id in self._items or lm.id in self.dropped:
             raise ValueError(f"landmark id {lm.id} was used before")

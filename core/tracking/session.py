@@ -15,6 +15,7 @@ viser's callbacks while a worker thread steps it.
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 from collections import deque
@@ -53,6 +54,12 @@ from core.vision.detection import MarkerDetector
 from core.vision.rig import Rig
 
 SessionState = Literal["idle", "initializing", "tracking"]
+
+SNAPSHOT_EVERY = 30
+"""Frames between two snapshots of the tracking state (:meth:`TrackingSession.rewind`
+re-tracks at most this many frames)."""
+SNAPSHOTS_KEPT = 200
+"""Snapshots kept (the initialization's is kept apart): 6000 frames back at 30 fps."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,6 +139,10 @@ class TrackingSession:
         self._lags_frame = -1
         self._beat_period: tuple[int, int] | None = None  # (frame found, period in frames)
         self._last_result: FrameResult | None = None
+        # the state after some processed frames, to go back to (see rewind)
+        self._snapshots: deque[tuple[int, dict[str, Any]]] = deque(maxlen=SNAPSHOTS_KEPT)
+        self._first_tracked = -1
+        self._initial_snapshot: dict[str, Any] = {}
         self._lost_after = max(3, int(round(0.5 / self.dt_s)))
 
     # ------------------------------------------------------------------ properties
@@ -143,6 +154,12 @@ class TrackingSession:
     @property
     def finished(self) -> bool:
         return self.frame >= self.frame_count - 1
+
+    @property
+    def first_tracked_frame(self) -> int:
+        """The first frame of physics-based tracking (after the initialization window);
+        -1 before the initialization."""
+        return self._first_tracked
 
     @property
     def last_result(self) -> FrameResult | None:
@@ -228,6 +245,9 @@ class TrackingSession:
             self._discovery = MarkerDiscovery(self, col.tracker, b)
             self.report = report
             self.state = "tracking"
+            self._first_tracked = b
+            self._snapshots.clear()
+            self._initial_snapshot = self._snapshot()
             timings["total"] = elapsed(t0)
         if progress is not None:
             progress(1.0, "tracking")
@@ -346,10 +366,11 @@ class TrackingSession:
             refined = self._refine_rest(ids, outcome, pred, pred_cov, rest)
             if res is not None:
                 ok = np.isfinite(outcome.measurement[:, 0])
-                res.observe(k, outcome.measurement - (pred - offset_prior))
                 innov = np.where(ok[:, None], outcome.measurement - pred, 0.0)
                 S = pred_cov + np.where(ok[:, None, None], outcome.measurement_cov, 0.0)
                 refined = refined + res.update(ok, innov, S)
+                # after the update: a refit takes effect from the next prediction on
+                res.observe(k, outcome.measurement - (pred - offset_prior))
             rest = refined
         t2 = time.perf_counter()
         if ids.size:
@@ -374,7 +395,7 @@ class TrackingSession:
                 lags = self.system.step_lags(lags, float(pk))
                 offs.append(self.landmarks.offsets(self.system.lag_outputs(lags)))
             ahead, ahead_cov = m + np.array(offs), c + model_err
-            if res is not None:  # the offsets decay towards zero
+            if res is not None and res.model is not None:  # the offsets decay towards zero
                 steps = np.arange(1, self.horizon + 1)
                 ahead = ahead + res.model.decay ** steps[:, None, None] * res.mean[None]
                 ahead_cov = ahead_cov + np.array([res.model.ahead_cov(res.cov, h)
@@ -394,7 +415,66 @@ class TrackingSession:
         states = [self.landmarks[int(j)].state(k, self._lost_after) for j in ids]
         res = FrameResult(rec, states, outcome.n_views, outcome, timings)
         self._last_result = res
+        if phase == 1 and (k - self._first_tracked + 1) % SNAPSHOT_EVERY == 0:
+            self._snapshots.append((k, self._snapshot()))
         return res
+
+    # ------------------------------------------------------------------ going back
+
+    _STATE = ("kf", "landmarks", "residuals", "_lags", "_lags_frame", "_state_means",
+              "_discovery", "_beat_period", "frame", "_last_result")
+
+    def _snapshot(self) -> dict[str, Any]:
+        """A copy of everything that tracking changes (the recording, the rig, the model
+        and the session itself are shared, not copied)."""
+        memo = {id(o): o for o in (self, self.recording, self.rig, self.detector, self.model,
+                                   self.system, self.history, self._last_result)}
+        return copy.deepcopy({name: getattr(self, name) for name in self._STATE}, memo)
+
+    def _remember(self) -> None:
+        """Snapshot now (after a landmark changed), so that going back keeps the change."""
+        if self.state == "tracking" and self.frame >= self._first_tracked:
+            while self._snapshots and self._snapshots[-1][0] >= self.frame:
+                self._snapshots.pop()
+            self._snapshots.append((self.frame, self._snapshot()))
+
+    def rewind(self, frame: int) -> None:
+        """Go back so that the next :meth:`step` processes ``frame`` again.
+
+        For occluding (or otherwise re-tracking) frames the session has processed already:
+        the state of the latest snapshot before ``frame`` is restored and the frames in
+        between are tracked again. Landmarks added or dropped after ``frame - 1`` are undone;
+        the current noise settings and the horizon stay.
+
+        Raises
+        ------
+        TrackingError
+            Not tracking, or ``frame`` is not a processed frame after the initialization.
+        """
+        with self._lock:
+            self._require_tracking()
+            frame = int(frame)
+            if not self._first_tracked <= frame <= self.frame + 1:
+                raise TrackingError(
+                    f"frame {frame} cannot be tracked again: tracking started at frame "
+                    f"{self._first_tracked} (the frames before belong to the initialization; "
+                    f"reset and initialize again to change them) and has processed up to "
+                    f"frame {self.frame}")
+            if frame == self.frame + 1:
+                return
+            while self._snapshots and self._snapshots[-1][0] >= frame:
+                self._snapshots.pop()
+            snap = self._snapshots[-1][1] if self._snapshots else self._initial_snapshot
+            next_id = self.landmarks.next_id
+            memo = {id(o): o for o in (self, self.recording, self.rig, self.detector,
+                                       self.model, self.system, self.history)}
+            for name, value in copy.deepcopy(snap, memo).items():
+                setattr(self, name, value)
+            self.landmarks.reserve_ids(next_id)  # ids are never reused
+            self.history.truncate(self.frame)
+            self.set_noise()  # the settings of now, on the restored filter
+            while self.frame < frame - 1:
+                self._track_frame(self.frame + 1, phase=1)
 
     def _refine_rest(self, ids: np.ndarray, outcome: StepOutcome, pred: np.ndarray,
                      pred_cov: np.ndarray, rest: np.ndarray) -> np.ndarray:
@@ -605,6 +685,7 @@ class TrackingSession:
         self.kf.add_landmark(lid, rows)
         self.history.set_reference(lid, ref)
         self.messages.append(f"landmark {lid} joined ({source}) at frame {self.frame}")
+        self._remember()
         return lid
 
     def drop_landmark(self, landmark_id: int) -> None:
@@ -617,6 +698,7 @@ class TrackingSession:
             self.kf.drop_landmark(landmark_id)
             self.landmarks.drop(landmark_id)
             self.messages.append(f"landmark {landmark_id} dropped at frame {self.frame}")
+            self._remember()
 
     def replace_landmark(self, landmark_id: int, camera: int,
                          pixel_xy: np.ndarray | tuple[float, float]) -> int:

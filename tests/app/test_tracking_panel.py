@@ -63,7 +63,8 @@ def show(app: App, k: int, timeout_s: float = 60.0) -> None:
             threading.Event().wait(0.02)
         done.set()
     threading.Thread(target=check, daemon=True).start()
-    assert done.wait(timeout_s), f"frame {k} was not shown"
+    assert done.wait(timeout_s), (f"frame {k} was not shown (shown: {app.current_frame}, "
+                                  f"tracked: {app.tracking.session.frame})")
     flush(app)
 
 
@@ -165,12 +166,32 @@ def test_camera_occlusion_marks_only_that_camera_and_clears(tracked: Any) -> Non
     assert told[-1][2] and "empty or negative" in told[-1][1]
     in_worker(app, panel._clear_occlusions, None)
     assert s.occlusions.describe() == "none"
-    # frames the session has tracked already cannot be occluded any more: a clear refusal
-    panel.occ_range.value = f"{max(0, s.frame - 3)}:{s.frame + 1}"
+    # frames the session has tracked already: it goes back and tracks them again, occluded
+    # (on frames after the landmark changes of the tests above, which therefore stay)
+    show(app, s.frame + 8)
+    ids = list(s.landmark_ids())
+    last = s.frame
+    a = last - 5
+    before = s.history.at(a).estimate.copy()
+    panel.occ_range.value = f"{a}:{last - 2}"  # the last two frames measured again
     panel._on_occlude_range(event())
     flush(app)
-    assert told[-1][2] and "tracked already" in told[-1][1] and "Reset tracking" in told[-1][1]
-    assert s.occlusions.describe() == "none"
+    assert not told[-1][2] and "went back to frame" in told[-1][1]
+    assert s.frame == a - 1 and s.occlusions.is_total(a)
+    assert panel.annotator.result(a) is None  # the old result of that frame is gone
+    show(app, a)  # playback went to the first occluded frame
+    show(app, last)
+    assert s.frame == last and s.history.at(a).occluded
+    assert not np.array_equal(s.history.at(a).estimate, before)  # prediction only now
+    assert list(s.landmark_ids()) == ids
+    in_worker(app, panel._clear_occlusions, None)
+    # the initialization window cannot be occluded: a clear refusal, nothing changes
+    w0 = s.report.window[0]
+    panel.occ_range.value = f"{w0}:{w0 + 2}"
+    panel._on_occlude_range(event())
+    flush(app)
+    assert told[-1][2] and "initialization window" in told[-1][1]
+    assert s.occlusions.describe() == "none" and s.frame == last
 
 
 def test_replace_and_refusals_change_nothing(tracked: Any) -> None:

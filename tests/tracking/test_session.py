@@ -191,3 +191,41 @@ def test_coloured_model_error_can_be_switched_off(short_recording: Recording) ->
     s.run(until=s.frame + 40)
     assert s.residuals is None
     assert np.all(np.isfinite(s.last_result.record.estimate))
+
+
+def test_rewind_tracks_frames_again_with_an_occlusion(short_recording: Recording) -> None:
+    """Going back to a tracked frame and occluding it gives exactly the run that had the
+    occlusion from the start; without a change, the same run again."""
+    s = TrackingSession(short_recording, CONFIG)
+    s.start_initialization()
+    f0 = s.first_tracked_frame
+    end = f0 + 70  # past two snapshots
+    s.run(until=end)
+    plain = s.estimates().estimate.copy()
+    s.rewind(f0 + 45)
+    assert s.frame == f0 + 44 and s.history.last().frame == f0 + 44
+    s.run(until=end)
+    np.testing.assert_allclose(s.estimates().estimate, plain, rtol=0, atol=1e-9,
+                               equal_nan=True)
+    occl = FrameRange(f0 + 40, f0 + 60)
+    s.rewind(occl.start)
+    s.occlusions.add_total(occl)
+    s.run(until=end)
+    again = s.estimates()
+    fresh = TrackingSession(short_recording, CONFIG)
+    fresh.occlusions.add_total(occl)
+    fresh.start_initialization()
+    fresh.run(until=end)
+    np.testing.assert_allclose(again.estimate, fresh.estimates().estimate, rtol=0, atol=1e-9,
+                               equal_nan=True)
+    assert again.occluded[occl.start:occl.stop].all()
+    # a landmark dropped after the frame gone back to is back; its id is never reused
+    lid = int(s.landmark_ids()[0])
+    s.drop_landmark(lid)
+    n_next = s.landmarks.next_id
+    s.rewind(end - 5)
+    assert lid in s.landmark_ids() and s.landmarks.next_id == n_next
+    with pytest.raises(TrackingError, match="initialization"):
+        s.rewind(f0 - 1)
+    with pytest.raises(TrackingError, match="processed up to"):
+        s.rewind(s.frame + 5)
