@@ -446,15 +446,27 @@ class MarkerDetector:
         seen_share = np.ones(labels.size)
         partial = np.zeros(labels.size, bool)
         ok = np.ones(labels.size, bool)
+        arcs: list[tuple[int, _Arc]] = []
         for i in np.flatnonzero(touch_img[labels] | touch_hl[labels]):
             w = int(lw[i])
             c = int(lc[i])
             res = self._partial(lab, hl, int(labels[i]), w, pitch, sx, int(ox[w]), int(oy[w]),
                                 int(widths[c]), int(heights[c]), self.limits[c])
+            if isinstance(res, _Arc):
+                arcs.append((int(i), res))
+                continue
             if res is None:
                 ok[i] = False
                 continue
             x[i], y[i], area[i], a[i], b[i], seen_share[i], partial[i] = res
+        if arcs:  # the circle fits of all short arcs at once
+            circles = _fit_circles([arc.points for _, arc in arcs])
+            for (i, arc), (ex, ey, rad) in zip(arcs, circles, strict=True):
+                res = self._finish_arc(arc, float(ex), float(ey), float(rad))
+                if res is None:
+                    ok[i] = False
+                    continue
+                x[i], y[i], area[i], a[i], b[i], seen_share[i], partial[i] = res
         nominal = np.array([lim.area_nominal for lim in self.limits])[lc]
         lo = np.array([lim.area_min for lim in self.limits])[lc]
         hi = np.array([lim.area_max for lim in self.limits])[lc]
@@ -479,8 +491,12 @@ class MarkerDetector:
 
     def _partial(self, lab: np.ndarray, hl: np.ndarray, lab_id: int, w: int, pitch: int, sx: int,
                  ox: int, oy: int, width: int, height: int, lim: _SizeLimits
-                 ) -> tuple[float, float, float, float, float, float, bool] | None:
-        """Centre of a blob whose outline may be partly hidden (highlight or image border)."""
+                 ) -> tuple[float, float, float, float, float, float, bool] | _Arc | None:
+        """Centre of a blob whose outline may be partly hidden (highlight or image border).
+
+        A blob whose visible outline is too short for an ellipse comes back as an
+        :class:`_Arc`, for a circle fit (batched over the frame's blobs, then
+        :meth:`_finish_arc`)."""
         c0 = w * pitch
         m = (lab[:, c0:c0 + sx] == lab_id).astype(np.uint8)
         contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -512,12 +528,22 @@ class MarkerDetector:
             return None
         share = _outline_share(keep, ex, ey, d1, d2, ang)
         if share < 0.7:
-            # an ellipse fitted to a short arc is ill-determined: fit a circle instead
-            ex, ey, rad = _fit_circle(keep.astype(np.float64))
-            if not (np.isfinite(rad) and np.isfinite(ex) and np.isfinite(ey)) or rad <= 0:
-                return None
-            d1 = d2 = 2.0 * rad
-            share = _outline_share(keep, ex, ey, d1, d2, 0.0)
+            # an ellipse fitted to a short arc is ill-determined: a circle is fitted instead
+            return _Arc(keep.astype(np.float64), filled, area, ox, oy, lim)
+        return self._accept(filled, area, ox, oy, lim, ex, ey, d1, d2, share)
+
+    def _finish_arc(self, arc: _Arc, ex: float, ey: float, rad: float
+                    ) -> tuple[float, float, float, float, float, float, bool] | None:
+        if not (np.isfinite(rad) and np.isfinite(ex) and np.isfinite(ey)) or rad <= 0:
+            return None
+        share = _outline_share(arc.points, ex, ey, 2.0 * rad, 2.0 * rad, 0.0)
+        return self._accept(arc.filled, arc.area, arc.ox, arc.oy, arc.lim, ex, ey, 2.0 * rad,
+                            2.0 * rad, share)
+
+    def _accept(self, filled: np.ndarray, area: float, ox: int, oy: int, lim: _SizeLimits,
+                ex: float, ey: float, d1: float, d2: float, share: float
+                ) -> tuple[float, float, float, float, float, float, bool] | None:
+        """The checks of a fitted outline (ellipse or circle, diameters d1, d2)."""
         if share < self.config.min_boundary_seen:
             return None
         # the centre of a marker seen more than half lies on its visible part
@@ -530,6 +556,18 @@ class MarkerDetector:
         if a_fit > lim.radius_max * 1.5:
             return None
         return float(ex + ox), float(ey + oy), area, float(a_fit), float(b_fit), share, True
+
+
+@dataclass(frozen=True, eq=False)
+class _Arc:
+    """A partly hidden blob waiting for its circle fit (see ``MarkerDetector._partial``)."""
+
+    points: np.ndarray  # (N, 2) float64: the outline points that border the tissue
+    filled: np.ndarray  # its window's filled blob mask
+    area: float
+    ox: int
+    oy: int
+    lim: _SizeLimits
 
 
 def _block_mean(img: np.ndarray, s: int) -> np.ndarray:
@@ -565,38 +603,63 @@ def _outline_share(pts: np.ndarray, ex: float, ey: float, d1: float, d2: float,
     v = (-rel[:, 0] * np.sin(th) + rel[:, 1] * np.cos(th)) / (0.5 * d2)
     n_bins = max(12, int(0.5 * np.pi * (d1 + d2) / 1.5))
     bins = np.floor((np.arctan2(v, u) + np.pi) / (2 * np.pi) * n_bins).astype(np.int64)
-    return float(np.unique(bins % n_bins).size / n_bins)
+    return float(np.count_nonzero(np.bincount(bins % n_bins, minlength=n_bins)) / n_bins)
 
 
-def _fit_circle(pts: np.ndarray) -> tuple[float, float, float]:
-    """Least-squares circle through (N, 2) points: centre x, y and radius.
+def _fit_circles(point_sets: Sequence[np.ndarray]) -> np.ndarray:
+    """Least-squares circles through K sets of (N_k, 2) points: (K, 3) centre x, y, radius.
 
-    Algebraic (Kasa) start, then Gauss-Newton on the geometric point-to-circle distances.
+    Algebraic (Kasa) start, then Gauss-Newton on the geometric point-to-circle distances,
+    all sets at once (padded, with weights; a frame of highlight-cut markers holds a dozen
+    of them, and numpy's cost is per operation). NaN where a set is degenerate.
     """
-    A = np.column_stack([pts, np.ones(pts.shape[0])])
-    try:
-        sol = np.linalg.solve(A.T @ A, -A.T @ (pts**2).sum(axis=1))
-    except np.linalg.LinAlgError:  # collinear points
-        return float("nan"), float("nan"), float("nan")
-    cx, cy = -0.5 * sol[0], -0.5 * sol[1]
-    r2 = cx * cx + cy * cy - sol[2]
-    if not r2 > 0:
-        return float(cx), float(cy), float("nan")
-    p = np.array([cx, cy, np.sqrt(r2)])
-    J = np.empty((pts.shape[0], 3))
-    J[:, 2] = -1.0
-    for _ in range(6):
-        d = pts - p[:2]
-        dist = np.maximum(np.sqrt((d * d).sum(axis=1)), 1e-12)
-        J[:, :2] = -d / dist[:, None]
-        try:
-            step = np.linalg.solve(J.T @ J, -J.T @ (dist - p[2]))
-        except np.linalg.LinAlgError:
-            return float("nan"), float("nan"), float("nan")
-        p += step
-        if np.abs(step).max() < 1e-6:
+    K = len(point_sets)
+    n_max = max(p.shape[0] for p in point_sets)
+    x = np.zeros((K, n_max))
+    y = np.zeros((K, n_max))
+    wt = np.zeros((K, n_max))
+    for k, p in enumerate(point_sets):
+        x[k, :p.shape[0]] = p[:, 0]
+        y[k, :p.shape[0]] = p[:, 1]
+        wt[k, :p.shape[0]] = 1.0
+    n = wt.sum(axis=1)
+    # circle x^2 + y^2 + D x + E y + F = 0: (A^T A) [D E F] = -A^T z with A = [x y 1]
+    z = (x * x + y * y) * wt
+    M = np.empty((K, 3, 3))
+    M[:, 0, 0], M[:, 0, 1], M[:, 0, 2] = (x * x * wt).sum(1), (x * y * wt).sum(1), (x * wt).sum(1)
+    M[:, 1, 1], M[:, 1, 2], M[:, 2, 2] = (y * y * wt).sum(1), (y * wt).sum(1), n
+    M[:, 1, 0], M[:, 2, 0], M[:, 2, 1] = M[:, 0, 1], M[:, 0, 2], M[:, 1, 2]
+    rhs = -np.stack([(x * z).sum(1), (y * z).sum(1), z.sum(1)], axis=1)
+    out = np.full((K, 3), np.nan)
+    good = np.abs(np.linalg.det(M)) > 1e-12 * np.einsum("kii->k", M) ** 3
+    if not good.any():
+        return out
+    sol = np.zeros((K, 3))
+    sol[good] = np.linalg.solve(M[good], rhs[good][..., None])[..., 0]
+    cx, cy = -0.5 * sol[:, 0], -0.5 * sol[:, 1]
+    r2 = cx * cx + cy * cy - sol[:, 2]
+    good &= r2 > 0
+    r = np.sqrt(np.where(good, r2, 1.0))
+    for _ in range(8):
+        dx, dy = x - cx[:, None], y - cy[:, None]
+        dist = np.maximum(np.sqrt(dx * dx + dy * dy), 1e-12)
+        ux, uy = dx / dist * wt, dy / dist * wt  # J = -[ux, uy, 1], residual dist - r
+        res = (dist - r[:, None]) * wt
+        J = np.empty((K, 3, 3))
+        J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = (ux * ux).sum(1), (ux * uy).sum(1), ux.sum(1)
+        J[:, 1, 1], J[:, 1, 2], J[:, 2, 2] = (uy * uy).sum(1), uy.sum(1), n
+        J[:, 1, 0], J[:, 2, 0], J[:, 2, 1] = J[:, 0, 1], J[:, 0, 2], J[:, 1, 2]
+        g = np.stack([(ux * res).sum(1), (uy * res).sum(1), res.sum(1)], axis=1)
+        good &= np.abs(np.linalg.det(J)) > 1e-12 * np.einsum("kii->k", J) ** 3
+        if not good.any():
+            return out
+        step = np.zeros((K, 3))
+        step[good] = np.linalg.solve(J[good], g[good][..., None])[..., 0]
+        cx, cy, r = cx + step[:, 0], cy + step[:, 1], r + step[:, 2]
+        if np.abs(step[good]).max() < 1e-6:
             break
-    return float(p[0]), float(p[1]), float(p[2])
+    out[good] = np.stack([cx, cy, r], axis=1)[good]
+    return out
 
 
 def _axes(cxx: np.ndarray, cyy: np.ndarray, cxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -226,3 +226,20 @@ def test_block_mean_equals_opencv_area_resize(s: int) -> None:
     img = rng.integers(0, 256, size=(7 * s, 29 * s, 3), dtype=np.uint8)
     ref = cv2.resize(img, (29, 7), interpolation=cv2.INTER_AREA)
     np.testing.assert_array_equal(_block_mean(img, s), ref)
+
+
+def test_batched_circle_fit_recovers_arcs_and_flags_degenerate_sets() -> None:
+    from core.vision.detection import _fit_circles
+
+    rng = np.random.default_rng(4)
+    sets, truth = [], []
+    for k in range(5):
+        cx, cy, r = rng.uniform(5, 20), rng.uniform(5, 20), rng.uniform(4, 9)
+        th = rng.uniform(0, 1.5 * np.pi) + np.linspace(0, (0.4 + 0.1 * k) * 2 * np.pi, 30 + k)
+        sets.append(np.column_stack([cx + r * np.cos(th), cy + r * np.sin(th)])
+                    + rng.normal(0, 0.02, (30 + k, 2)))
+        truth.append((cx, cy, r))
+    sets.append(np.column_stack([np.arange(8.0), 2 * np.arange(8.0)]))  # collinear
+    got = _fit_circles(sets)
+    np.testing.assert_allclose(got[:5], truth, atol=0.05)
+    assert np.isnan(got[5]).all()
