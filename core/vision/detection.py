@@ -446,27 +446,13 @@ class MarkerDetector:
         seen_share = np.ones(labels.size)
         partial = np.zeros(labels.size, bool)
         ok = np.ones(labels.size, bool)
-        arcs: list[tuple[int, _Arc]] = []
-        for i in np.flatnonzero(touch_img[labels] | touch_hl[labels]):
-            w = int(lw[i])
-            c = int(lc[i])
-            res = self._partial(lab, hl, int(labels[i]), w, pitch, sx, int(ox[w]), int(oy[w]),
-                                int(widths[c]), int(heights[c]), self.limits[c])
-            if isinstance(res, _Arc):
-                arcs.append((int(i), res))
-                continue
-            if res is None:
-                ok[i] = False
-                continue
-            x[i], y[i], area[i], a[i], b[i], seen_share[i], partial[i] = res
-        if arcs:  # the circle fits of all short arcs at once
-            circles = _fit_circles([arc.points for _, arc in arcs])
-            for (i, arc), (ex, ey, rad) in zip(arcs, circles, strict=True):
-                res = self._finish_arc(arc, float(ex), float(ey), float(rad))
-                if res is None:
-                    ok[i] = False
-                    continue
-                x[i], y[i], area[i], a[i], b[i], seen_share[i], partial[i] = res
+        part = np.flatnonzero(touch_img[labels] | touch_hl[labels])
+        if part.size:
+            px, py, parea, pa, pb, pshare, ppart, pok = self._partials(
+                lab, hl, labels[part], lw[part], lc[part], pitch, sx, ox, oy, widths, heights)
+            x[part], y[part], area[part], a[part], b[part] = px, py, parea, pa, pb
+            seen_share[part], partial[part] = pshare, ppart
+            ok[part] &= pok
         nominal = np.array([lim.area_nominal for lim in self.limits])[lc]
         lo = np.array([lim.area_min for lim in self.limits])[lc]
         hi = np.array([lim.area_max for lim in self.limits])[lc]
@@ -489,85 +475,118 @@ class MarkerDetector:
                          window_ids[lw].astype(np.float64)], axis=1)
         return [_pack(rows[ok & (lc == c)]) for c in range(len(images))]
 
-    def _partial(self, lab: np.ndarray, hl: np.ndarray, lab_id: int, w: int, pitch: int, sx: int,
-                 ox: int, oy: int, width: int, height: int, lim: _SizeLimits
-                 ) -> tuple[float, float, float, float, float, float, bool] | _Arc | None:
-        """Centre of a blob whose outline may be partly hidden (highlight or image border).
+    def _partials(self, lab: np.ndarray, hl: np.ndarray, labels: np.ndarray,
+                  wins: np.ndarray, cams: np.ndarray, pitch: int, sx: int, ox: np.ndarray,
+                  oy: np.ndarray, widths: np.ndarray, heights: np.ndarray
+                  ) -> tuple[np.ndarray, ...]:
+        """Centres of K blobs whose outline may be partly hidden (highlight or image border),
+        all at once on the stacked windows (see the module docstring for the method).
 
-        A blob whose visible outline is too short for an ellipse comes back as an
-        :class:`_Arc`, for a circle fit (batched over the frame's blobs, then
-        :meth:`_finish_arc`)."""
-        c0 = w * pitch
-        m = (lab[:, c0:c0 + sx] == lab_id).astype(np.uint8)
-        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        if not contours:
-            return None
-        cnt = max(contours, key=len)
-        filled = np.zeros_like(m)
-        cv2.drawContours(filled, [cnt], -1, 1, thickness=-1)
-        pts = cnt.reshape(-1, 2)
-        hl_win = (hl[:, c0:c0 + sx] > 0) & (filled == 0)
-        occl = cv2.dilate(hl_win.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        gx = pts[:, 0] + ox
-        gy = pts[:, 1] + oy
-        on_border = (gx == 0) | (gx == width - 1) | (gy == 0) | (gy == height - 1)
-        hidden = on_border | occl[pts[:, 1], pts[:, 0]]
-        area = float(filled.sum())
-        if not np.any(hidden):
-            mom = cv2.moments(filled, binaryImage=True)
-            x = mom["m10"] / mom["m00"] + ox
-            y = mom["m01"] / mom["m00"] + oy
-            a, b = _axes(np.array(mom["mu20"] / mom["m00"]), np.array(mom["mu02"] / mom["m00"]),
-                         np.array(mom["mu11"] / mom["m00"]))
-            return x, y, area, float(a), float(b), 1.0, False
-        keep = pts[~hidden]
-        if keep.shape[0] < 6 or keep.shape[0] < self.config.min_boundary_seen * 0.5 * pts.shape[0]:
-            return None
-        (ex, ey), (d1, d2), ang = cv2.fitEllipse(keep.astype(np.float32).reshape(-1, 1, 2))
-        if not (np.isfinite(ex) and np.isfinite(ey) and d1 > 0 and d2 > 0):
-            return None
-        share = _outline_share(keep, ex, ey, d1, d2, ang)
-        if share < 0.7:
-            # an ellipse fitted to a short arc is ill-determined: a circle is fitted instead
-            return _Arc(keep.astype(np.float64), filled, area, ox, oy, lim)
-        return self._accept(filled, area, ox, oy, lim, ex, ey, d1, d2, share)
-
-    def _finish_arc(self, arc: _Arc, ex: float, ey: float, rad: float
-                    ) -> tuple[float, float, float, float, float, float, bool] | None:
-        if not (np.isfinite(rad) and np.isfinite(ex) and np.isfinite(ey)) or rad <= 0:
-            return None
-        share = _outline_share(arc.points, ex, ey, 2.0 * rad, 2.0 * rad, 0.0)
-        return self._accept(arc.filled, arc.area, arc.ox, arc.oy, arc.lim, ex, ey, 2.0 * rad,
-                            2.0 * rad, share)
-
-    def _accept(self, filled: np.ndarray, area: float, ox: int, oy: int, lim: _SizeLimits,
-                ex: float, ey: float, d1: float, d2: float, share: float
-                ) -> tuple[float, float, float, float, float, float, bool] | None:
-        """The checks of a fitted outline (ellipse or circle, diameters d1, d2)."""
-        if share < self.config.min_boundary_seen:
-            return None
+        Returns (K,) arrays x, y (reduced image), area, semi-axes a, b, the share of the
+        outline seen, whether the outline was partly hidden (ellipse or circle fit) and
+        whether the blob passes.
+        """
+        cfg = self.config
+        K = labels.size
+        x, y, area = np.zeros(K), np.zeros(K), np.zeros(K)
+        a, b = np.zeros(K), np.zeros(K)
+        share, hidden_any, ok = np.ones(K), np.zeros(K, bool), np.zeros(K, bool)
+        lut = np.zeros(int(lab.max()) + 1, np.int32)
+        lut[labels] = np.arange(1, K + 1, dtype=np.int32)
+        own = lut[lab]  # (sy, total): 1 + index of the partial blob a pixel belongs to
+        # one outer contour per blob (distinct components never touch), holes filled
+        contours, _ = cv2.findContours((own > 0).astype(np.uint8), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_NONE)
+        filled = np.zeros(own.shape, np.int32)
+        best: dict[int, np.ndarray] = {}
+        for cnt in contours:
+            k = int(own[cnt[0, 0, 1], cnt[0, 0, 0]]) - 1
+            if k not in best or cnt.shape[0] > best[k].shape[0]:
+                best[k] = cnt
+        order = sorted(best)
+        if not order:
+            return x, y, area, a, b, share, hidden_any, ok
+        for k in order:
+            cv2.drawContours(filled, [best[k]], -1, k + 1, thickness=-1)
+        area = np.bincount(filled.ravel(), minlength=K + 1)[1:].astype(np.float64)
+        hl_out = np.where(filled == 0, hl, 0).astype(np.uint8)
+        occl = cv2.dilate(hl_out, np.ones((3, 3), np.uint8)) > 0
+        pts = np.concatenate([best[k].reshape(-1, 2) for k in order])
+        blob = np.repeat(np.array(order), [best[k].shape[0] for k in order])
+        w = wins[blob]
+        c = cams[blob]
+        lx, ly = pts[:, 0] - w * pitch, pts[:, 1]  # window coordinates
+        gx, gy = lx + ox[w], ly + oy[w]
+        hidden = ((gx == 0) | (gx == widths[c] - 1) | (gy == 0) | (gy == heights[c] - 1)
+                  | occl[pts[:, 1], pts[:, 0]])
+        n_pts = np.bincount(blob, minlength=K)
+        n_hidden = np.bincount(blob, weights=hidden, minlength=K)
+        has = n_pts > 0
+        # wholly seen (a highlight only beside it): moments of the filled blob
+        yy, xx = np.nonzero(filled)
+        kk = filled[yy, xx] - 1
+        m = np.maximum(area, 1.0)
+        mx = np.bincount(kk, weights=xx, minlength=K) / m
+        my = np.bincount(kk, weights=yy, minlength=K) / m
+        cxx = np.bincount(kk, weights=xx * xx, minlength=K) / m - mx * mx
+        cyy = np.bincount(kk, weights=yy * yy, minlength=K) / m - my * my
+        cxy = np.bincount(kk, weights=xx * yy, minlength=K) / m - mx * my
+        whole = has & (n_hidden == 0)
+        a[whole], b[whole] = _axes(cxx[whole], cyy[whole], cxy[whole])
+        x[whole] = mx[whole] - wins[whole] * pitch + ox[wins[whole]]
+        y[whole] = my[whole] + oy[wins[whole]]
+        ok[whole] = True
+        # partly hidden: fit the outline points that border the tissue
+        keep_pts = np.column_stack([lx, ly])[~hidden].astype(np.float64)
+        keep_blob = blob[~hidden]
+        n_keep = np.bincount(keep_blob, minlength=K)
+        fit = (has & (n_hidden > 0) & (n_keep >= 6)
+               & (n_keep >= cfg.min_boundary_seen * 0.5 * n_pts))
+        hidden_any[has & (n_hidden > 0)] = True
+        if not fit.any():
+            return x, y, area, a, b, share, hidden_any, ok
+        starts = np.concatenate([[0], np.cumsum(n_keep)])
+        ell = np.full((K, 5), np.nan)  # ex, ey, d1, d2, angle
+        for k in np.flatnonzero(fit):
+            seg = keep_pts[starts[k]:starts[k + 1]].astype(np.float32).reshape(-1, 1, 2)
+            (ex, ey), (d1, d2), ang = cv2.fitEllipse(seg)
+            ell[k] = ex, ey, d1, d2, ang
+        fit &= np.all(np.isfinite(ell[:, :2]), axis=1) & (ell[:, 2] > 0) & (ell[:, 3] > 0)
+        in_fit = fit[keep_blob]
+        sh = _outline_shares(keep_pts[in_fit], keep_blob[in_fit], ell, K)
+        # an ellipse fitted to a short arc is ill-determined: a circle instead
+        arc = fit & (sh < 0.7)
+        if arc.any():
+            ks = np.flatnonzero(arc)
+            circ = _fit_circles([keep_pts[starts[k]:starts[k + 1]] for k in ks])
+            good = np.all(np.isfinite(circ), axis=1) & (circ[:, 2] > 0)
+            fit[ks[~good]] = False
+            ks = ks[good]
+            ell[ks] = np.column_stack([circ[good, 0], circ[good, 1], 2 * circ[good, 2],
+                                       2 * circ[good, 2], np.zeros(ks.size)])
+            in_arc = np.isin(keep_blob, ks)
+            sh_c = _outline_shares(keep_pts[in_arc], keep_blob[in_arc], ell, K)
+            sh[ks] = sh_c[ks]
+        fit &= sh >= cfg.min_boundary_seen
         # the centre of a marker seen more than half lies on its visible part
-        cx, cy = int(round(ex)), int(round(ey))
-        if not (0 <= cy < filled.shape[0] and 0 <= cx < filled.shape[1]) or not filled[cy, cx]:
-            return None
+        ex, ey = ell[:, 0], ell[:, 1]
+        cxi = np.round(np.nan_to_num(ex, nan=-1.0)).astype(np.int64)
+        cyi = np.round(np.nan_to_num(ey, nan=-1.0)).astype(np.int64)
+        inside = (cxi >= 0) & (cxi < sx) & (cyi >= 0) & (cyi < filled.shape[0])
+        k_all = np.arange(K)
+        col = np.clip(wins * pitch + cxi, 0, filled.shape[1] - 1)
+        row = np.clip(cyi, 0, filled.shape[0] - 1)
+        fit &= inside & (filled[row, col] == k_all + 1)
         # boundary pixel centres lie half a pixel inside the true outline
-        a_fit = 0.5 * max(d1, d2) + 0.5
-        b_fit = 0.5 * min(d1, d2) + 0.5
-        if a_fit > lim.radius_max * 1.5:
-            return None
-        return float(ex + ox), float(ey + oy), area, float(a_fit), float(b_fit), share, True
-
-
-@dataclass(frozen=True, eq=False)
-class _Arc:
-    """A partly hidden blob waiting for its circle fit (see ``MarkerDetector._partial``)."""
-
-    points: np.ndarray  # (N, 2) float64: the outline points that border the tissue
-    filled: np.ndarray  # its window's filled blob mask
-    area: float
-    ox: int
-    oy: int
-    lim: _SizeLimits
+        a_fit = 0.5 * np.fmax(ell[:, 2], ell[:, 3]) + 0.5
+        b_fit = 0.5 * np.fmin(ell[:, 2], ell[:, 3]) + 0.5
+        r_max = np.array([lim.radius_max for lim in self.limits])[cams]
+        fit &= a_fit <= r_max * 1.5
+        x[fit] = ex[fit] + ox[wins[fit]]
+        y[fit] = ey[fit] + oy[wins[fit]]
+        a[fit], b[fit], share[fit] = a_fit[fit], b_fit[fit], sh[fit]
+        ok |= fit
+        return x, y, area, a, b, share, hidden_any, ok
 
 
 def _block_mean(img: np.ndarray, s: int) -> np.ndarray:
@@ -594,16 +613,30 @@ def _labels_in(labels: np.ndarray, n_lab: int) -> np.ndarray:
     return out
 
 
-def _outline_share(pts: np.ndarray, ex: float, ey: float, d1: float, d2: float,
-                   ang_deg: float) -> float:
-    """Angular coverage of boundary points around an ellipse, in bins of ~1.5 px of outline."""
-    th = np.deg2rad(ang_deg)
-    rel = pts - np.array([ex, ey])
-    u = (rel[:, 0] * np.cos(th) + rel[:, 1] * np.sin(th)) / (0.5 * d1)
-    v = (-rel[:, 0] * np.sin(th) + rel[:, 1] * np.cos(th)) / (0.5 * d2)
-    n_bins = max(12, int(0.5 * np.pi * (d1 + d2) / 1.5))
-    bins = np.floor((np.arctan2(v, u) + np.pi) / (2 * np.pi) * n_bins).astype(np.int64)
-    return float(np.count_nonzero(np.bincount(bins % n_bins, minlength=n_bins)) / n_bins)
+def _outline_shares(pts: np.ndarray, blob: np.ndarray, ell: np.ndarray, K: int
+                    ) -> np.ndarray:
+    """:func:`_outline_share` of K blobs at once: ``pts`` (N, 2) with their blob index
+    ``blob`` (N,), ``ell`` (K, 5) rows ``ex, ey, d1, d2, angle_deg``. (K,) shares (0 for a
+    blob without points)."""
+    out = np.zeros(K)
+    if pts.shape[0] == 0:
+        return out
+    e = ell[blob]
+    th = np.deg2rad(e[:, 4])
+    rx, ry = pts[:, 0] - e[:, 0], pts[:, 1] - e[:, 1]
+    u = (rx * np.cos(th) + ry * np.sin(th)) / (0.5 * e[:, 2])
+    v = (-rx * np.sin(th) + ry * np.cos(th)) / (0.5 * e[:, 3])
+    span = np.nan_to_num(ell[:, 2] + ell[:, 3], nan=0.0)
+    n_bins = np.maximum(12, (0.5 * np.pi * span / 1.5).astype(np.int64))
+    nb = n_bins[blob]
+    bins = np.floor((np.arctan2(v, u) + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
+    offset = np.concatenate([[0], np.cumsum(n_bins)])
+    seen = np.zeros(int(offset[-1]), bool)
+    seen[offset[blob] + bins] = True
+    counts = np.add.reduceat(seen.astype(np.int64), offset[:-1])
+    has = np.bincount(blob, minlength=K) > 0
+    out[has] = counts[has] / n_bins[has]
+    return out
 
 
 def _fit_circles(point_sets: Sequence[np.ndarray]) -> np.ndarray:
