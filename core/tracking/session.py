@@ -58,8 +58,9 @@ SessionState = Literal["idle", "initializing", "tracking"]
 SNAPSHOT_EVERY = 30
 """Frames between two snapshots of the tracking state (:meth:`TrackingSession.rewind`
 re-tracks at most this many frames)."""
-SNAPSHOTS_KEPT = 200
-"""Snapshots kept (the initialization's is kept apart): 6000 frames back at 30 fps."""
+SNAPSHOTS_KEPT = 100
+"""Snapshots kept (the initialization's is kept apart): 3000 frames back at 30 fps, about
+0.5 MB each on the sample; going back further re-tracks from the initialization."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -424,12 +425,24 @@ class TrackingSession:
     _STATE = ("kf", "landmarks", "residuals", "_lags", "_lags_frame", "_state_means",
               "_discovery", "_beat_period", "frame", "_last_result")
 
+    def _shared(self) -> dict[int, Any]:
+        """Objects a snapshot shares instead of copying: the recording, the rig, the model,
+        the session itself, and what never changes once made (a landmark's rows of H, the
+        reduced model, recorded states, results), about 0.4 MB of the 1.8 MB a full copy
+        of the sample's state takes."""
+        keep: list[Any] = [self, self.recording, self.rig, self.detector, self.model,
+                           self.system, self.history, self._last_result]
+        if self.kf is not None:
+            keep += [getattr(self.kf, "_reduction", None), getattr(self.kf, "last_update", None)]
+        for lm in self.landmarks.all():
+            keep += [lm.rows, lm.pressure_rows, lm.reference_mm]
+        keep += list(self._state_means)
+        return {id(o): o for o in keep if o is not None}
+
     def _snapshot(self) -> dict[str, Any]:
-        """A copy of everything that tracking changes (the recording, the rig, the model
-        and the session itself are shared, not copied)."""
-        memo = {id(o): o for o in (self, self.recording, self.rig, self.detector, self.model,
-                                   self.system, self.history, self._last_result)}
-        return copy.deepcopy({name: getattr(self, name) for name in self._STATE}, memo)
+        """A copy of everything that tracking changes (see :meth:`_shared`)."""
+        return copy.deepcopy({name: getattr(self, name) for name in self._STATE},
+                             self._shared())
 
     def _remember(self) -> None:
         """Snapshot now (after a landmark changed), so that going back keeps the change."""
@@ -468,6 +481,7 @@ class TrackingSession:
             next_id = self.landmarks.next_id
             memo = {id(o): o for o in (self, self.recording, self.rig, self.detector,
                                        self.model, self.system, self.history)}
+            # the snapshot stays usable: restore a copy (sharing what it shares)
             for name, value in copy.deepcopy(snap, memo).items():
                 setattr(self, name, value)
             self.landmarks.reserve_ids(next_id)  # ids are never reused
