@@ -60,7 +60,7 @@ SNAPSHOT_EVERY = 30
 re-tracks at most this many frames)."""
 SNAPSHOTS_KEPT = 100
 """Snapshots kept (the initialization's is kept apart): 3000 frames back at 30 fps, about
-0.5 MB each on the sample; going back further re-tracks from the initialization."""
+0.2 MB each on the sample; going back further re-tracks from the initialization."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -428,8 +428,8 @@ class TrackingSession:
     def _shared(self) -> dict[int, Any]:
         """Objects a snapshot shares instead of copying: the recording, the rig, the model,
         the session itself, and what never changes once made (a landmark's rows of H, the
-        reduced model, recorded states, results), about 0.4 MB of the 1.8 MB a full copy
-        of the sample's state takes."""
+        reduced model, recorded states, results). On the sample a snapshot then takes about
+        0.2 MB instead of 1.8 MB."""
         keep: list[Any] = [self, self.recording, self.rig, self.detector, self.model,
                            self.system, self.history, self._last_result]
         if self.kf is not None:

@@ -488,6 +488,12 @@ class MarkerDetector:
         """
         cfg = self.config
         K = labels.size
+        # only the windows that hold such a blob, side by side as before (the work below is
+        # per pixel: a frame with one cut marker should not pay for all the windows)
+        sy, n_win = lab.shape[0], lab.shape[1] // pitch
+        used, sub = np.unique(wins, return_inverse=True)
+        lab = lab.reshape(sy, n_win, pitch)[:, used].reshape(sy, used.size * pitch)
+        hl = hl.reshape(sy, n_win, pitch)[:, used].reshape(sy, used.size * pitch)
         x, y, area = np.zeros(K), np.zeros(K), np.zeros(K)
         a, b = np.zeros(K), np.zeros(K)
         share, hidden_any, ok = np.ones(K), np.zeros(K, bool), np.zeros(K, bool)
@@ -515,7 +521,7 @@ class MarkerDetector:
         blob = np.repeat(np.array(order), [best[k].shape[0] for k in order])
         w = wins[blob]
         c = cams[blob]
-        lx, ly = pts[:, 0] - w * pitch, pts[:, 1]  # window coordinates
+        lx, ly = pts[:, 0] - sub[blob] * pitch, pts[:, 1]  # window coordinates
         gx, gy = lx + ox[w], ly + oy[w]
         hidden = ((gx == 0) | (gx == widths[c] - 1) | (gy == 0) | (gy == heights[c] - 1)
                   | occl[pts[:, 1], pts[:, 0]])
@@ -523,19 +529,20 @@ class MarkerDetector:
         n_hidden = np.bincount(blob, weights=hidden, minlength=K)
         has = n_pts > 0
         # wholly seen (a highlight only beside it): moments of the filled blob
-        yy, xx = np.nonzero(filled)
-        kk = filled[yy, xx] - 1
-        m = np.maximum(area, 1.0)
-        mx = np.bincount(kk, weights=xx, minlength=K) / m
-        my = np.bincount(kk, weights=yy, minlength=K) / m
-        cxx = np.bincount(kk, weights=xx * xx, minlength=K) / m - mx * mx
-        cyy = np.bincount(kk, weights=yy * yy, minlength=K) / m - my * my
-        cxy = np.bincount(kk, weights=xx * yy, minlength=K) / m - mx * my
         whole = has & (n_hidden == 0)
-        a[whole], b[whole] = _axes(cxx[whole], cyy[whole], cxy[whole])
-        x[whole] = mx[whole] - wins[whole] * pitch + ox[wins[whole]]
-        y[whole] = my[whole] + oy[wins[whole]]
-        ok[whole] = True
+        if whole.any():
+            yy, xx = np.nonzero(filled)
+            kk = filled[yy, xx] - 1
+            m = np.maximum(area, 1.0)
+            mx = np.bincount(kk, weights=xx, minlength=K) / m
+            my = np.bincount(kk, weights=yy, minlength=K) / m
+            cxx = np.bincount(kk, weights=xx * xx, minlength=K) / m - mx * mx
+            cyy = np.bincount(kk, weights=yy * yy, minlength=K) / m - my * my
+            cxy = np.bincount(kk, weights=xx * yy, minlength=K) / m - mx * my
+            a[whole], b[whole] = _axes(cxx[whole], cyy[whole], cxy[whole])
+            x[whole] = mx[whole] - sub[whole] * pitch + ox[wins[whole]]
+            y[whole] = my[whole] + oy[wins[whole]]
+            ok[whole] = True
         # partly hidden: fit the outline points that border the tissue
         keep_pts = np.column_stack([lx, ly])[~hidden].astype(np.float64)
         keep_blob = blob[~hidden]
@@ -570,11 +577,11 @@ class MarkerDetector:
         fit &= sh >= cfg.min_boundary_seen
         # the centre of a marker seen more than half lies on its visible part
         ex, ey = ell[:, 0], ell[:, 1]
-        cxi = np.round(np.nan_to_num(ex, nan=-1.0)).astype(np.int64)
-        cyi = np.round(np.nan_to_num(ey, nan=-1.0)).astype(np.int64)
+        cxi = np.rint(np.where(fit, ex, -1.0)).astype(np.int64)
+        cyi = np.rint(np.where(fit, ey, -1.0)).astype(np.int64)
         inside = (cxi >= 0) & (cxi < sx) & (cyi >= 0) & (cyi < filled.shape[0])
         k_all = np.arange(K)
-        col = np.clip(wins * pitch + cxi, 0, filled.shape[1] - 1)
+        col = np.clip(sub * pitch + cxi, 0, filled.shape[1] - 1)
         row = np.clip(cyi, 0, filled.shape[0] - 1)
         fit &= inside & (filled[row, col] == k_all + 1)
         # boundary pixel centres lie half a pixel inside the true outline
@@ -615,12 +622,16 @@ def _labels_in(labels: np.ndarray, n_lab: int) -> np.ndarray:
 
 def _outline_shares(pts: np.ndarray, blob: np.ndarray, ell: np.ndarray, K: int
                     ) -> np.ndarray:
-    """:func:`_outline_share` of K blobs at once: ``pts`` (N, 2) with their blob index
-    ``blob`` (N,), ``ell`` (K, 5) rows ``ex, ey, d1, d2, angle_deg``. (K,) shares (0 for a
-    blob without points)."""
-    out = np.zeros(K)
+    """The share of each fitted outline that the blob's visible boundary points cover, for
+    K blobs at once: the angle of every point around its ellipse (or circle) in bins of
+    about 1.5 px of outline, and the share of bins hit.
+
+    ``pts`` (N, 2) with their blob index ``blob`` (N,); ``ell`` (K, 5) rows ``ex, ey, d1,
+    d2, angle_deg`` (diameters). Returns (K,) shares (meaningless for a blob without
+    points).
+    """
     if pts.shape[0] == 0:
-        return out
+        return np.zeros(K)
     e = ell[blob]
     th = np.deg2rad(e[:, 4])
     rx, ry = pts[:, 0] - e[:, 0], pts[:, 1] - e[:, 1]
@@ -633,10 +644,7 @@ def _outline_shares(pts: np.ndarray, blob: np.ndarray, ell: np.ndarray, K: int
     offset = np.concatenate([[0], np.cumsum(n_bins)])
     seen = np.zeros(int(offset[-1]), bool)
     seen[offset[blob] + bins] = True
-    counts = np.add.reduceat(seen.astype(np.int64), offset[:-1])
-    has = np.bincount(blob, minlength=K) > 0
-    out[has] = counts[has] / n_bins[has]
-    return out
+    return np.add.reduceat(seen.astype(np.int64), offset[:-1]) / n_bins
 
 
 def _fit_circles(point_sets: Sequence[np.ndarray]) -> np.ndarray:
