@@ -19,6 +19,10 @@ innovation covariance, which includes ``P_d``), before the model's filter sees w
 it decays towards zero and its covariance grows to ``s``: the prediction returns to the
 model, honestly less certain.
 
+Where the offsets are on, the model's error in the motion of one frame persists too: a
+learnt share of each frame's correction (estimate minus prediction) is carried into the next
+offset ("momentum", see :meth:`ResidualStates.observe`).
+
 Identification, online from the first second of tracking and again every second on the
 last few seconds (the model is fitted on the initialization window, so that window's own
 innovations are small and short-lived; what persists shows only on frames the model has not
@@ -131,12 +135,18 @@ class ResidualStates:
         self.cov = np.zeros((0, 3, 3))
         self._innovations: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=history)
         self._since_fit = 0
+        # momentum: the share of last frame's correction that recurs (see observe)
+        self.momentum = 0.0
+        self._correction = np.zeros((0, 3))
+        self._ok_prev: tuple[np.ndarray, np.ndarray] | None = None
+        self._pairs: list[tuple[float, float]] = []
 
     def summary(self) -> dict[str, Any] | str:
         if self.model is None:
             return ("learning" if self.fitted_frame is None else
                     f"off (fit at frame {self.fitted_frame}: no persistent model error)")
-        return {**self.model.summary(), "fitted_at_frame": self.fitted_frame}
+        return {**self.model.summary(), "momentum": round(self.momentum, 4),
+                "fitted_at_frame": self.fitted_frame}
 
     def sync(self, ids: np.ndarray) -> None:
         """Follow the landmark set: a new landmark starts at zero with the stationary
@@ -144,34 +154,70 @@ class ResidualStates:
         if ids.shape == self.ids.shape and np.array_equal(ids, self.ids):
             return
         mean = np.zeros((ids.size, 3))
+        corr = np.zeros((ids.size, 3))
         cov = np.broadcast_to(self._stationary(), (ids.size, 3, 3)).copy()
         old = {int(j): i for i, j in enumerate(self.ids)}
         for i, j in enumerate(ids):
             if int(j) in old:
                 mean[i] = self.mean[old[int(j)]]
                 cov[i] = self.cov[old[int(j)]]
-        self.ids, self.mean, self.cov = ids.copy(), mean, cov
+                corr[i] = self._correction[old[int(j)]]
+        self.ids, self.mean, self.cov, self._correction = ids.copy(), mean, cov, corr
 
     def _stationary(self) -> np.ndarray:
         return (np.zeros((3, 3)) if self.model is None
                 else np.diag(self.model.stationary_mm2))
 
     def predict(self) -> None:
-        """One frame of the offsets' dynamics (nothing while no model is identified)."""
+        """One frame of the offsets' dynamics: decay, plus the momentum's share of the last
+        frame's correction (nothing while no model is identified)."""
         if self.model is None:
             return
         phi = self.model.decay
-        self.mean = phi * self.mean
+        self.mean = phi * self.mean + self.momentum * self._correction
         self.cov = phi * phi * self.cov + self.model.noise_mm2
 
-    def observe(self, frame: int, model_innovation: np.ndarray) -> None:
-        """Record one frame's innovations of the model alone (L, 3), NaN where none, for
-        the current ids; refit the model when it is due."""
+    def observe(self, frame: int, model_innovation: np.ndarray, innovation: np.ndarray,
+                correction: np.ndarray) -> None:
+        """Record one frame, for the current ids, and refit when it is due.
+
+        Parameters
+        ----------
+        model_innovation : (L, 3) float64, mm: measurement minus the model's prediction
+            without offsets, NaN where none (for the AR(1) fit)
+        innovation : (L, 3) float64, mm: measurement minus the full prediction, NaN where none
+        correction : (L, 3) float64, mm: estimate minus prediction, this frame's update
+
+        Momentum: where the model's error persists, so does its error in the motion of one
+        frame (lag-1 autocorrelation 0.6-0.8 at 90 frames/s and under respiration), and a
+        share ``m`` of a frame's correction recurs at the next. ``m`` is adapted at every fit
+        by the least-squares coefficient of the innovations on the previous frame's
+        corrections since the last fit (what the momentum of now leaves), within [0, 0.9];
+        only while the offsets are on (where the innovations show no persistence, the
+        coefficient measures the filter's own feedback, not the model's error, and momentum
+        was seen to hurt). Only corrections of landmarks measured on two frames in a row
+        count (the first one after an occlusion is its drift, not motion).
+        """
+        nu = np.asarray(innovation, np.float64)
+        ok = np.isfinite(nu[:, 0])
+        prev = self._correction
+        both = ok & np.any(prev != 0, axis=1)
+        if both.any():
+            self._pairs.append((float(np.sum(nu[both] * prev[both])),
+                                float(np.sum(prev[both] ** 2))))
+        c = np.where(ok[:, None], np.asarray(correction, np.float64), 0.0)
+        self._correction = np.where(self._measured_before(ok)[:, None], c, 0.0)
         self._innovations.append((self.ids.copy(), np.asarray(model_innovation, np.float64)))
         self._since_fit += 1
         if self._since_fit < self.fit_every:
             return
         self._since_fit = 0
+        # the pairs since the last fit, all seen with the momentum of now
+        num = sum(p[0] for p in self._pairs)
+        den = sum(p[1] for p in self._pairs)
+        self._pairs.clear()
+        if self.model is not None and den > 0:
+            self.momentum = float(np.clip(self.momentum + num / den, 0.0, 0.9))
         all_ids = np.unique(np.concatenate([i for i, _ in self._innovations]))
         col = {int(j): c for c, j in enumerate(all_ids)}
         nu = np.full((len(self._innovations), all_ids.size, 3), np.nan)
@@ -182,10 +228,20 @@ class ResidualStates:
         if model is None and self.model is not None:
             self.mean = np.zeros_like(self.mean)
             self.cov = np.zeros_like(self.cov)
+            self.momentum = 0.0
         elif model is not None and self.model is None:
             self.cov = np.broadcast_to(np.diag(model.stationary_mm2),
                                        self.cov.shape).copy()
         self.model = model
+
+    def _measured_before(self, ok: np.ndarray) -> np.ndarray:
+        """``ok`` and measured on the previous frame too (remembers this frame's ``ok``)."""
+        before = self._ok_prev
+        self._ok_prev = (self.ids.copy(), ok.copy())
+        if before is None:
+            return np.zeros_like(ok)
+        prev = dict(zip(before[0].tolist(), before[1].tolist(), strict=True))
+        return ok & np.array([prev.get(int(j), False) for j in self.ids], bool)
 
     def update(self, measured: np.ndarray, innovation: np.ndarray,
                innovation_cov: np.ndarray) -> np.ndarray:

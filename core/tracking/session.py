@@ -370,8 +370,6 @@ class TrackingSession:
                 innov = np.where(ok[:, None], outcome.measurement - pred, 0.0)
                 S = pred_cov + np.where(ok[:, None, None], outcome.measurement_cov, 0.0)
                 refined = refined + res.update(ok, innov, S)
-                # after the update: a refit takes effect from the next prediction on
-                res.observe(k, outcome.measurement - (pred - offset_prior))
             rest = refined
         t2 = time.perf_counter()
         if ids.size:
@@ -380,6 +378,9 @@ class TrackingSession:
             est_cov = kf.landmark_covs() + model_err + self.landmarks.rest_covs()
             if res is not None:
                 est_cov = est_cov + res.cov
+                # after the update: a refit takes effect from the next prediction on
+                res.observe(k, outcome.measurement - (pred - offset_prior),
+                            outcome.measurement - pred, est - pred)
         else:
             est, est_cov = np.zeros((0, 3)), np.zeros((0, 3, 3))
         t3 = time.perf_counter()

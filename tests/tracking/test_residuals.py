@@ -71,10 +71,11 @@ def test_online_learning_fits_once_it_is_due_and_ahead_covariance_grows() -> Non
     st.predict()  # no model yet: nothing moves
     assert not st.mean.any() and not st.cov.any()
     nu = _ar1_plus_white(0.9, np.full(3, 0.02), 0.03, 49, 10, seed=2)
+    zero = np.zeros((10, 3))
     for k in range(49):
-        st.observe(k, nu[k])
+        st.observe(k, nu[k], nu[k], zero)
     assert st.model is None
-    st.observe(49, nu[-1])
+    st.observe(49, nu[-1], nu[-1], zero)
     assert st.model is not None and st.fitted_frame == 49
     assert st.summary()["decay_per_frame"] == pytest.approx(st.model.decay, abs=1e-4)
     # without measurements the covariance grows to the stationary one
@@ -85,3 +86,40 @@ def test_online_learning_fits_once_it_is_due_and_ahead_covariance_grows() -> Non
                                np.diag(st.model.stationary_mm2), rtol=1e-9)
     with pytest.raises(ValueError):
         ResidualStates(fit_every=4, history=10)
+
+
+def test_momentum_learns_the_share_of_a_correction_that_recurs() -> None:
+    """Innovations that repeat 0.5 of the previous frame's correction: the momentum goes
+    there while the offsets are on, carries that share into the next prediction, ignores a
+    landmark's first frame after a gap, and stays zero while the offsets are off."""
+    rng = np.random.default_rng(6)
+    st = ResidualStates(fit_every=40, history=200)
+    st.sync(np.arange(8))
+    st.model = ResidualModel(0.9, np.full(3, 0.01))
+    persistent = _ar1_plus_white(0.9, np.full(3, 0.01), 0.01, 402, 8, seed=7)  # offsets on
+    corr = np.zeros((8, 3))
+    for k in range(400):
+        c_new = rng.normal(0, 0.05, (8, 3))
+        nu = 0.5 * corr + rng.normal(0, 0.01, (8, 3)) - st.momentum * corr
+        st.observe(k, persistent[k], nu, c_new)
+        corr = c_new
+    assert st.model is not None
+    assert st.momentum == pytest.approx(0.5, abs=0.05)
+    # the next prediction carries momentum x the last correction (landmarks measured twice)
+    st.mean[:] = 0.0
+    st.predict()
+    np.testing.assert_allclose(st.mean, st.momentum * corr, atol=1e-12)
+    # a landmark unmeasured on one frame: its next correction is its drift, not carried
+    nu = np.zeros((8, 3))
+    nu[2] = np.nan
+    st.observe(400, persistent[400], nu, np.zeros((8, 3)))
+    st.observe(401, persistent[401], np.zeros((8, 3)), np.ones((8, 3)))
+    st.mean[:] = 0.0
+    st.predict()
+    assert not st.mean[2].any() and st.mean[3].all()
+    off = ResidualStates(fit_every=40, history=200)
+    off.sync(np.arange(8))
+    for k in range(200):
+        c = rng.normal(0, 0.05, (8, 3))
+        off.observe(k, c, c, c)
+    assert off.model is None and off.momentum == 0.0
