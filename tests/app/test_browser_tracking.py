@@ -234,3 +234,32 @@ def test_occlusion_shows_and_predictions_go_on(app: App, page: Any) -> None:
     page.get_by_text("Results saved", exact=False).first.wait_for(timeout=20_000)
     saved = sorted(app.export_dir.glob("*.npz"))
     assert len(saved) == 1
+
+
+def test_occluding_frames_tracked_already_goes_back_and_tracks_them_again(
+        app: App, page: Any) -> None:
+    panel = app.tracking
+    s = panel.session
+    assert s is not None
+    page.get_by_role("tab", name="Occlusion").click()
+    page.get_by_role("button", name="Clear occlusions").click()
+    page.get_by_text("Occlusions cleared", exact=False).first.wait_for(timeout=20_000)
+    for _ in range(12):  # track a dozen frames with every measurement
+        page.get_by_role("button", name="Forward").click()
+    wait_until(lambda: app.current_frame == s.frame and s.frame >= 12, what="frames tracked")
+    last = s.frame
+    a, b = last - 8, last - 3
+    assert not s.history.at(a).occluded  # type: ignore[union-attr]
+    # the tab's text box (the recording's folder box below it is the other one)
+    box = page.locator("input.mantine-TextInput-input:visible").first
+    box.fill(f"{a}:{b}")
+    box.press("Enter")
+    wait_until(lambda: panel.occ_range.value == f"{a}:{b}", what="the range typed")
+    page.get_by_role("button", name="Occlude range").click()
+    page.get_by_text("went back to frame", exact=False).first.wait_for(timeout=20_000)
+    # playback goes to the first occluded frame, tracked again without measurements
+    wait_until(lambda: app.current_frame == a, what=f"playback at frame {a}")
+    page.get_by_text("OCCLUDED - prediction only", exact=False).first.wait_for(timeout=20_000)
+    rec = s.history.at(a)
+    assert rec is not None and rec.occluded and np.isnan(rec.measurement).all()
+    print(f"\nscreenshot {shot(page, 'occluded_again')}")
