@@ -271,7 +271,9 @@ def _chunk(
     h = np.maximum(h, 1e-9)
     pn = _basis(-d / h[:, None, None], order)  # basis at the nodes, (m, n, nb)
 
-    amat = np.einsum("mn,mnk,mnl->mkl", w, pn, pn)
+    # moment matrices as batched products (three-operand einsums are slow loops)
+    pnT = np.swapaxes(pn, 1, 2)  # (m, nb, n)
+    amat = (pnT * w[:, None, :]) @ pn
     eig = np.linalg.eigvalsh(amat)
     cond = eig[:, -1] / np.maximum(eig[:, 0], 1e-300)
     if np.any(cond > max_condition) or np.any(eig[:, 0] <= 0):
@@ -282,8 +284,8 @@ def _chunk(
             "(nearly) coplanar or collinear, so a quadratic field is not determined there; "
             "use more node layers through the wall or larger supports"
         )
-    da = np.einsum("mna,mnk,mnl->makl", dw, pn, pn)
-    d2a = np.einsum("mnj,mnk,mnl->mjkl", d2w, pn, pn)
+    da = np.stack([(pnT * dw[:, None, :, a]) @ pn for a in range(3)], axis=1)
+    d2a = np.stack([(pnT * d2w[:, None, :, j]) @ pn for j in range(6)], axis=1)
     ainv = np.linalg.inv(amat)
     p0, dp0, d2p0 = _basis_derivatives(h, nb)
 
