@@ -195,6 +195,9 @@ class MarkerDetector:
                  for cam, z in zip(self.cameras, depths, strict=True)]
         self.scale = max(1, int(np.floor(min(radii) / self.config.target_radius_px)))
         self.limits = tuple(self._limits(cam) for cam in self.cameras)
+        # the same, one array per field (indexed by camera), for the vectorized checks
+        self._lim = {name: np.array([getattr(lim, name) for lim in self.limits])
+                     for name in _SizeLimits.__dataclass_fields__}
 
     # ------------------------------------------------------------------ size criterion
     def _limits(self, cam: Camera) -> _SizeLimits:
@@ -349,8 +352,8 @@ class MarkerDetector:
         widths = np.array([img.shape[1] // s for img in images])
         sx = min(size, int(widths.min()))
         sy = min(size, int(heights.min()))
-        ox = np.clip(origins[:, 0], 0, widths[cam_idx] - sx)
-        oy = np.clip(origins[:, 1], 0, heights[cam_idx] - sy)
+        ox = np.minimum(np.maximum(origins[:, 0], 0), widths[cam_idx] - sx)
+        oy = np.minimum(np.maximum(origins[:, 1], 0), heights[cam_idx] - sy)
         # windows side by side in one wide image, one empty column between neighbours
         # (OpenCV is fast on wide images and slow on tall narrow ones)
         pitch = sx + 1
@@ -387,8 +390,8 @@ class MarkerDetector:
         lab_win = np.minimum((sum_x / m) // pitch, n_win - 1).astype(np.int64)
         lab_cam = cam_idx[lab_win]
         # size gate on the visible area before any further work
-        a_min = np.array([lim.area_min for lim in self.limits])[lab_cam] * cfg.min_fill
-        a_max = np.array([lim.area_max for lim in self.limits])[lab_cam]
+        a_min = self._lim["area_min"][lab_cam] * cfg.min_fill
+        a_max = self._lim["area_max"][lab_cam]
         cand = (cnt >= a_min) & (cnt <= a_max)
         cand[0] = False
         if not np.any(cand):
@@ -453,10 +456,10 @@ class MarkerDetector:
             x[part], y[part], area[part], a[part], b[part] = px, py, parea, pa, pb
             seen_share[part], partial[part] = pshare, ppart
             ok[part] &= pok
-        nominal = np.array([lim.area_nominal for lim in self.limits])[lc]
-        lo = np.array([lim.area_min for lim in self.limits])[lc]
-        hi = np.array([lim.area_max for lim in self.limits])[lc]
-        rmin = np.array([lim.min_roundness for lim in self.limits])[lc]
+        nominal = self._lim["area_nominal"][lc]
+        lo = self._lim["area_min"][lc]
+        hi = self._lim["area_max"][lc]
+        rmin = self._lim["min_roundness"][lc]
         ell = np.pi * a * b
         full_area = np.where(partial, ell, area)
         ok &= (full_area >= lo) & (full_area <= hi)
@@ -491,7 +494,10 @@ class MarkerDetector:
         # only the windows that hold such a blob, side by side as before (the work below is
         # per pixel: a frame with one cut marker should not pay for all the windows)
         sy, n_win = lab.shape[0], lab.shape[1] // pitch
-        used, sub = np.unique(wins, return_inverse=True)
+        used = np.flatnonzero(np.bincount(wins, minlength=n_win))
+        pos = np.zeros(n_win, np.int64)
+        pos[used] = np.arange(used.size)
+        sub = pos[wins]
         lab = lab.reshape(sy, n_win, pitch)[:, used].reshape(sy, used.size * pitch)
         hl = hl.reshape(sy, n_win, pitch)[:, used].reshape(sy, used.size * pitch)
         x, y, area = np.zeros(K), np.zeros(K), np.zeros(K)
@@ -581,13 +587,14 @@ class MarkerDetector:
         cyi = np.rint(np.where(fit, ey, -1.0)).astype(np.int64)
         inside = (cxi >= 0) & (cxi < sx) & (cyi >= 0) & (cyi < filled.shape[0])
         k_all = np.arange(K)
-        col = np.clip(sub * pitch + cxi, 0, filled.shape[1] - 1)
-        row = np.clip(cyi, 0, filled.shape[0] - 1)
+        # (np.clip costs more than the rest of this line together)
+        col = np.minimum(np.maximum(sub * pitch + cxi, 0), filled.shape[1] - 1)
+        row = np.minimum(np.maximum(cyi, 0), filled.shape[0] - 1)
         fit &= inside & (filled[row, col] == k_all + 1)
         # boundary pixel centres lie half a pixel inside the true outline
         a_fit = 0.5 * np.fmax(ell[:, 2], ell[:, 3]) + 0.5
         b_fit = 0.5 * np.fmin(ell[:, 2], ell[:, 3]) + 0.5
-        r_max = np.array([lim.radius_max for lim in self.limits])[cams]
+        r_max = self._lim["radius_max"][cams]
         fit &= a_fit <= r_max * 1.5
         x[fit] = ex[fit] + ox[wins[fit]]
         y[fit] = ey[fit] + oy[wins[fit]]
@@ -637,7 +644,8 @@ def _outline_shares(pts: np.ndarray, blob: np.ndarray, ell: np.ndarray, K: int
     rx, ry = pts[:, 0] - e[:, 0], pts[:, 1] - e[:, 1]
     u = (rx * np.cos(th) + ry * np.sin(th)) / (0.5 * e[:, 2])
     v = (-rx * np.sin(th) + ry * np.cos(th)) / (0.5 * e[:, 3])
-    span = np.nan_to_num(ell[:, 2] + ell[:, 3], nan=0.0)
+    span = ell[:, 2] + ell[:, 3]
+    span = np.where(np.isfinite(span), span, 0.0)
     n_bins = np.maximum(12, (0.5 * np.pi * span / 1.5).astype(np.int64))
     nb = n_bins[blob]
     bins = np.floor((np.arctan2(v, u) + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
