@@ -199,14 +199,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _with_command(argv: Sequence[str]) -> list[str]:
+    """``heart-tracker`` alone, or with only options (``heart-tracker --port 8081``), serves
+    the app: ``serve`` is the default command."""
+    argv = list(argv)
+    if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
+        return ["serve", *argv]
+    return argv
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from core.blas import single_threaded_blas
 
     single_threaded_blas()
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.command is None:
-        args = parser.parse_args(["serve", *(argv or [])])
+    args = parser.parse_args(_with_command(sys.argv[1:] if argv is None else argv))
     try:
         return int(args.func(args))
     except HeartTrackerError as e:

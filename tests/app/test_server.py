@@ -255,3 +255,14 @@ def test_serve_prints_its_url_and_stops_on_ctrl_c(small_recording: Path) -> None
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_serve_is_the_default_command() -> None:
+    from app.cli import _with_command, build_parser
+
+    assert _with_command([]) == ["serve"]
+    assert _with_command(["--port", "8081"]) == ["serve", "--port", "8081"]
+    assert _with_command(["info", "rec"]) == ["info", "rec"]
+    assert _with_command(["--help"]) == ["--help"]
+    args = build_parser().parse_args(_with_command(["--host", "0.0.0.0", "--port", "8081"]))
+    assert args.command == "serve" and args.port == 8081 and args.host == "0.0.0.0"
