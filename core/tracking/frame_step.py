@@ -120,7 +120,7 @@ def measure_frame(
     half_tr = 0.5 * (S_all[..., 0, 0] + S_all[..., 1, 1])
     lam = half_tr + np.sqrt(np.maximum(0.25 * (S_all[..., 0, 0] - S_all[..., 1, 1]) ** 2
                                        + S_all[..., 0, 1] ** 2, 0.0))
-    sig = np.sqrt(np.clip(lam, 0, None))  # (C, L)
+    sig = np.sqrt(np.maximum(lam, 0.0))  # (C, L)
     shown = mu_all.copy()
     shown[rig.stack.depth(predicted_mm) <= 0] = np.nan
     radius = 0.0

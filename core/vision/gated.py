@@ -70,7 +70,7 @@ def measure_landmarks(
     gate_probability: float = 0.999,
     max_rms_px: float = 1.5,
     two_view: bool = True,
-    projections: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
+    projections: tuple[np.ndarray, np.ndarray] | None = None,
     refine_iterations: int = 3,
 ) -> LandmarkMeasurements:
     """Assign detections to predicted landmarks per view and reconstruct each landmark.
