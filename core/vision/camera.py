@@ -96,8 +96,6 @@ class Camera:
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "dist", full)
         object.__setattr__(self, "_has_dist", bool(np.any(full != 0)))
-        object.__setattr__(self, "_tilt", _tilt_matrix(full[12], full[13])
-                           if np.any(full[12:] != 0) else None)
         object.__setattr__(self, "_K_inv", np.linalg.inv(K))
         object.__setattr__(self, "_lens", _Lens.of([self]).squeezed())
         object.__setattr__(self, "_stack", CameraStack([self]))
