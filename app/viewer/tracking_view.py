@@ -469,9 +469,11 @@ def metrics_markdown(m: dict[str, float | int], init_seconds: float | None,
     if "estimate_rms_mm" not in m:
         lines.append("| errors | no ground truth in this recording |")
     if isinstance(residual_offsets, dict):
+        mom = residual_offsets.get("momentum")
         lines.append(f"| model-error offsets | decay {_fmt(residual_offsets['decay_per_frame'])}"
-                     f"/frame, std {_fmt(residual_offsets['stationary_std_mm'])} mm (fit at "
-                     f"frame {residual_offsets['fitted_at_frame']}) |")
+                     f"/frame, std {_fmt(residual_offsets['stationary_std_mm'])} mm"
+                     + (f", momentum {_fmt(float(mom))}" if mom is not None else "")
+                     + f" (fit at frame {residual_offsets['fitted_at_frame']}) |")
     elif residual_offsets is not None:
         lines.append(f"| model-error offsets | {residual_offsets} |")
     return "\n".join(lines)

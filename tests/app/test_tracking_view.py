@@ -200,6 +200,7 @@ def test_metrics_against_truth() -> None:
     assert "decay 0.9/frame, std 0.1, 0.2, 0.3 mm (fit at frame 80)" in metrics_markdown(
         m, 2.5, fitted)
     assert "| model-error offsets | learning |" in metrics_markdown(m, 2.5, "learning")
+    assert ", momentum 0.45 (fit" in metrics_markdown(m, 2.5, {**fitted, "momentum": 0.45})
 
 
 def test_markdown_tables_carry_the_values() -> None:
