@@ -98,3 +98,25 @@ def test_analytic_jacobian_equals_the_complex_step_derivative(dist: list[float])
         ref[:, :, i] = cam._project_any(Xc).imag / step
     assert np.allclose(uv, cam.project(X), rtol=0, atol=1e-12)
     assert np.abs(J - ref).max() <= 1e-10 * np.abs(ref).max()
+
+
+def test_camera_stack_equals_each_camera_with_mixed_distortion_models() -> None:
+    """All views in one pass: the same pixels, Jacobians and depths as camera by camera,
+    also when only some cameras have a rational, thin-prism or tilted-sensor model."""
+    from core.vision.camera import CameraStack
+
+    cams = []
+    for i, dist in enumerate([DISTS[0], DISTS[2], DISTS[5]]):
+        cam, _ = _camera(dist)
+        R = cv2.Rodrigues(np.array([0.1, -0.2 + 0.3 * i, 0.05]))[0]
+        cams.append(Camera(f"c{i}", 640, 480, cam.K, np.array(dist), R,
+                           np.array([5.0 - 20 * i, -3.0, 300.0])))
+    stack = CameraStack(cams)
+    X = np.random.default_rng(4).normal(0, 40, (30, 3))
+    uv, J = stack.project_jacobian(X)
+    np.testing.assert_allclose(stack.project(X), uv, rtol=0, atol=1e-12)
+    for c, cam in enumerate(cams):
+        u1, J1 = cam.project_jacobian(X)
+        np.testing.assert_allclose(uv[c], u1, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(J[c], J1, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(stack.depth(X)[c], cam.depth(X), rtol=0, atol=1e-12)
