@@ -38,6 +38,9 @@ from core.vision.rig import Rig
 from core.vision.triangulation import triangulate
 
 _TOL_MM = 1e-3  # Gauss-Newton stops when no point moves further (the noise is ~0.03 mm)
+PARTIAL_SIGMA_SCALE = 2.5
+"""Pixel noise of a highlight-cut detection against a whole one: on the hard scenario their
+centres are off by 0.84 and 0.35 px RMS."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,6 +75,7 @@ def measure_landmarks(
     two_view: bool = True,
     projections: tuple[np.ndarray, np.ndarray] | None = None,
     refine_iterations: int = 3,
+    partial_sigma_scale: float = PARTIAL_SIGMA_SCALE,
 ) -> LandmarkMeasurements:
     """Assign detections to predicted landmarks per view and reconstruct each landmark.
 
@@ -91,6 +95,9 @@ def measure_landmarks(
         prediction (no undistortion, no linear step): the reprojection error is nearly
         quadratic around it, and two steps reach the minimum to far below the pixel noise;
         iterating stops once no point moves by more than a micrometre
+    partial_sigma_scale : float: pixel noise of a detection whose outline was partly hidden
+        (``Detections.partial``), as a multiple of ``sigma_px``; such views weigh less in
+        the reconstruction and widen its covariance
     """
     X = np.asarray(predicted, np.float64).reshape(-1, 3)
     P = np.asarray(predicted_cov, np.float64).reshape(-1, 3, 3)
@@ -102,6 +109,7 @@ def measure_landmarks(
     gate = _chi2_quantile(float(gate_probability), 2)
     idx = np.full((L, C), -1, np.int64)
     uv = np.full((L, C, 2), np.nan)
+    scale = np.ones((L, C))
     if L == 0:
         return LandmarkMeasurements(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0, np.int64),
                                     np.zeros(0), idx)
@@ -137,6 +145,8 @@ def measure_landmarks(
             li, pi = rows[r[ok]], cols[k[ok]]
         idx[li, c] = pi
         uv[li, c] = pix[pi]
+        if isinstance(det, Detections) and det.partial.any():
+            scale[li, c] = np.where(det.partial[pi], partial_sigma_scale, 1.0)
     nv = (idx >= 0).sum(axis=1)
     min_views = 2 if (two_view or C == 2) else 3
     cand = np.flatnonzero(nv >= min_views)
@@ -147,7 +157,8 @@ def measure_landmarks(
     if cand.size:
         tri = triangulate(rig.stack, uv[cand], sigma_px=sigma_px, initial=X[cand],
                           initial_projection=(mu_all[:, cand], J_all[:, cand]),
-                          iterations=refine_iterations, tol_mm=_TOL_MM)
+                          iterations=refine_iterations, tol_mm=_TOL_MM,
+                          view_sigma_scale=scale[cand])
         good = tri.in_front & (tri.rms_px <= max_rms_px)
         bad3 = ~good & (tri.n_views == 3) & (two_view or C == 2) & tri.in_front
         if np.any(bad3):  # drop each bad triplet's worst view and try the pair
@@ -157,7 +168,8 @@ def measure_landmarks(
             uv2[np.arange(sub.size), worst] = np.nan
             tri2 = triangulate(rig.stack, uv2, sigma_px=sigma_px, initial=X[sub],
                                initial_projection=(mu_all[:, sub], J_all[:, sub]),
-                               iterations=refine_iterations, tol_mm=_TOL_MM)
+                               iterations=refine_iterations, tol_mm=_TOL_MM,
+                               view_sigma_scale=scale[sub])
             ok2 = tri2.in_front & (tri2.rms_px <= max_rms_px)
             keep = sub[ok2]
             pts[keep] = tri2.points_world[ok2]

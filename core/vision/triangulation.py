@@ -107,6 +107,7 @@ def triangulate(
     initial: np.ndarray | None = None,
     initial_projection: tuple[np.ndarray, np.ndarray] | None = None,
     tol_mm: float = 0.0,
+    view_sigma_scale: np.ndarray | None = None,
 ) -> Triangulation:
     """Reconstruct points from their measured pixels in 2 or 3 views.
 
@@ -133,6 +134,10 @@ def triangulate(
     tol_mm : float
         Stop once no point moves by more than this, mm (0: always ``iterations``); the
         residuals of that last step are then updated to first order, not re-evaluated.
+    view_sigma_scale : (N, C) float64 or None
+        Pixel noise of each point in each view as a multiple of ``sigma_px`` (a detection
+        known to be less precise weighs less: weighted least squares, and the covariance
+        follows). The reported residuals stay in pixels.
 
     Returns
     -------
@@ -162,8 +167,11 @@ def triangulate(
         X = linear_triangulate(stack.cameras, normalized, used)
     valid = np.all(np.isfinite(X), axis=1)
     Xv = np.where(valid[:, None], X, 0.0)
-    w = used.T  # (C, N)
-    uv_c = np.where(w[..., None], np.swapaxes(uv, 0, 1), 0.0)  # (C, N, 2)
+    w = used.T.astype(np.float64)  # (C, N): 0 unused, else the inverse variance factor
+    if view_sigma_scale is not None:
+        f = np.asarray(view_sigma_scale, np.float64).reshape(n, c)
+        w = w / np.where(used, f, 1.0).T ** 2
+    uv_c = np.where(used.T[..., None], np.swapaxes(uv, 0, 1), 0.0)  # (C, N, 2)
     JtJ = np.zeros((n, 3, 3))
     e = np.zeros((c, n, 2))
     given = initial_projection if initial is not None else None
@@ -173,9 +181,9 @@ def triangulate(
             given = None
         else:
             proj, J = stack.project_jacobian(Xv)  # (C, N, 2), (C, N, 2, 3)
-        e = np.where(w[..., None], uv_c - proj, 0.0)
-        J = J * w[..., None, None]
-        JtJ = np.einsum("cnai,cnaj->nij", J, J)
+        e = np.where(used.T[..., None], uv_c - proj, 0.0)
+        Jw = J * w[..., None, None]
+        JtJ = np.einsum("cnai,cnaj->nij", Jw, J)
         if not refine or it == iterations:
             break
         good = valid & (np.abs(np.linalg.det(JtJ)) > 1e-300)
@@ -183,12 +191,12 @@ def triangulate(
             break
         step = np.zeros((n, 3))
         step[good] = np.linalg.solve(JtJ[good],
-                                     np.einsum("cnai,cna->ni", J, e)[good][..., None])[..., 0]
+                                     np.einsum("cnai,cna->ni", Jw, e)[good][..., None])[..., 0]
         Xv += step
         if tol_mm > 0 and np.abs(step).max() <= tol_mm:
             # converged: the residuals at the final point to first order (the step is far
             # below the noise), the normal matrix of the last evaluation
-            e = e - np.einsum("cnai,ni->cna", J, step)
+            e = e - np.einsum("cnai,ni->cna", J * used.T[..., None, None], step)
             break
     res_c = np.sqrt(np.einsum("cna,cna->cn", e, e))
     res = np.where(used, res_c.T, np.nan)

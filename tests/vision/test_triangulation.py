@@ -102,3 +102,26 @@ def test_start_from_a_prediction_reaches_the_same_optimum(given_projection: bool
     assert (got.n_views == ref.n_views).all()
     with pytest.raises(VisionError, match="refine"):
         triangulate(rig.cameras, uv, initial=start, refine=False)
+
+
+def test_a_less_precise_view_weighs_less() -> None:
+    """Weighted least squares: a view with 10x the pixel noise barely moves the point, and
+    the covariance is that of the weighted problem (between two and three equal views)."""
+    rig = make_rig(distortion=True)
+    X = np.random.default_rng(6).normal(0, 25, (20, 3))
+    uv = np.stack([cam.project(X) for cam in rig.cameras], axis=1)
+    bad = uv.copy()
+    bad[:, 2] += 2.0  # view 2 is off by 2 px in x
+    scale = np.ones((20, 3))
+    scale[:, 2] = 10.0
+    plain = triangulate(rig.cameras, bad, sigma_px=0.2)
+    weighted = triangulate(rig.stack, bad, sigma_px=0.2, view_sigma_scale=scale)
+    two = triangulate(rig.cameras, np.where(np.arange(3)[None, :, None] == 2, np.nan, bad),
+                      sigma_px=0.2)
+    err_plain = np.linalg.norm(plain.points_world - X, axis=1)
+    err_weighted = np.linalg.norm(weighted.points_world - X, axis=1)
+    assert np.all(err_weighted < 0.05 * err_plain + 1e-9)
+    tr = lambda t: np.trace(t.cov, axis1=1, axis2=2)  # noqa: E731
+    assert np.all(tr(plain) < tr(weighted)) and np.all(tr(weighted) < tr(two))
+    # the residuals stay in pixels: view 2 keeps nearly all of its 2 px error
+    assert np.all(weighted.residuals_px[:, 2] > 1.9)
