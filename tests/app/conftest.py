@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -122,20 +121,3 @@ def standard_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     return write_scenario(tmp_path_factory.mktemp("std") / "standard100", "standard", 0,
                           frame_count=100)
-
-
-def screen_from_world(camera: Any, point: np.ndarray, width: float, height: float
-                      ) -> np.ndarray:
-    """Screen position (px, canvas) of a world point in a browser's view (OpenCV camera)."""
-    import viser.transforms as vtf
-
-    R_world_cam = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
-    p = R_world_cam.T @ (point - np.asarray(camera.position))
-    f = 0.5 * height / np.tan(0.5 * camera.fov)
-    return np.array([f * p[0] / p[2] + 0.5 * width, f * p[1] / p[2] + 0.5 * height])
-
-
-@pytest.fixture
-def project_to_screen() -> Callable[[Any, np.ndarray, float, float], np.ndarray]:
-    """:func:`screen_from_world`, for the browser tests."""
-    return screen_from_world

@@ -8,21 +8,24 @@ are reported, never asserted.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-import viser.transforms as vtf
 
 from app.server import App
+from tests.app.browser_kit import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    click_world,
+    look_from,
+    screen_from_world,
+    shot,
+    wait_until,
+)
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync"]
-SHOTS = Path(__file__).parent / "screenshots"
 VIEWPORT = {"width": 1400, "height": 860}
 
 pytestmark = [
@@ -42,15 +45,6 @@ WATCH_JS = """() => {
     for (const m of ms) if (m.target.tagName === 'IMG') window.__imgChanges.push(performance.now());
   }).observe(document.body, {subtree: true, attributes: true, attributeFilter: ['src']});
 }"""
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float = 10.0, what: str = "") -> None:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if pred():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what or pred}")
 
 
 @pytest.fixture(scope="module")
@@ -97,13 +91,6 @@ def page(browser: Any, served: tuple[App, Path]) -> Iterator[Any]:
     pg = open_page(browser, app)
     yield pg
     pg.close()
-
-
-def shot(page: Any, name: str) -> Path:
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    path = SHOTS / f"{name}.png"
-    page.screenshot(path=str(path))
-    return path
 
 
 def test_page_shows_three_camera_images(page: Any, served: tuple[App, Path]) -> None:
@@ -179,14 +166,6 @@ def test_bad_recording_gives_a_notification_and_keeps_the_current(
     wait_until(lambda: app.current_frame == 1, what="frame 1 after the error")
 
 
-def _project(camera: Any, point: np.ndarray, width: float, height: float) -> np.ndarray:
-    """Screen position (px, canvas) of a world point in a browser's view (OpenCV camera)."""
-    R_world_cam = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
-    p = R_world_cam.T @ (point - np.asarray(camera.position))
-    f = 0.5 * height / np.tan(0.5 * camera.fov)
-    return np.array([f * p[0] / p[2] + 0.5 * width, f * p[1] / p[2] + 0.5 * height])
-
-
 def test_click_on_a_camera_image_reports_its_pixel(page: Any, served: tuple[App, Path]) -> None:
     app, _ = served
     assert app.server is not None and app.view is not None
@@ -194,23 +173,16 @@ def test_click_on_a_camera_image_reports_its_pixel(page: Any, served: tuple[App,
     cam, plane = app.recording.cameras[0], app.view.planes[0]
     # Look at camera 0's image from just in front of the camera, image up on screen up.
     centre_world = cam.R.T @ (np.array([0.0, 0.0, plane.depth_mm]) - cam.t)
-    client.camera.up_direction = -cam.R[1]
-    client.camera.position = cam.center_world + 0.15 * plane.depth_mm * cam.R[2]
-    client.camera.look_at = centre_world
-    wait_until(lambda: np.allclose(client.camera.look_at, centre_world, atol=1e-3)
-               and np.allclose(client.camera.position,
-                               cam.center_world + 0.15 * plane.depth_mm * cam.R[2], atol=1e-3),
-               what="the browser's camera")
-    time.sleep(0.5)
-    canvas = page.locator("canvas").first.bounding_box()
+    canvas = look_from(page, client, cam.center_world + 0.15 * plane.depth_mm * cam.R[2],
+                       centre_world, -cam.R[1])
     assert abs(client.camera.aspect - canvas["width"] / canvas["height"]) < 0.02
     target_px = np.array([0.68 * cam.width, 0.62 * cam.height])
     world = cam.R.T @ (plane.local_from_pixel(target_px[None])[0] - cam.t)
-    sx, sy = _project(client.camera, world, canvas["width"], canvas["height"])
+    sx, sy = screen_from_world(client.camera, world, canvas["width"], canvas["height"])
     # How many image pixels one screen pixel spans here: the tolerance of the check.
     world_dx = cam.R.T @ (plane.local_from_pixel((target_px + [10.0, 0.0])[None])[0] - cam.t)
     image_px_per_screen_px = 10.0 / np.linalg.norm(
-        _project(client.camera, world_dx, canvas["width"], canvas["height"]) - [sx, sy])
+        screen_from_world(client.camera, world_dx, canvas["width"], canvas["height"]) - [sx, sy])
     page.mouse.click(canvas["x"] + sx, canvas["y"] + sy)
     wait_until(lambda: app.last_click is not None, what="a click on the image")
     cam_index, px = app.last_click
@@ -229,17 +201,8 @@ def test_click_on_a_true_marker_names_it(page: Any, served: tuple[App, Path]) ->
     client = next(iter(app.server.get_clients().values()))
     k = app.current_frame
     marker = app.recording.ground_truth.positions[k, 4]
-    eye = marker + np.array([0.0, -40.0, 90.0])
-    client.camera.up_direction = np.array([0.0, 0.0, 1.0])
-    client.camera.position = eye
-    client.camera.look_at = marker
-    wait_until(lambda: np.allclose(client.camera.position, eye, atol=1e-3)
-               and np.allclose(client.camera.look_at, marker, atol=1e-3),
-               what="the browser's camera")
-    time.sleep(0.5)
-    canvas = page.locator("canvas").first.bounding_box()
-    sx, sy = _project(client.camera, marker, canvas["width"], canvas["height"])
-    page.mouse.click(canvas["x"] + sx, canvas["y"] + sy)
+    click_world(page, client, marker + np.array([0.0, -40.0, 90.0]), marker,
+                np.array([0.0, 0.0, 1.0]))
     page.get_by_text("True marker m4", exact=True).first.wait_for(timeout=10_000)
     shot(page, "clicked_marker")
 

@@ -10,7 +10,7 @@ camera image, an occlusion. Each prints the time from the click to the visible c
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,12 +20,8 @@ import pytest
 from app.server import App
 from app.viewer.overlay import project_points
 from core.tracking.config import TrackingConfig
+from tests.app.browser_kit import CHROMIUM, CHROMIUM_ARGS, click_world, shot, wait_until
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync"]
-SHOTS = Path(__file__).parent / "screenshots"
 VIEWPORT = {"width": 1400, "height": 900}
 # A short initialization (20 frames, prior parameters, no carrier): the controls are under
 # test here, not the identification.
@@ -38,22 +34,6 @@ pytestmark = [
                        reason="Chromium is not installed at /usr/bin/chromium "
                               "(apt-get install chromium)"),
 ]
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float = 20.0, what: str = "") -> None:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if pred():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what or pred}")
-
-
-def shot(page: Any, name: str) -> Path:
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    path = SHOTS / f"{name}.png"
-    page.screenshot(path=str(path))
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -132,8 +112,7 @@ def test_frames_advance_with_overlays(app: App, page: Any) -> None:
           f"screenshot {shot(page, 'tracking_frame')}")
 
 
-def _click_image_pixel(app: App, page: Any, camera: int, pixel: np.ndarray,
-                       project: Callable[..., np.ndarray]) -> None:
+def _click_image_pixel(app: App, page: Any, camera: int, pixel: np.ndarray) -> None:
     """Look at ``camera``'s frustum image from just in front, click ``pixel`` of it."""
     assert app.server is not None and app.view is not None and app.recording is not None
     client = next(iter(app.server.get_clients().values()))
@@ -141,20 +120,11 @@ def _click_image_pixel(app: App, page: Any, camera: int, pixel: np.ndarray,
     target = cam.R.T @ (plane.local_from_pixel(pixel[None])[0] - cam.t)
     eye = cam.center_world + 0.55 * plane.depth_mm * cam.R[2]
     eye = eye + (target - (cam.R.T @ (np.array([0.0, 0.0, plane.depth_mm]) - cam.t)))
-    client.camera.up_direction = -cam.R[1]
-    client.camera.position = eye
-    client.camera.look_at = target
-    wait_until(lambda: np.allclose(client.camera.look_at, target, atol=1e-3)
-               and np.allclose(client.camera.position, eye, atol=1e-3),
-               what="the browser's camera")
-    time.sleep(0.5)
-    canvas = page.locator("canvas").first.bounding_box()
-    sx, sy = project(client.camera, target, canvas["width"], canvas["height"])
-    page.mouse.click(canvas["x"] + sx, canvas["y"] + sy)
+    click_world(page, client, eye, target, -cam.R[1])
 
 
 def test_drop_a_landmark_and_add_it_back_by_clicking_its_marker(
-        app: App, page: Any, project_to_screen: Callable[..., np.ndarray]) -> None:
+        app: App, page: Any) -> None:
     panel = app.tracking
     s = panel.session
     assert s is not None
@@ -177,7 +147,7 @@ def test_drop_a_landmark_and_add_it_back_by_clicking_its_marker(
     cam = app.recording.cameras[0]
     pixel = project_points(cam, marker_world[None])[0]
     n_before = len(s.landmark_ids())
-    _click_image_pixel(app, page, 0, pixel, project_to_screen)
+    _click_image_pixel(app, page, 0, pixel)
     dt_add = ms_until_text(page, "Landmark added")
     new = max(s.landmark_ids())
     assert len(s.landmark_ids()) == n_before + 1 and new > lid

@@ -1,0 +1,66 @@
+"""What the real-browser tests share: the Chromium they drive, waiting, screenshots, and
+clicking a world point in the browser's 3D view."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync"]
+SHOTS = Path(__file__).parent / "screenshots"
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float = 20.0, what: str = "") -> None:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if pred():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"timed out waiting for {what or pred}")
+
+
+def shot(page: Any, name: str) -> Path:
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    path = SHOTS / f"{name}.png"
+    page.screenshot(path=str(path))
+    return path
+
+
+def screen_from_world(camera: Any, point: np.ndarray, width: float, height: float
+                      ) -> np.ndarray:
+    """Screen position (px, canvas) of a world point in a browser's view (OpenCV camera)."""
+    import viser.transforms as vtf
+
+    R_world_cam = vtf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    p = R_world_cam.T @ (point - np.asarray(camera.position))
+    f = 0.5 * height / np.tan(0.5 * camera.fov)
+    return np.array([f * p[0] / p[2] + 0.5 * width, f * p[1] / p[2] + 0.5 * height])
+
+
+def look_from(page: Any, client: Any, eye: np.ndarray, target: np.ndarray, up: np.ndarray
+              ) -> dict[str, float]:
+    """Point the browser's camera from ``eye`` at ``target``; the canvas box once it is there."""
+    client.camera.up_direction = up
+    client.camera.position = eye
+    client.camera.look_at = target
+    wait_until(lambda: np.allclose(client.camera.look_at, target, atol=1e-3)
+               and np.allclose(client.camera.position, eye, atol=1e-3),
+               what="the browser's camera")
+    time.sleep(0.5)
+    box: dict[str, float] = page.locator("canvas").first.bounding_box()
+    return box
+
+
+def click_world(page: Any, client: Any, eye: np.ndarray, target: np.ndarray,
+                up: np.ndarray) -> None:
+    """Look from ``eye`` at ``target`` and click the canvas where ``target`` shows."""
+    canvas = look_from(page, client, eye, target, up)
+    sx, sy = screen_from_world(client.camera, target, canvas["width"], canvas["height"])
+    page.mouse.click(canvas["x"] + sx, canvas["y"] + sy)
