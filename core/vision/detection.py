@@ -62,6 +62,24 @@ import numpy as np
 from core.data.recording import MarkerSpec
 from core.errors import VisionError
 from core.vision.camera import Camera
+from core.vision.kernels import (
+    ST_BOTTOM,
+    ST_COUNT,
+    ST_HL,
+    ST_LEFT,
+    ST_RIGHT,
+    ST_SX,
+    ST_SXX,
+    ST_SXY,
+    ST_SY,
+    ST_SYY,
+    ST_TOP,
+    ST_WIN,
+    label_windows,
+    mean_table,
+    range_bits,
+    reduce_windows,
+)
 from core.vision.rig import Rig
 
 
@@ -186,6 +204,9 @@ class MarkerDetector:
             self._ranges = self._ranges + bright
         self._hl_range = (np.array([0, 0, c.highlight_v_min]),
                           np.array([179, max(int(lo[1]) - 1, 0), 255]))
+        # the same ranges as the compiled kernel takes them
+        self._bits = range_bits(np.array([r[0] for r in self._ranges]),
+                                np.array([r[1] for r in self._ranges]), *self._hl_range)
         depths = [float(cam.depth(wp[None])[0]) for cam in self.cameras]
         for cam, z in zip(self.cameras, depths, strict=True):
             if z <= 0:
@@ -194,6 +215,7 @@ class MarkerDetector:
         radii = [0.5 * self.markers.diameter_mm * cam.focal_px / z
                  for cam, z in zip(self.cameras, depths, strict=True)]
         self.scale = max(1, int(np.floor(min(radii) / self.config.target_radius_px)))
+        self._mean_table = mean_table(self.scale)
         self.limits = tuple(self._limits(cam) for cam in self.cameras)
         # the same, one array per field (indexed by camera), for the vectorized checks
         self._lim = {name: np.array([getattr(lim, name) for lim in self.limits])
@@ -230,16 +252,6 @@ class MarkerDetector:
             return img
         h, w = img.shape[0] // s, img.shape[1] // s
         return np.ascontiguousarray(img[s // 2:h * s:s, s // 2:w * s:s])
-
-    def _reduce(self, img: np.ndarray) -> np.ndarray:
-        """The processing resolution of an image region whose sides are multiples of
-        ``scale``: block means (``reduction="area"``) or every ``scale``-th pixel."""
-        s = self.scale
-        if s == 1:
-            return img
-        if self.config.reduction == "subsample":
-            return img[s // 2::s, s // 2::s]
-        return _block_mean(img, s)
 
     # ------------------------------------------------------------------ public API
     def detect(self, images: Sequence[np.ndarray]) -> list[Detections]:
@@ -347,47 +359,31 @@ class MarkerDetector:
         """
         cfg = self.config
         s = self.scale
-        n_win = cam_idx.shape[0]
         heights = np.array([img.shape[0] // s for img in images])
         widths = np.array([img.shape[1] // s for img in images])
         sx = min(size, int(widths.min()))
         sy = min(size, int(heights.min()))
         ox = np.minimum(np.maximum(origins[:, 0], 0), widths[cam_idx] - sx)
         oy = np.minimum(np.maximum(origins[:, 1], 0), heights[cam_idx] - sy)
-        # windows side by side in one wide image, one empty column between neighbours
-        # (OpenCV is fast on wide images and slow on tall narrow ones)
+        # windows side by side in one wide image, one empty column between neighbours (the
+        # stacking the partly hidden blobs' contour work below needs); the compiled kernel
+        # reduces, classifies and labels them (see core.vision.kernels)
         pitch = sx + 1
-        total = n_win * pitch
-        # each camera's windows are cut from one reduced crop of the region they span (the
-        # reduction costs per pixel; windows of neighbouring markers overlap, the crop counts
-        # every pixel once)
-        buf = np.zeros((sy, n_win, pitch, 3), np.uint8)
-        for c in np.unique(cam_idx):
-            sel = np.flatnonzero(cam_idx == c)
-            x0, y0 = int(ox[sel].min()), int(oy[sel].min())
-            x1, y1 = int(ox[sel].max()) + sx, int(oy[sel].max()) + sy
-            red = self._reduce(images[c][y0 * s:y1 * s, x0 * s:x1 * s])
-            for w in sel:
-                buf[:, w, :sx] = red[oy[w] - y0:oy[w] - y0 + sy, ox[w] - x0:ox[w] - x0 + sx]
-        small = buf.reshape(sy, total, 3)
-        hsv = cv2.cvtColor(small.reshape(1, sy * total, 3), cv2.COLOR_BGR2HSV)
-        mask3 = self._in_range(hsv).reshape(sy, n_win, pitch)
-        mask3[:, :, sx] = 0
-        mask = mask3.reshape(sy, total)
-        # (connectedComponentsWithStats is several times slower than the labelling alone)
-        n_lab, lab = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
+        if max(int(widths.max()), int(heights.max())) * sx * sy >= 1 << 24:
+            raise VisionError(f"search windows of {sx}x{sy} px are too large; use a smaller "
+                              "window radius")
+        buf = reduce_windows(tuple(np.ascontiguousarray(img) for img in images),
+                             cam_idx.astype(np.int64), ox.astype(np.int64),
+                             oy.astype(np.int64), sx, sy, pitch, s, cfg.reduction == "area",
+                             self._mean_table)
+        hsv = cv2.cvtColor(buf.reshape(1, -1, 3), cv2.COLOR_BGR2HSV).reshape(buf.shape)
+        lab, hl, st = label_windows(hsv, cam_idx.shape[0], sx, pitch, self._bits)
+        n_lab = st.shape[0]
         if n_lab <= 1:
             return [Detections.empty() for _ in images]
-        xy = cv2.findNonZero(mask).reshape(-1, 2)
-        colg, ly = xy[:, 0], xy[:, 1]
-        lbl = lab[ly, colg]
-        cnt = np.bincount(lbl, minlength=n_lab).astype(np.float64)
+        cnt = st[:, ST_COUNT].astype(np.float64)
         m = np.maximum(cnt, 1.0)
-        fx = colg.astype(np.float64)  # stacked-image coordinates
-        fy = ly.astype(np.float64)
-        sum_x = np.bincount(lbl, weights=fx, minlength=n_lab)
-        # every pixel of a blob lies in one window, so does its mean
-        lab_win = np.minimum((sum_x / m) // pitch, n_win - 1).astype(np.int64)
+        lab_win = st[:, ST_WIN]
         lab_cam = cam_idx[lab_win]
         # size gate on the visible area before any further work
         a_min = self._lim["area_min"][lab_cam] * cfg.min_fill
@@ -398,23 +394,9 @@ class MarkerDetector:
             return [Detections.empty() for _ in images]
         # which window edges a blob touches, which of those are image edges, and whether a
         # highlight pixel is next to it
-        lab3 = lab.reshape(sy, n_win, pitch)
-        e_top = _labels_in(lab3[0, :, :sx], n_lab)
-        e_bottom = _labels_in(lab3[sy - 1, :, :sx], n_lab)
-        e_left = _labels_in(lab3[:, :, 0], n_lab)
-        e_right = _labels_in(lab3[:, :, sx - 1], n_lab)
-        hl = cv2.bitwise_and(cv2.inRange(hsv, *self._hl_range).reshape(sy, total),
-                             cv2.bitwise_not(mask))
-        near = cv2.bitwise_and(cv2.dilate(hl, np.ones((3, 3), np.uint8)), mask)
-        near_xy = cv2.findNonZero(near)
-        if near_xy is None:
-            touch_hl = np.zeros(n_lab, bool)
-        else:
-            near_xy = near_xy.reshape(-1, 2)
-            touch_hl = _labels_in(lab[near_xy[:, 1], near_xy[:, 0]], n_lab)
-        if max(int(widths.max()), int(heights.max())) * sx * sy >= 1 << 24:
-            raise VisionError(f"search windows of {sx}x{sy} px are too large; use a smaller "
-                              "window radius")
+        e_top, e_bottom = st[:, ST_TOP] > 0, st[:, ST_BOTTOM] > 0
+        e_left, e_right = st[:, ST_LEFT] > 0, st[:, ST_RIGHT] > 0
+        touch_hl = st[:, ST_HL] > 0
         wx, wy = ox[lab_win], oy[lab_win]
         W = widths[lab_cam]
         H = heights[lab_cam]
@@ -423,19 +405,18 @@ class MarkerDetector:
         touch_win = ((e_left & ~i_left) | (e_top & ~i_top) | (e_right & ~i_right)
                      | (e_bottom & ~i_bottom))
         touch_img = i_left | i_top | i_right | i_bottom
-        # first and second moments per blob
-        sum_y = np.bincount(lbl, weights=fy, minlength=n_lab)
-        mx = sum_x / m
-        my = sum_y / m
-        cxx = np.bincount(lbl, weights=fx * fx, minlength=n_lab) / m - mx * mx
-        cyy = np.bincount(lbl, weights=fy * fy, minlength=n_lab) / m - my * my
-        cxy = np.bincount(lbl, weights=fx * fy, minlength=n_lab) / m - mx * my
-        mx = mx - lab_win * pitch + wx  # image coordinates (reduced image)
+        # first and second moments per blob (window coordinates, exact integer sums)
+        mx = st[:, ST_SX] / m
+        my = st[:, ST_SY] / m
+        cxx = st[:, ST_SXX] / m - mx * mx
+        cyy = st[:, ST_SYY] / m - my * my
+        cxy = st[:, ST_SXY] / m - mx * my
+        mx = mx + wx  # image coordinates (reduced image)
         my = my + wy
         # identity of a blob across overlapping windows: camera, area, summed image coords
-        keys = (lab_cam.astype(np.int64) << 14) + cnt.astype(np.int64)
-        keys = (keys << 24) + np.round(mx * cnt).astype(np.int64)
-        keys = (keys << 24) + np.round(my * cnt).astype(np.int64)
+        keys = (lab_cam.astype(np.int64) << 14) + st[:, ST_COUNT]
+        keys = (keys << 24) + st[:, ST_SX] + wx * st[:, ST_COUNT]
+        keys = (keys << 24) + st[:, ST_SY] + wy * st[:, ST_COUNT]
         labels = np.flatnonzero(cand & ~touch_win)
         # one blob seen through several overlapping windows is reported once
         _, uniq = np.unique(keys[labels], return_index=True)
@@ -601,30 +582,6 @@ class MarkerDetector:
         a[fit], b[fit], share[fit] = a_fit[fit], b_fit[fit], sh[fit]
         ok |= fit
         return x, y, area, a, b, share, hidden_any, ok
-
-
-def _block_mean(img: np.ndarray, s: int) -> np.ndarray:
-    """Means of the ``s x s`` blocks of ``img`` (whose sides are multiples of ``s``).
-
-    Always the pixels of ``cv2.resize(..., INTER_AREA)``. OpenCV has a fast path for even
-    factors only; for odd ones a box filter anchored at each block's corner followed by every
-    ``s``-th pixel gives the same pixels bit for bit (checked in the tests) in about 40 % of
-    the time (the bundled sample is reduced by 3).
-    """
-    if s % 2 == 0:
-        return cv2.resize(img, (img.shape[1] // s, img.shape[0] // s),
-                          interpolation=cv2.INTER_AREA)
-    box = cv2.blur(img, (s, s), anchor=(0, 0))
-    return cv2.resize(box, (img.shape[1] // s, img.shape[0] // s),
-                      interpolation=cv2.INTER_NEAREST)
-
-
-def _labels_in(labels: np.ndarray, n_lab: int) -> np.ndarray:
-    """(n_lab,) bool: which labels occur in ``labels`` (the background label 0 never)."""
-    out = np.zeros(n_lab, bool)
-    out[labels.ravel()] = True
-    out[0] = False
-    return out
 
 
 def _outline_shares(pts: np.ndarray, blob: np.ndarray, ell: np.ndarray, K: int

@@ -218,16 +218,6 @@ def test_hue_range_wrapping_round_red() -> None:
     assert cam is rig.cameras[0]
 
 
-@pytest.mark.parametrize("s", [2, 3, 4, 5, 6, 7])
-def test_block_mean_equals_opencv_area_resize(s: int) -> None:
-    from core.vision.detection import _block_mean
-
-    rng = np.random.default_rng(s)
-    img = rng.integers(0, 256, size=(7 * s, 29 * s, 3), dtype=np.uint8)
-    ref = cv2.resize(img, (29, 7), interpolation=cv2.INTER_AREA)
-    np.testing.assert_array_equal(_block_mean(img, s), ref)
-
-
 def test_batched_circle_fit_recovers_arcs_and_flags_degenerate_sets() -> None:
     from core.vision.detection import _fit_circles
 
