@@ -63,22 +63,15 @@ from core.data.recording import MarkerSpec
 from core.errors import VisionError
 from core.vision.camera import Camera
 from core.vision.kernels import (
-    ST_BOTTOM,
-    ST_COUNT,
-    ST_HL,
-    ST_LEFT,
-    ST_RIGHT,
-    ST_SX,
-    ST_SXX,
-    ST_SXY,
-    ST_SY,
-    ST_SYY,
-    ST_TOP,
     ST_WIN,
+    blob_rows,
+    fit_circles,
     label_windows,
     mean_table,
+    outline_shares,
     range_bits,
     reduce_windows,
+    select_blobs,
 )
 from core.vision.rig import Rig
 
@@ -220,6 +213,8 @@ class MarkerDetector:
         # the same, one array per field (indexed by camera), for the vectorized checks
         self._lim = {name: np.array([getattr(lim, name) for lim in self.limits])
                      for name in _SizeLimits.__dataclass_fields__}
+        self._lim_table = np.column_stack([self._lim[name] for name in (
+            "area_nominal", "area_min", "area_max", "radius_max", "min_roundness")])
 
     # ------------------------------------------------------------------ size criterion
     def _limits(self, cam: Camera) -> _SizeLimits:
@@ -381,83 +376,25 @@ class MarkerDetector:
         n_lab = st.shape[0]
         if n_lab <= 1:
             return [Detections.empty() for _ in images]
-        cnt = st[:, ST_COUNT].astype(np.float64)
-        m = np.maximum(cnt, 1.0)
-        lab_win = st[:, ST_WIN]
-        lab_cam = cam_idx[lab_win]
-        # size gate on the visible area before any further work
-        a_min = self._lim["area_min"][lab_cam] * cfg.min_fill
-        a_max = self._lim["area_max"][lab_cam]
-        cand = (cnt >= a_min) & (cnt <= a_max)
-        cand[0] = False
-        if not np.any(cand):
+        labels, geom = select_blobs(st, cam_idx, ox, oy, sx, sy, widths, heights, self._lim_table,
+                                    cfg.min_fill)
+        if labels.size == 0:
             return [Detections.empty() for _ in images]
-        # which window edges a blob touches, which of those are image edges, and whether a
-        # highlight pixel is next to it
-        e_top, e_bottom = st[:, ST_TOP] > 0, st[:, ST_BOTTOM] > 0
-        e_left, e_right = st[:, ST_LEFT] > 0, st[:, ST_RIGHT] > 0
-        touch_hl = st[:, ST_HL] > 0
-        wx, wy = ox[lab_win], oy[lab_win]
-        W = widths[lab_cam]
-        H = heights[lab_cam]
-        i_left, i_top = e_left & (wx == 0), e_top & (wy == 0)
-        i_right, i_bottom = e_right & (wx + sx == W), e_bottom & (wy + sy == H)
-        touch_win = ((e_left & ~i_left) | (e_top & ~i_top) | (e_right & ~i_right)
-                     | (e_bottom & ~i_bottom))
-        touch_img = i_left | i_top | i_right | i_bottom
-        # first and second moments per blob (window coordinates, exact integer sums)
-        mx = st[:, ST_SX] / m
-        my = st[:, ST_SY] / m
-        cxx = st[:, ST_SXX] / m - mx * mx
-        cyy = st[:, ST_SYY] / m - my * my
-        cxy = st[:, ST_SXY] / m - mx * my
-        mx = mx + wx  # image coordinates (reduced image)
-        my = my + wy
-        # identity of a blob across overlapping windows: camera, area, summed image coords
-        keys = (lab_cam.astype(np.int64) << 14) + st[:, ST_COUNT]
-        keys = (keys << 24) + st[:, ST_SX] + wx * st[:, ST_COUNT]
-        keys = (keys << 24) + st[:, ST_SY] + wy * st[:, ST_COUNT]
-        labels = np.flatnonzero(cand & ~touch_win)
-        # one blob seen through several overlapping windows is reported once
-        _, uniq = np.unique(keys[labels], return_index=True)
-        labels = labels[np.sort(uniq)]
-        lw = lab_win[labels]
-        lc = lab_cam[labels]
-        x = mx[labels]
-        y = my[labels]
-        area = cnt[labels]
-        a, b = _axes(cxx[labels], cyy[labels], cxy[labels])
+        lw = st[labels, ST_WIN]
+        lc = cam_idx[lw]
         seen_share = np.ones(labels.size)
         partial = np.zeros(labels.size, bool)
         ok = np.ones(labels.size, bool)
-        part = np.flatnonzero(touch_img[labels] | touch_hl[labels])
+        part = np.flatnonzero(geom[:, 5])
         if part.size:
             px, py, parea, pa, pb, pshare, ppart, pok = self._partials(
                 lab, hl, labels[part], lw[part], lc[part], pitch, sx, ox, oy, widths, heights)
-            x[part], y[part], area[part], a[part], b[part] = px, py, parea, pa, pb
+            geom[part, :5] = np.column_stack([px, py, parea, pa, pb])
             seen_share[part], partial[part] = pshare, ppart
             ok[part] &= pok
-        nominal = self._lim["area_nominal"][lc]
-        lo = self._lim["area_min"][lc]
-        hi = self._lim["area_max"][lc]
-        rmin = self._lim["min_roundness"][lc]
-        ell = np.pi * a * b
-        full_area = np.where(partial, ell, area)
-        ok &= (full_area >= lo) & (full_area <= hi)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            round_ = np.where(a > 0, b / np.where(a > 0, a, 1.0), 0.0)
-            fill = np.where(ell > 0, area / np.where(ell > 0, ell, 1.0), 0.0)
-            q_fill = np.where(partial, np.minimum(fill, 1.0),
-                              np.minimum(fill, 1.0 / np.where(fill > 0, fill, 1.0)))
-        ok &= round_ >= rmin
-        ok &= ~partial | (fill >= cfg.min_fill)
-        q_area = np.minimum(area / nominal, nominal / area)
-        q = q_area * round_ * q_fill * seen_share
-        ok &= q >= cfg.min_quality
-        rows = np.stack([(x + 0.5) * s - 0.5, (y + 0.5) * s - 0.5, area * s * s, a * s, b * s,
-                         q, partial.astype(np.float64),
-                         window_ids[lw].astype(np.float64)], axis=1)
-        return [_pack(rows[ok & (lc == c)]) for c in range(len(images))]
+        rows, passed = blob_rows(geom, seen_share, partial, ok, lc, lw, window_ids,
+                                 self._lim_table, s, cfg.min_fill, cfg.min_quality)
+        return [_pack(rows[passed & (lc == c)]) for c in range(len(images))]
 
     def _partials(self, lab: np.ndarray, hl: np.ndarray, labels: np.ndarray,
                   wins: np.ndarray, cams: np.ndarray, pitch: int, sx: int, ox: np.ndarray,
@@ -547,19 +484,21 @@ class MarkerDetector:
             ell[k] = ex, ey, d1, d2, ang
         fit &= np.all(np.isfinite(ell[:, :2]), axis=1) & (ell[:, 2] > 0) & (ell[:, 3] > 0)
         in_fit = fit[keep_blob]
-        sh = _outline_shares(keep_pts[in_fit], keep_blob[in_fit], ell, K)
+        sh = outline_shares(keep_pts[in_fit], keep_blob[in_fit], ell)
         # an ellipse fitted to a short arc is ill-determined: a circle instead
         arc = fit & (sh < 0.7)
         if arc.any():
             ks = np.flatnonzero(arc)
-            circ = _fit_circles([keep_pts[starts[k]:starts[k + 1]] for k in ks])
+            circ = fit_circles(keep_pts, starts, ks)
             good = np.all(np.isfinite(circ), axis=1) & (circ[:, 2] > 0)
             fit[ks[~good]] = False
             ks = ks[good]
             ell[ks] = np.column_stack([circ[good, 0], circ[good, 1], 2 * circ[good, 2],
                                        2 * circ[good, 2], np.zeros(ks.size)])
-            in_arc = np.isin(keep_blob, ks)
-            sh_c = _outline_shares(keep_pts[in_arc], keep_blob[in_arc], ell, K)
+            is_arc = np.zeros(K, bool)
+            is_arc[ks] = True
+            in_arc = is_arc[keep_blob]
+            sh_c = outline_shares(keep_pts[in_arc], keep_blob[in_arc], ell)
             sh[ks] = sh_c[ks]
         fit &= sh >= cfg.min_boundary_seen
         # the centre of a marker seen more than half lies on its visible part
@@ -582,90 +521,6 @@ class MarkerDetector:
         a[fit], b[fit], share[fit] = a_fit[fit], b_fit[fit], sh[fit]
         ok |= fit
         return x, y, area, a, b, share, hidden_any, ok
-
-
-def _outline_shares(pts: np.ndarray, blob: np.ndarray, ell: np.ndarray, K: int
-                    ) -> np.ndarray:
-    """The share of each fitted outline that the blob's visible boundary points cover, for
-    K blobs at once: the angle of every point around its ellipse (or circle) in bins of
-    about 1.5 px of outline, and the share of bins hit.
-
-    ``pts`` (N, 2) with their blob index ``blob`` (N,); ``ell`` (K, 5) rows ``ex, ey, d1,
-    d2, angle_deg`` (diameters). Returns (K,) shares (meaningless for a blob without
-    points).
-    """
-    if pts.shape[0] == 0:
-        return np.zeros(K)
-    e = ell[blob]
-    th = np.deg2rad(e[:, 4])
-    rx, ry = pts[:, 0] - e[:, 0], pts[:, 1] - e[:, 1]
-    u = (rx * np.cos(th) + ry * np.sin(th)) / (0.5 * e[:, 2])
-    v = (-rx * np.sin(th) + ry * np.cos(th)) / (0.5 * e[:, 3])
-    span = ell[:, 2] + ell[:, 3]
-    span = np.where(np.isfinite(span), span, 0.0)
-    n_bins = np.maximum(12, (0.5 * np.pi * span / 1.5).astype(np.int64))
-    nb = n_bins[blob]
-    bins = np.floor((np.arctan2(v, u) + np.pi) / (2 * np.pi) * nb).astype(np.int64) % nb
-    offset = np.concatenate([[0], np.cumsum(n_bins)])
-    seen = np.zeros(int(offset[-1]), bool)
-    seen[offset[blob] + bins] = True
-    return np.add.reduceat(seen.astype(np.int64), offset[:-1]) / n_bins
-
-
-def _fit_circles(point_sets: Sequence[np.ndarray]) -> np.ndarray:
-    """Least-squares circles through K sets of (N_k, 2) points: (K, 3) centre x, y, radius.
-
-    Algebraic (Kasa) start, then Gauss-Newton on the geometric point-to-circle distances,
-    all sets at once (padded, with weights; a frame of highlight-cut markers holds a dozen
-    of them, and numpy's cost is per operation). NaN where a set is degenerate.
-    """
-    K = len(point_sets)
-    n_max = max(p.shape[0] for p in point_sets)
-    x = np.zeros((K, n_max))
-    y = np.zeros((K, n_max))
-    wt = np.zeros((K, n_max))
-    for k, p in enumerate(point_sets):
-        x[k, :p.shape[0]] = p[:, 0]
-        y[k, :p.shape[0]] = p[:, 1]
-        wt[k, :p.shape[0]] = 1.0
-    n = wt.sum(axis=1)
-    # circle x^2 + y^2 + D x + E y + F = 0: (A^T A) [D E F] = -A^T z with A = [x y 1]
-    z = (x * x + y * y) * wt
-    M = np.empty((K, 3, 3))
-    M[:, 0, 0], M[:, 0, 1], M[:, 0, 2] = (x * x * wt).sum(1), (x * y * wt).sum(1), (x * wt).sum(1)
-    M[:, 1, 1], M[:, 1, 2], M[:, 2, 2] = (y * y * wt).sum(1), (y * wt).sum(1), n
-    M[:, 1, 0], M[:, 2, 0], M[:, 2, 1] = M[:, 0, 1], M[:, 0, 2], M[:, 1, 2]
-    rhs = -np.stack([(x * z).sum(1), (y * z).sum(1), z.sum(1)], axis=1)
-    out = np.full((K, 3), np.nan)
-    good = np.abs(np.linalg.det(M)) > 1e-12 * np.einsum("kii->k", M) ** 3
-    if not good.any():
-        return out
-    sol = np.zeros((K, 3))
-    sol[good] = np.linalg.solve(M[good], rhs[good][..., None])[..., 0]
-    cx, cy = -0.5 * sol[:, 0], -0.5 * sol[:, 1]
-    r2 = cx * cx + cy * cy - sol[:, 2]
-    good &= r2 > 0
-    r = np.sqrt(np.where(good, r2, 1.0))
-    for _ in range(8):
-        dx, dy = x - cx[:, None], y - cy[:, None]
-        dist = np.maximum(np.sqrt(dx * dx + dy * dy), 1e-12)
-        ux, uy = dx / dist * wt, dy / dist * wt  # J = -[ux, uy, 1], residual dist - r
-        res = (dist - r[:, None]) * wt
-        J = np.empty((K, 3, 3))
-        J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = (ux * ux).sum(1), (ux * uy).sum(1), ux.sum(1)
-        J[:, 1, 1], J[:, 1, 2], J[:, 2, 2] = (uy * uy).sum(1), uy.sum(1), n
-        J[:, 1, 0], J[:, 2, 0], J[:, 2, 1] = J[:, 0, 1], J[:, 0, 2], J[:, 1, 2]
-        g = np.stack([(ux * res).sum(1), (uy * res).sum(1), res.sum(1)], axis=1)
-        good &= np.abs(np.linalg.det(J)) > 1e-12 * np.einsum("kii->k", J) ** 3
-        if not good.any():
-            return out
-        step = np.zeros((K, 3))
-        step[good] = np.linalg.solve(J[good], g[good][..., None])[..., 0]
-        cx, cy, r = cx + step[:, 0], cy + step[:, 1], r + step[:, 2]
-        if np.abs(step[good]).max() < 1e-6:
-            break
-    out[good] = np.stack([cx, cy, r], axis=1)[good]
-    return out
 
 
 def _axes(cxx: np.ndarray, cyy: np.ndarray, cxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -46,7 +46,7 @@ def mean_table(s: int) -> np.ndarray:
     return np.ascontiguousarray(out.reshape(-1))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def reduce_windows(images: tuple, cam_idx: np.ndarray, ox: np.ndarray, oy: np.ndarray,
                    sx: int, sy: int, pitch: int, s: int, area_mode: bool, table: np.ndarray
                    ) -> np.ndarray:
@@ -128,7 +128,7 @@ def range_bits(lo: np.ndarray, hi: np.ndarray, hl_lo: np.ndarray, hl_hi: np.ndar
     return bits
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def label_windows(hsv: np.ndarray, n_win: int, sx: int, pitch: int, bits: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Label the marker blobs of K windows laid side by side.
@@ -273,7 +273,7 @@ def label_windows(hsv: np.ndarray, n_win: int, sx: int, pitch: int, bits: np.nda
     return lab, hl, out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _root(parent: np.ndarray, i: int) -> int:
     while parent[i] != i:
         parent[i] = parent[parent[i]]
@@ -281,7 +281,276 @@ def _root(parent: np.ndarray, i: int) -> int:
     return i
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _squares_to(k: int) -> int:
     """0^2 + 1^2 + ... + k^2 (0 for k < 1)."""
     return k * (k + 1) * (2 * k + 1) // 6 if k > 0 else 0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve3(M: np.ndarray, b: np.ndarray) -> tuple[bool, np.ndarray]:
+    """x with M x = b for a 3x3 M (Gaussian elimination, partial pivoting); False where M
+    is singular by the test ``|det M| <= 1e-12 trace(M)^3``."""
+    A = M.copy()
+    x = b.copy()
+    det = 1.0
+    for col in range(3):
+        p = col
+        for r in range(col + 1, 3):
+            if abs(A[r, col]) > abs(A[p, col]):
+                p = r
+        if p != col:
+            for c in range(3):
+                A[col, c], A[p, c] = A[p, c], A[col, c]
+            x[col], x[p] = x[p], x[col]
+            det = -det
+        det *= A[col, col]
+        if A[col, col] == 0.0:
+            return False, x
+        for r in range(col + 1, 3):
+            f = A[r, col] / A[col, col]
+            for c in range(col, 3):
+                A[r, c] -= f * A[col, c]
+            x[r] -= f * x[col]
+    tr = M[0, 0] + M[1, 1] + M[2, 2]
+    if not abs(det) > 1e-12 * tr**3:
+        return False, x
+    for r in range(2, -1, -1):
+        for c in range(r + 1, 3):
+            x[r] -= A[r, c] * x[c]
+        x[r] /= A[r, r]
+    return True, x
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def fit_circles(pts: np.ndarray, starts: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Least-squares circles through point sets: (M, 3) centre x, y and radius of the sets
+    ``pts[starts[k]:starts[k + 1]]`` for k in ``which``; NaN where a set is degenerate.
+
+    Algebraic (Kasa) start, then Gauss-Newton on the geometric point-to-circle distances
+    (at most 8 steps, until a step is below 1e-6 px).
+    """
+    out = np.full((which.shape[0], 3), np.nan)
+    M = np.empty((3, 3))
+    g = np.empty(3)
+    for i in range(which.shape[0]):
+        p = pts[starts[which[i]]:starts[which[i] + 1]]
+        n = p.shape[0]
+        # circle x^2 + y^2 + D x + E y + F = 0: (A^T A) [D E F] = -A^T z with A = [x y 1]
+        M[:] = 0.0
+        g[:] = 0.0
+        for j in range(n):
+            x, y = p[j, 0], p[j, 1]
+            z = x * x + y * y
+            M[0, 0] += x * x
+            M[0, 1] += x * y
+            M[0, 2] += x
+            M[1, 1] += y * y
+            M[1, 2] += y
+            g[0] -= x * z
+            g[1] -= y * z
+            g[2] -= z
+        M[2, 2] = n
+        M[1, 0], M[2, 0], M[2, 1] = M[0, 1], M[0, 2], M[1, 2]
+        ok, sol = _solve3(M, g)
+        if not ok:
+            continue
+        cx, cy = -0.5 * sol[0], -0.5 * sol[1]
+        r2 = cx * cx + cy * cy - sol[2]
+        if not r2 > 0:
+            continue
+        r = np.sqrt(r2)
+        for _ in range(8):
+            M[:] = 0.0
+            g[:] = 0.0
+            for j in range(n):
+                dx, dy = p[j, 0] - cx, p[j, 1] - cy
+                dist = max(np.sqrt(dx * dx + dy * dy), 1e-12)
+                ux, uy = dx / dist, dy / dist  # J = -[ux, uy, 1], residual dist - r
+                res = dist - r
+                M[0, 0] += ux * ux
+                M[0, 1] += ux * uy
+                M[0, 2] += ux
+                M[1, 1] += uy * uy
+                M[1, 2] += uy
+                g[0] += ux * res
+                g[1] += uy * res
+                g[2] += res
+            M[2, 2] = n
+            M[1, 0], M[2, 0], M[2, 1] = M[0, 1], M[0, 2], M[1, 2]
+            ok, step = _solve3(M, g)
+            if not ok:
+                break
+            cx, cy, r = cx + step[0], cy + step[1], r + step[2]
+            if max(abs(step[0]), abs(step[1]), abs(step[2])) < 1e-6:
+                break
+        if ok:
+            out[i, 0], out[i, 1], out[i, 2] = cx, cy, r
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def outline_shares(pts: np.ndarray, blob: np.ndarray, ell: np.ndarray) -> np.ndarray:
+    """The share of each fitted outline that its blob's visible boundary points cover: the
+    angle of every point around its ellipse (or circle) in bins of about 1.5 px of outline,
+    and the share of bins hit.
+
+    ``pts`` (N, 2) with their blob index ``blob`` (N,); ``ell`` (K, 5) rows ``ex, ey, d1,
+    d2, angle_deg`` (diameters). Returns (K,) shares (0 for a blob without points or with a
+    non-finite ellipse).
+    """
+    K = ell.shape[0]
+    n_bins = np.zeros(K, np.int64)
+    offset = np.zeros(K + 1, np.int64)
+    for k in range(K):
+        span = ell[k, 2] + ell[k, 3]
+        if not np.isfinite(span):
+            span = 0.0
+        n_bins[k] = max(12, int(0.5 * np.pi * span / 1.5))
+        offset[k + 1] = offset[k] + n_bins[k]
+    seen = np.zeros(offset[K], np.bool_)
+    for i in range(pts.shape[0]):
+        k = blob[i]
+        th = np.deg2rad(ell[k, 4])
+        rx, ry = pts[i, 0] - ell[k, 0], pts[i, 1] - ell[k, 1]
+        u = (rx * np.cos(th) + ry * np.sin(th)) / (0.5 * ell[k, 2])
+        v = (-rx * np.sin(th) + ry * np.cos(th)) / (0.5 * ell[k, 3])
+        a = np.arctan2(v, u)
+        if not np.isfinite(a):
+            continue
+        nb = n_bins[k]
+        b = int(np.floor((a + np.pi) / (2 * np.pi) * nb)) % nb
+        seen[offset[k] + b] = True
+    out = np.zeros(K)
+    for k in range(K):
+        hit = 0
+        for b in range(offset[k], offset[k + 1]):
+            hit += seen[b]
+        out[k] = hit / n_bins[k]
+    return out
+
+
+# columns of the per-camera size limits that select_blobs and blob_rows take
+LIM_NOMINAL, LIM_AREA_MIN, LIM_AREA_MAX, LIM_RADIUS_MAX, LIM_ROUNDNESS = 0, 1, 2, 3, 4
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def semi_axes(cxx: float, cyy: float, cxy: float) -> tuple[float, float]:
+    """Semi-axes (major, minor) of a uniform ellipse with these central second moments, px;
+    the variance of the pixel grid (1/12 px^2 per axis) is removed first."""
+    tr = 0.5 * (cxx + cyy)
+    d = np.sqrt(max(0.25 * (cxx - cyy) ** 2 + cxy * cxy, 0.0))
+    return (2.0 * np.sqrt(max(tr + d - 1.0 / 12.0, 0.0)),
+            2.0 * np.sqrt(max(tr - d - 1.0 / 12.0, 0.0)))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def select_blobs(st: np.ndarray, cam_idx: np.ndarray, ox: np.ndarray, oy: np.ndarray,
+                 sx: int, sy: int, widths: np.ndarray, heights: np.ndarray, lim: np.ndarray,
+                 min_fill: float) -> tuple[np.ndarray, np.ndarray]:
+    """The blobs of :func:`label_windows` worth measuring, each once.
+
+    A blob passes the size gate on its visible area (``min_fill`` of the smallest marker up
+    to the largest), must not touch its window's edge unless that edge is the image's, and
+    a blob seen through several overlapping windows (same camera, area and summed image
+    coordinates) is kept in its first window only.
+
+    Returns
+    -------
+    labels : (M,) int64, ascending
+    geom : (M, 6) float64: centre x, y (reduced image), area, semi-axes a, b, and 1.0 where
+        the outline may be partly hidden (it touches the image edge or a highlight)
+    """
+    n_lab = st.shape[0]
+    keys = np.empty(n_lab, np.int64)
+    labels = np.empty(n_lab, np.int64)
+    n = 0
+    for k in range(1, n_lab):
+        w = st[k, ST_WIN]
+        c = cam_idx[w]
+        cnt = st[k, ST_COUNT]
+        if not (cnt >= lim[c, LIM_AREA_MIN] * min_fill and cnt <= lim[c, LIM_AREA_MAX]):
+            continue
+        wx, wy = ox[w], oy[w]
+        if ((st[k, ST_LEFT] != 0 and wx != 0) or (st[k, ST_TOP] != 0 and wy != 0)
+                or (st[k, ST_RIGHT] != 0 and wx + sx != widths[c])
+                or (st[k, ST_BOTTOM] != 0 and wy + sy != heights[c])):
+            continue
+        key = (c << 14) + cnt
+        key = (key << 24) + st[k, ST_SX] + wx * cnt
+        keys[n] = (key << 24) + st[k, ST_SY] + wy * cnt
+        labels[n] = k
+        n += 1
+    order = np.argsort(keys[:n], kind="mergesort")  # stable: the first of equal keys first
+    keep = np.ones(n, np.bool_)
+    for i in range(1, n):
+        if keys[order[i]] == keys[order[i - 1]]:
+            keep[order[i]] = False
+    m = 0
+    for i in range(n):
+        m += keep[i]
+    out = np.empty(m, np.int64)
+    geom = np.empty((m, 6))
+    j = 0
+    for i in range(n):
+        if not keep[i]:
+            continue
+        k = labels[i]
+        w = st[k, ST_WIN]
+        c = cam_idx[w]
+        cnt = float(st[k, ST_COUNT])
+        mx, my = st[k, ST_SX] / cnt, st[k, ST_SY] / cnt
+        a, b = semi_axes(st[k, ST_SXX] / cnt - mx * mx, st[k, ST_SYY] / cnt - my * my,
+                         st[k, ST_SXY] / cnt - mx * my)
+        on_edge = ((st[k, ST_LEFT] != 0 and ox[w] == 0) or (st[k, ST_TOP] != 0 and oy[w] == 0)
+                   or (st[k, ST_RIGHT] != 0 and ox[w] + sx == widths[c])
+                   or (st[k, ST_BOTTOM] != 0 and oy[w] + sy == heights[c]))
+        out[j] = k
+        geom[j, 0], geom[j, 1], geom[j, 2] = mx + ox[w], my + oy[w], cnt
+        geom[j, 3], geom[j, 4] = a, b
+        geom[j, 5] = 1.0 if (on_edge or st[k, ST_HL] != 0) else 0.0
+        j += 1
+    return out, geom
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def blob_rows(geom: np.ndarray, share: np.ndarray, partial: np.ndarray, ok: np.ndarray,
+              cams: np.ndarray, wins: np.ndarray, window_ids: np.ndarray, lim: np.ndarray,
+              s: int, min_fill: float, min_quality: float) -> tuple[np.ndarray, np.ndarray]:
+    """The size criterion and the quality of measured blobs, and their output rows.
+
+    ``geom`` (M, 5+): centre x, y (reduced image), visible area, semi-axes a, b; ``share``
+    the share of the outline seen; ``partial`` whether the outline was partly hidden (the
+    ellipse's area then stands for the marker's); ``ok`` whether the measurement worked.
+
+    Returns the rows (M, 8): x, y (px, full image), area (px^2), a, b (px), quality,
+    partial (0/1), search window (its index among the caller's windows, -1 in whole-image
+    mode); and (M,) bool: which rows pass.
+    """
+    m = geom.shape[0]
+    rows = np.empty((m, 8))
+    passed = np.empty(m, np.bool_)
+    for i in range(m):
+        x, y, area, a, b = geom[i, 0], geom[i, 1], geom[i, 2], geom[i, 3], geom[i, 4]
+        c = cams[i]
+        nominal = lim[c, LIM_NOMINAL]
+        ell = np.pi * a * b
+        good = ok[i]
+        full_area = ell if partial[i] else area
+        good = good and lim[c, LIM_AREA_MIN] <= full_area <= lim[c, LIM_AREA_MAX]
+        round_ = b / a if a > 0 else 0.0
+        fill = area / ell if ell > 0 else 0.0
+        if partial[i]:
+            q_fill = min(fill, 1.0)
+            good = good and fill >= min_fill
+        else:
+            q_fill = min(fill, 1.0 / fill if fill > 0 else 1.0)
+        good = good and round_ >= lim[c, LIM_ROUNDNESS]
+        q = min(area / nominal, nominal / area) * round_ * q_fill * share[i]
+        good = good and q >= min_quality
+        rows[i, 0], rows[i, 1] = (x + 0.5) * s - 0.5, (y + 0.5) * s - 0.5
+        rows[i, 2], rows[i, 3], rows[i, 4] = area * s * s, a * s, b * s
+        rows[i, 5], rows[i, 6] = q, 1.0 if partial[i] else 0.0
+        rows[i, 7] = window_ids[wins[i]]
+        passed[i] = good
+    return rows, passed

@@ -219,7 +219,7 @@ def test_hue_range_wrapping_round_red() -> None:
 
 
 def test_batched_circle_fit_recovers_arcs_and_flags_degenerate_sets() -> None:
-    from core.vision.detection import _fit_circles
+    from core.vision.kernels import fit_circles
 
     rng = np.random.default_rng(4)
     sets, truth = [], []
@@ -230,6 +230,7 @@ def test_batched_circle_fit_recovers_arcs_and_flags_degenerate_sets() -> None:
                     + rng.normal(0, 0.02, (30 + k, 2)))
         truth.append((cx, cy, r))
     sets.append(np.column_stack([np.arange(8.0), 2 * np.arange(8.0)]))  # collinear
-    got = _fit_circles(sets)
+    starts = np.cumsum([0] + [len(p) for p in sets])
+    got = fit_circles(np.concatenate(sets), starts, np.arange(len(sets)))
     np.testing.assert_allclose(got[:5], truth, atol=0.05)
     assert np.isnan(got[5]).all()
