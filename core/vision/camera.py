@@ -27,6 +27,7 @@ import numpy as np
 
 from core.data.recording import CameraCalibration
 from core.errors import VisionError
+from core.vision.projection_kernel import lens_table, project_all
 
 _DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
 
@@ -382,8 +383,12 @@ class CameraStack:
         self.cameras = tuple(cameras)
         self.R = np.stack([c.R for c in self.cameras])  # (C, 3, 3)
         self.t = np.stack([c.t for c in self.cameras])  # (C, 3)
-        self._RT = np.ascontiguousarray(np.swapaxes(self.R, 1, 2))
         self._lens = _Lens.of(self.cameras)
+        dist = np.stack([c.dist for c in self.cameras])
+        tilt = np.stack([_tilt_matrix(c.dist[12], c.dist[13]) for c in self.cameras])
+        self._table = lens_table(np.stack([c.K for c in self.cameras]), dist, tilt)
+        self._flags = (self._lens.distorted, self._lens.rational, self._lens.prism,
+                       self._lens.tilt is not None)
 
     def __len__(self) -> int:
         return len(self.cameras)
@@ -394,29 +399,16 @@ class CameraStack:
 
     def project(self, points_world: np.ndarray) -> np.ndarray:
         """(C, N, 2) float64, px: the points in every (distorted) image."""
-        pc = _points(points_world) @ self._RT + self.t[:, None]
-        u, v, _ = _distort(self._lens, pc[..., 0] / pc[..., 2], pc[..., 1] / pc[..., 2],
-                           jacobian=False)
-        return np.stack([u, v], axis=-1)
+        px, _ = project_all(self.R, self.t, self._table, *self._flags,
+                            np.ascontiguousarray(_points(points_world)), False)
+        return px
 
     def project_jacobian(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Projections (C, N, 2), px, and their Jacobians ``d pixel / d X`` (C, N, 2, 3),
-        px/mm, of (N, 3) world points in every camera."""
-        pc = _points(points_world) @ self._RT + self.t[:, None]  # (C, N, 3)
-        inv_z = 1.0 / pc[..., 2]
-        xn = pc[..., 0] * inv_z
-        yn = pc[..., 1] * inv_z
-        u, v, jac = _distort(self._lens, xn, yn, jacobian=True)
-        assert jac is not None
-        j00, j01, j10, j11 = jac
-        # d(xn, yn)/dX: rows (R_0 - xn R_2) / z and (R_1 - yn R_2) / z
-        R = self.R[:, None]  # (C, 1, 3, 3)
-        A = (R[..., 0, :] - xn[..., None] * R[..., 2, :]) * inv_z[..., None]  # (C, N, 3)
-        B = (R[..., 1, :] - yn[..., None] * R[..., 2, :]) * inv_z[..., None]
-        J = np.empty(pc.shape[:2] + (2, 3))
-        J[..., 0, :] = j00[..., None] * A + j01[..., None] * B
-        J[..., 1, :] = j10[..., None] * A + j11[..., None] * B
-        return np.stack([u, v], axis=-1), J
+        px/mm, of (N, 3) world points in every camera (compiled:
+        :mod:`core.vision.projection_kernel`)."""
+        return project_all(self.R, self.t, self._table, *self._flags,
+                           np.ascontiguousarray(_points(points_world)), True)
 
 
 def stack_of(cameras: Sequence[Camera] | CameraStack) -> CameraStack:
