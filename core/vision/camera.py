@@ -27,7 +27,7 @@ import numpy as np
 
 from core.data.recording import CameraCalibration
 from core.errors import VisionError
-from core.vision.projection_kernel import lens_table, project_all
+from core.vision.geometry_kernels import lens_table, project_all
 
 _DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
 
@@ -386,8 +386,8 @@ class CameraStack:
         self._lens = _Lens.of(self.cameras)
         dist = np.stack([c.dist for c in self.cameras])
         tilt = np.stack([_tilt_matrix(c.dist[12], c.dist[13]) for c in self.cameras])
-        self._table = lens_table(np.stack([c.K for c in self.cameras]), dist, tilt)
-        self._flags = (self._lens.distorted, self._lens.rational, self._lens.prism,
+        self.lens_table = lens_table(np.stack([c.K for c in self.cameras]), dist, tilt)
+        self.lens_flags = (self._lens.distorted, self._lens.rational, self._lens.prism,
                        self._lens.tilt is not None)
 
     def __len__(self) -> int:
@@ -399,15 +399,15 @@ class CameraStack:
 
     def project(self, points_world: np.ndarray) -> np.ndarray:
         """(C, N, 2) float64, px: the points in every (distorted) image."""
-        px, _ = project_all(self.R, self.t, self._table, *self._flags,
+        px, _ = project_all(self.R, self.t, self.lens_table, *self.lens_flags,
                             np.ascontiguousarray(_points(points_world)), False)
         return px
 
     def project_jacobian(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Projections (C, N, 2), px, and their Jacobians ``d pixel / d X`` (C, N, 2, 3),
         px/mm, of (N, 3) world points in every camera (compiled:
-        :mod:`core.vision.projection_kernel`)."""
-        return project_all(self.R, self.t, self._table, *self._flags,
+        :mod:`core.vision.geometry_kernels`)."""
+        return project_all(self.R, self.t, self.lens_table, *self.lens_flags,
                            np.ascontiguousarray(_points(points_world)), True)
 
 

@@ -65,10 +65,10 @@ from core.vision.camera import Camera
 from core.vision.kernels import (
     ST_WIN,
     blob_rows,
-    fit_circles,
+    fitted_outlines,
     label_windows,
     mean_table,
-    outline_shares,
+    partial_outlines,
     range_bits,
     reduce_windows,
     select_blobs,
@@ -438,101 +438,28 @@ class MarkerDetector:
             return x, y, area, a, b, share, hidden_any, ok
         for k in order:
             cv2.drawContours(filled, [best[k]], -1, k + 1, thickness=-1)
-        area = np.bincount(filled.ravel(), minlength=K + 1)[1:].astype(np.float64)
-        hl_out = np.where(filled == 0, hl, 0).astype(np.uint8)
-        occl = cv2.dilate(hl_out, np.ones((3, 3), np.uint8)) > 0
         pts = np.concatenate([best[k].reshape(-1, 2) for k in order])
         blob = np.repeat(np.array(order), [best[k].shape[0] for k in order])
-        w = wins[blob]
-        c = cams[blob]
-        lx, ly = pts[:, 0] - sub[blob] * pitch, pts[:, 1]  # window coordinates
-        gx, gy = lx + ox[w], ly + oy[w]
-        hidden = ((gx == 0) | (gx == widths[c] - 1) | (gy == 0) | (gy == heights[c] - 1)
-                  | occl[pts[:, 1], pts[:, 0]])
-        n_pts = np.bincount(blob, minlength=K)
-        n_hidden = np.bincount(blob, weights=hidden, minlength=K)
-        has = n_pts > 0
-        # wholly seen (a highlight only beside it): moments of the filled blob
-        whole = has & (n_hidden == 0)
-        if whole.any():
-            yy, xx = np.nonzero(filled)
-            kk = filled[yy, xx] - 1
-            m = np.maximum(area, 1.0)
-            mx = np.bincount(kk, weights=xx, minlength=K) / m
-            my = np.bincount(kk, weights=yy, minlength=K) / m
-            cxx = np.bincount(kk, weights=xx * xx, minlength=K) / m - mx * mx
-            cyy = np.bincount(kk, weights=yy * yy, minlength=K) / m - my * my
-            cxy = np.bincount(kk, weights=xx * yy, minlength=K) / m - mx * my
-            a[whole], b[whole] = _axes(cxx[whole], cyy[whole], cxy[whole])
-            x[whole] = mx[whole] - sub[whole] * pitch + ox[wins[whole]]
-            y[whole] = my[whole] + oy[wins[whole]]
-            ok[whole] = True
-        # partly hidden: fit the outline points that border the tissue
-        keep_pts = np.column_stack([lx, ly])[~hidden].astype(np.float64)
-        keep_blob = blob[~hidden]
-        n_keep = np.bincount(keep_blob, minlength=K)
-        fit = (has & (n_hidden > 0) & (n_keep >= 6)
-               & (n_keep >= cfg.min_boundary_seen * 0.5 * n_pts))
-        hidden_any[has & (n_hidden > 0)] = True
+        area, x, y, a, b, whole, hidden_any, keep, starts, fit = partial_outlines(
+            filled, hl, pts, blob, K, wins, cams, sub, pitch, ox, oy, widths, heights,
+            cfg.min_boundary_seen)
+        ok = whole.copy()
         if not fit.any():
             return x, y, area, a, b, share, hidden_any, ok
-        starts = np.concatenate([[0], np.cumsum(n_keep)])
+        # partly hidden: an ellipse through the outline points that border the tissue
         ell = np.full((K, 5), np.nan)  # ex, ey, d1, d2, angle
         for k in np.flatnonzero(fit):
-            seg = keep_pts[starts[k]:starts[k + 1]].astype(np.float32).reshape(-1, 1, 2)
+            seg = keep[starts[k]:starts[k + 1]].astype(np.float32).reshape(-1, 1, 2)
             (ex, ey), (d1, d2), ang = cv2.fitEllipse(seg)
             ell[k] = ex, ey, d1, d2, ang
-        fit &= np.all(np.isfinite(ell[:, :2]), axis=1) & (ell[:, 2] > 0) & (ell[:, 3] > 0)
-        in_fit = fit[keep_blob]
-        sh = outline_shares(keep_pts[in_fit], keep_blob[in_fit], ell)
-        # an ellipse fitted to a short arc is ill-determined: a circle instead
-        arc = fit & (sh < 0.7)
-        if arc.any():
-            ks = np.flatnonzero(arc)
-            circ = fit_circles(keep_pts, starts, ks)
-            good = np.all(np.isfinite(circ), axis=1) & (circ[:, 2] > 0)
-            fit[ks[~good]] = False
-            ks = ks[good]
-            ell[ks] = np.column_stack([circ[good, 0], circ[good, 1], 2 * circ[good, 2],
-                                       2 * circ[good, 2], np.zeros(ks.size)])
-            is_arc = np.zeros(K, bool)
-            is_arc[ks] = True
-            in_arc = is_arc[keep_blob]
-            sh_c = outline_shares(keep_pts[in_arc], keep_blob[in_arc], ell)
-            sh[ks] = sh_c[ks]
-        fit &= sh >= cfg.min_boundary_seen
-        # the centre of a marker seen more than half lies on its visible part
-        ex, ey = ell[:, 0], ell[:, 1]
-        cxi = np.rint(np.where(fit, ex, -1.0)).astype(np.int64)
-        cyi = np.rint(np.where(fit, ey, -1.0)).astype(np.int64)
-        inside = (cxi >= 0) & (cxi < sx) & (cyi >= 0) & (cyi < filled.shape[0])
-        k_all = np.arange(K)
-        # (np.clip costs more than the rest of this line together)
-        col = np.minimum(np.maximum(sub * pitch + cxi, 0), filled.shape[1] - 1)
-        row = np.minimum(np.maximum(cyi, 0), filled.shape[0] - 1)
-        fit &= inside & (filled[row, col] == k_all + 1)
-        # boundary pixel centres lie half a pixel inside the true outline
-        a_fit = 0.5 * np.fmax(ell[:, 2], ell[:, 3]) + 0.5
-        b_fit = 0.5 * np.fmin(ell[:, 2], ell[:, 3]) + 0.5
-        r_max = self._lim["radius_max"][cams]
-        fit &= a_fit <= r_max * 1.5
-        x[fit] = ex[fit] + ox[wins[fit]]
-        y[fit] = ey[fit] + oy[wins[fit]]
-        a[fit], b[fit], share[fit] = a_fit[fit], b_fit[fit], sh[fit]
+        ell, sh, axes, fit = fitted_outlines(keep, starts, ell, fit, filled, sub, pitch, sx,
+                                             self._lim["radius_max"][cams],
+                                             cfg.min_boundary_seen)
+        x[fit] = ell[fit, 0] + ox[wins[fit]]
+        y[fit] = ell[fit, 1] + oy[wins[fit]]
+        a[fit], b[fit], share[fit] = axes[fit, 0], axes[fit, 1], sh[fit]
         ok |= fit
         return x, y, area, a, b, share, hidden_any, ok
-
-
-def _axes(cxx: np.ndarray, cyy: np.ndarray, cxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Semi-axes (major, minor) of uniform ellipses with these central second moments, px.
-
-    The variance of the pixel grid (1/12 px^2 per axis) is removed first.
-    """
-    tr = 0.5 * (np.asarray(cxx) + cyy)
-    d = np.sqrt(np.maximum(0.25 * (np.asarray(cxx) - cyy) ** 2 + np.asarray(cxy) ** 2, 0.0))
-    l1, l2 = tr + d, tr - d
-    return (2.0 * np.sqrt(np.maximum(l1 - 1.0 / 12.0, 0.0)),
-            2.0 * np.sqrt(np.maximum(l2 - 1.0 / 12.0, 0.0)))
 
 
 def _pack(a: np.ndarray) -> Detections:

@@ -47,6 +47,51 @@ def mean_table(s: int) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _reduce_span(flat: np.ndarray, width: int, row: int, x0: int, n: int, s: int,
+                 area_mode: bool, table: np.ndarray, acc: np.ndarray, dst: np.ndarray) -> None:
+    """Reduced pixels ``x0 .. x0 + n - 1`` of reduced row ``row`` of an image (``flat``:
+    its C-order bytes, ``width`` pixels wide) into ``dst`` (3 n bytes, BGR)."""
+    if s == 1 or not area_mode:
+        base = ((row * s + s // 2) * width + x0 * s + s // 2) * 3
+        src = flat[base:base + 3 * s * n]
+        for x in range(n):
+            dst[3 * x] = src[3 * s * x]
+            dst[3 * x + 1] = src[3 * s * x + 1]
+            dst[3 * x + 2] = src[3 * s * x + 2]
+        return
+    span = 3 * n * s
+    base = (row * s * width + x0 * s) * 3
+    src = flat[base:base + span]
+    for j in range(span):
+        acc[j] = src[j]
+    for i in range(1, s):
+        src = flat[base + i * width * 3:base + i * width * 3 + span]
+        for j in range(span):
+            acc[j] += src[j]
+    if s == 2:  # (the common factors written out: several times faster)
+        for x in range(n):
+            b = 6 * x
+            dst[3 * x] = table[acc[b] + acc[b + 3]]
+            dst[3 * x + 1] = table[acc[b + 1] + acc[b + 4]]
+            dst[3 * x + 2] = table[acc[b + 2] + acc[b + 5]]
+    elif s == 3:
+        for x in range(n):
+            b = 9 * x
+            dst[3 * x] = table[acc[b] + acc[b + 3] + acc[b + 6]]
+            dst[3 * x + 1] = table[acc[b + 1] + acc[b + 4] + acc[b + 7]]
+            dst[3 * x + 2] = table[acc[b + 2] + acc[b + 5] + acc[b + 8]]
+    else:
+        for x in range(n):
+            b = 3 * s * x
+            t0, t1, t2 = acc[b], acc[b + 1], acc[b + 2]
+            for i in range(1, s):
+                t0 += acc[b + 3 * i]
+                t1 += acc[b + 3 * i + 1]
+                t2 += acc[b + 3 * i + 2]
+            dst[3 * x], dst[3 * x + 1], dst[3 * x + 2] = table[t0], table[t1], table[t2]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def reduce_windows(images: tuple, cam_idx: np.ndarray, ox: np.ndarray, oy: np.ndarray,
                    sx: int, sy: int, pitch: int, s: int, area_mode: bool, table: np.ndarray
                    ) -> np.ndarray:
@@ -56,57 +101,43 @@ def reduce_windows(images: tuple, cam_idx: np.ndarray, ox: np.ndarray, oy: np.nd
     ``images``: C (H, W, 3) uint8 C-contiguous BGR images; ``cam_idx``, ``ox``, ``oy``: each
     window's camera and origin in the reduced image (the window lies inside it); ``table``:
     :func:`mean_table` of ``s`` (area mode).
+
+    Each camera's image is read once, row after row, over the span of columns its windows
+    need in that row (the windows of neighbouring markers overlap, and images fresh from
+    a decoder or a camera are not in the cache: reading in order lets the processor fetch
+    ahead), into a reduced crop from which the windows are copied.
     """
     n_win = cam_idx.shape[0]
     out = np.zeros((sy, n_win * pitch, 3), np.uint8)
-    span = 3 * sx * s
-    acc = np.empty(span, np.int32)
-    for w in range(n_win):
-        img = images[cam_idx[w]]
+    acc = np.empty(3 * s * (max(ox.max(), 0) + sx + 1), np.int32)
+    for c in range(len(images)):
+        img = images[c]
         width = img.shape[1]
         flat = img.reshape(-1)
-        col0 = w * pitch
-        for y in range(sy):
-            row = (oy[w] + y) * s
-            if s == 1 or not area_mode:
-                base = ((row + s // 2) * width + ox[w] * s + s // 2) * 3
-                src = flat[base:base + 3 * s * sx]
-                dst = out[y, col0:col0 + sx].reshape(-1)
-                for x in range(sx):
-                    dst[3 * x] = src[3 * s * x]
-                    dst[3 * x + 1] = src[3 * s * x + 1]
-                    dst[3 * x + 2] = src[3 * s * x + 2]
-                continue
-            base = (row * width + ox[w] * s) * 3
-            src = flat[base:base + span]
-            for j in range(span):
-                acc[j] = src[j]
-            for i in range(1, s):
-                src = flat[base + i * width * 3:base + i * width * 3 + span]
-                for j in range(span):
-                    acc[j] += src[j]
-            dst = out[y, col0:col0 + sx].reshape(-1)
-            if s == 2:  # (the common factors written out: several times faster)
-                for x in range(sx):
-                    b = 6 * x
-                    dst[3 * x] = table[acc[b] + acc[b + 3]]
-                    dst[3 * x + 1] = table[acc[b + 1] + acc[b + 4]]
-                    dst[3 * x + 2] = table[acc[b + 2] + acc[b + 5]]
-            elif s == 3:
-                for x in range(sx):
-                    b = 9 * x
-                    dst[3 * x] = table[acc[b] + acc[b + 3] + acc[b + 6]]
-                    dst[3 * x + 1] = table[acc[b + 1] + acc[b + 4] + acc[b + 7]]
-                    dst[3 * x + 2] = table[acc[b + 2] + acc[b + 5] + acc[b + 8]]
-            else:
-                for x in range(sx):
-                    b = 3 * s * x
-                    t0, t1, t2 = acc[b], acc[b + 1], acc[b + 2]
-                    for i in range(1, s):
-                        t0 += acc[b + 3 * i]
-                        t1 += acc[b + 3 * i + 1]
-                        t2 += acc[b + 3 * i + 2]
-                    dst[3 * x], dst[3 * x + 1], dst[3 * x + 2] = table[t0], table[t1], table[t2]
+        y0, y1, x0, x1 = 1 << 30, -1, 1 << 30, -1
+        for w in range(n_win):
+            if cam_idx[w] == c:
+                y0, y1 = min(y0, oy[w]), max(y1, oy[w] + sy)
+                x0, x1 = min(x0, ox[w]), max(x1, ox[w] + sx)
+        if y1 < 0:
+            continue
+        # per reduced row, the columns some window of this camera covers
+        lo = np.full(y1 - y0, 1 << 30, np.int64)
+        hi = np.full(y1 - y0, -1, np.int64)
+        for w in range(n_win):
+            if cam_idx[w] == c:
+                for r in range(oy[w] - y0, oy[w] - y0 + sy):
+                    lo[r] = min(lo[r], ox[w])
+                    hi[r] = max(hi[r], ox[w] + sx)
+        crop = np.empty((y1 - y0, x1 - x0, 3), np.uint8)
+        for r in range(y1 - y0):
+            if hi[r] > lo[r]:
+                _reduce_span(flat, width, y0 + r, lo[r], hi[r] - lo[r], s, area_mode, table,
+                             acc, crop[r, lo[r] - x0:hi[r] - x0].reshape(-1))
+        for w in range(n_win):
+            if cam_idx[w] == c:
+                out[:, w * pitch:w * pitch + sx] = crop[oy[w] - y0:oy[w] - y0 + sy,
+                                                        ox[w] - x0:ox[w] - x0 + sx]
     return out
 
 
@@ -554,3 +585,164 @@ def blob_rows(geom: np.ndarray, share: np.ndarray, partial: np.ndarray, ok: np.n
         rows[i, 7] = window_ids[wins[i]]
         passed[i] = good
     return rows, passed
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def partial_outlines(filled: np.ndarray, hl: np.ndarray, pts: np.ndarray, blob: np.ndarray,
+                     K: int, wins: np.ndarray, cams: np.ndarray, sub: np.ndarray, pitch: int,
+                     ox: np.ndarray, oy: np.ndarray, widths: np.ndarray, heights: np.ndarray,
+                     min_boundary_seen: float) -> tuple[np.ndarray, ...]:
+    """The outlines of K blobs that may be partly hidden, on their stacked windows.
+
+    Parameters
+    ----------
+    filled : (sy, T) int32: 1 + k on the pixels of blob k with its holes filled, else 0
+    hl : (sy, T) uint8: highlight pixels (non-zero)
+    pts : (P, 2) int: (x, y) stacked coordinates of the blobs' outer contours, grouped by
+        blob in ascending order (``blob`` (P,) says whose)
+    wins, cams, sub : (K,) each blob's window, camera and place among the stacked windows
+    ox, oy : the windows' origins in the reduced images; widths, heights: the reduced images'
+
+    Returns
+    -------
+    area (K,) filled pixel count; x, y, a, b (K,): centre (reduced image) and semi-axes of the
+    blobs wholly seen (a highlight only beside them; moments of the filled blob), with
+    ``whole`` (K,) bool; ``hidden_any`` (K,) bool: part of the outline borders a highlight or
+    the image edge; the outline points that border the tissue, (Q, 2) float64 window
+    coordinates with ``starts`` (K + 1,) per blob; ``fit`` (K,) bool: enough of them for an
+    ellipse fit.
+    """
+    sy, T = filled.shape
+    area = np.zeros(K)
+    sums = np.zeros((K, 5))
+    for yy in range(sy):
+        for xx in range(T):
+            k = filled[yy, xx] - 1
+            if k >= 0:
+                area[k] += 1
+                sums[k, 0] += xx
+                sums[k, 1] += yy
+                sums[k, 2] += xx * xx
+                sums[k, 3] += yy * yy
+                sums[k, 4] += xx * yy
+    P = pts.shape[0]
+    hidden = np.zeros(P, np.bool_)
+    n_pts = np.zeros(K, np.int64)
+    n_hidden = np.zeros(K, np.int64)
+    for i in range(P):
+        k = blob[i]
+        px, py = pts[i, 0], pts[i, 1]
+        gx, gy = px - sub[k] * pitch + ox[wins[k]], py + oy[wins[k]]
+        c = cams[k]
+        h = gx == 0 or gx == widths[c] - 1 or gy == 0 or gy == heights[c] - 1
+        if not h:  # a highlight pixel outside the filled blob next to this point
+            for ny in range(max(py - 1, 0), min(py + 2, sy)):
+                for nx in range(max(px - 1, 0), min(px + 2, T)):
+                    if hl[ny, nx] != 0 and filled[ny, nx] == 0:
+                        h = True
+        hidden[i] = h
+        n_pts[k] += 1
+        n_hidden[k] += h
+    x, y, a, b = np.zeros(K), np.zeros(K), np.zeros(K), np.zeros(K)
+    whole = np.zeros(K, np.bool_)
+    hidden_any = np.zeros(K, np.bool_)
+    fit = np.zeros(K, np.bool_)
+    starts = np.zeros(K + 1, np.int64)
+    for k in range(K):
+        n_keep = n_pts[k] - n_hidden[k]
+        starts[k + 1] = starts[k] + n_keep
+        if n_pts[k] == 0:
+            continue
+        if n_hidden[k] == 0:
+            m = max(area[k], 1.0)
+            mx, my = sums[k, 0] / m, sums[k, 1] / m
+            a[k], b[k] = semi_axes(sums[k, 2] / m - mx * mx, sums[k, 3] / m - my * my,
+                                   sums[k, 4] / m - mx * my)
+            x[k] = mx - sub[k] * pitch + ox[wins[k]]
+            y[k] = my + oy[wins[k]]
+            whole[k] = True
+        else:
+            hidden_any[k] = True
+            fit[k] = n_keep >= 6 and n_keep >= min_boundary_seen * 0.5 * n_pts[k]
+    keep = np.empty((starts[K], 2))
+    j = 0
+    for i in range(P):
+        if not hidden[i]:
+            k = blob[i]
+            keep[j, 0], keep[j, 1] = pts[i, 0] - sub[k] * pitch, pts[i, 1]
+            j += 1
+    return area, x, y, a, b, whole, hidden_any, keep, starts, fit
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def fitted_outlines(keep: np.ndarray, starts: np.ndarray, ell: np.ndarray, fit: np.ndarray,
+                    filled: np.ndarray, sub: np.ndarray, pitch: int, sx: int,
+                    r_max: np.ndarray, min_boundary_seen: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Check and finish the ellipse fits of partly hidden blobs (see :func:`partial_outlines`
+    for ``keep``, ``starts``, ``filled``, ``sub``).
+
+    ``ell`` (K, 5): the fitted ellipses (centre x, y in window coordinates, diameters, angle
+    in degrees; NaN where none) with ``fit`` (K,) where there is one. An ellipse fitted to
+    less than 70 % of its outline is ill-determined: a circle is fitted instead. A fit
+    passes where at least ``min_boundary_seen`` of its outline is seen, its centre lies on
+    the blob (true for a marker seen more than half) and its major semi-axis is at most
+    1.5 ``r_max`` (K,).
+
+    Returns ``ell`` (circles replacing short-arc ellipses), the share of each outline seen,
+    the semi-axes (K, 2) (boundary pixel centres lie half a pixel inside the outline) and
+    which fits pass.
+    """
+    K = ell.shape[0]
+    ell = ell.copy()
+    fit = fit.copy()
+    for k in range(K):
+        if fit[k] and not (np.isfinite(ell[k, 0]) and np.isfinite(ell[k, 1])
+                           and ell[k, 2] > 0 and ell[k, 3] > 0):
+            fit[k] = False
+    blob = np.empty(starts[K], np.int64)
+    for k in range(K):
+        blob[starts[k]:starts[k + 1]] = k
+    sel = np.zeros(starts[K], np.bool_)
+    for k in range(K):
+        sel[starts[k]:starts[k + 1]] = fit[k]
+    share = outline_shares(keep[sel], blob[sel], ell)
+    n_arc = 0
+    for k in range(K):
+        n_arc += fit[k] and share[k] < 0.7
+    if n_arc:
+        ks = np.empty(n_arc, np.int64)
+        j = 0
+        for k in range(K):
+            if fit[k] and share[k] < 0.7:
+                ks[j] = k
+                j += 1
+        circ = fit_circles(keep, starts, ks)
+        sel[:] = False
+        for i in range(n_arc):
+            k = ks[i]
+            if np.isfinite(circ[i, 0]) and np.isfinite(circ[i, 1]) and circ[i, 2] > 0:
+                ell[k, 0], ell[k, 1] = circ[i, 0], circ[i, 1]
+                ell[k, 2] = ell[k, 3] = 2 * circ[i, 2]
+                ell[k, 4] = 0.0
+                sel[starts[k]:starts[k + 1]] = True
+            else:
+                fit[k] = False
+        arc_share = outline_shares(keep[sel], blob[sel], ell)
+        for i in range(n_arc):
+            if fit[ks[i]]:
+                share[ks[i]] = arc_share[ks[i]]
+    axes = np.zeros((K, 2))
+    rows, cols = filled.shape
+    for k in range(K):
+        if not fit[k] or not share[k] >= min_boundary_seen:
+            fit[k] = False
+            continue
+        cxi, cyi = int(np.rint(ell[k, 0])), int(np.rint(ell[k, 1]))
+        if not (0 <= cxi < sx and 0 <= cyi < rows) or filled[cyi, sub[k] * pitch + cxi] != k + 1:
+            fit[k] = False
+            continue
+        axes[k, 0] = 0.5 * max(ell[k, 2], ell[k, 3]) + 0.5
+        axes[k, 1] = 0.5 * min(ell[k, 2], ell[k, 3]) + 0.5
+        fit[k] = axes[k, 0] <= r_max[k] * 1.5
+    return ell, share, axes, fit

@@ -22,6 +22,7 @@ import numpy as np
 
 from core.errors import VisionError
 from core.vision.camera import Camera, CameraStack, stack_of
+from core.vision.geometry_kernels import gauss_newton
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,50 +166,19 @@ def triangulate(
                 if np.any(sel):
                     normalized[sel, k] = cam.undistort_points(uv[sel, k])
         X = linear_triangulate(stack.cameras, normalized, used)
-    valid = np.all(np.isfinite(X), axis=1)
-    Xv = np.where(valid[:, None], X, 0.0)
     w = used.T.astype(np.float64)  # (C, N): 0 unused, else the inverse variance factor
     if view_sigma_scale is not None:
         f = np.asarray(view_sigma_scale, np.float64).reshape(n, c)
         w = w / np.where(used, f, 1.0).T ** 2
-    uv_c = np.where(used.T[..., None], np.swapaxes(uv, 0, 1), 0.0)  # (C, N, 2)
-    JtJ = np.zeros((n, 3, 3))
-    e = np.zeros((c, n, 2))
     given = initial_projection if initial is not None else None
-    for it in range(iterations + 1 if refine else 1):
-        if given is not None:  # the caller projected the start points already
-            proj, J = given[0], given[1]
-            given = None
-        else:
-            proj, J = stack.project_jacobian(Xv)  # (C, N, 2), (C, N, 2, 3)
-        e = np.where(used.T[..., None], uv_c - proj, 0.0)
-        Jw = J * w[..., None, None]
-        JtJ = np.einsum("cnai,cnaj->nij", Jw, J)
-        if not refine or it == iterations:
-            break
-        good = valid & (np.abs(np.linalg.det(JtJ)) > 1e-300)
-        if not np.any(good):
-            break
-        step = np.zeros((n, 3))
-        step[good] = np.linalg.solve(JtJ[good],
-                                     np.einsum("cnai,cna->ni", Jw, e)[good][..., None])[..., 0]
-        Xv += step
-        if tol_mm > 0 and np.abs(step).max() <= tol_mm:
-            # converged: the residuals at the final point to first order (the step is far
-            # below the noise), the normal matrix of the last evaluation
-            e = e - np.einsum("cnai,ni->cna", J * used.T[..., None, None], step)
-            break
-    res_c = np.sqrt(np.einsum("cna,cna->cn", e, e))
-    res = np.where(used, res_c.T, np.nan)
-    cov = np.full((n, 3, 3), np.nan)
-    good = valid & (np.abs(np.linalg.det(JtJ)) > 1e-300)
-    if np.any(good):
-        cov[good] = sigma_px**2 * np.linalg.inv(JtJ[good])
-    rms = np.sqrt(np.nansum(res**2, axis=1) / np.maximum(nv, 1))
-    depth = stack.depth(Xv).T  # (N, C)
-    in_front = np.all((depth > 0) | ~used, axis=1) & valid
-    pts = np.where(valid[:, None], Xv, np.nan)
-    res[~valid] = np.nan
-    rms[~valid] = np.nan
+    proj0, J0 = ((np.zeros((0, 0, 2)), np.zeros((0, 0, 2, 3))) if given is None else
+                 (np.ascontiguousarray(given[0], np.float64),
+                  np.ascontiguousarray(given[1], np.float64)))
+    # (compiled: core.vision.geometry_kernels; numpy's per-call cost was most of the time)
+    pts, res, rms, cov, in_front = gauss_newton(
+        stack.R, stack.t, stack.lens_table, *stack.lens_flags,
+        np.ascontiguousarray(np.swapaxes(uv, 0, 1)), np.ascontiguousarray(w),
+        np.ascontiguousarray(X, np.float64), iterations if refine else 0, float(tol_mm),
+        proj0, J0, float(sigma_px))
     return Triangulation(points_world=pts, residuals_px=res, rms_px=rms, cov=cov,
                          n_views=nv.astype(np.int64), in_front=in_front)
