@@ -55,6 +55,7 @@ from app.viewer.tracking_panel import TrackingPanel
 from core.data import Recording, load_recording
 from core.errors import HeartTrackerError, RecordingError
 from core.tracking.config import TrackingConfig
+from core.vision.kernels import warm_up
 
 PixelClickHandler = Callable[[int, np.ndarray, "viser.ClientHandle | None"], None]
 """``handler(camera index, (2,) float64 pixel, clicking browser or None)``."""
@@ -63,6 +64,16 @@ STATIC_DIR = REPO_ROOT / "static"
 DEFAULT_EXPORT_DIR = STATIC_DIR / "exports"
 NO_SAMPLE = "(choose a sample)"
 PLOT_REFRESH_S = 0.2  # the pressure plot's cursor follows playback at 5 Hz
+
+
+def _warm_up_quietly(n_cameras: int) -> None:
+    """:func:`warm_up` in the background: a failure here shows again, as a notification,
+    where the tracker first needs the kernels; the log gets one line."""
+    try:
+        warm_up(n_cameras)
+    except Exception as e:  # noqa: BLE001 - reported where it matters
+        print(f"heart-tracker: compiling the tracking kernels failed: {_message(e)}",
+              file=sys.stderr)
 
 
 def _speed_label(s: float) -> str:
@@ -159,6 +170,10 @@ class App:
             raise
         self.worker.start()
         self.worker.seek(0)
+        # the tracker's compiled kernels: loaded from numba's cache, or compiled on a
+        # machine's first run (about half a minute) while the user looks at the recording
+        threading.Thread(target=_warm_up_quietly, args=(len(rec.cameras),), daemon=True,
+                         name="compile-kernels").start()
 
     @property
     def port(self) -> int:
