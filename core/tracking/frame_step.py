@@ -3,7 +3,7 @@
 1. predict every landmark from the model (Kalman time update with the measured pressure);
 2. project the predictions into each camera that is not blocked; look for markers only in
    windows around them (the window covers ``window_sigmas`` projected standard deviations
-   plus the marker radius);
+   plus the radius of the nearest predicted marker, with a margin);
 3. trinocular correspondence with the prediction gate (:mod:`core.vision.gated`),
    least-squares reconstruction, the two-view fallback for a camera that does not see a
    marker;
@@ -78,6 +78,7 @@ class MeasureConfig:
     """The per-frame measurement settings (taken from :class:`TrackingConfig`)."""
 
     window_sigmas: float = 4.0
+    marker_margin: float = 1.3  # window half side: the nearest predicted marker radius times this
     max_window_px: float = 80.0
     gate_probability: float = 0.999
     two_view_cov_factor: float = 1.0
@@ -122,10 +123,16 @@ def measure_frame(
                                        + S_all[..., 0, 1] ** 2, 0.0))
     sig = np.sqrt(np.maximum(lam, 0.0))  # (C, L)
     shown = mu_all.copy()
-    shown[rig.stack.depth(predicted_mm) <= 0] = np.nan
+    depth = rig.stack.depth(predicted_mm)  # (C, L)
+    shown[depth <= 0] = np.nan
     radius = 0.0
     for c in range(rig.size):
-        r = detector.expected_radius_px(c) * 1.6 + cfg.window_sigmas * (sig[c].max() if L else 0)
+        # the largest predicted marker (at its predicted depth) with a margin for the blur
+        # of its outline and the size criterion's allowance, plus the prediction's spread
+        z = depth[c][depth[c] > 0]
+        r_marker = (detector.marker_radius_px(c, z.min()) if z.size
+                    else detector.expected_radius_px(c))
+        r = r_marker * cfg.marker_margin + cfg.window_sigmas * (sig[c].max() if L else 0)
         radius = max(radius, min(r, cfg.max_window_px))
         cut = bool(blocked[c]) or images is None
         views.append(CameraView(cut, np.zeros((0, 2)), shown[c], S_all[c], 0.0))

@@ -239,6 +239,12 @@ class MarkerDetector:
         """Radius of a frontal marker at the working distance in camera ``camera``, px."""
         return float(np.sqrt(self.limits[camera].area_nominal / np.pi)) * self.scale
 
+    def marker_radius_px(self, camera: int, depth_mm: np.ndarray) -> np.ndarray:
+        """Radius of a frontal marker at these depths in camera ``camera``, px (a tilted
+        marker looks smaller, never larger)."""
+        f = self.cameras[camera].focal_px
+        return 0.5 * self.markers.diameter_mm * f / np.asarray(depth_mm, np.float64)
+
     def _subsample(self, img: np.ndarray) -> np.ndarray:
         """Every ``scale``-th pixel: enough to find the blobs, which are then measured on
         properly block-averaged windows."""
