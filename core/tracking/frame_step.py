@@ -26,6 +26,7 @@ from core.estimation import KalmanFilter, mahalanobis_gate
 from core.vision.correspondence import CorrespondenceConfig
 from core.vision.detection import MarkerDetector
 from core.vision.gated import LandmarkMeasurements, measure_landmarks
+from core.vision.geometry_kernels import projected_covs
 from core.vision.rig import Rig
 
 
@@ -116,7 +117,7 @@ def measure_frame(
 
     centres: list[np.ndarray] = []
     mu_all, J_all = rig.stack.project_jacobian(predicted_mm)  # (C, L, 2), (C, L, 2, 3)
-    S_all = J_all @ predicted_cov_mm2[None] @ np.swapaxes(J_all, 2, 3)
+    S_all = projected_covs(J_all, np.ascontiguousarray(predicted_cov_mm2, np.float64))
     # largest eigenvalue of each 2x2 projected covariance, in closed form
     half_tr = 0.5 * (S_all[..., 0, 0] + S_all[..., 1, 1])
     lam = half_tr + np.sqrt(np.maximum(0.25 * (S_all[..., 0, 0] - S_all[..., 1, 1]) ** 2
@@ -151,7 +152,7 @@ def measure_frame(
                              sigma_px=corr_config.sigma_px,
                              gate_probability=corr_config.gate_probability,
                              max_rms_px=corr_config.max_rms_px, two_view=corr_config.two_view,
-                             projections=(mu_all, J_all))
+                             projections=(mu_all, J_all), projected_cov=S_all, depth=depth)
     t3 = time.perf_counter()
     timings["correspond"] = 1e3 * (t3 - t2)
 

@@ -34,6 +34,7 @@ from scipy.optimize import linear_sum_assignment
 from core.errors import VisionError
 from core.vision.correspondence import _chi2_quantile
 from core.vision.detection import Detections
+from core.vision.geometry_kernels import gate_view, projected_covs
 from core.vision.rig import Rig
 from core.vision.triangulation import triangulate
 
@@ -74,6 +75,8 @@ def measure_landmarks(
     max_rms_px: float = 1.5,
     two_view: bool = True,
     projections: tuple[np.ndarray, np.ndarray] | None = None,
+    projected_cov: np.ndarray | None = None,
+    depth: np.ndarray | None = None,
     refine_iterations: int = 3,
     partial_sigma_scale: float = PARTIAL_SIGMA_SCALE,
 ) -> LandmarkMeasurements:
@@ -91,6 +94,9 @@ def measure_landmarks(
     two_view : bool: allow points seen (or kept) in two views only
     projections : ``(mu (C, L, 2), J (C, L, 2, 3))`` of ``predicted`` in every camera, when
         the caller has them already (``CameraStack.project_jacobian``)
+    projected_cov : (C, L, 2, 2) float64 or None: ``J P J^T`` of every landmark in every
+        view (:func:`core.vision.geometry_kernels.projected_covs`), without the pixel noise
+    depth : (C, L) float64 or None: the predictions' depths in every camera, mm
     refine_iterations : int: most Gauss-Newton steps. The reconstruction starts from the
         prediction (no undistortion, no linear step): the reprojection error is nearly
         quadratic around it, and two steps reach the minimum to far below the pixel noise;
@@ -114,35 +120,28 @@ def measure_landmarks(
         return LandmarkMeasurements(np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0, np.int64),
                                     np.zeros(0), idx)
     mu_all, J_all = rig.stack.project_jacobian(X) if projections is None else projections
-    # projected covariance of every landmark in every view, plus the pixel noise
-    S_all = J_all @ P[None] @ np.swapaxes(J_all, 2, 3)
-    S_all[..., 0, 0] += sigma_px**2
-    S_all[..., 1, 1] += sigma_px**2
-    behind = rig.stack.depth(X) <= 0  # (C, L)
+    # projected covariance of every landmark in every view (the pixel noise is added below)
+    S_all = projected_covs(J_all, P) if projected_cov is None else projected_cov
+    behind = (rig.stack.depth(X) if depth is None else depth) <= 0  # (C, L)
     for c, det in enumerate(detections):
         pix = det.centers_px if isinstance(det, Detections) else np.asarray(det, np.float64)
-        pix = pix.reshape(-1, 2)
+        pix = np.ascontiguousarray(pix, np.float64).reshape(-1, 2)
         if pix.shape[0] == 0:
             continue
-        S = S_all[c]
-        det_s = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-        dx = pix[None, :, 0] - mu_all[c, :, None, 0]  # (L, n)
-        dy = pix[None, :, 1] - mu_all[c, :, None, 1]
-        d2 = (S[:, 1, 1, None] * dx * dx - 2 * S[:, 0, 1, None] * dx * dy
-              + S[:, 0, 0, None] * dy * dy) / det_s[:, None]
-        d2[behind[c]] = np.inf
-        inside = d2 <= gate
-        if not inside.any():
-            continue
-        rows = np.flatnonzero(inside.any(axis=1))
-        cols = np.flatnonzero(inside.any(axis=0))
-        if rows.size == inside.sum() and cols.size == rows.size:
-            li, pi = rows, np.argmax(inside[rows], axis=1)  # no landmark or point shared
+        d2, match, unique = gate_view(S_all[c], mu_all[c], pix, behind[c], sigma_px**2, gate)
+        if unique:  # no landmark or point shared
+            li = np.flatnonzero(match >= 0)
+            pi = match[li]
         else:
+            inside = d2 <= gate
+            rows = np.flatnonzero(inside.any(axis=1))
+            cols = np.flatnonzero(inside.any(axis=0))
             cost = np.where(inside[np.ix_(rows, cols)], d2[np.ix_(rows, cols)], 1e9)
             r, k = linear_sum_assignment(cost)
             ok = cost[r, k] < 1e9
             li, pi = rows[r[ok]], cols[k[ok]]
+        if li.size == 0:
+            continue
         idx[li, c] = pi
         uv[li, c] = pix[pi]
         if isinstance(det, Detections) and det.partial.any():

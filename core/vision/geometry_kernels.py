@@ -251,3 +251,54 @@ def gauss_newton(R: np.ndarray, t: np.ndarray, lens: np.ndarray, distorted: bool
                 for j in range(3):
                     cov[n, i, j] = sigma_px**2 * inv[i, j]
     return pts, res, rms, cov, in_front
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def projected_covs(J: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``J P J^T`` for every camera and landmark: (C, L, 2, 2) from J (C, L, 2, 3) and the
+    landmarks' covariances P (L, 3, 3)."""
+    C, L = J.shape[0], J.shape[1]
+    S = np.empty((C, L, 2, 2))
+    for c in range(C):
+        for n in range(L):
+            for a in range(2):
+                # row a of J P, then times J^T
+                j0, j1, j2 = J[c, n, a, 0], J[c, n, a, 1], J[c, n, a, 2]
+                r0 = j0 * P[n, 0, 0] + j1 * P[n, 1, 0] + j2 * P[n, 2, 0]
+                r1 = j0 * P[n, 0, 1] + j1 * P[n, 1, 1] + j2 * P[n, 2, 1]
+                r2 = j0 * P[n, 0, 2] + j1 * P[n, 1, 2] + j2 * P[n, 2, 2]
+                for b in range(2):
+                    S[c, n, a, b] = r0 * J[c, n, b, 0] + r1 * J[c, n, b, 1] + r2 * J[c, n, b, 2]
+    return S
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def gate_view(S: np.ndarray, mu: np.ndarray, pix: np.ndarray, behind: np.ndarray,
+              noise_var: float, gate: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The squared Mahalanobis distances (L, n) of n detected pixels to L projected
+    predictions in one view (projected covariances S (L, 2, 2) plus ``noise_var`` on the
+    diagonal; inf for a landmark behind the camera), and whether the gate ``d2 <= gate``
+    pairs landmarks and pixels one to one (each landmark and each pixel in at most one
+    gate): then ``match`` (L,) holds each landmark's pixel (-1: none); else the caller
+    settles the shared gates (``match`` is then meaningless)."""
+    L, n = mu.shape[0], pix.shape[0]
+    d2 = np.empty((L, n))
+    match = np.full(L, -1, np.int64)
+    owner = np.full(n, -1, np.int64)
+    unique = True
+    for i in range(L):
+        a, b, d = S[i, 0, 0] + noise_var, S[i, 0, 1], S[i, 1, 1] + noise_var
+        det = a * d - b * S[i, 1, 0]
+        for j in range(n):
+            if behind[i]:
+                d2[i, j] = np.inf
+                continue
+            dx, dy = pix[j, 0] - mu[i, 0], pix[j, 1] - mu[i, 1]
+            v = (d * dx * dx - 2 * b * dx * dy + a * dy * dy) / det
+            d2[i, j] = v
+            if v <= gate:
+                if match[i] >= 0 or owner[j] >= 0:
+                    unique = False
+                match[i] = j
+                owner[j] = i
+    return d2, match, unique

@@ -790,3 +790,5 @@ def warm_up(n_cameras: int = 3) -> None:
         G.gauss_newton(R, t, lens, *flags, uv, w, X, 1, 0.0, px, J, 0.3)
         G.gauss_newton(R, t, lens, *flags, uv, w, X, 1, 0.0, np.zeros((0, 0, 2)),
                        np.zeros((0, 0, 2, 3)), 0.3)
+    S = G.projected_covs(J, np.eye(3)[None].copy())
+    G.gate_view(S[0], px[0], np.zeros((1, 2)), np.zeros(1, bool), 0.1, 10.0)
