@@ -18,6 +18,7 @@ from scipy.stats import chi2
 
 from core.errors import EstimationError
 from core.estimation._checks import FloatArray, as_float_array
+from core.estimation._compiled import mahalanobis_sq
 
 
 @dataclass(frozen=True)
@@ -119,9 +120,12 @@ def mahalanobis_gate(
     y = as_float_array(y, "measured", (L, 3))
     mu = as_float_array(predicted, "predicted", (L, 3))
     threshold = chi2_threshold(probability, 3)
-    chol = _cholesky(_innovation_covs(predicted_covs, measurement_cov, L))
-    z = np.linalg.solve(chol, (y - mu)[..., None])[..., 0]
-    d2 = np.einsum("li,li->l", z, z)
+    S = _innovation_covs(predicted_covs, measurement_cov, L)
+    d2, spd = mahalanobis_sq(np.ascontiguousarray(S), np.ascontiguousarray(y - mu))
+    if not spd:  # (LAPACK decides at the margin; it raises the error that says what is wrong)
+        chol = _cholesky(S)
+        z = np.linalg.solve(chol, (y - mu)[..., None])[..., 0]
+        d2 = np.einsum("li,li->l", z, z)
     return GateResult(d2 <= threshold, d2, threshold)
 
 

@@ -360,10 +360,11 @@ class TrackingSession:
                                     pred_cov, self.measurement_cov_mm2, blocked,
                                     self._measure_cfg)
             timings.update(outcome.timings_ms)
-            for j, lid in enumerate(ids):  # per-landmark simulated occlusions
-                if self.occlusions.landmark_blocked(int(lid), k):
-                    outcome.measurement[j] = np.nan
-                    outcome.n_views[j] = 0
+            if self.occlusions.landmarks:  # per-landmark simulated occlusions
+                for j, lid in enumerate(ids):
+                    if self.occlusions.landmark_blocked(int(lid), k):
+                        outcome.measurement[j] = np.nan
+                        outcome.n_views[j] = 0
             refined = self._refine_rest(ids, outcome, pred, pred_cov, rest)
             if res is not None:
                 ok = np.isfinite(outcome.measurement[:, 0])
@@ -500,11 +501,13 @@ class TrackingSession:
         filter sees what is left. Landmarks of the initialization have ``P_r = 0``.
         """
         out = rest
-        for j, lid in enumerate(ids):
-            lm = self.landmarks[int(lid)]
+        # (one vectorized test: most landmarks have no rest uncertainty, and numpy's cost
+        # per call made a per-landmark test the most expensive line of the frame)
+        rest_var = np.einsum("lii->l", self.landmarks.rest_covs()) if ids.size else np.zeros(0)
+        active = np.flatnonzero(np.isfinite(outcome.measurement[:, 0]) & (rest_var > 1e-12))
+        for j in active:
+            lm = self.landmarks[int(ids[j])]
             Pr = lm.rest_cov_mm2
-            if not np.isfinite(outcome.measurement[j, 0]) or np.trace(Pr) <= 1e-12:
-                continue
             S = pred_cov[j] + outcome.measurement_cov[j]
             K = np.linalg.solve(S.T, Pr.T).T
             delta = K @ (outcome.measurement[j] - pred[j])

@@ -749,10 +749,11 @@ def fitted_outlines(keep: np.ndarray, starts: np.ndarray, ell: np.ndarray, fit: 
 
 
 def warm_up(n_cameras: int = 3) -> None:
-    """Compile (or load from numba's cache) every kernel of the detector and of the
-    tracking loop's geometry, for a rig of ``n_cameras`` cameras, with the argument types
-    the tracker passes. The first run on a machine compiles for about half a minute; a
-    program that wants to answer at once (the app) calls this in the background at start."""
+    """Compile (or load from numba's cache) every kernel of the detector, of the tracking
+    loop's geometry and of its gate, for a rig of ``n_cameras`` cameras, with the argument
+    types the tracker passes. The first run on a machine compiles for about half a minute;
+    a program that wants to answer at once (the app) calls this in the background."""
+    from core.estimation._compiled import mahalanobis_sq
     from core.vision import geometry_kernels as G
 
     img = np.zeros((6, 6, 3), np.uint8)
@@ -792,3 +793,4 @@ def warm_up(n_cameras: int = 3) -> None:
                        np.zeros((0, 0, 2, 3)), 0.3)
     S = G.projected_covs(J, np.eye(3)[None].copy())
     G.gate_view(S[0], px[0], np.zeros((1, 2)), np.zeros(1, bool), 0.1, 10.0)
+    mahalanobis_sq(np.eye(3)[None].copy(), np.zeros((1, 3)))

@@ -13,11 +13,12 @@ ROOT = Path(__file__).resolve().parents[2]
 
 SCRIPT = """
 import sys
+from core.estimation import _compiled as E
 from core.vision import geometry_kernels as G, kernels as K
 K.warm_up(3)
 
 def signatures():
-    return {(m.__name__, n): set(map(str, getattr(m, n).signatures)) for m in (K, G)
+    return {(m.__name__, n): set(map(str, getattr(m, n).signatures)) for m in (K, G, E)
             for n in dir(m) if hasattr(getattr(m, n), "signatures")}
 
 before = signatures()
