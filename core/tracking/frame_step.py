@@ -26,7 +26,7 @@ from core.estimation import KalmanFilter, mahalanobis_gate
 from core.vision.correspondence import CorrespondenceConfig
 from core.vision.detection import MarkerDetector
 from core.vision.gated import LandmarkMeasurements, measure_landmarks
-from core.vision.geometry_kernels import projected_covs
+from core.vision.geometry_kernels import projected_covs, window_extents
 from core.vision.rig import Rig
 
 
@@ -118,22 +118,15 @@ def measure_frame(
     centres: list[np.ndarray] = []
     mu_all, J_all = rig.stack.project_jacobian(predicted_mm)  # (C, L, 2), (C, L, 2, 3)
     S_all = projected_covs(J_all, np.ascontiguousarray(predicted_cov_mm2, np.float64))
-    # largest eigenvalue of each 2x2 projected covariance, in closed form
-    half_tr = 0.5 * (S_all[..., 0, 0] + S_all[..., 1, 1])
-    lam = half_tr + np.sqrt(np.maximum(0.25 * (S_all[..., 0, 0] - S_all[..., 1, 1]) ** 2
-                                       + S_all[..., 0, 1] ** 2, 0.0))
-    sig = np.sqrt(np.maximum(lam, 0.0))  # (C, L)
-    shown = mu_all.copy()
     depth = rig.stack.depth(predicted_mm)  # (C, L)
-    shown[depth <= 0] = np.nan
+    shown, sig_max, z_min = window_extents(mu_all, S_all, depth)
     radius = 0.0
     for c in range(rig.size):
         # the largest predicted marker (at its predicted depth) with a margin for the blur
         # of its outline and the size criterion's allowance, plus the prediction's spread
-        z = depth[c][depth[c] > 0]
-        r_marker = (detector.marker_radius_px(c, z.min()) if z.size
+        r_marker = (float(detector.marker_radius_px(c, z_min[c])) if np.isfinite(z_min[c])
                     else detector.expected_radius_px(c))
-        r = r_marker * cfg.marker_margin + cfg.window_sigmas * (sig[c].max() if L else 0)
+        r = r_marker * cfg.marker_margin + cfg.window_sigmas * sig_max[c]
         radius = max(radius, min(r, cfg.max_window_px))
         cut = bool(blocked[c]) or images is None
         views.append(CameraView(cut, np.zeros((0, 2)), shown[c], S_all[c], 0.0))

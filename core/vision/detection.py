@@ -471,6 +471,7 @@ class MarkerDetector:
 def _pack(a: np.ndarray) -> Detections:
     if a.shape[0] == 0:
         return Detections.empty()
-    return Detections(centers_px=a[:, :2].copy(), area_px=a[:, 2].copy(),
-                      axes_px=a[:, 3:5].copy(), quality=a[:, 5].copy(),
-                      partial=a[:, 6] > 0, window=a[:, 7].astype(np.int64))
+    f = a.T.copy()  # one copy: each field a contiguous row of it
+    return Detections(centers_px=np.ascontiguousarray(f[:2].T), area_px=f[2],
+                      axes_px=f[3:5].T, quality=f[5], partial=f[6] > 0,
+                      window=f[7].astype(np.int64))

@@ -302,3 +302,28 @@ def gate_view(S: np.ndarray, mu: np.ndarray, pix: np.ndarray, behind: np.ndarray
                 match[i] = j
                 owner[j] = i
     return d2, match, unique
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def window_extents(mu: np.ndarray, S: np.ndarray, depth: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the search windows of one frame need, per camera: the projections ``mu``
+    (C, L, 2) with NaN where a landmark lies behind the camera (``depth`` (C, L) <= 0), the
+    largest standard deviation (px) of the projected covariances ``S`` (C, L, 2, 2) (the
+    square root of the largest eigenvalue, in closed form), and the smallest positive
+    depth (inf where none)."""
+    C, L = mu.shape[0], mu.shape[1]
+    shown = mu.copy()
+    sig_max = np.zeros(C)
+    z_min = np.full(C, np.inf)
+    for c in range(C):
+        for n in range(L):
+            a, b, d = S[c, n, 0, 0], S[c, n, 0, 1], S[c, n, 1, 1]
+            lam = 0.5 * (a + d) + np.sqrt(max(0.25 * (a - d) ** 2 + b * b, 0.0))
+            sig_max[c] = max(sig_max[c], np.sqrt(max(lam, 0.0)))
+            z = depth[c, n]
+            if z > 0:
+                z_min[c] = min(z_min[c], z)
+            else:
+                shown[c, n, 0] = shown[c, n, 1] = np.nan
+    return shown, sig_max, z_min

@@ -794,3 +794,4 @@ def warm_up(n_cameras: int = 3) -> None:
     S = G.projected_covs(J, np.eye(3)[None].copy())
     G.gate_view(S[0], px[0], np.zeros((1, 2)), np.zeros(1, bool), 0.1, 10.0)
     mahalanobis_sq(np.eye(3)[None].copy(), np.zeros((1, 3)))
+    G.window_extents(px, S, np.ones((n_cameras, 1)))
