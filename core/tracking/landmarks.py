@@ -75,6 +75,10 @@ class LandmarkRegistry:
         self._items: dict[int, Landmark] = {}
         self._next_id = 0
         self.dropped: list[int] = []
+        # per attribute: the landmarks' arrays it was stacked from, and the stack (read-only;
+        # a landmark's arrays are replaced, never changed in place, so the stack is valid
+        # while the same array objects are in place)
+        self._stacks: dict[str, tuple[tuple[np.ndarray, ...], np.ndarray]] = {}
 
     def new_id(self) -> int:
         j = self._next_id
@@ -117,28 +121,43 @@ class LandmarkRegistry:
     def all(self) -> list[Landmark]:
         return [self._items[j] for j in sorted(self._items)]
 
+    def _stacked(self, attr: str, shape: tuple[int, ...]) -> np.ndarray:
+        """The attribute ``attr`` of every landmark in id order, stacked (read-only; made
+        again only when some landmark's array was replaced: the tracking loop asks for
+        these several times a frame)."""
+        arrays = tuple(getattr(self._items[j], attr) for j in sorted(self._items))
+        hit = self._stacks.get(attr)
+        if hit is not None and len(hit[0]) == len(arrays) and all(
+                a is b for a, b in zip(hit[0], arrays, strict=True)):
+            return hit[1]
+        out = np.array(arrays, np.float64).reshape((len(arrays), *shape))
+        out.setflags(write=False)
+        self._stacks[attr] = (arrays, out)
+        return out
+
     def rest_positions(self) -> np.ndarray:
-        """(L, 3) float64, mm: rest positions in id order."""
-        return np.array([self._items[j].rest_mm for j in sorted(self._items)]).reshape(-1, 3)
+        """(L, 3) float64, mm: rest positions in id order (read-only)."""
+        return self._stacked("rest_mm", (3,))
 
     def rest_covs(self) -> np.ndarray:
-        """(L, 3, 3) float64, mm^2: rest-position uncertainties in id order."""
-        return np.array([self._items[j].rest_cov_mm2
-                         for j in sorted(self._items)]).reshape(-1, 3, 3)
+        """(L, 3, 3) float64, mm^2: rest-position uncertainties in id order (read-only)."""
+        return self._stacked("rest_cov_mm2", (3, 3))
 
     def rest_time_update(self) -> None:
         """One frame of the rest positions' random walk (landmarks with an own error)."""
+        extra = self._stacked("extra_error_mm2", (3, 3))
+        if not extra.any():
+            return
         for lm in self._items.values():
             if lm.extra_error_mm2.any():
                 lm.rest_cov_mm2 = lm.rest_cov_mm2 + lm.extra_error_mm2
 
     def offsets(self, lags_kpa: np.ndarray) -> np.ndarray:
         """(L, 3) float64, mm: rest positions plus the known pressure-driven displacement."""
-        items = [self._items[j] for j in sorted(self._items)]
-        if not items:
+        if not self._items:
             return np.zeros((0, 3))
-        rest = np.array([lm.rest_mm for lm in items])
+        rest = self.rest_positions()
         if lags_kpa.size == 0:
-            return rest
-        prow = np.array([lm.pressure_rows for lm in items])  # (L, 3, K)
+            return rest.copy()
+        prow = self._stacked("pressure_rows", (3, lags_kpa.size))  # (L, 3, K)
         return rest + prow @ lags_kpa
