@@ -240,6 +240,8 @@ class ResidualStates:
         self._ok_prev = (self.ids.copy(), ok.copy())
         if before is None:
             return np.zeros_like(ok)
+        if np.array_equal(before[0], self.ids):  # the same landmarks (nearly every frame)
+            return ok & before[1]
         prev = dict(zip(before[0].tolist(), before[1].tolist(), strict=True))
         return ok & np.array([prev.get(int(j), False) for j in self.ids], bool)
 
