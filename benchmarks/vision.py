@@ -11,7 +11,12 @@ not there) and on the ``hard`` and ``fast`` scenarios (generated into a temporar
   with the measurement-based tracker (the points of its confirmed tracks), whose tracks give
   the predictions that enable the prediction gate and the two-view fallback;
 - time per frame of whole-image detection, of windowed detection (windows around the
-  projected true positions, radius 1.5 marker radii) and of the correspondence analysis;
+  projected true positions, sized as the tracker sizes them: the nearest marker's radius
+  times ``MeasureConfig.marker_margin`` plus ``window_sigmas`` times the pixel noise, the
+  least spread a prediction has) and of the correspondence analysis. Each detection mode
+  runs first on the freshly decoded images of every other frame (as the tracker meets
+  them: the reported time) and second on the others (``*_cached_ms_per_frame``: the images
+  then in the processor's cache);
 - agreement of the two-view reconstruction with ``cv2.triangulatePoints`` on noise-free data
   and the speed of the batched linear reconstruction against a per-point
   ``cv2.triangulatePoints`` loop (ratio, same run).
@@ -44,6 +49,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from core.data import load_recording  # noqa: E402
+from core.tracking.config import TrackingConfig  # noqa: E402
+from core.tracking.frame_step import MeasureConfig  # noqa: E402
 from core.vision import (  # noqa: E402
     MarkerDetector,
     MeasurementTracker,
@@ -111,32 +118,49 @@ def evaluate(folder: Path, max_frames: int | None) -> dict[str, object]:
     plain, tracked = _Score(), _Score()
     t_whole, t_win, t_corr = [], [], []
     c_whole, c_win = [], []
-    radius = 1.5 * max(det.expected_radius_px(c) for c in range(len(rig)))
+    mcfg, tcfg = MeasureConfig(), TrackingConfig()
+    radii = []
+    # each mode first on the fresh images of every other frame (as the tracking loop and
+    # the initialization meet them, straight from the decoder), second on the others (the
+    # images then in the cache)
+    fresh_whole, fresh_win = [], []
     for k in range(n):
         images = rec.images(k)
         truth = gt.positions[k]
         exists = np.all(np.isfinite(truth), axis=1)
         visible2 = (gt.visible[k].sum(axis=0) >= 2) & exists
-        c0 = time.process_time()
-        t0 = time.perf_counter()
-        dets = det.detect(images)
+        centres = [cam.project(truth[exists & gt.visible[k, c]])
+                   for c, cam in enumerate(rig.cameras)]
+        depth = rig.stack.depth(truth[exists])
+        radius = max(float(det.marker_radius_px(c, depth[c].min())) for c in range(len(rig)))
+        radius = radius * mcfg.marker_margin + mcfg.window_sigmas * tcfg.pixel_sigma_px
+        radii.append(radius)
+        for mode in ("windows", "whole") if k % 2 == 0 else ("whole", "windows"):
+            c0 = time.process_time()
+            t0 = time.perf_counter()
+            if mode == "whole":
+                dets = det.detect(images)
+            else:
+                det.detect_windows(images, centres, radius)
+            t1 = time.perf_counter()
+            if mode == "whole":
+                t_whole.append(t1 - t0)
+                c_whole.append(time.process_time() - c0)
+                fresh_whole.append(k % 2 == 1)
+            else:
+                t_win.append(t1 - t0)
+                c_win.append(time.process_time() - c0)
+                fresh_win.append(k % 2 == 0)
         t1 = time.perf_counter()
-        c_whole.append(time.process_time() - c0)
         corr = find_correspondences(rig, dets)
-        t2 = time.perf_counter()
-        t_whole.append(t1 - t0)
-        t_corr.append(t2 - t1)
+        t_corr.append(time.perf_counter() - t1)
         plain.add(corr.points_world, corr.n_views, truth, visible2)
         tracker.update(k, dets)
         pts, nv, _ = tracker.last_measurements()
         tracked.add(pts, nv, truth, visible2)
-        centres = [cam.project(truth[exists & gt.visible[k, c]])
-                   for c, cam in enumerate(rig.cameras)]
-        c3 = time.process_time()
-        t3 = time.perf_counter()
-        det.detect_windows(images, centres, radius)
-        t_win.append(time.perf_counter() - t3)
-        c_win.append(time.process_time() - c3)
+    fw, fn = np.array(fresh_whole), np.array(fresh_win)
+    t_whole_a, t_win_a = np.array(t_whole), np.array(t_win)
+    c_whole_a, c_win_a = np.array(c_whole), np.array(c_win)
     rec.close()
     return {
         "frames": n,
@@ -146,11 +170,13 @@ def evaluate(folder: Path, max_frames: int | None) -> dict[str, object]:
         "per_frame": plain.result(),
         "with_measurement_tracking": tracked.result(),
         "tracks": len(tracker.tracks),
-        "whole_image_ms_per_frame": 1e3 * float(np.median(t_whole)),
-        "whole_image_cpu_ms_per_frame": 1e3 * float(np.median(c_whole)),
-        "windowed_ms_per_frame": 1e3 * float(np.median(t_win)),
-        "windowed_cpu_ms_per_frame": 1e3 * float(np.median(c_win)),
-        "window_radius_px": round(radius, 1),
+        "whole_image_ms_per_frame": 1e3 * float(np.median(t_whole_a[fw])),
+        "whole_image_cpu_ms_per_frame": 1e3 * float(np.median(c_whole_a[fw])),
+        "whole_image_cached_ms_per_frame": 1e3 * float(np.median(t_whole_a[~fw])),
+        "windowed_ms_per_frame": 1e3 * float(np.median(t_win_a[fn])),
+        "windowed_cpu_ms_per_frame": 1e3 * float(np.median(c_win_a[fn])),
+        "windowed_cached_ms_per_frame": 1e3 * float(np.median(t_win_a[~fn])),
+        "window_radius_px": round(float(np.median(radii)), 1),
         "correspondence_ms_per_frame": 1e3 * float(np.median(t_corr)),
     }
 
