@@ -198,15 +198,6 @@ def label_windows(hsv: np.ndarray, n_win: int, sx: int, pitch: int, bits: np.nda
             for x in range(w * pitch + sx, (w + 1) * pitch):
                 cls[y, x] = _OTHER
                 hl[y, x] = 0
-    # highlight pixels per row, cumulated: hl_before[y, x] = how many lie left of column x
-    hl_before = np.zeros((sy, total + 1), np.int32)
-    for y in range(sy):
-        run = 0
-        for x in range(total):
-            hl_before[y, x] = run
-            if cls[y, x] == _HIGHLIGHT:
-                run += 1
-        hl_before[y, total] = run
     # runs of marker pixels (window coordinates), joined across rows by union-find
     # (allocated once for the most runs there can be: arrays grown inside the loop make
     # numba's code about ten times slower)
@@ -285,10 +276,12 @@ def label_windows(hsv: np.ndarray, n_win: int, sx: int, pitch: int, bits: np.nda
             st[ST_TOP] = 1
         if y == sy - 1:
             st[ST_BOTTOM] = 1
-        c0, c1 = max(w * pitch + x0 - 1, 0), w * pitch + x1 + 2  # columns c0 .. c1 - 1
-        for yy in range(max(y - 1, 0), min(y + 2, sy)):
-            if hl_before[yy, c1] > hl_before[yy, c0]:
-                st[ST_HL] = 1
+        if st[ST_HL] == 0:  # a highlight pixel next to the run?
+            c0, c1 = max(w * pitch + x0 - 1, 0), min(w * pitch + x1 + 2, total)
+            for yy in range(max(y - 1, 0), min(y + 2, sy)):
+                for xx in range(c0, c1):
+                    if cls[yy, xx] == _HIGHLIGHT:
+                        st[ST_HL] = 1
         blk = (y // 2) * total + (w * pitch + x0) // 2
         if blk < first[k]:
             first[k] = blk
