@@ -370,13 +370,20 @@ def _distort(p: _Lens, xn: np.ndarray, yn: np.ndarray, *, jacobian: bool
 
 
 class CameraStack:
-    """The cameras of a rig evaluated together: one pass of numpy operations for all views
-    (the tracking loop projects its landmarks into every camera several times a frame, and
-    at a few dozen points numpy's cost is per operation, not per point).
+    """The cameras of a rig evaluated together, in one compiled pass for all views (the
+    tracking loop projects its landmarks into every camera several times a frame, and at a
+    few dozen points numpy's cost is per operation, not per point).
 
     Parameters
     ----------
     cameras : sequence of C Camera
+
+    Attributes
+    ----------
+    R, t : (C, 3, 3), (C, 3): the cameras' poses
+    lens_table : (C, N_LENS) float64: intrinsics and distortion as the kernels of
+        :mod:`core.vision.geometry_kernels` take them
+    lens_flags : (distorted, rational, prism, tilted): the coefficient groups some camera uses
     """
 
     def __init__(self, cameras: Sequence[Camera]) -> None:
@@ -388,7 +395,7 @@ class CameraStack:
         tilt = np.stack([_tilt_matrix(c.dist[12], c.dist[13]) for c in self.cameras])
         self.lens_table = lens_table(np.stack([c.K for c in self.cameras]), dist, tilt)
         self.lens_flags = (self._lens.distorted, self._lens.rational, self._lens.prism,
-                       self._lens.tilt is not None)
+                           self._lens.tilt is not None)
 
     def __len__(self) -> int:
         return len(self.cameras)

@@ -12,7 +12,8 @@ blob approximated by a circle whose centre is the measurement):
    is dropped by the windowed mode, since it is not wholly seen (choose the window radius at
    least the prediction uncertainty plus the largest marker radius). All windows of all
    cameras are measured in one stacked image (one colour conversion, one labelling, per-blob
-   moments by ``np.bincount``), which is what makes the windowed mode fast.
+   moments), reduced, labelled and measured by the compiled kernels of
+   :mod:`core.vision.kernels`, which is what makes the windowed mode fast.
 3. Size criterion, derived from the calibration, never from a pixel constant: a marker of
    diameter ``D`` mm at depth ``Z`` mm has radius ``f D / (2 Z)`` px (``f = sqrt(fx fy)``).
    ``Z`` ranges over the working distance +- ``depth_tolerance_mm``, where the working
