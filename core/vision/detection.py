@@ -35,10 +35,11 @@ Partly hidden markers (the choice for highlights, and the same for markers cut b
 border): a specular highlight is white, outside the HSV range, so it removes pixels from the
 blob. A highlight wholly inside the marker leaves a hole: the hole is filled and the centroid
 of the filled blob is used (exact). A highlight (or the image border) that cuts the marker's
-outline makes the centroid shift towards the uncovered side; for such a blob the ellipse is
-fitted (``cv2.fitEllipse``) to the *outer boundary points that border the tissue only*:
-boundary pixels next to a highlight pixel (bright, ``V >= highlight_v_min``, and less
-saturated than a marker, ``S < hsv_min[S]``) or on the image border are left out. The blob
+outline makes the centroid shift towards the uncovered side; for such a blob an ellipse is
+fitted (``cv2.fitEllipse``'s least squares, compiled) to the *outer boundary points that
+border the tissue only*: boundary pixels next to a highlight pixel (bright,
+``V >= highlight_v_min``, and less saturated than a marker, ``S < hsv_min[S]``) or on the
+image border are left out. The blob
 is rejected when less than ``min_boundary_seen`` of its outline or less than ``min_fill`` of
 the fitted ellipse's area is seen, and its quality is multiplied by the share of the outline
 seen. An ellipse fitted to a short arc is ill-determined, so below 70 % of the outline a
@@ -66,6 +67,7 @@ from core.vision.camera import Camera
 from core.vision.kernels import (
     ST_WIN,
     blob_rows,
+    fit_ellipses,
     fitted_outlines,
     label_windows,
     mean_table,
@@ -455,10 +457,8 @@ class MarkerDetector:
             return x, y, area, a, b, share, hidden_any, ok
         # partly hidden: an ellipse through the outline points that border the tissue
         ell = np.full((K, 5), np.nan)  # ex, ey, d1, d2, angle
-        for k in np.flatnonzero(fit):
-            seg = keep[starts[k]:starts[k + 1]].astype(np.float32).reshape(-1, 1, 2)
-            (ex, ey), (d1, d2), ang = cv2.fitEllipse(seg)
-            ell[k] = ex, ey, d1, d2, ang
+        ks = np.flatnonzero(fit)
+        ell[ks] = fit_ellipses(keep, starts, ks)  # cv2.fitEllipse's fit, compiled
         ell, sh, axes, fit = fitted_outlines(keep, starts, ell, fit, filled, sub, pitch, sx,
                                              self._lim["radius_max"][cams],
                                              cfg.min_boundary_seen)

@@ -29,6 +29,7 @@ ST_WIN, ST_LEFT, ST_RIGHT, ST_TOP, ST_BOTTOM, ST_HL = 6, 7, 8, 9, 10, 11
 N_STATS = 12
 
 _OTHER, _MARKER, _HIGHLIGHT = 0, 1, 2
+FLT_EPSILON = float(np.finfo(np.float32).eps)
 
 
 def mean_table(s: int) -> np.ndarray:
@@ -769,6 +770,7 @@ def warm_up(n_cameras: int = 3) -> None:
     ell = np.full((1, 5), np.nan)
     fitted_outlines(keep, starts, ell, fit, filled, zero, 3, 2, np.ones(1), 0.5)
     fit_circles(np.zeros((3, 2)), np.array([0, 3]), zero)
+    fit_ellipses(np.zeros((3, 2)), np.array([0, 3]), zero)
     R = np.broadcast_to(np.eye(3), (n_cameras, 3, 3)).copy()
     t = np.zeros((n_cameras, 3))
     t[:, 2] = 100.0
@@ -788,3 +790,115 @@ def warm_up(n_cameras: int = 3) -> None:
     G.gate_view(S[0], px[0], np.zeros((1, 2)), np.zeros(1, bool), 0.1, 10.0)
     mahalanobis_sq(np.eye(3)[None].copy(), np.zeros((1, 3)))
     G.window_extents(px, S, np.ones((n_cameras, 1)))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Least-squares solution of A x = b (A (n, m), n >= m, full rank) by the normal
+    equations with partial pivoting; NaN where they are singular."""
+    m = A.shape[1]
+    M = A.T @ A
+    r = A.T @ b
+    x = np.full(m, np.nan)
+    for col in range(m):
+        p = col
+        for i in range(col + 1, m):
+            if abs(M[i, col]) > abs(M[p, col]):
+                p = i
+        if M[p, col] == 0.0:
+            return x
+        if p != col:
+            for j in range(m):
+                M[col, j], M[p, j] = M[p, j], M[col, j]
+            r[col], r[p] = r[p], r[col]
+        for i in range(col + 1, m):
+            f = M[i, col] / M[col, col]
+            for j in range(col, m):
+                M[i, j] -= f * M[col, j]
+            r[i] -= f * r[col]
+    for i in range(m - 1, -1, -1):
+        s = r[i]
+        for j in range(i + 1, m):
+            s -= M[i, j] * x[j]
+        x[i] = s / M[i, i]
+    return x
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def fit_ellipses(pts: np.ndarray, starts: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Ellipses through point sets, as ``cv2.fitEllipse`` fits them: (M, 5) centre x, y,
+    the two diameters (OpenCV's width, height) and the angle in degrees, for the sets
+    ``pts[starts[k]:starts[k + 1]]`` (at least 6 points) for k in ``which``; NaN where a
+    set is degenerate.
+
+    OpenCV's least-squares conic fit (general conic without the constant term on centred,
+    scaled points, the centre from its gradient, then the axes refitted about that centre),
+    in double precision throughout (OpenCV rounds its result to float). Where OpenCV would
+    jitter the points of a degenerate set at random and fit again, the fit fails (NaN).
+    """
+    out = np.full((which.shape[0], 5), np.nan)
+    for i in range(which.shape[0]):
+        p = pts[starts[which[i]]:starts[which[i] + 1]]
+        n = p.shape[0]
+        if n < 6:
+            continue
+        cx, cy = 0.0, 0.0
+        for j in range(n):
+            cx += p[j, 0]
+            cy += p[j, 1]
+        cx /= n
+        cy /= n
+        s = 0.0
+        for j in range(n):
+            s += abs(p[j, 0] - cx) + abs(p[j, 1] - cy)
+        scale = 100.0 / max(s, FLT_EPSILON)  # OpenCV's conditioning
+        A = np.empty((n, 5))
+        b = np.full(n, 10000.0)
+        for j in range(n):
+            x, y = (p[j, 0] - cx) * scale, (p[j, 1] - cy) * scale
+            A[j, 0], A[j, 1], A[j, 2], A[j, 3], A[j, 4] = -x * x, -y * y, -x * y, x, y
+        # a degenerate set (singular values further apart than float precision): OpenCV
+        # jitters its points at random and fits again; here the fit fails
+        ev = np.linalg.eigvalsh(A.T @ A)
+        if not (ev[0] > 0 and np.sqrt(ev[4] / ev[0]) * FLT_EPSILON < 1.0):
+            continue
+        g = _lstsq(A, b)
+        if not np.isfinite(g[0]):
+            continue
+        # the centre: the gradient of the conic vanishes there
+        det = 4 * g[0] * g[1] - g[2] * g[2]
+        if det == 0.0:
+            continue
+        r0 = (2 * g[1] * g[3] - g[2] * g[4]) / det
+        r1 = (2 * g[0] * g[4] - g[2] * g[3]) / det
+        A3 = np.empty((n, 3))
+        for j in range(n):
+            x, y = (p[j, 0] - cx) * scale - r0, (p[j, 1] - cy) * scale - r1
+            A3[j, 0], A3[j, 1], A3[j, 2] = x * x, y * y, x * y
+        h = _lstsq(A3, np.ones(n))
+        if not np.isfinite(h[0]):
+            continue
+        if abs(h[2]) > 1e-8:
+            ang = -0.5 * np.arctan2(h[2], h[1] - h[0])
+            t = h[2] / np.sin(-2.0 * ang)
+        else:  # axis-aligned: the first diameter along x
+            ang = 0.0
+            t = h[1] - h[0]
+        d0 = abs(h[0] + h[1] - t)
+        if d0 > 1e-8:
+            d0 = np.sqrt(2.0 / d0)
+        d1 = abs(h[0] + h[1] + t)
+        if d1 > 1e-8:
+            d1 = np.sqrt(2.0 / d1)
+        w, hh = 2 * d0, 2 * d1
+        deg = ang * 180 / np.pi
+        if w > hh:
+            w, hh = hh, w
+            deg = 90 + deg
+        if deg < -180:
+            deg += 360
+        if deg > 360:
+            deg -= 360
+        out[i, 0], out[i, 1] = r0 / scale + cx, r1 / scale + cy
+        out[i, 2], out[i, 3], out[i, 4] = w / scale, hh / scale, deg
+    return out

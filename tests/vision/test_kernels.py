@@ -116,3 +116,35 @@ def test_range_bits_follow_inrange_including_a_wrapped_hue() -> None:
     np.testing.assert_array_equal(m >= 128, cv2.inRange(hsv, HL_LO, HL_HI) > 0)
     with pytest.raises(ValueError, match="at most 7"):
         K.range_bits(np.zeros((8, 3)), np.ones((8, 3)), HL_LO, HL_HI)
+
+
+def test_ellipse_fit_is_opencvs_on_pixel_arcs() -> None:
+    rng = np.random.default_rng(5)
+    sets = []
+    for _ in range(400):
+        cx, cy = rng.uniform(5, 20, 2)
+        a = rng.uniform(3, 10)
+        b = a * rng.uniform(0.5, 1.0)
+        th = rng.uniform(0, np.pi)
+        t = rng.uniform(0, 2 * np.pi) + np.linspace(0, rng.uniform(0.5, 1.0) * 2 * np.pi,
+                                                    int(rng.integers(12, 60)))
+        x = cx + a * np.cos(t) * np.cos(th) - b * np.sin(t) * np.sin(th)
+        y = cy + a * np.cos(t) * np.sin(th) + b * np.sin(t) * np.cos(th)
+        sets.append(np.round(np.column_stack([x, y])))  # boundary pixel centres
+    sets.append(np.array([[4.0, 0], [0, 2], [-4, 0], [0, -2], [2.8284, 1.4142],
+                          [-2.8284, -1.4142]]))  # axis-aligned
+    starts = np.cumsum([0] + [len(s) for s in sets])
+    got = K.fit_ellipses(np.concatenate(sets), starts, np.arange(len(sets)))
+    np.testing.assert_allclose(got[-1], [0, 0, 4, 8, 90], atol=1e-2)  # minor axis along y
+    for s, g in zip(sets, got, strict=True):
+        (ex, ey), (w, h), ang = cv2.fitEllipse(s.astype(np.float32).reshape(-1, 1, 2))
+        # OpenCV returns floats: its rounding is all that differs
+        np.testing.assert_allclose(g[:4], [ex, ey, w, h], rtol=0, atol=2e-5)
+        if abs(w - h) > 1e-3:  # (a circle's angle is arbitrary)
+            d = abs(g[4] - ang) % 180
+            assert min(d, 180 - d) < 1e-3
+    # too few points, and a degenerate set (OpenCV would jitter it at random): no fit
+    line = np.column_stack([np.arange(8.0), 2 * np.arange(8.0)])
+    bad = K.fit_ellipses(np.vstack([np.zeros((5, 2)), line]), np.array([0, 5, 13]),
+                         np.array([0, 1]))
+    assert np.isnan(bad).all()
