@@ -313,38 +313,45 @@ def _squares_to(k: int) -> int:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _solve3(M: np.ndarray, b: np.ndarray) -> tuple[bool, np.ndarray]:
-    """x with M x = b for a 3x3 M (Gaussian elimination, partial pivoting); False where M
-    is singular by the test ``|det M| <= 1e-12 trace(M)^3``."""
+def _solve(M: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
+    """x with M x = b for a small square M (Gaussian elimination, partial pivoting), and
+    det M (x is meaningless where it is 0)."""
+    m = M.shape[0]
     A = M.copy()
     x = b.copy()
     det = 1.0
-    for col in range(3):
+    for col in range(m):
         p = col
-        for r in range(col + 1, 3):
+        for r in range(col + 1, m):
             if abs(A[r, col]) > abs(A[p, col]):
                 p = r
         if p != col:
-            for c in range(3):
+            for c in range(m):
                 A[col, c], A[p, c] = A[p, c], A[col, c]
             x[col], x[p] = x[p], x[col]
             det = -det
         det *= A[col, col]
         if A[col, col] == 0.0:
-            return False, x
-        for r in range(col + 1, 3):
+            return x, 0.0
+        for r in range(col + 1, m):
             f = A[r, col] / A[col, col]
-            for c in range(col, 3):
+            for c in range(col, m):
                 A[r, c] -= f * A[col, c]
             x[r] -= f * x[col]
-    tr = M[0, 0] + M[1, 1] + M[2, 2]
-    if not abs(det) > 1e-12 * tr**3:
-        return False, x
-    for r in range(2, -1, -1):
-        for c in range(r + 1, 3):
+    for r in range(m - 1, -1, -1):
+        for c in range(r + 1, m):
             x[r] -= A[r, c] * x[c]
         x[r] /= A[r, r]
-    return True, x
+    return x, det
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _solve3(M: np.ndarray, b: np.ndarray) -> tuple[bool, np.ndarray]:
+    """x with M x = b for a 3x3 M; False where M is singular by the test
+    ``|det M| <= 1e-12 trace(M)^3``."""
+    x, det = _solve(M, b)
+    tr = M[0, 0] + M[1, 1] + M[2, 2]
+    return abs(det) > 1e-12 * tr**3, x
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -795,33 +802,9 @@ def warm_up(n_cameras: int = 3) -> None:
 @njit(cache=True, nogil=True, error_model="numpy")
 def _lstsq(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Least-squares solution of A x = b (A (n, m), n >= m, full rank) by the normal
-    equations with partial pivoting; NaN where they are singular."""
-    m = A.shape[1]
-    M = A.T @ A
-    r = A.T @ b
-    x = np.full(m, np.nan)
-    for col in range(m):
-        p = col
-        for i in range(col + 1, m):
-            if abs(M[i, col]) > abs(M[p, col]):
-                p = i
-        if M[p, col] == 0.0:
-            return x
-        if p != col:
-            for j in range(m):
-                M[col, j], M[p, j] = M[p, j], M[col, j]
-            r[col], r[p] = r[p], r[col]
-        for i in range(col + 1, m):
-            f = M[i, col] / M[col, col]
-            for j in range(col, m):
-                M[i, j] -= f * M[col, j]
-            r[i] -= f * r[col]
-    for i in range(m - 1, -1, -1):
-        s = r[i]
-        for j in range(i + 1, m):
-            s -= M[i, j] * x[j]
-        x[i] = s / M[i, i]
-    return x
+    equations; NaN where they are singular."""
+    x, det = _solve(A.T @ A, A.T @ b)
+    return x if det != 0.0 else np.full(A.shape[1], np.nan)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
