@@ -21,6 +21,11 @@ import numpy as np
 LandmarkSource = Literal["initialization", "automatic", "user"]
 LandmarkState = Literal["tracked", "predicted", "lost"]
 
+# the attributes a registry stacks for the tracking loop, and a count of their assignments
+# (in any landmark: a stack made at an older count is made again)
+_STACKED = frozenset({"rest_mm", "rest_cov_mm2", "extra_error_mm2", "pressure_rows"})
+_assignments = [0]
+
 
 @dataclass
 class Landmark:
@@ -59,6 +64,11 @@ class Landmark:
     rest_cov_mm2: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     extra_error_mm2: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
+    def __setattr__(self, name: str, value: object) -> None:
+        object.__setattr__(self, name, value)
+        if name in _STACKED:
+            _assignments[0] += 1
+
     def state(self, frame: int, lost_after: int) -> LandmarkState:
         """"tracked" if measured on ``frame``, "lost" if not for ``lost_after`` frames."""
         if self.last_measured == frame:
@@ -75,10 +85,11 @@ class LandmarkRegistry:
         self._items: dict[int, Landmark] = {}
         self._next_id = 0
         self.dropped: list[int] = []
-        # per attribute: the landmarks' arrays it was stacked from, and the stack (read-only;
-        # a landmark's arrays are replaced, never changed in place, so the stack is valid
-        # while the same array objects are in place)
-        self._stacks: dict[str, tuple[tuple[np.ndarray, ...], np.ndarray]] = {}
+        # per attribute: the stack (read-only) and when it was made (the count of stacked
+        # attributes' assignments, and of this registry's additions and drops); a landmark's
+        # arrays are replaced, never changed in place
+        self._stacks: dict[str, tuple[tuple[int, int], np.ndarray]] = {}
+        self._membership = 0
 
     def new_id(self) -> int:
         j = self._next_id
@@ -97,10 +108,12 @@ class LandmarkRegistry:
         if lm.id in self._items or lm.id in self.dropped:
             raise ValueError(f"landmark id {lm.id} was used before")
         self._items[lm.id] = lm
+        self._membership += 1
         self._next_id = max(self._next_id, lm.id + 1)
 
     def drop(self, landmark_id: int) -> Landmark:
         lm = self._items.pop(landmark_id)
+        self._membership += 1
         self.dropped.append(landmark_id)
         return lm
 
@@ -125,14 +138,14 @@ class LandmarkRegistry:
         """The attribute ``attr`` of every landmark in id order, stacked (read-only; made
         again only when some landmark's array was replaced: the tracking loop asks for
         these several times a frame)."""
-        arrays = tuple(getattr(self._items[j], attr) for j in sorted(self._items))
+        when = (_assignments[0], self._membership)
         hit = self._stacks.get(attr)
-        if hit is not None and len(hit[0]) == len(arrays) and all(
-                a is b for a, b in zip(hit[0], arrays, strict=True)):
+        if hit is not None and hit[0] == when:
             return hit[1]
+        arrays = [getattr(self._items[j], attr) for j in sorted(self._items)]
         out = np.array(arrays, np.float64).reshape((len(arrays), *shape))
         out.setflags(write=False)
-        self._stacks[attr] = (arrays, out)
+        self._stacks[attr] = (when, out)
         return out
 
     def rest_positions(self) -> np.ndarray:
