@@ -1,9 +1,10 @@
-"""Compiled per-pixel kernels of the marker detector (numba).
+"""Compiled kernels of the marker detector (numba).
 
 The windowed (tracking) mode measures ~80 small windows a frame. Written with numpy and
 OpenCV calls, each step costs a fixed few microseconds per call whatever the pixel count, and
-the steps added up to more than the pixels did. Two compiled passes now do that work on
-exactly the same pixels (the tests compare them with the OpenCV operations they replace):
+the steps added up to more than the pixels did. These kernels do that work on exactly the
+same pixels and give the same numbers (the tests compare them with the OpenCV and numpy
+operations they replace):
 
 - :func:`reduce_windows` cuts the windows out of the images and reduces them by the
   detector's ``scale`` into one stacked image: block means rounded as
@@ -14,7 +15,13 @@ exactly the same pixels (the tests compare them with the OpenCV operations they 
   bounds), labels the 8-connected marker blobs numbered as ``cv2.connectedComponents``
   numbers them on the stacked image, and sums per blob the pixel count, the first and second
   moments (exact integers, window coordinates), which window edges it touches and whether a
-  highlight pixel is next to it.
+  highlight pixel is next to it;
+- :func:`select_blobs` and :func:`blob_rows`: the size criterion, one blob per overlapping
+  windows, the quality and the output rows;
+- for blobs cut by a highlight or the image border (their contours and fill stay OpenCV's):
+  :func:`partial_outlines`, :func:`fit_ellipses` (``cv2.fitEllipse``'s fit),
+  :func:`fit_circles`, :func:`outline_shares` and :func:`fitted_outlines`;
+- :func:`warm_up` compiles them all (and the tracking loop's other kernels) ahead of use.
 """
 
 from __future__ import annotations
