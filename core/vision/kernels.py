@@ -191,21 +191,18 @@ def label_windows(hsv: np.ndarray, n_win: int, sx: int, pitch: int, bits: np.nda
     lab = np.zeros((sy, total), np.int32)
     hl = np.zeros((sy, total), np.uint8)
     cls = np.zeros((sy, total), np.uint8)
-    for y in range(sy):
+    for y in range(sy):  # (the columns past sx in a period stay background)
         src = hsv[y].reshape(-1)
         row_cls = cls[y]
         row_hl = hl[y]
-        for x in range(total):
-            m = bits[0, src[3 * x]] & bits[1, src[3 * x + 1]] & bits[2, src[3 * x + 2]]
-            marker = (m & 127) != 0
-            light = (m >= 128) and not marker
-            row_cls[x] = _MARKER if marker else (_HIGHLIGHT if light else _OTHER)
-            row_hl[x] = 255 if light else 0
-    for w in range(n_win):  # nothing is marker past sx in a period
-        for y in range(sy):
-            for x in range(w * pitch + sx, (w + 1) * pitch):
-                cls[y, x] = _OTHER
-                hl[y, x] = 0
+        for w in range(n_win):
+            for x in range(w * pitch, w * pitch + sx):
+                m = bits[0, src[3 * x]] & bits[1, src[3 * x + 1]] & bits[2, src[3 * x + 2]]
+                if m & 127:
+                    row_cls[x] = _MARKER
+                elif m >= 128:
+                    row_cls[x] = _HIGHLIGHT
+                    row_hl[x] = 255
     # runs of marker pixels (window coordinates), joined across rows by union-find
     # (allocated once for the most runs there can be: arrays grown inside the loop make
     # numba's code about ten times slower)
@@ -268,28 +265,28 @@ def label_windows(hsv: np.ndarray, n_win: int, sx: int, pitch: int, bits: np.nda
         y, x0, x1, w = r_y[r], r_x0[r], r_x1[r], r_w[r]
         n = x1 - x0 + 1
         sum_x = (x0 + x1) * n // 2
-        st = stats[k + 1]
-        st[ST_COUNT] += n
-        st[ST_SX] += sum_x
-        st[ST_SY] += n * y
-        st[ST_SXX] += _squares_to(x1) - _squares_to(x0 - 1)
-        st[ST_SYY] += n * y * y
-        st[ST_SXY] += sum_x * y
-        st[ST_WIN] = w
+        q = k + 1
+        stats[q, ST_COUNT] += n
+        stats[q, ST_SX] += sum_x
+        stats[q, ST_SY] += n * y
+        stats[q, ST_SXX] += _squares_to(x1) - _squares_to(x0 - 1)
+        stats[q, ST_SYY] += n * y * y
+        stats[q, ST_SXY] += sum_x * y
+        stats[q, ST_WIN] = w
         if x0 == 0:
-            st[ST_LEFT] = 1
+            stats[q, ST_LEFT] = 1
         if x1 == sx - 1:
-            st[ST_RIGHT] = 1
+            stats[q, ST_RIGHT] = 1
         if y == 0:
-            st[ST_TOP] = 1
+            stats[q, ST_TOP] = 1
         if y == sy - 1:
-            st[ST_BOTTOM] = 1
-        if st[ST_HL] == 0:  # a highlight pixel next to the run?
+            stats[q, ST_BOTTOM] = 1
+        if stats[q, ST_HL] == 0:  # a highlight pixel next to the run?
             c0, c1 = max(w * pitch + x0 - 1, 0), min(w * pitch + x1 + 2, total)
             for yy in range(max(y - 1, 0), min(y + 2, sy)):
                 for xx in range(c0, c1):
                     if cls[yy, xx] == _HIGHLIGHT:
-                        st[ST_HL] = 1
+                        stats[q, ST_HL] = 1
         blk = (y // 2) * total + (w * pitch + x0) // 2
         if blk < first[k]:
             first[k] = blk
@@ -300,8 +297,10 @@ def label_windows(hsv: np.ndarray, n_win: int, sx: int, pitch: int, bits: np.nda
         new[order[i]] = i + 1
         out[i + 1] = stats[order[i] + 1]
     for r in range(n_runs):
-        lab[r_y[r], r_w[r] * pitch + r_x0[r]:r_w[r] * pitch + r_x1[r] + 1] = new[
-            slot[root_of[r]]]
+        v = new[slot[root_of[r]]]
+        y, c0 = r_y[r], r_w[r] * pitch
+        for x in range(c0 + r_x0[r], c0 + r_x1[r] + 1):
+            lab[y, x] = v
     return lab, hl, out
 
 
