@@ -65,6 +65,7 @@ from core.data.recording import MarkerSpec
 from core.errors import VisionError
 from core.vision.camera import Camera
 from core.vision.kernels import (
+    LIM_RADIUS_MAX,
     ST_WIN,
     blob_rows,
     fit_ellipses,
@@ -213,11 +214,10 @@ class MarkerDetector:
         self.scale = max(1, int(np.floor(min(radii) / self.config.target_radius_px)))
         self._mean_table = mean_table(self.scale)
         self.limits = tuple(self._limits(cam) for cam in self.cameras)
-        # the same, one array per field (indexed by camera), for the vectorized checks
-        self._lim = {name: np.array([getattr(lim, name) for lim in self.limits])
-                     for name in _SizeLimits.__dataclass_fields__}
-        self._lim_table = np.column_stack([self._lim[name] for name in (
-            "area_nominal", "area_min", "area_max", "radius_max", "min_roundness")])
+        # the same, one row per camera, as the compiled kernels take them (LIM_* columns)
+        self._lim_table = np.array([[lim.area_nominal, lim.area_min, lim.area_max,
+                                     lim.radius_max, lim.min_roundness]
+                                    for lim in self.limits])
 
     # ------------------------------------------------------------------ size criterion
     def _limits(self, cam: Camera) -> _SizeLimits:
@@ -460,7 +460,7 @@ class MarkerDetector:
         ks = np.flatnonzero(fit)
         ell[ks] = fit_ellipses(keep, starts, ks)  # cv2.fitEllipse's fit, compiled
         ell, sh, axes, fit = fitted_outlines(keep, starts, ell, fit, filled, sub, pitch, sx,
-                                             self._lim["radius_max"][cams],
+                                             self._lim_table[cams, LIM_RADIUS_MAX],
                                              cfg.min_boundary_seen)
         x[fit] = ell[fit, 0] + ox[wins[fit]]
         y[fit] = ell[fit, 1] + oy[wins[fit]]
