@@ -174,11 +174,17 @@ def test_camera_occlusion_marks_only_that_camera_and_clears(tracked: Any) -> Non
     a = last - 5
     before = s.history.at(a).estimate.copy()
     panel.occ_range.value = f"{a}:{last - 2}"  # the last two frames measured again
-    panel._on_occlude_range(event())
-    flush(app)
+
+    def occlude_and_look() -> tuple[int, Any]:
+        # the state right after the occlusion, in the same worker task: the worker then
+        # draws (and so tracks) the frame the occlusion seeks to
+        panel._occlude(FrameRange.parse(panel.occ_range.value), None)
+        return s.frame, panel.annotator.result(a)
+
+    frame, old_result = in_worker(app, occlude_and_look)
     assert not told[-1][2] and "went back to frame" in told[-1][1]
-    assert s.frame == a - 1 and s.occlusions.is_total(a)
-    assert panel.annotator.result(a) is None  # the old result of that frame is gone
+    assert frame == a - 1 and s.occlusions.is_total(a)
+    assert old_result is None  # the old result of that frame is gone
     show(app, a)  # playback went to the first occluded frame
     show(app, last)
     assert s.frame == last and s.history.at(a).occluded
