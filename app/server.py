@@ -160,6 +160,9 @@ class App:
         self.server = server
         try:
             server.scene.configure_environment_map(hdri=None)
+            # nothing in the scene needs shadows, and their maps are drawn every frame
+            # (most of a software-rendered browser's time)
+            server.scene.configure_default_lights(cast_shadow=False)
             server.gui.configure_theme(control_width="medium", show_logo=False,
                                        show_share_button=False, brand_color=(178, 34, 52))
             self._build_gui()

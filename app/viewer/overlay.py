@@ -228,12 +228,29 @@ def project_points(camera: CameraCalibration, points_world: np.ndarray) -> np.nd
     return out
 
 
-def _ellipse_axes(cov: np.ndarray, n_sigma: float) -> tuple[tuple[float, float], float]:
-    """Half axes (px) and angle (degrees) of the n-sigma ellipse of a 2x2 covariance."""
-    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+def _ellipse_axes(cov: np.ndarray, n_sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Half axes (px) and angles (degrees) of the n-sigma ellipses of 2x2 covariances.
+
+    Parameters
+    ----------
+    cov : (N, 2, 2) float64, px^2
+    n_sigma : float
+
+    Returns
+    -------
+    axes : (N, 2) float64, px: the major, then the minor half axis (NaN where ``cov`` is not
+        finite)
+    angle : (N,) float64, degrees: of the major axis
+    """
+    c = np.asarray(cov, np.float64).reshape(-1, 2, 2)
+    ok = np.all(np.isfinite(c), axis=(1, 2))
+    c = np.where(ok[:, None, None], c, 0.0)
+    w, v = np.linalg.eigh(0.5 * (c + np.swapaxes(c, 1, 2)))
     w = np.clip(w, 0.0, None)
-    angle = float(np.degrees(np.arctan2(v[1, 1], v[0, 1])))
-    return (n_sigma * float(np.sqrt(w[1])), n_sigma * float(np.sqrt(w[0]))), angle
+    angle = np.degrees(np.arctan2(v[:, 1, 1], v[:, 0, 1]))
+    axes = n_sigma * np.sqrt(w[:, ::-1])
+    axes[~ok] = np.nan
+    return axes, angle
 
 
 _SHIFT = 4  # sub-pixel bits for cv2 drawing
@@ -266,6 +283,8 @@ def draw_overlay(image_bgr: np.ndarray, layers: Sequence[OverlayLayer]) -> np.nd
         color = tuple(int(c) for c in layer.color_bgr)
         pts = layer.points_px
         finite = np.all(np.isfinite(pts), axis=1)
+        if layer.covariances_px2 is not None:
+            all_axes, all_angles = _ellipse_axes(layer.covariances_px2, layer.n_sigma)
         for i in np.flatnonzero(finite):
             u, v = float(pts[i, 0]), float(pts[i, 1])
             c = (round(u * _ONE), round(v * _ONE))
@@ -285,10 +304,11 @@ def draw_overlay(image_bgr: np.ndarray, layers: Sequence[OverlayLayer]) -> np.nd
                 cv2.line(out, (c[0], c[1] - d), (c[0], c[1] + d), color, thick, cv2.LINE_AA,
                          _SHIFT)
             if layer.covariances_px2 is not None:
-                axes, angle = _ellipse_axes(layer.covariances_px2[i], layer.n_sigma)
+                axes = all_axes[i]
                 if np.all(np.isfinite(axes)):
-                    cv2.ellipse(out, c, (round(axes[0] * _ONE), round(axes[1] * _ONE)), angle,
-                                0, 360, color, thick, cv2.LINE_AA, _SHIFT)
+                    cv2.ellipse(out, c, (round(axes[0] * _ONE), round(axes[1] * _ONE)),
+                                float(all_angles[i]), 0, 360, color, thick, cv2.LINE_AA,
+                                _SHIFT)
             if layer.labels:
                 org = (round(u + r + 2 * gain), round(v - r * 0.5))
                 cv2.putText(out, layer.labels[i], org, cv2.FONT_HERSHEY_SIMPLEX, font_scale,

@@ -6,7 +6,8 @@ All nodes live below ``/tracking``:
 - ``ellipsoids``: the estimates' 3-sigma ellipsoids (translucent, per-axis scaled spheres);
 - ``patch``: the convex-hull patch of the model, moved and coloured by the landmarks'
   displacement (:func:`app.viewer.tracking_view.idw_displacement`), on a colour scale
-  ``0 .. colour_max_mm`` that grows with the largest displacement seen;
+  ``0 .. colour_max_mm`` that grows with the largest displacement seen, in
+  :data:`PATCH_BANDS` bands (one mesh each, updated in place every frame);
 - ``nodes``: the model nodes at their reference positions (a toggle).
 """
 
@@ -21,13 +22,17 @@ import viser
 
 from app.viewer.tracking_view import (
     STATE_COLORS_RGB,
+    band_colors,
+    displacement_bands,
     ellipsoid_axes,
     idw_displacement,
-    magnitude_colors,
 )
 from core.tracking.history import FrameRecord
 
 ROOT = "/tracking"
+
+#: Colour bands of the patch's displacement (``0 .. colour_max_mm``).
+PATCH_BANDS = 12
 
 
 class TrackingScene:
@@ -55,14 +60,16 @@ class TrackingScene:
         self.scene = scene
         self.on_click = on_click
         self.ids = np.zeros(0, np.int64)
-        self.vertices_mm = np.asarray(mesh.vertices, np.float64)
-        self.faces = np.asarray(mesh.faces, np.uint32)
+        # drawn subdivided: the displacement's colour bands follow it more finely
+        shown = mesh.subdivide().subdivide()
+        self.vertices_mm = np.asarray(shown.vertices, np.float64)
+        self.faces = np.asarray(shown.faces, np.uint32)
         self.radius_mm = float(radius_mm)
         self.colour_max_mm = 1.0
         self._sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
         self._estimates: viser.BatchedMeshHandle | None = None
         self._ellipsoids: viser.BatchedMeshHandle | None = None
-        self._patch: viser.GlbHandle | None = None
+        self._bands: list[viser.MeshHandle] = []
         self._nodes = scene.add_point_cloud(
             f"{ROOT}/nodes", np.asarray(nodes_mm, np.float32), colors=(40, 40, 40),
             point_size=max(0.4 * self.radius_mm, 0.3), point_shape="circle",
@@ -143,11 +150,27 @@ class TrackingScene:
         mag = np.linalg.norm(vertex_disp_mm, axis=1)
         if mag.size and np.isfinite(mag).any():
             self.colour_max_mm = max(self.colour_max_mm, float(np.nanmax(mag)))
-        colors = np.column_stack([magnitude_colors(mag, self.colour_max_mm),
-                                  np.full(len(mag), 255, np.uint8)])
-        mesh = trimesh.Trimesh(self.vertices_mm + vertex_disp_mm, self.faces,
-                               vertex_colors=colors, process=False)
-        self._patch = self.scene.add_mesh_trimesh(f"{ROOT}/patch", mesh)
+        bands = displacement_bands(self.vertices_mm + np.nan_to_num(vertex_disp_mm),
+                                   self.faces, mag, self.colour_max_mm, PATCH_BANDS)
+        if not self._bands:
+            colors = band_colors(PATCH_BANDS)
+            self._bands = [
+                self.scene.add_mesh_simple(
+                    f"{ROOT}/patch/band{b}", v, f, color=colors[b],
+                    side="double", cast_shadow=False, receive_shadow=False,
+                    visible=len(f) > 0)
+                for b, (v, f) in enumerate(bands)]
+            return
+        for h, (v, f) in zip(self._bands, bands, strict=True):
+            if len(f) == 0:  # keep the last geometry, hidden
+                if h.visible:
+                    h.visible = False
+                continue
+            h.vertices = v
+            if len(f) != len(h.faces) or not np.array_equal(f, h.faces):
+                h.faces = f
+            if not h.visible:
+                h.visible = True
 
     def remove(self) -> None:
         """Remove every node of the session from the scene."""

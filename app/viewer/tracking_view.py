@@ -143,7 +143,7 @@ def ellipsoid_axes(covariances_mm2: np.ndarray, n_sigma: float = 3.0
     w, v = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, 1, 2)))
     det = np.linalg.det(v)
     v[:, :, 2] *= np.where(det < 0, -1.0, 1.0)[:, None]  # proper rotations
-    wxyz = np.array([vtf.SO3.from_matrix(r).wxyz for r in v]).reshape(-1, 4)
+    wxyz = np.asarray(vtf.SO3.from_matrix(v).wxyz).reshape(-1, 4)  # batched over L
     return wxyz, n_sigma * np.sqrt(np.clip(w, 0.0, None))
 
 
@@ -186,6 +186,51 @@ def magnitude_colors(values: np.ndarray, vmax: float) -> np.ndarray:
     t = np.clip(np.nan_to_num(v / max(vmax, 1e-9)), 0.0, 1.0)
     lut = cv2.applyColorMap(np.round(t * 255).astype(np.uint8)[:, None], cv2.COLORMAP_VIRIDIS)
     return lut.reshape(-1, 3)[:, ::-1].copy()
+
+
+def band_colors(n_bands: int) -> np.ndarray:
+    """(n_bands, 3) uint8 RGB: the colour of each band of :func:`displacement_bands` (the
+    scale's colour at the band's middle)."""
+    return magnitude_colors((np.arange(n_bands) + 0.5) / n_bands, 1.0)
+
+
+def displacement_bands(vertices_mm: np.ndarray, faces: np.ndarray, magnitude_mm: np.ndarray,
+                       vmax_mm: float, n_bands: int
+                       ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Split a mesh into bands of its faces' displacement, each a mesh of its own.
+
+    A face belongs to band ``floor(n_bands * m / vmax_mm)`` (clipped to the last band), ``m``
+    the mean magnitude of its vertices. Each band keeps only the vertices its faces use.
+    A browser draws the bands as meshes of one colour each (:func:`band_colors`) whose
+    vertices it updates in place, where a mesh with per-vertex colours would be a new model
+    to parse and a new material every frame.
+
+    Parameters
+    ----------
+    vertices_mm : (V, 3) float64, mm
+    faces : (F, 3) int
+    magnitude_mm : (V,) float64, mm: the displacement's magnitude at each vertex
+    vmax_mm : float, mm: the top of the colour scale
+    n_bands : int
+
+    Returns
+    -------
+    list of n_bands (vertices (n, 3) float32, faces (m, 3) uint32); empty arrays for a band
+    without faces
+    """
+    verts = np.asarray(vertices_mm, np.float64).reshape(-1, 3)
+    tri = np.asarray(faces, np.int64).reshape(-1, 3)
+    mag = np.nan_to_num(np.asarray(magnitude_mm, np.float64).reshape(-1))
+    face_mag = mag[tri].mean(axis=1)
+    band = np.clip((face_mag * (n_bands / max(vmax_mm, 1e-9))).astype(np.int64), 0,
+                   n_bands - 1)
+    out = []
+    for b in range(n_bands):
+        sel = tri[band == b]
+        used, local = np.unique(sel, return_inverse=True)
+        out.append((verts[used].astype(np.float32),
+                    local.reshape(-1, 3).astype(np.uint32)))
+    return out
 
 
 # ---------------------------------------------------------------------- truth, plots, metrics

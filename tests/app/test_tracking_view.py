@@ -8,6 +8,7 @@ from app.viewer.overlay import (
     STATUS_COLORS_BGR,
     FrameAnnotations,
     OverlayLayer,
+    _ellipse_axes,
     draw_annotations,
     draw_banner,
     draw_overlay,
@@ -16,6 +17,8 @@ from app.viewer.tracking_view import (
     DETECTION_BGR,
     OCCLUDED_TEXT,
     WINDOW_BGR,
+    band_colors,
+    displacement_bands,
     ellipsoid_axes,
     idw_displacement,
     landmark_plot,
@@ -142,6 +145,53 @@ def test_idw_is_exact_at_the_points_and_keeps_a_constant_field() -> None:
     some_nan[0] = np.nan
     assert np.isfinite(idw_displacement(targets, pts, some_nan)).all()
     np.testing.assert_array_equal(idw_displacement(targets, pts, np.full((6, 3), np.nan)), 0.0)
+
+
+def test_ellipse_axes_of_many_covariances_at_once() -> None:
+    """The batched 2x2 ellipses: major then minor half axis, the major's angle, NaN where
+    the covariance is unknown."""
+    rng = np.random.default_rng(8)
+    A = rng.normal(size=(6, 2, 2))
+    cov = A @ np.swapaxes(A, 1, 2) + 0.05 * np.eye(2)
+    cov[4] = np.nan
+    axes, angle = _ellipse_axes(cov, 3.0)
+    assert axes.shape == (6, 2) and angle.shape == (6,)
+    assert np.isnan(axes[4]).all()
+    for i in (0, 1, 2, 3, 5):
+        t = np.radians(angle[i])
+        major = np.array([np.cos(t), np.sin(t)])
+        minor = np.array([-major[1], major[0]])
+        assert axes[i, 0] >= axes[i, 1]
+        R = np.column_stack([major, minor])
+        np.testing.assert_allclose(R @ np.diag((axes[i] / 3.0) ** 2) @ R.T, cov[i],
+                                   atol=1e-9)
+
+
+def test_displacement_bands_split_the_faces_by_their_displacement() -> None:
+    """Every face lands in exactly one band, the one of its mean vertex magnitude on the
+    scale (clipped at the top), with its own vertices only."""
+    rng = np.random.default_rng(9)
+    verts = rng.uniform(-10, 10, size=(30, 3))
+    faces = np.array([rng.choice(30, 3, replace=False) for _ in range(40)])
+    mag = rng.uniform(0, 3.0, size=30)  # some above the scale's top
+    bands = displacement_bands(verts, faces, mag, 2.0, 4)
+    assert len(bands) == 4
+    seen = []
+    for b, (v, f) in enumerate(bands):
+        assert v.dtype == np.float32 and f.dtype == np.uint32
+        assert f.size == 0 or f.max() < len(v)
+        for tri in v[f]:  # back to the original faces through their vertex positions
+            idx = [int(np.flatnonzero(np.all(np.isclose(verts, p, atol=1e-5), axis=1))[0])
+                   for p in tri]
+            m = mag[idx].mean()
+            assert b == min(int(m * 4 / 2.0), 3)
+            seen.append(tuple(sorted(idx)))
+        assert len(np.unique(f)) == len(v)  # no vertex it does not use
+    assert sorted(seen) == sorted(tuple(sorted(t)) for t in faces.tolist())
+    empty = displacement_bands(verts, faces, np.zeros(30), 2.0, 4)
+    assert len(empty[0][1]) == 40 and all(len(f) == 0 for _, f in empty[1:])
+    c = band_colors(4)
+    assert c.shape == (4, 3) and len({tuple(x) for x in c.tolist()}) == 4
 
 
 def test_magnitude_colors_span_the_scale() -> None:
