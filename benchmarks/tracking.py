@@ -64,6 +64,7 @@ def summarize(metrics: dict[str, Any], init_s: float) -> dict[str, Any]:
         "estimate_error_unoccluded_mean_mm": metrics["estimate_error_unoccluded_mm"]["mean"],
         "reconstruction_rms_mm": metrics["reconstruction_error_mm"]["rms"],
         "consistency_3sigma": metrics["consistency_3sigma"],
+        "carrier_noise": metrics.get("carrier_noise"),
         "one_step_visible_mean_mm": {k: v["visible_mean_mm"] for k, v in cmp.items()},
         "one_step_visible_rms_mm": {k: v["visible_rms_mm"] for k, v in cmp.items()},
         "one_step_occluded_mean_mm": {k: v["occluded_mean_mm"] for k, v in cmp.items()},

@@ -636,4 +636,5 @@ class TrackingPanel:
         truth = rec.ground_truth.positions if rec.ground_truth is not None else None
         m = tracking_metrics(s.history.records, truth, self._matched, a.timings_ms)
         res = s.residuals.summary() if s.residuals is not None else None
-        self.metrics_md.content = metrics_markdown(m, self.init_seconds, res)
+        cn = s.carrier_noise.summary() if s.carrier_noise is not None else None
+        self.metrics_md.content = metrics_markdown(m, self.init_seconds, res, cn)

@@ -498,9 +498,11 @@ def landmarks_markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def metrics_markdown(m: dict[str, float | int], init_seconds: float | None,
-                     residual_offsets: dict[str, Any] | str | None = None) -> str:
-    """The metrics table (:func:`tracking_metrics`), and the state of the landmarks'
-    coloured model error (``ResidualStates.summary()``) when there is one."""
+                     residual_offsets: dict[str, Any] | str | None = None,
+                     carrier_noise: dict[str, Any] | None = None) -> str:
+    """The metrics table (:func:`tracking_metrics`), the state of the landmarks' coloured
+    model error (``ResidualStates.summary()``) and the carrier's learnt motion size
+    (``CarrierNoise.summary()``) when there are."""
     lines = ["| metric | value |", "|---|---|",
              f"| tracked frames | {m['frames']} ({m['occluded_frames']} occluded) |",
              f"| time per frame (median) | {_fmt(float(m['median_ms']))} ms |"]
@@ -521,4 +523,13 @@ def metrics_markdown(m: dict[str, float | int], init_seconds: float | None,
                      + f" (fit at frame {residual_offsets['fitted_at_frame']}) |")
     elif residual_offsets is not None:
         lines.append(f"| model-error offsets | {residual_offsets} |")
+    if carrier_noise is not None:
+        if carrier_noise["changes"]:
+            lines.append(f"| carrier motion (learnt) | translation std "
+                         f"{_fmt(carrier_noise['translation_std_mm'])} mm (identified "
+                         f"{_fmt(carrier_noise['identified_std_mm'])}; frame "
+                         f"{carrier_noise['changed_at_frame']}) |")
+        else:
+            lines.append(f"| carrier motion | as identified (std "
+                         f"{_fmt(carrier_noise['identified_std_mm'])} mm) |")
     return "\n".join(lines)

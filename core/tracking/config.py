@@ -42,6 +42,11 @@ class TrackingConfig:
     """Model the part of each landmark's motion that the states do not explain as a
     decaying offset (AR(1), identified from the initialization window; beyond the paper,
     see core/tracking/residuals.py); off: that error is white, as in the paper."""
+    adapt_carrier_noise: bool = True
+    """Learn the size of the carrier's unexplained motion (respiratory drift) while tracking,
+    from its filtered modes, where it exceeds what the initialization window showed
+    (beyond the paper, see core/tracking/carrier_noise.py); off: the identified noise
+    throughout."""
     initial_cov_mm2: float = 3.0
     """Initial state covariance (diagonal), mm^2 (the paper's Section 7.2.3: 3 mm^2)."""
     gate_probability: float = 0.999

@@ -152,6 +152,8 @@ def run_recording(recording: Recording, config: TrackingConfig | None = None, *,
         metrics["initialization_s"] = init_s
         if session.residuals is not None:
             metrics["residual_offsets"] = session.residuals.summary()
+        if session.carrier_noise is not None:
+            metrics["carrier_noise"] = session.carrier_noise.summary()
         metrics["time_per_frame_ms"] = timings
         metrics["occlusions"] = [str(r) for r in occlusions]
     return RunResult(est, report, metrics, timings, init_s, list(session.messages))

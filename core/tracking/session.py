@@ -30,6 +30,7 @@ from core.data.recording import Recording
 from core.errors import ModelError, TrackingError
 from core.estimation import FilterConfig, KalmanFilter
 from core.model.state_space import HeartModel
+from core.tracking.carrier_noise import CarrierNoise
 from core.tracking.config import TrackingConfig
 from core.tracking.discovery import MarkerDiscovery
 from core.tracking.frame_step import MeasureConfig, StepOutcome, kalman_update, measure_frame
@@ -133,6 +134,7 @@ class TrackingSession:
         self._lock = threading.RLock()
         self._discovery: MarkerDiscovery | None = None
         self.residuals: ResidualStates | None = None
+        self.carrier_noise: CarrierNoise | None = None
         self._measure_cfg = MeasureConfig(window_sigmas=self.config.window_sigmas,
                                           gate_probability=self.config.gate_probability)
         self._state_means: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=120)
@@ -228,6 +230,7 @@ class TrackingSession:
         self.state_noise_mm2 = ident.state_noise_mm2
         self.affine_noise_mm2 = ident.affine_noise_mm2
         self.system = ident.system
+        self.carrier_noise = None
         report = InitializationReport(
             window=(a, b), track_ids=track_ids, references_mm=refs, rest_mm=ident.rest_mm,
             measurements_mm=Y, measurement_views=views, rejected_tracks=rejected,
@@ -243,6 +246,8 @@ class TrackingSession:
                 self._track_frame(k, phase=0, given=Y[i])
             if cfg.residual_states:
                 self._start_residuals(report)
+            if cfg.adapt_carrier_noise and self.system.carrier is not None:
+                self._start_carrier_noise(report)
             self._discovery = MarkerDiscovery(self, col.tracker, b)
             self.report = report
             self.state = "tracking"
@@ -263,6 +268,19 @@ class TrackingSession:
         self.residuals.sync(self.landmarks.ids)
         report.identification["residual_offsets"] = (
             f"identified online: after the first {every} tracked frames, then every {every}")
+
+    def _start_carrier_noise(self, report: InitializationReport) -> None:
+        """Tracking measures the size of the carrier's unexplained motion
+        (:mod:`core.tracking.carrier_noise`): every sixth of a second, over the last four
+        seconds of measured frames."""
+        assert self.system is not None and self.system.carrier is not None
+        per_s = 1.0 / self.dt_s
+        self.carrier_noise = CarrierNoise(
+            self.affine_noise_mm2, self.system.carrier.affine_decay,
+            self.system.carrier.n_states, every=max(5, int(round(per_s / 6))),
+            window=max(30, int(round(4 * per_s))))
+        report.identification["carrier_noise"] = (
+            "learnt online from the filtered affine modes, where larger than identified")
 
     def _start_filter(self, report: InitializationReport, first_frame: int) -> None:
         assert self.system is not None
@@ -403,7 +421,14 @@ class TrackingSession:
                 ahead = ahead + res.model.decay ** steps[:, None, None] * res.mean[None]
                 ahead_cov = ahead_cov + np.array([res.model.ahead_cov(res.cov, h)
                                                   for h in steps])
-        self._state_means.append((k, kf.x.copy(), self.system.lag_outputs(self._lags)))
+        x = kf.x.copy()
+        self._state_means.append((k, x, self.system.lag_outputs(self._lags)))
+        cn = self.carrier_noise if given is None else None
+        if cn is not None and measured.any():  # the modes as measurements left them
+            q = cn.observe(k, x[-cn.noise_mm2.size:])
+            if q is not None:
+                self.affine_noise_mm2 = q
+                kf.set_noise(self.system.process_cov(self.process_noise_kpa2, q))
         t4 = time.perf_counter()
         timings["horizon"] = 1e3 * (t4 - t3)
         rec = FrameRecord(k, float(self.time_s[k]), phase, total, ids, est, est_cov, pred,
@@ -424,8 +449,9 @@ class TrackingSession:
 
     # ------------------------------------------------------------------ going back
 
-    _STATE = ("kf", "landmarks", "residuals", "_lags", "_lags_frame", "_state_means",
-              "_discovery", "_beat_period", "frame", "_last_result")
+    _STATE = ("kf", "landmarks", "residuals", "carrier_noise", "affine_noise_mm2", "_lags",
+              "_lags_frame", "_state_means", "_discovery", "_beat_period", "frame",
+              "_last_result")
 
     def _shared(self) -> dict[int, Any]:
         """Objects a snapshot shares instead of copying: the recording, the rig, the model,

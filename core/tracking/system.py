@@ -83,13 +83,15 @@ class TrackingSystem:
         out[..., 0] = p
         return out
 
-    def process_cov(self, pressure_noise_kpa2: float, affine_noise_mm2: float
-                    ) -> NDArray[np.float64]:
-        """(p, p) covariance of the inputs: pressure noise, then the affine innovations."""
+    def process_cov(self, pressure_noise_kpa2: float,
+                    affine_noise_mm2: float | NDArray[np.float64]) -> NDArray[np.float64]:
+        """(p, p) covariance of the inputs: pressure noise, then the affine innovations (one
+        variance for all modes, or one per mode)."""
         c = np.zeros((self.n_inputs, self.n_inputs))
         c[0, 0] = pressure_noise_kpa2
         if self.n_inputs > 1:
-            c[1:, 1:] = np.eye(self.n_inputs - 1) * affine_noise_mm2
+            c[1:, 1:] = np.diag(np.broadcast_to(np.asarray(affine_noise_mm2, np.float64),
+                                                (self.n_inputs - 1,)))
         return c
 
     def pressure_rows(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -251,6 +251,12 @@ def test_metrics_against_truth() -> None:
         m, 2.5, fitted)
     assert "| model-error offsets | learning |" in metrics_markdown(m, 2.5, "learning")
     assert ", momentum 0.45 (fit" in metrics_markdown(m, 2.5, {**fitted, "momentum": 0.45})
+    learnt = {"identified_std_mm": 0.13, "translation_std_mm": [0.7, 1.4, 0.9],
+              "largest_std_mm": 1.4, "changes": 3, "changed_at_frame": 101}
+    assert ("| carrier motion (learnt) | translation std 0.7, 1.4, 0.9 mm (identified 0.13; "
+            "frame 101) |") in metrics_markdown(m, 2.5, None, learnt)
+    assert "| carrier motion | as identified (std 0.13 mm) |" in metrics_markdown(
+        m, 2.5, None, {**learnt, "changes": 0})
 
 
 def test_markdown_tables_carry_the_values() -> None:
