@@ -8,7 +8,8 @@ noise, time), then physics-based tracking with an 80-frame total occlusion, and
   measurement (frames with a clean measured history, and the occluded frames);
 - consistency (truth inside the 3-sigma ellipsoid), marker recall, false landmarks;
 - the time per frame by stage (median, p99) and the initialization time;
-- with ``--ablation``: the same run with the paper's model alone (no carrier motion).
+- with ``--ablation``: the same run with the paper's model alone (no carrier motion, the
+  pressure at a step's end as its load), and with only the pressure at a step's end.
 
 Usage::
 
@@ -88,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--occlude", default="100:180", help="total occlusion A:B (80 frames)")
     ap.add_argument("--ablation", action="store_true",
-                    help="also run the paper's model alone (carrier_motion=False)")
+                    help="also run the paper's model alone (carrier_motion=False, "
+                         "pressure_hold='end') and the pressure held at a step's end")
     ap.add_argument("--out", help="also write the JSON to this file")
     args = ap.parse_args(argv)
     occl = FrameRange.parse(args.occlude)
@@ -104,8 +106,10 @@ def main(argv: list[str] | None = None) -> int:
             row = run_one(path, occl, TrackingConfig())
             row["synth_s"] = round(synth_s, 2)
             if args.ablation:
-                row["paper_model_only"] = run_one(path, occl,
-                                                  TrackingConfig(carrier_motion=False))
+                row["paper_model_only"] = run_one(
+                    path, occl, TrackingConfig(carrier_motion=False, pressure_hold="end"))
+                row["pressure_at_step_end"] = run_one(path, occl,
+                                                      TrackingConfig(pressure_hold="end"))
             out["scenarios"][name] = row
             print(f"{name}: bridging {row['occlusion_bridging_mean_mm']:.3f} mm, "
                   f"{row['time_per_frame_ms']['total']['median']:.2f} ms/frame",

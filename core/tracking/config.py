@@ -35,6 +35,11 @@ class TrackingConfig:
     state_noise_mm2: float | None = None
     """Extra process noise on the displacement states for model mismatch, mm^2 per step;
     None: identified with the process noise."""
+    pressure_hold: Literal["mean", "end"] = "mean"
+    """The pressure a frame's step is driven by (the model is discretized with the load held
+    over the step): ``"mean"``, the mean of the measured pressure at the step's two ends
+    (beyond the paper, see :func:`core.tracking.system.step_inputs`); ``"end"``, the
+    pressure at its end (the paper's convention)."""
     carrier_motion: bool = True
     """Model the rigid motion of the patch with the whole heart (beyond the paper, see
     core/model/carrier.py); off: the paper's model alone."""
@@ -82,6 +87,8 @@ class TrackingConfig:
             raise ValueError("wall_thickness_mm must be positive")
         if not 0 < self.gate_probability < 1:
             raise ValueError("gate_probability must lie in (0, 1)")
+        if self.pressure_hold not in ("mean", "end"):
+            raise ValueError(f"pressure_hold must be 'mean' or 'end', got {self.pressure_hold!r}")
         if self.horizon < 0:
             raise ValueError("horizon must be >= 0")
         for name in ("process_noise_kpa2", "measurement_noise_mm2", "state_noise_mm2"):

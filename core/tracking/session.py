@@ -48,7 +48,7 @@ from core.tracking.initialization import (
 from core.tracking.landmarks import Landmark, LandmarkRegistry, LandmarkSource
 from core.tracking.occlusion import OcclusionSchedule
 from core.tracking.residuals import ResidualStates
-from core.tracking.system import TrackingSystem
+from core.tracking.system import TrackingSystem, step_inputs
 from core.vision.camera import Camera
 from core.vision.correspondence import CorrespondenceConfig, find_correspondences
 from core.vision.detection import MarkerDetector
@@ -114,6 +114,8 @@ class TrackingSession:
         if not np.all(np.isfinite(self.pressure_kpa)):
             raise TrackingError(f"{recording.path}: signals.csv holds no pressure samples; the "
                                 "physical model is driven by the measured pressure")
+        # the model's input of each frame's step (see core.tracking.system.step_inputs)
+        self.input_kpa = step_inputs(self.pressure_kpa, self.config.pressure_hold)
         self.time_s = recording.signals.time_s
         self.dt_s = 1.0 / recording.fps
         self.occlusions = OcclusionSchedule()
@@ -222,7 +224,7 @@ class TrackingSession:
         timings["model"] = elapsed(t1)
         if progress is not None:
             progress(0.7, "identifying the model parameters")
-        ident = identify_all(model, self.pressure_kpa[a:b], Y, col, cfg, self.rig)
+        ident = identify_all(model, self.input_kpa[a:b], Y, col, cfg, self.rig)
         timings.update(ident.timings_s)
         self.model = ident.model
         self.measurement_cov_mm2 = ident.measurement_cov_mm2
@@ -285,8 +287,8 @@ class TrackingSession:
     def _start_filter(self, report: InitializationReport, first_frame: int) -> None:
         assert self.system is not None
         system = self.system
-        x0 = system.initial_state(float(self.pressure_kpa[first_frame]))
-        self._lags = system.initial_lags(float(self.pressure_kpa[first_frame]))
+        x0 = system.initial_state(float(self.input_kpa[first_frame]))
+        self._lags = system.initial_lags(float(self.input_kpa[first_frame]))
         self._lags_frame = first_frame
         P0 = np.eye(system.n_states) * self.config.initial_cov_mm2
         self.kf = KalmanFilter(
@@ -338,10 +340,10 @@ class TrackingSession:
         ids = self.landmarks.ids
         assert self.system is not None
         if k > self._lags_frame:
-            self._lags = self.system.step_lags(self._lags, float(self.pressure_kpa[k]))
+            self._lags = self.system.step_lags(self._lags, float(self.input_kpa[k]))
             self._lags_frame = k
         rest = self.landmarks.offsets(self.system.lag_outputs(self._lags))
-        disp = kf.predict(self.system.inputs(float(self.pressure_kpa[k])))
+        disp = kf.predict(self.system.inputs(float(self.input_kpa[k])))
         if not ids.size:
             disp = np.zeros((0, 3))
         # the true position's uncertainty: the state's, plus what no state explains, plus the
@@ -547,7 +549,8 @@ class TrackingSession:
         return out
 
     def _future_pressure(self, k: int, horizon: int) -> np.ndarray:
-        """Pressure for frames k+1..k+horizon as the tracker knows it at frame k.
+        """The model's input (pressure) for frames k+1..k+horizon as the tracker knows it at
+        frame k.
 
         The future is not measured yet: the pressure of one heartbeat earlier is used (the
         cardiac cycle repeats), with the beat period taken from the recent pressure signal.
@@ -555,7 +558,7 @@ class TrackingSession:
         period = self._beat_period_frames(k)
         idx = np.arange(k + 1, k + horizon + 1) - period
         idx = np.clip(idx, 0, k)
-        return self.pressure_kpa[idx]
+        return self.input_kpa[idx]
 
     def _beat_period_frames(self, k: int) -> int:
         """The recent beat period, frames; found again once per half second, not per frame."""
