@@ -111,6 +111,17 @@ class LandmarkRegistry:
         self._membership += 1
         self._next_id = max(self._next_id, lm.id + 1)
 
+    def mark_measured(self, ids: np.ndarray, frame: int) -> None:
+        """Record that landmarks ``ids`` were measured on ``frame`` (``last_measured``)."""
+        items = self._items
+        for j in ids.tolist():  # not a stacked attribute: no assignment to count
+            object.__setattr__(items[j], "last_measured", frame)
+
+    def states(self, ids: np.ndarray, frame: int, lost_after: int) -> list[LandmarkState]:
+        """:meth:`Landmark.state` of landmarks ``ids`` on ``frame``, in their order."""
+        items = self._items
+        return [items[j].state(frame, lost_after) for j in ids.tolist()]
+
     def drop(self, landmark_id: int) -> Landmark:
         lm = self._items.pop(landmark_id)
         self._membership += 1

@@ -407,8 +407,7 @@ class TrackingSession:
         t3 = time.perf_counter()
         timings["update"] = 1e3 * (t3 - t2)
         measured = np.isfinite(outcome.measurement[:, 0])
-        for j in np.flatnonzero(measured):
-            self.landmarks[int(ids[j])].last_measured = k
+        self.landmarks.mark_measured(ids[measured], k)
         ahead = ahead_cov = None
         if self.horizon > 0 and ids.size:
             u = self._future_pressure(k, self.horizon)
@@ -442,7 +441,7 @@ class TrackingSession:
         # the loop's own time, from decoded images (decoding is the recording's, not the
         # tracker's: a live rig delivers decoded frames)
         timings["total"] = 1e3 * (time.perf_counter() - t0) - timings.get("decode", 0.0)
-        states = [self.landmarks[int(j)].state(k, self._lost_after) for j in ids]
+        states = self.landmarks.states(ids, k, self._lost_after)
         res = FrameResult(rec, states, outcome.n_views, outcome, timings)
         self._last_result = res
         if phase == 1 and (k - self._first_tracked + 1) % SNAPSHOT_EVERY == 0:
