@@ -11,7 +11,10 @@ stated here on purpose:
 
 - the load is taken at the *end* of the step (``p_k``, implicit Euler proper). The pressure is
   sampled with the frame, so the newest sample is available when frame ``k`` is predicted,
-  and using it removes a one-frame lag of the quasi-static response;
+  and using it removes a one-frame lag of the quasi-static response. (The tracking session
+  passes each step's load as it chooses: by default the mean of the pressure at the step's
+  two ends, ``(p_{k-1} + p_k) / 2``, which fits identified models better; see
+  :func:`core.tracking.system.step_inputs`.);
 - the paper's ``B = G^{-1} [Phi; 0]`` lacks the factor ``dt`` of the load (and ``Phi`` there
   stands for the load matrix ``F``).
 
