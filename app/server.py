@@ -47,6 +47,7 @@ from app.viewer.playback import SPEEDS, PlaybackState, PlaybackWorker
 from app.viewer.scene import (
     VIEW_FOV_RAD,
     RecordingScene,
+    plain_lighting,
     quiet_server,
     set_initial_camera,
     stop_quietly,
@@ -159,10 +160,7 @@ class App:
         server = quiet_server(self.host, self._port_asked, label="Heart surface tracker")
         self.server = server
         try:
-            server.scene.configure_environment_map(hdri=None)
-            # nothing in the scene needs shadows, and their maps are drawn every frame
-            # (most of a software-rendered browser's time)
-            server.scene.configure_default_lights(cast_shadow=False)
+            plain_lighting(server)
             server.gui.configure_theme(control_width="medium", show_logo=False,
                                        show_share_button=False, brand_color=(178, 34, 52))
             self._build_gui()

@@ -17,7 +17,13 @@ from pathlib import Path
 import cv2
 
 from app.viewer.overlay import FrameAnnotations, FrameAnnotator, draw_annotations
-from app.viewer.scene import RecordingScene, quiet_server, set_initial_camera, stop_quietly
+from app.viewer.scene import (
+    RecordingScene,
+    plain_lighting,
+    quiet_server,
+    set_initial_camera,
+    stop_quietly,
+)
 from core.data import Recording
 
 MAX_EXPORT_FRAMES = 300
@@ -71,7 +77,7 @@ def export_static_html(
     folder.mkdir(parents=True, exist_ok=True)
     server = quiet_server("127.0.0.1", 0)
     try:
-        server.scene.configure_environment_map(hdri=None)
+        plain_lighting(server)
         view = RecordingScene(server.scene, recording)
         set_initial_camera(server, view.view)
         serializer = server.get_scene_serializer()

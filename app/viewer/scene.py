@@ -44,6 +44,15 @@ def quiet_server(host: str, port: int, label: str | None = None) -> viser.ViserS
         return viser.ViserServer(host=host, port=port, label=label, verbose=False)
 
 
+def plain_lighting(server: viser.ViserServer) -> None:
+    """Light the scene without an environment map (it froze software-rendered browsers for
+    seconds at the start) and without shadow maps (nothing here needs them, and they are
+    drawn every frame: a software-rendered browser played the tracked sample at 3.0 frames/s
+    with them, 5.1 without)."""
+    server.scene.configure_environment_map(hdri=None)
+    server.scene.configure_default_lights(cast_shadow=False)
+
+
 def stop_quietly(server: viser.ViserServer) -> None:
     """Stop ``server`` without its "Server stopped" line on stdout."""
     with contextlib.redirect_stdout(io.StringIO()):

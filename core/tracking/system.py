@@ -123,7 +123,7 @@ def step_inputs(pressure_kpa: NDArray[np.float64], hold: str = "mean"
                 ) -> NDArray[np.float64]:
     """The pressure each frame's step is driven by, (T,) kPa, from the measured series (T,).
 
-    The model (implicit Euler, the paper's eq. 3) and the carrier's pressure responses are
+    The model (implicit Euler, the paper's eq. 6) and the carrier's pressure responses are
     discretized with the load held over a step, ``x_k = A x_{k-1} + B u_k``. The paper takes
     ``u_k = p_k``, the pressure at the step's end (``hold="end"``). The pressure changes over
     the step, though; ``hold="mean"`` takes the mean of the step's two ends,
@@ -139,11 +139,11 @@ def step_inputs(pressure_kpa: NDArray[np.float64], hold: str = "mean"
     sample, 0.033 to 0.024 mm at 90 frames/s) and the occlusion-bridging error by a quarter
     to two fifths (0.061 to 0.046 mm, 0.065 to 0.037 mm).
     """
+    if hold not in ("mean", "end"):
+        raise ValueError(f"hold must be 'mean' or 'end', got {hold!r}")
     p = np.asarray(pressure_kpa, np.float64).reshape(-1)
     if hold == "end" or p.size < 2:
         return p.copy()
-    if hold != "mean":
-        raise ValueError(f"hold must be 'mean' or 'end', got {hold!r}")
     u = p.copy()
     u[1:] = 0.5 * (p[:-1] + p[1:])
     return u
