@@ -5,7 +5,8 @@ through Playwright (as the browser tests do: software WebGL where the machine ha
 plays at 1x for a few seconds and counts how often the three camera images change in the
 page, once on the recording alone and once after "Start initialization" (the tracker's
 estimates, ellipsoids and patch drawn too). Also reported: the server's own rate, and the
-page's animation frames per second (the browser's rendering rate).
+page's animation frames per second (the browser's rendering rate), and that rate while
+paused with the camera orbiting (the 3D scene drawn with nothing else changing).
 
 Usage::
 
@@ -30,13 +31,16 @@ from tests.app.browser_kit import CHROMIUM, CHROMIUM_ARGS, wait_until  # noqa: E
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data" / "standard"
 
-# counts <img> source changes and animation frames in the page
+# counts <img> source changes and animation frames in the page (installed once; a second
+# call only resets the counts)
 WATCH_JS = """() => {
   window.__imgChanges = 0;
+  window.__frames = 0;
+  if (window.__watching) return;
+  window.__watching = true;
   new MutationObserver(ms => {
     for (const m of ms) if (m.target.tagName === 'IMG') window.__imgChanges++;
   }).observe(document.body, {subtree: true, attributes: true, attributeFilter: ['src']});
-  window.__frames = 0;
   const f = () => { window.__frames++; requestAnimationFrame(f); };
   requestAnimationFrame(f);
 }"""
@@ -60,6 +64,31 @@ def measure(page: Any, app: App, seconds: float) -> dict[str, float]:
     return {"page_fps": round((n1 - n0) / 3 / dt, 1),  # three images change per frame
             "animation_frames_per_s": round((f1 - f0) / dt, 1),
             "server_fps": round(server_fps, 1)}
+
+
+def orbit(page: Any, app: App, seconds: float) -> dict[str, float]:
+    """Paused, the browser's camera turned about the view's target a little every 10 ms:
+    how fast the page draws the 3D scene when nothing else changes."""
+    import numpy as np
+
+    assert app.server is not None
+    client = next(iter(app.server.get_clients().values()))
+    page.evaluate(WATCH_JS)
+    target = np.asarray(client.camera.look_at, np.float64)
+    start = np.asarray(client.camera.position, np.float64) - target
+    t0, f0 = page.evaluate("() => [performance.now(), window.__frames]")
+    n, t_end = 0, time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        a = 0.02 * n
+        c, s = np.cos(a), np.sin(a)
+        client.camera.position = target + np.array([[c, -s, 0.0], [s, c, 0.0],
+                                                    [0.0, 0.0, 1.0]]) @ start
+        n += 1
+        time.sleep(0.01)
+    t1, f1 = page.evaluate("() => [performance.now(), window.__frames]")
+    client.camera.position = target + start
+    return {"animation_frames_per_s": round((f1 - f0) / ((t1 - t0) / 1000.0), 1),
+            "camera_moves_per_s": round(n / seconds, 1)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                        and app.tracking.session.state == "tracking", 120.0, "tracking")
             time.sleep(1.0)
             out["tracking"] = measure(page, app, args.seconds)
+            out["paused_orbiting"] = orbit(page, app, args.seconds)
             out["recording_fps"] = app.recording.fps if app.recording is not None else None
             browser.close()
     finally:
