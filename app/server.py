@@ -276,6 +276,9 @@ class App:
             self._frusta_images = gui.add_checkbox(
                 "Images on frusta", True,
                 hint="Show the camera images in the 3D view (off: lighter for slow computers)")
+            self._view_btns = gui.add_button_group("Camera", ("Whole rig", "Patch"),
+                                                   hint="Move your view: the rig and its "
+                                                        "frusta, or close to the patch")
             self._click_info = gui.add_markdown(
                 "Click a camera image in the 3D view to read its pixel.")
         with gui.add_folder("Export", expand_by_default=False):
@@ -301,6 +304,7 @@ class App:
             float(self._speed.value.rstrip("x"))))
         self._loop.on_update(lambda _: self.worker.set_loop(self._loop.value))
         self._samples.on_update(self._on_sample)
+        self._view_btns.on_click(self._on_view)
         self._open.on_click(self._on_open_folder)
         self._gt_images.on_update(lambda _: self.worker.submit(self._redraw))
         self._gt_scene.on_update(lambda _: self.worker.submit(self._redraw))
@@ -525,6 +529,35 @@ class App:
                                         labels=(f"({px[0]:.0f}, {px[1]:.0f})",)),)
             ann = ann.merged(FrameAnnotations(cameras=tuple(layers)))
         return ann
+
+    def _on_view(self, event: viser.GuiEvent) -> None:
+        """Move the clicking browser's camera (each browser keeps its own view)."""
+        client, view = event.client, self.view
+        if client is None or view is None:
+            return
+        ov = view.view
+        if event.target.value == "Patch":
+            position, look_at = geometry.close_view(ov, self._patch_points(),
+                                                    fov_rad=VIEW_FOV_RAD)
+        else:
+            position, look_at = ov.position, ov.look_at
+        with client.atomic():
+            client.camera.up_direction = ov.up
+            client.camera.position = position
+            client.camera.look_at = look_at
+
+    def _patch_points(self) -> np.ndarray:
+        """Where the patch is now: the tracked estimates, else the true markers of the frame
+        shown, else nothing (the overview's target)."""
+        s = self.tracking.session
+        rec = s.history.last() if s is not None and s.state == "tracking" else None
+        if rec is not None and rec.estimate.size:
+            return np.asarray(rec.estimate)
+        gt = self.recording.ground_truth if self.recording is not None else None
+        k = max(self.current_frame, 0)
+        if gt is not None and k < gt.positions.shape[0]:
+            return np.asarray(gt.positions[k])
+        return np.zeros((0, 3))
 
     def _frusta_changed(self) -> None:
         if self.view is not None and not self._frusta_images.value:

@@ -297,3 +297,29 @@ def overview(
     position = middle + need * back
     return Overview(position=position, look_at=middle, target=look_at, up=up, image_up=image_up,
                     distance_mm=dist)
+
+
+def close_view(view: Overview, points_mm: np.ndarray, *, fov_rad: float,
+               aspect: float = 0.8, elevation_rad: float = math.radians(55.0),
+               margin: float = 1.25) -> tuple[np.ndarray, np.ndarray]:
+    """A viewer pose close to the patch: (position, look_at), mm, world.
+
+    The viewer looks at the centre of ``points_mm`` (the landmarks; rows with NaN are
+    ignored) from ``elevation_rad`` above it, on the side of the images' bottom edge (as the
+    overview does, so that the scene's up stays up), just far enough for the points' bounding
+    sphere, enlarged by ``margin``, to fit in the narrower of the two fields of view
+    (``fov_rad`` vertical, ``aspect`` width over height). Without a finite point it looks at
+    the overview's target, a tenth of the rig's distance across.
+    """
+    pts = np.asarray(points_mm, np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts):
+        centre = pts.mean(axis=0)
+        radius = float(np.max(np.linalg.norm(pts - centre, axis=1)))
+    else:
+        centre, radius = np.asarray(view.target, np.float64), 0.0
+    radius = max(radius, 0.05 * view.distance_mm)
+    half = min(fov_rad / 2.0, math.atan(aspect * math.tan(fov_rad / 2.0)))
+    direction = (math.sin(elevation_rad) * np.asarray(view.up, np.float64)
+                 - math.cos(elevation_rad) * np.asarray(view.image_up, np.float64))
+    return centre + (margin * radius / math.sin(half)) * direction, centre

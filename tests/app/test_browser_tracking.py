@@ -112,6 +112,26 @@ def test_frames_advance_with_overlays(app: App, page: Any) -> None:
           f"screenshot {shot(page, 'tracking_frame')}")
 
 
+def test_view_buttons_move_the_browsers_camera(app: App, page: Any) -> None:
+    """"Patch" brings this browser's camera close to the tracked landmarks, "Whole rig" back
+    to the overview."""
+    s = app.tracking.session
+    assert s is not None and app.server is not None and app.view is not None
+    client = next(iter(app.server.get_clients().values()))
+    centre = np.nanmean(s.history.last().estimate, axis=0)  # type: ignore[union-attr]
+    page.get_by_role("button", name="Patch").click()
+    wait_until(lambda: np.allclose(client.camera.look_at, centre, atol=0.5),
+               what="the camera looking at the patch")
+    near = float(np.linalg.norm(np.asarray(client.camera.position) - centre))
+    ov = app.view.view
+    assert near < 0.5 * float(np.linalg.norm(ov.position - ov.look_at))
+    time.sleep(1.0)
+    print(f"\nscreenshot {shot(page, 'patch_view')}")
+    page.get_by_role("button", name="Whole rig").click()
+    wait_until(lambda: np.allclose(client.camera.look_at, ov.look_at, atol=0.5),
+               what="the camera back at the overview")
+
+
 def _click_image_pixel(app: App, page: Any, camera: int, pixel: np.ndarray) -> None:
     """Look at ``camera``'s frustum image from just in front, click ``pixel`` of it."""
     assert app.server is not None and app.view is not None and app.recording is not None

@@ -8,6 +8,7 @@ import viser.transforms as vtf
 
 from app.viewer.geometry import (
     camera_pose,
+    close_view,
     closest_point_to_axes,
     frustum_plane,
     overview,
@@ -129,3 +130,28 @@ def test_overview_sees_patch_and_cameras(rig: list[CameraCalibration]) -> None:
         d = p - ov.position
         angle = math.acos(d @ fwd / np.linalg.norm(d))
         assert angle < half_fov
+
+
+def test_close_view_fits_the_patch_and_keeps_the_scene_upright(
+        rig: list[CameraCalibration]) -> None:
+    """Looking at the points' centre from above the images' bottom side, every point lies
+    inside the narrower field of view with a margin; without points, the overview's target."""
+    ov = overview(tuple(rig), np.zeros(3))
+    rng = np.random.default_rng(2)
+    pts = np.column_stack([rng.uniform(-20, 20, (26, 2)), rng.uniform(-3, 3, 26)])
+    pts[3] = np.nan  # an unknown point is ignored
+    fov = math.radians(50.0)
+    pos, look = close_view(ov, pts, fov_rad=fov, aspect=0.8)
+    ok = np.all(np.isfinite(pts), axis=1)
+    np.testing.assert_allclose(look, pts[ok].mean(axis=0))
+    fwd = (look - pos) / np.linalg.norm(look - pos)
+    assert -fwd @ ov.up > 0.7 and fwd @ ov.image_up > 0.4  # above, from the images' bottom
+    half = min(fov / 2, math.atan(0.8 * math.tan(fov / 2)))
+    for p in pts[ok]:
+        d = p - pos
+        assert math.acos(d @ fwd / np.linalg.norm(d)) < half / 1.1
+    # closer than the overview: the patch fills the view
+    assert np.linalg.norm(pos - look) < 0.5 * np.linalg.norm(ov.position - ov.look_at)
+    pos0, look0 = close_view(ov, np.full((3, 3), np.nan), fov_rad=fov)
+    np.testing.assert_allclose(look0, ov.target)
+    assert np.linalg.norm(pos0 - look0) > 0
