@@ -130,7 +130,7 @@ class TrackingSession:
         self.measurement_cov_mm2 = np.eye(3) * (self.config.measurement_noise_mm2 or 0.01)
         self.process_noise_kpa2 = self.config.process_noise_kpa2 or 1.0
         self.state_noise_mm2 = self.config.state_noise_mm2 or 0.0
-        self.affine_noise_mm2 = 0.0
+        self._affine_identified_mm2 = 0.0
         self.horizon = self.config.horizon
         self.messages: deque[str] = deque(maxlen=50)
         self._lock = threading.RLock()
@@ -230,7 +230,7 @@ class TrackingSession:
         self.measurement_cov_mm2 = ident.measurement_cov_mm2
         self.process_noise_kpa2 = ident.process_noise_kpa2
         self.state_noise_mm2 = ident.state_noise_mm2
-        self.affine_noise_mm2 = ident.affine_noise_mm2
+        self._affine_identified_mm2 = ident.affine_noise_mm2
         self.system = ident.system
         self.carrier_noise = None
         report = InitializationReport(
@@ -271,6 +271,14 @@ class TrackingSession:
         report.identification["residual_offsets"] = (
             f"identified online: after the first {every} tracked frames, then every {every}")
 
+    @property
+    def affine_noise_mm2(self) -> float | np.ndarray:
+        """The innovation variance of the carrier's affine modes now, mm^2: per mode where
+        tracking learnt it (:attr:`carrier_noise`), else the identified one."""
+        if self.carrier_noise is not None:
+            return self.carrier_noise.noise_mm2.copy()
+        return self._affine_identified_mm2
+
     def _start_carrier_noise(self, report: InitializationReport) -> None:
         """Tracking measures the size of the carrier's unexplained motion
         (:mod:`core.tracking.carrier_noise`): every sixth of a second, over the last four
@@ -278,7 +286,7 @@ class TrackingSession:
         assert self.system is not None and self.system.carrier is not None
         per_s = 1.0 / self.dt_s
         self.carrier_noise = CarrierNoise(
-            self.affine_noise_mm2, self.system.carrier.affine_decay,
+            self._affine_identified_mm2, self.system.carrier.affine_decay,
             self.system.carrier.n_states, every=max(5, int(round(per_s / 6))),
             window=max(30, int(round(4 * per_s))))
         report.identification["carrier_noise"] = (
@@ -428,7 +436,6 @@ class TrackingSession:
         if cn is not None and measured.any():  # the modes as measurements left them
             q = cn.observe(k, x[-cn.noise_mm2.size:])
             if q is not None:
-                self.affine_noise_mm2 = q
                 kf.set_noise(self.system.process_cov(self.process_noise_kpa2, q))
         t4 = time.perf_counter()
         timings["horizon"] = 1e3 * (t4 - t3)
@@ -450,9 +457,8 @@ class TrackingSession:
 
     # ------------------------------------------------------------------ going back
 
-    _STATE = ("kf", "landmarks", "residuals", "carrier_noise", "affine_noise_mm2", "_lags",
-              "_lags_frame", "_state_means", "_discovery", "_beat_period", "frame",
-              "_last_result")
+    _STATE = ("kf", "landmarks", "residuals", "carrier_noise", "_lags", "_lags_frame",
+              "_state_means", "_discovery", "_beat_period", "frame", "_last_result")
 
     def _shared(self) -> dict[int, Any]:
         """Objects a snapshot shares instead of copying: the recording, the rig, the model,
