@@ -33,6 +33,19 @@ FRUSTUM_TEXTURE_WIDTH = 320
 
 ClickHandler = Callable[[int, viser.SceneNodePointerEvent], None]
 
+SPHERE_SUBDIVISIONS = 1
+"""Subdivisions of the icospheres drawn for markers, estimates and ellipsoids (80 faces
+each). A software-rendered browser's cost of drawing the scene grows with the vertices
+shaded: with two subdivisions (320 faces) the 26 markers of the sample alone took a fifth
+of its frame time."""
+
+
+def unit_sphere(radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """An icosphere of :data:`SPHERE_SUBDIVISIONS`: (V, 3) float32 vertices, (F, 3) uint32
+    faces."""
+    s = trimesh.creation.icosphere(subdivisions=SPHERE_SUBDIVISIONS, radius=radius)
+    return np.asarray(s.vertices, np.float32), np.asarray(s.faces, np.uint32)
+
 
 VIEW_FOV_RAD = math.radians(50.0)
 """Vertical field of view of the browser's 3D view, radians (less distortion than 75)."""
@@ -166,7 +179,14 @@ class RecordingScene:
             wxyz=_grid_wxyz(self.view.up),
             position=self.view.target - 0.02 * self.view.distance_mm * self.view.up,
         )
-        scene.add_frame("/rig/world", axes_length=40.0, axes_radius=0.5, origin_radius=0.8)
+        # the world axes as three line segments (red x, green y, blue z): a frame's
+        # cylinders and origin sphere cost a software-rendered browser ~1,300 triangles
+        axes = 40.0 * np.eye(3)
+        scene.add_line_segments(
+            "/rig/world", np.stack([np.zeros((3, 3)), axes], axis=1).astype(np.float32),
+            colors=np.repeat(np.array([[220, 40, 40], [40, 170, 40], [40, 80, 230]],
+                                      np.uint8)[:, None], 2, axis=1),
+            thickness=3.0, thickness_units="screen")
         for i, (cam, plane) in enumerate(zip(recording.cameras, self.planes, strict=True)):
             wxyz, pos = camera_pose(cam)
             h = scene.add_camera_frustum(
@@ -209,10 +229,8 @@ class RecordingScene:
             if h is None or len(h.batched_positions) != len(pos):
                 if h is not None:
                     h.remove()
-                sphere = trimesh.creation.icosphere(subdivisions=2, radius=lm.radius_mm)
                 h = self.scene.add_batched_meshes_simple(
-                    f"/landmarks/{name}", np.asarray(sphere.vertices, np.float32),
-                    np.asarray(sphere.faces, np.uint32),
+                    f"/landmarks/{name}", *unit_sphere(lm.radius_mm),
                     batched_wxyzs=np.tile(np.array([1.0, 0, 0, 0], np.float32), (len(pos), 1)),
                     batched_positions=shown, batched_scales=scales,
                     batched_colors=lm.color_rgb, lod="off",
@@ -247,7 +265,8 @@ class RecordingScene:
         r = max(0.8, 0.003 * self.view.distance_mm)
         if self._click_marker is None:
             self._click_marker = self.scene.add_icosphere(
-                "/rig/click", radius=r, color=(255, 0, 200), position=world)
+                "/rig/click", radius=r, color=(255, 0, 200), position=world,
+                subdivisions=SPHERE_SUBDIVISIONS + 1)
         else:
             self._click_marker.position = world
         return world

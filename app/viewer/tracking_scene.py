@@ -17,9 +17,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import trimesh
-import trimesh.creation
 import viser
 
+from app.viewer.scene import unit_sphere
 from app.viewer.tracking_view import (
     STATE_COLORS_RGB,
     band_colors,
@@ -33,6 +33,11 @@ ROOT = "/tracking"
 
 #: Colour bands of the patch's displacement (``0 .. colour_max_mm``).
 PATCH_BANDS = 12
+
+#: Loop subdivisions of the hull drawn as the patch (each splits a triangle in four): the
+#: bands follow the displacement more finely. One, not two: a software-rendered browser's
+#: frame time grows with the triangles it draws (the sample's patch: 288, not 1,152).
+PATCH_SUBDIVISIONS = 1
 
 
 class TrackingScene:
@@ -60,13 +65,14 @@ class TrackingScene:
         self.scene = scene
         self.on_click = on_click
         self.ids = np.zeros(0, np.int64)
-        # drawn subdivided: the displacement's colour bands follow it more finely
-        shown = mesh.subdivide().subdivide()
+        shown = mesh
+        for _ in range(PATCH_SUBDIVISIONS):
+            shown = shown.subdivide()
         self.vertices_mm = np.asarray(shown.vertices, np.float64)
         self.faces = np.asarray(shown.faces, np.uint32)
         self.radius_mm = float(radius_mm)
         self.colour_max_mm = 1.0
-        self._sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+        self._sphere = unit_sphere()
         self._estimates: viser.BatchedMeshHandle | None = None
         self._ellipsoids: viser.BatchedMeshHandle | None = None
         self._bands: list[viser.MeshHandle] = []
@@ -77,8 +83,7 @@ class TrackingScene:
 
     def _batched(self, name: str, n: int, opacity: float | None) -> viser.BatchedMeshHandle:
         return self.scene.add_batched_meshes_simple(
-            f"{ROOT}/{name}", np.asarray(self._sphere.vertices, np.float32),
-            np.asarray(self._sphere.faces, np.uint32),
+            f"{ROOT}/{name}", *self._sphere,
             batched_wxyzs=np.tile(np.array([1.0, 0, 0, 0], np.float32), (n, 1)),
             batched_positions=np.zeros((n, 3), np.float32),
             batched_scales=np.ones((n, 3), np.float32),
