@@ -1,28 +1,48 @@
 """Playback in a real browser: the frames per second the app's page shows (prints JSON).
 
-Serves the app on the bundled sample (or a recording given), opens it in Debian's Chromium
-through Playwright (as the browser tests do: software WebGL where the machine has no GPU),
-plays at 1x for a few seconds and counts how often the three camera images change in the
-page, once on the recording alone and once after "Start initialization" (the tracker's
-estimates, ellipsoids and patch drawn too). Also reported: the server's own rate, and the
-page's animation frames per second (the browser's rendering rate), and that rate while
-paused with the camera orbiting (the 3D scene drawn with nothing else changing).
+Serves the app on the bundled sample (or a recording given) and opens it in Debian's
+Chromium, headless (software WebGL where the machine has no GPU), at 1400x860. The browser
+runs as a user's would: no automation driver is attached. The script speaks to it only
+through the DevTools protocol, and only to evaluate a few lines in the page (install a
+counter, read it, click "Start initialization"). A Playwright driver, as the browser tests
+use, receives every WebSocket frame the page gets and takes CPU from the browser on a small
+machine: playing the recording, the same page showed 13.3 frames a second under Playwright
+and 18.4 without it (two runs minutes apart; 9.4-10.0 and 14.2-19.5 in two later pairs).
+
+Measured, playing at 1x: how often the three camera images change in the page (frames
+shown per second), the page's animation frames per second, the server's own rate, and the
+CPU share of the browser's processes and of the server. First the recording alone, then
+after "Start initialization" (estimates, ellipsoids and patch drawn too), then paused with
+the camera swinging a few degrees about the view's target (the 3D scene drawn with nothing
+else changing: its drawing rate). ``--screenshots DIR`` saves what the page showed at the
+end of each measurement, to check that the scene was in view.
 
 Usage::
 
     python benchmarks/playback.py [REC] [--seconds 4] [--width 1400 --height 860]
+                                  [--screenshots DIR]
 
-Needs Chromium at /usr/bin/chromium (``apt-get install chromium``) and Playwright.
+Needs Chromium at /usr/bin/chromium (``apt-get install chromium``).
 """
 
 from __future__ import annotations
 
 import argparse
+import base64
+import collections
 import json
+import os
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
+import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -33,7 +53,7 @@ SAMPLE = Path(__file__).resolve().parents[1] / "sample_data" / "standard"
 
 # counts <img> source changes and animation frames in the page (installed once; a second
 # call only resets the counts)
-WATCH_JS = """() => {
+WATCH_JS = """(() => {
   window.__imgChanges = 0;
   window.__frames = 0;
   if (window.__watching) return;
@@ -43,52 +63,169 @@ WATCH_JS = """() => {
   }).observe(document.body, {subtree: true, attributes: true, attributeFilter: ['src']});
   const f = () => { window.__frames++; requestAnimationFrame(f); };
   requestAnimationFrame(f);
-}"""
+})()"""
+
+READ_JS = "[performance.now(), window.__imgChanges, window.__frames]"
 
 
-def measure(page: Any, app: App, seconds: float) -> dict[str, float]:
-    """Play for ``seconds`` (after one second to settle) and count."""
-    page.evaluate(WATCH_JS)
-    app.worker.set_loop(True)
-    page.get_by_role("button", name="Play").click()
-    wait_until(lambda: app.playing, what="playing")
-    time.sleep(1.0)
-    read = "() => [performance.now(), window.__imgChanges, window.__frames]"
-    t0, n0, f0 = page.evaluate(read)
-    time.sleep(seconds)
-    t1, n1, f1 = page.evaluate(read)
+class Page:
+    """One page of a Chromium started with ``--remote-debugging-port``, spoken to over the
+    DevTools protocol (only what this script needs)."""
+
+    def __init__(self, ws_url: str) -> None:
+        from websockets.sync.client import connect
+
+        self._ws = connect(ws_url, max_size=None)
+        self._id = 0
+
+    def call(self, method: str, **params: Any) -> dict[str, Any]:
+        self._id += 1
+        self._ws.send(json.dumps({"id": self._id, "method": method, "params": params}))
+        while True:
+            msg = json.loads(self._ws.recv())
+            if msg.get("id") == self._id:
+                if "error" in msg:
+                    raise RuntimeError(f"{method}: {msg['error']}")
+                result: dict[str, Any] = msg["result"]
+                return result
+
+    def eval(self, expression: str) -> Any:
+        r = self.call("Runtime.evaluate", expression=expression, returnByValue=True,
+                      awaitPromise=True)
+        if "exceptionDetails" in r:
+            raise RuntimeError(f"page error: {r['exceptionDetails']}")
+        return r["result"].get("value")
+
+    def screenshot(self, path: Path) -> None:
+        data = self.call("Page.captureScreenshot", format="png")["data"]
+        path.write_bytes(base64.b64decode(data))
+
+    def close(self) -> None:
+        self._ws.close()
+
+
+def open_browser(url: str, width: int, height: int, profile: Path
+                 ) -> tuple[subprocess.Popen[bytes], Page]:
+    """Start headless Chromium on ``url``; its page, sized ``width`` x ``height``."""
+    proc = subprocess.Popen(
+        [str(CHROMIUM), "--headless", f"--window-size={width},{height}",
+         "--remote-debugging-port=0", f"--user-data-dir={profile}", *CHROMIUM_ARGS,
+         "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    port_file = profile / "DevToolsActivePort"
+    wait_until(lambda: port_file.exists() and len(port_file.read_text().split()) >= 2,
+               30.0, "Chromium's DevTools port")
+    port = int(port_file.read_text().split()[0])
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/json") as r:
+        targets = json.load(r)
+    page = Page(next(t for t in targets if t["type"] == "page")["webSocketDebuggerUrl"])
+    page.call("Emulation.setDeviceMetricsOverride", width=width, height=height,
+              deviceScaleFactor=1, mobile=False)
+    page.call("Page.navigate", url=url)
+    return proc, page
+
+
+class CpuMeter:
+    """CPU time of this process and of Chromium's processes, grouped by kind."""
+
+    def __init__(self, browser_pid: int) -> None:
+        self.kinds = {os.getpid(): "server"}
+        for pid in [browser_pid, *self._descendants(browser_pid)]:
+            try:
+                args = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").split()
+            except OSError:
+                continue
+            kind = next((a[7:].decode() for a in args if a.startswith(b"--type=")),
+                        "browser")
+            self.kinds[pid] = f"chromium {kind}"
+
+    @staticmethod
+    def _descendants(pid: int) -> list[int]:
+        children: dict[int, list[int]] = collections.defaultdict(list)
+        for d in os.listdir("/proc"):
+            if d.isdigit():
+                try:
+                    ppid = int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1])
+                except (OSError, IndexError, ValueError):
+                    continue
+                children[ppid].append(int(d))
+        out, todo = [], [pid]
+        while todo:
+            for c in children.get(todo.pop(), []):
+                out.append(c)
+                todo.append(c)
+        return out
+
+    def read(self) -> collections.Counter[str]:
+        ticks: collections.Counter[str] = collections.Counter()
+        for pid, kind in self.kinds.items():
+            try:
+                st = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            ticks[kind] += int(st[11]) + int(st[12])
+        return ticks
+
+
+def measure(page: Page, app: App, cpu: CpuMeter, seconds: float, *, play: bool = True,
+            during: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """Count for ``seconds`` (playing at 1x after one second to settle, unless ``play`` is
+    False; ``during`` runs instead of sleeping)."""
+    page.eval(WATCH_JS)
+    if play:
+        app.worker.set_loop(True)
+        app.worker.play()
+        wait_until(lambda: app.playing, what="playing")
+        time.sleep(1.0)
+    c0 = cpu.read()
+    t0, n0, f0 = page.eval(READ_JS)
+    if during is not None:
+        during(seconds)
+    else:
+        time.sleep(seconds)
+    t1, n1, f1 = page.eval(READ_JS)
+    c1 = cpu.read()
     server_fps = app.worker.shown_fps
-    page.get_by_role("button", name="Pause").click()
-    wait_until(lambda: not app.playing, what="paused")
+    if play:
+        app.worker.pause()
+        wait_until(lambda: not app.playing, what="paused")
+        time.sleep(0.3)
     dt = (t1 - t0) / 1000.0
-    return {"page_fps": round((n1 - n0) / 3 / dt, 1),  # three images change per frame
-            "animation_frames_per_s": round((f1 - f0) / dt, 1),
-            "server_fps": round(server_fps, 1)}
+    tck = os.sysconf("SC_CLK_TCK")
+    out: dict[str, Any] = {
+        "animation_frames_per_s": round((f1 - f0) / dt, 1),
+        "cpu_percent": {k: round(100.0 * (c1[k] - c0[k]) / tck / dt) for k in sorted(c1)},
+    }
+    if play:
+        out = {"page_fps": round((n1 - n0) / 3 / dt, 1),  # three images change per frame
+               **out, "server_fps": round(server_fps, 1)}
+    return out
 
 
-def orbit(page: Any, app: App, seconds: float) -> dict[str, float]:
-    """Paused, the browser's camera turned about the view's target a little every 10 ms:
-    how fast the page draws the 3D scene when nothing else changes."""
-    import numpy as np
-
+def swing(app: App, amplitude_rad: float = 0.05) -> Callable[[float], None]:
+    """Turn the browser's camera back and forth about the view's up axis through its
+    target, every 10 ms (the scene stays in view)."""
     assert app.server is not None
     client = next(iter(app.server.get_clients().values()))
-    page.evaluate(WATCH_JS)
     target = np.asarray(client.camera.look_at, np.float64)
-    start = np.asarray(client.camera.position, np.float64) - target
-    t0, f0 = page.evaluate("() => [performance.now(), window.__frames]")
-    n, t_end = 0, time.monotonic() + seconds
-    while time.monotonic() < t_end:
-        a = 0.02 * n
-        c, s = np.cos(a), np.sin(a)
-        client.camera.position = target + np.array([[c, -s, 0.0], [s, c, 0.0],
-                                                    [0.0, 0.0, 1.0]]) @ start
-        n += 1
-        time.sleep(0.01)
-    t1, f1 = page.evaluate("() => [performance.now(), window.__frames]")
-    client.camera.position = target + start
-    return {"animation_frames_per_s": round((f1 - f0) / ((t1 - t0) / 1000.0), 1),
-            "camera_moves_per_s": round(n / seconds, 1)}
+    offset = np.asarray(client.camera.position, np.float64) - target
+    up = np.asarray(client.camera.up_direction, np.float64)
+    up /= np.linalg.norm(up)
+
+    def run(seconds: float) -> None:
+        t_end, a = time.monotonic() + seconds, 0.0
+        while time.monotonic() < t_end:
+            a += 0.05
+            ang = amplitude_rad * np.sin(a)
+            c, s = np.cos(ang), np.sin(ang)
+            v = offset * c + np.cross(up, offset) * s + up * np.dot(up, offset) * (1 - c)
+            # setting the position alone moves the look-at point with it
+            client.camera.position = target + v
+            client.camera.look_at = target
+            time.sleep(0.01)
+        client.camera.position = target + offset
+        client.camera.look_at = target
+
+    return run
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,37 +234,56 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=4.0)
     ap.add_argument("--width", type=int, default=1400)
     ap.add_argument("--height", type=int, default=860)
+    ap.add_argument("--screenshots", type=Path, default=None,
+                    help="folder for a PNG of the page after each measurement")
     args = ap.parse_args(argv)
     if not CHROMIUM.exists():
         print(f"error: Chromium is not installed at {CHROMIUM} (apt-get install chromium)",
               file=sys.stderr)
         return 2
-    from playwright.sync_api import sync_playwright
+    if args.screenshots is not None:
+        args.screenshots.mkdir(parents=True, exist_ok=True)
+
+    def shot(page: Page, name: str) -> None:
+        if args.screenshots is not None:
+            page.screenshot(args.screenshots / f"playback_{name}.png")
 
     app = App(Path(args.recording), port=0)
     app.start()
+    profile = Path(tempfile.mkdtemp(prefix="playback-chromium-"))
+    proc: subprocess.Popen[bytes] | None = None
     out: dict[str, Any] = {"recording": Path(args.recording).name,
                            "viewport": [args.width, args.height]}
     try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": args.width, "height": args.height})
-            page.goto(app.url)
-            page.wait_for_function(
-                "() => document.querySelectorAll(\"img[src^='blob:']\").length >= 3",
-                timeout=60_000)
-            time.sleep(5.0)  # the app loads (or compiles) the tracker's kernels as it starts
-            out["recording_only"] = measure(page, app, args.seconds)
-            page.get_by_role("button", name="Start initialization").click()
-            wait_until(lambda: app.tracking.session is not None
-                       and app.tracking.session.state == "tracking", 120.0, "tracking")
-            time.sleep(1.0)
-            out["tracking"] = measure(page, app, args.seconds)
-            out["paused_orbiting"] = orbit(page, app, args.seconds)
-            out["recording_fps"] = app.recording.fps if app.recording is not None else None
-            browser.close()
+        proc, page = open_browser(app.url, args.width, args.height, profile)
+        wait_until(lambda: (page.eval(
+            "document.querySelectorAll(\"img[src^='blob:']\").length") or 0) >= 3,
+            60.0, "the three camera images")
+        time.sleep(5.0)  # the app loads (or compiles) the tracker's kernels as it starts
+        cpu = CpuMeter(proc.pid)
+        out["recording_only"] = measure(page, app, cpu, args.seconds)
+        shot(page, "recording")
+        clicked = page.eval("(() => { const b = [...document.querySelectorAll('button')]"
+                            ".find(b => b.textContent.trim() === 'Start initialization');"
+                            " if (b) b.click(); return !!b; })()")
+        if not clicked:
+            raise RuntimeError("no 'Start initialization' button in the page")
+        wait_until(lambda: app.tracking.session is not None
+                   and app.tracking.session.state == "tracking", 120.0, "tracking")
+        time.sleep(1.0)
+        out["tracking"] = measure(page, app, cpu, args.seconds)
+        shot(page, "tracking")
+        out["paused_camera_swinging"] = measure(page, app, cpu, args.seconds, play=False,
+                                                during=swing(app))
+        shot(page, "paused")
+        out["recording_fps"] = app.recording.fps if app.recording is not None else None
+        page.close()
     finally:
+        if proc is not None:
+            proc.terminate()
+            proc.wait(10)
         app.stop()
+        shutil.rmtree(profile, ignore_errors=True)
     print(json.dumps(out, indent=2))
     return 0
 
