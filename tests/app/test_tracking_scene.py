@@ -60,3 +60,29 @@ def _fan(points: np.ndarray) -> np.ndarray:
     ang = np.arctan2(*(points[others, :2] - points[c, :2]).T[::-1])
     ring = [others[i] for i in np.argsort(ang)]
     return np.array([[c, ring[i], ring[(i + 1) % len(ring)]] for i in range(len(ring))])
+
+
+def test_scene_stays_within_a_software_renderers_triangle_budget(
+        server: viser.ViserServer) -> None:
+    """A software-rendered browser's time to draw a frame grows with the triangles it sets
+    up: a session the size of the sample (26 landmarks, with ellipsoids and the true
+    markers) is drawn with fewer than 8,000 (it was ~26,000 with two sphere subdivisions
+    and a patch subdivided twice, and the page showed half the frames)."""
+    from app.viewer.scene import unit_sphere
+
+    L = 26
+    golden = np.pi * (3.0 - np.sqrt(5.0))
+    r = np.sqrt((np.arange(L) + 0.5) / L)
+    refs = np.column_stack([15 * r * np.cos(golden * np.arange(L)),
+                            15 * r * np.sin(golden * np.arange(L)), -4.0 * r ** 2])
+    hull = trimesh.convex.convex_hull(refs)
+    ts = TrackingScene(server.scene, hull, refs, radius_mm=1.0)
+    ts.update(_record(refs + 0.1), ["tracked"] * L, refs, show_nodes=False,
+              show_ellipsoids=True)
+    assert ts._estimates is not None and ts._ellipsoids is not None
+    spheres = sum(len(h.faces) * len(h.batched_positions)
+                  for h in (ts._estimates, ts._ellipsoids))
+    patch = sum(len(h.faces) for h in ts._bands if h.visible)
+    markers = len(unit_sphere()[1]) * L  # the true markers, drawn with the same sphere
+    assert patch == len(ts.faces)
+    assert spheres + patch + markers < 8000
