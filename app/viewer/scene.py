@@ -35,9 +35,9 @@ ClickHandler = Callable[[int, viser.SceneNodePointerEvent], None]
 
 SPHERE_SUBDIVISIONS = 1
 """Subdivisions of the icospheres drawn for markers, estimates and ellipsoids (80 faces
-each). A software-rendered browser's cost of drawing the scene grows with the vertices
-shaded: with two subdivisions (320 faces) the 26 markers of the sample alone took a fifth
-of its frame time."""
+each). A software-rendered browser's time to draw the scene grows with the triangles it
+sets up: with two subdivisions (320 faces) the sample's 26 markers alone took a fifth of
+its time to draw a frame."""
 
 
 def unit_sphere(radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +180,7 @@ class RecordingScene:
             position=self.view.target - 0.02 * self.view.distance_mm * self.view.up,
         )
         # the world axes as three line segments (red x, green y, blue z): a frame's
-        # cylinders and origin sphere cost a software-rendered browser ~1,300 triangles
+        # cylinders and origin sphere are over a thousand triangles
         axes = 40.0 * np.eye(3)
         scene.add_line_segments(
             "/rig/world", np.stack([np.zeros((3, 3)), axes], axis=1).astype(np.float32),
@@ -266,7 +266,7 @@ class RecordingScene:
         if self._click_marker is None:
             self._click_marker = self.scene.add_icosphere(
                 "/rig/click", radius=r, color=(255, 0, 200), position=world,
-                subdivisions=SPHERE_SUBDIVISIONS + 1)
+                subdivisions=2)  # one sphere: 320 faces (viser's default, 3, has 1,280)
         else:
             self._click_marker.position = world
         return world
