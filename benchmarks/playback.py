@@ -281,7 +281,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if proc is not None:
             proc.terminate()
-            proc.wait(10)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
         app.stop()
         shutil.rmtree(profile, ignore_errors=True)
     print(json.dumps(out, indent=2))
