@@ -10,7 +10,7 @@ import pytest
 import trimesh
 import viser
 
-from app.viewer.scene import quiet_server, stop_quietly
+from app.viewer.scene import quiet_server, stop_quietly, unit_sphere
 from app.viewer.tracking_scene import PATCH_BANDS, TrackingScene
 from core.tracking.history import FrameRecord
 
@@ -67,9 +67,8 @@ def test_scene_stays_within_a_software_renderers_triangle_budget(
     """A software-rendered browser's time to draw a frame grows with the triangles it sets
     up: a session the size of the sample (26 landmarks, with ellipsoids and the true
     markers) is drawn with fewer than 8,000 (it was ~26,000 with two sphere subdivisions
-    and a patch subdivided twice, and the page showed half the frames)."""
-    from app.viewer.scene import unit_sphere
-
+    and a patch subdivided twice, and the page drew the paused scene at about 0.6 of
+    today's rate)."""
     L = 26
     golden = np.pi * (3.0 - np.sqrt(5.0))
     r = np.sqrt((np.arange(L) + 0.5) / L)
