@@ -9,13 +9,16 @@ use, receives every WebSocket frame the page gets and takes CPU from the browser
 machine: playing the recording, the same page showed 13.3 frames a second under Playwright
 and 18.4 without it (two runs minutes apart; 9.4-10.0 and 14.2-19.5 in two later pairs).
 
-Measured, playing at 1x: how often the three camera images change in the page (frames
-shown per second), the page's animation frames per second, the server's own rate, and the
-CPU share of the browser's processes and of the server. First the recording alone, then
-after "Start initialization" (estimates, ellipsoids and patch drawn too), then paused with
-the camera swinging a few degrees about the view's target (the 3D scene drawn with nothing
-else changing: its drawing rate). ``--screenshots DIR`` saves what the page showed at the
-end of each measurement, to check that the scene was in view.
+Measured, playing at 1x: the animation frames per second that paint new camera images
+(``page_fps``, frames shown per second), how often the images' sources change
+(``image_updates_per_s``: higher than ``page_fps`` when updates arrive faster than the page
+paints, so only the last of them is seen), all the page's animation frames per second, the
+server's own rate, and the CPU share of the browser's processes and of the server. First
+the recording alone, then after "Start initialization" (estimates, ellipsoids and patch
+drawn too), then paused with the camera swinging a few degrees about the view's target
+(the 3D scene drawn with nothing else changing: its drawing rate). ``--screenshots DIR``
+saves what the page showed at the end of each measurement, to check that the scene was in
+view.
 
 Usage::
 
@@ -51,21 +54,32 @@ from tests.app.browser_kit import CHROMIUM, CHROMIUM_ARGS, wait_until  # noqa: E
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data" / "standard"
 
-# counts <img> source changes and animation frames in the page (installed once; a second
-# call only resets the counts)
+# counts <img> source changes, animation frames, and the animation frames that came after
+# at least one source change (those paint new camera images; several changes between two
+# frames paint only the last) -- installed once; a second call only resets the counts
 WATCH_JS = """(() => {
   window.__imgChanges = 0;
   window.__frames = 0;
+  window.__framesWithImages = 0;
+  window.__seenChanges = 0;
   if (window.__watching) return;
   window.__watching = true;
   new MutationObserver(ms => {
     for (const m of ms) if (m.target.tagName === 'IMG') window.__imgChanges++;
   }).observe(document.body, {subtree: true, attributes: true, attributeFilter: ['src']});
-  const f = () => { window.__frames++; requestAnimationFrame(f); };
+  const f = () => {
+    window.__frames++;
+    if (window.__imgChanges !== window.__seenChanges) {
+      window.__framesWithImages++;
+      window.__seenChanges = window.__imgChanges;
+    }
+    requestAnimationFrame(f);
+  };
   requestAnimationFrame(f);
 })()"""
 
-READ_JS = "[performance.now(), window.__imgChanges, window.__frames]"
+READ_JS = ("[performance.now(), window.__imgChanges, window.__frames, "
+           "window.__framesWithImages]")
 
 
 class Page:
@@ -177,12 +191,12 @@ def measure(page: Page, app: App, cpu: CpuMeter, seconds: float, *, play: bool =
         wait_until(lambda: app.playing, what="playing")
         time.sleep(1.0)
     c0 = cpu.read()
-    t0, n0, f0 = page.eval(READ_JS)
+    t0, n0, f0, s0 = page.eval(READ_JS)
     if during is not None:
         during(seconds)
     else:
         time.sleep(seconds)
-    t1, n1, f1 = page.eval(READ_JS)
+    t1, n1, f1, s1 = page.eval(READ_JS)
     c1 = cpu.read()
     server_fps = app.worker.shown_fps
     if play:
@@ -196,7 +210,10 @@ def measure(page: Page, app: App, cpu: CpuMeter, seconds: float, *, play: bool =
         "cpu_percent": {k: round(100.0 * (c1[k] - c0[k]) / tck / dt) for k in sorted(c1)},
     }
     if play:
-        out = {"page_fps": round((n1 - n0) / 3 / dt, 1),  # three images change per frame
+        out = {"page_fps": round((s1 - s0) / dt, 1),
+               # three images change per frame; above page_fps when the page receives more
+               # frames than it paints
+               "image_updates_per_s": round((n1 - n0) / 3 / dt, 1),
                **out, "server_fps": round(server_fps, 1)}
     return out
 
