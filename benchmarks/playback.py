@@ -20,10 +20,20 @@ drawn too), then paused with the camera swinging a few degrees about the view's 
 saves what the page showed at the end of each measurement, to check that the scene was in
 view.
 
+To find what bounds the page, the served app can be changed in this process (the app's code
+is not): ``--skip views`` stops updating the three camera views in the panel, ``--skip
+frusta`` the frustum textures (as unticking "Images on frusta"), ``--skip scene`` the 3D
+markers, estimates, ellipsoids and patch; ``--scene-every N`` updates those only on every
+N-th frame; ``--url-query '?fixedDpr=0.5'`` opens the page with viser's fixed device pixel
+ratio; ``--busy`` keeps one core busy in a separate process throughout; ``--chromium-args``
+replaces the browser's options (default: the browser tests' ones).
+
 Usage::
 
     python benchmarks/playback.py [REC] [--seconds 4] [--width 1400 --height 860]
-                                  [--screenshots DIR]
+                                  [--screenshots DIR] [--skip views,frusta,scene]
+                                  [--scene-every N] [--url-query Q] [--busy]
+                                  [--chromium-args "ARGS"]
 
 Needs Chromium at /usr/bin/chromium (``apt-get install chromium``).
 """
@@ -34,6 +44,7 @@ import argparse
 import base64
 import collections
 import json
+import multiprocessing
 import os
 import shutil
 import subprocess
@@ -118,12 +129,14 @@ class Page:
         self._ws.close()
 
 
-def open_browser(url: str, width: int, height: int, profile: Path
+def open_browser(url: str, width: int, height: int, profile: Path,
+                 chromium_args: list[str] | None = None
                  ) -> tuple[subprocess.Popen[bytes], Page]:
     """Start headless Chromium on ``url``; its page, sized ``width`` x ``height``."""
     proc = subprocess.Popen(
         [str(CHROMIUM), "--headless", f"--window-size={width},{height}",
-         "--remote-debugging-port=0", f"--user-data-dir={profile}", *CHROMIUM_ARGS,
+         "--remote-debugging-port=0", f"--user-data-dir={profile}",
+         *(CHROMIUM_ARGS if chromium_args is None else chromium_args),
          "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     port_file = profile / "DevToolsActivePort"
     wait_until(lambda: port_file.exists() and len(port_file.read_text().split()) >= 2,
@@ -245,6 +258,62 @@ def swing(app: App, amplitude_rad: float = 0.05) -> Callable[[float], None]:
     return run
 
 
+SKIPPABLE = ("views", "frusta", "scene")
+
+
+class _InertImage:
+    """Stands in for a panel image whose updates are skipped."""
+
+    def __init__(self, handle: Any) -> None:
+        self._handle = handle
+
+    @property
+    def image(self) -> Any:
+        return self._handle.image
+
+    @image.setter
+    def image(self, value: Any) -> None:
+        pass
+
+    def remove(self) -> None:
+        self._handle.remove()
+
+
+def change_app(app: App, skip: set[str], scene_every: int) -> None:
+    """Stop some of the served app's per-frame updates (see the module's docstring)."""
+    from app.viewer.tracking_scene import TrackingScene
+
+    if "views" in skip:
+        app._images = [_InertImage(h) for h in app._images]
+    if "frusta" in skip:
+        app._frusta_images.value = False  # type: ignore[misc]
+        app._frusta_changed()
+    if "scene" not in skip and scene_every <= 1:
+        return
+    view = app.view
+    assert view is not None
+    set_landmarks, update = view.set_landmarks, TrackingScene.update
+
+    def now() -> bool:
+        return "scene" not in skip and app.current_frame % scene_every == 0
+
+    def landmarks(*a: Any, **k: Any) -> None:
+        if now():
+            set_landmarks(*a, **k)
+
+    def tracking(self: TrackingScene, *a: Any, **k: Any) -> None:
+        if now():
+            update(self, *a, **k)
+
+    view.set_landmarks = landmarks  # type: ignore[method-assign]
+    TrackingScene.update = tracking  # type: ignore[method-assign]
+
+
+def _busy(stop: Any) -> None:
+    while not stop.is_set():
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("recording", nargs="?", default=str(SAMPLE))
@@ -253,7 +322,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=860)
     ap.add_argument("--screenshots", type=Path, default=None,
                     help="folder for a PNG of the page after each measurement")
+    ap.add_argument("--skip", default="",
+                    help=f"comma-separated updates not to send: {', '.join(SKIPPABLE)}")
+    ap.add_argument("--scene-every", type=int, default=1,
+                    help="update the 3D markers, estimates and patch every N-th frame only")
+    ap.add_argument("--url-query", default="", help="appended to the page's address")
+    ap.add_argument("--busy", action="store_true",
+                    help="keep one core busy in another process while measuring")
+    ap.add_argument("--chromium-args", default=None,
+                    help="the browser's options, replacing the browser tests' ones")
     args = ap.parse_args(argv)
+    skip = {k for k in args.skip.split(",") if k}
+    if not skip <= set(SKIPPABLE) or args.scene_every < 1:
+        ap.error(f"--skip takes {', '.join(SKIPPABLE)}; --scene-every takes N >= 1")
     if not CHROMIUM.exists():
         print(f"error: Chromium is not installed at {CHROMIUM} (apt-get install chromium)",
               file=sys.stderr)
@@ -271,12 +352,24 @@ def main(argv: list[str] | None = None) -> int:
     proc: subprocess.Popen[bytes] | None = None
     out: dict[str, Any] = {"recording": Path(args.recording).name,
                            "viewport": [args.width, args.height]}
+    if skip or args.scene_every > 1:
+        out["changed"] = {"skip": sorted(skip), "scene_every": args.scene_every}
+    for key in ("url_query", "busy", "chromium_args"):
+        if getattr(args, key):
+            out[key] = getattr(args, key)
+    stop_busy = multiprocessing.Event()
+    busy = multiprocessing.Process(target=_busy, args=(stop_busy,), daemon=True)
     try:
-        proc, page = open_browser(app.url, args.width, args.height, profile)
+        proc, page = open_browser(
+            app.url + args.url_query, args.width, args.height, profile,
+            None if args.chromium_args is None else args.chromium_args.split())
         wait_until(lambda: (page.eval(
             "document.querySelectorAll(\"img[src^='blob:']\").length") or 0) >= 3,
             60.0, "the three camera images")
         time.sleep(5.0)  # the app loads (or compiles) the tracker's kernels as it starts
+        change_app(app, skip, args.scene_every)
+        if args.busy:
+            busy.start()
         cpu = CpuMeter(proc.pid)
         out["recording_only"] = measure(page, app, cpu, args.seconds)
         shot(page, "recording")
@@ -296,6 +389,9 @@ def main(argv: list[str] | None = None) -> int:
         out["recording_fps"] = app.recording.fps if app.recording is not None else None
         page.close()
     finally:
+        stop_busy.set()
+        if busy.is_alive():
+            busy.join(5)
         if proc is not None:
             proc.terminate()
             try:
