@@ -36,6 +36,7 @@ from app.viewer.overlay import (
     OverlayLayer,
     draw_annotations,
 )
+from app.viewer.pacing import BrowserPacer
 from app.viewer.paths import (
     DEFAULT_SAMPLE,
     REPO_ROOT,
@@ -139,7 +140,9 @@ class App:
         self._pixel_handlers: list[PixelClickHandler] = []
         self._last_plot_s = 0.0
         self._images: list[viser.GuiImageHandle] = []
-        self.worker = PlaybackWorker(self._render, self._on_worker_error, self._on_state)
+        self.pacer: BrowserPacer | None = None
+        self.worker = PlaybackWorker(self._render, self._on_worker_error, self._on_state,
+                                     ready=self._browsers_ready)
         self.tracking = TrackingPanel(self, tracking_config)
 
     # ------------------------------------------------------------------ lifecycle
@@ -159,6 +162,7 @@ class App:
         self.roots = (*self.roots, rec.path)  # the first recording may be opened again
         server = quiet_server(self.host, self._port_asked, label="Heart surface tracker")
         self.server = server
+        self.pacer = BrowserPacer(server)
         try:
             plain_lighting(server)
             server.gui.configure_theme(control_width="medium", show_logo=False,
@@ -559,6 +563,9 @@ class App:
             return np.asarray(gt.positions[k])
         return np.zeros((0, 3))
 
+    def _browsers_ready(self, period_s: float) -> bool:
+        return self.pacer is None or self.pacer.ready(period_s)
+
     def _frusta_changed(self) -> None:
         if self.view is not None and not self._frusta_images.value:
             self.view.clear_images()
@@ -596,6 +603,8 @@ class App:
                 self._plot.data = (self._plot_time, self._plot_p, cursor)
                 self._last_plot_s = now
             self.tracking.render(rec, k, ann, state.playing)
+        if state.playing and self.pacer is not None:
+            self.pacer.frame_sent()
 
     def _export_range(self, first: int, last: int, client: viser.ClientHandle | None) -> None:
         rec = self.recording

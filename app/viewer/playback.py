@@ -6,10 +6,13 @@ heavy work (decoding, JPEG encoding, later a tracking step) off viser's threads 
 order of actions well defined without locks around the recording.
 
 Timing: while playing, frame ``k + 1`` is due ``1 / (fps * speed)`` after frame ``k`` was
-due. A frame is never skipped (a tracking session must see every frame); when rendering is
-slower than the frame period the player runs as fast as it can, leaving ``MIN_GAP_S``
-between frames for viser's thread, and does not try to catch up with a burst afterwards.
-The achieved rate is measured (:attr:`PlaybackWorker.shown_fps`).
+due. When rendering is slower than the frame period the player runs as fast as it can,
+leaving ``MIN_GAP_S`` between frames for viser's thread, and does not try to catch up with a
+burst afterwards. Given a ``ready`` test (whether the browsers can take the next frame, see
+:mod:`app.viewer.pacing`), a due frame waits until it passes, and the frame then drawn is
+the one due by then: frames the browsers could not have shown are not drawn, and playback
+keeps the recording's time. (A tracking session still sees every frame: it steps through
+those not drawn.) The achieved rate is measured (:attr:`PlaybackWorker.shown_fps`).
 """
 
 from __future__ import annotations
@@ -21,6 +24,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 SPEEDS: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0, 4.0)
+
+SHOWN_WINDOW_S = 2.0
+"""The window over which :attr:`PlaybackWorker.shown_fps` counts frames, s (frames drawn
+before a pause would otherwise lower the rate of a slow playback)."""
+
+READY_POLL_S = 0.002
+"""How often a due frame checks again whether the browsers are ready, s."""
 
 MIN_GAP_S = 0.005
 """Idle time left between two frames even when rendering is too slow for the rate asked,
@@ -67,6 +77,10 @@ class PlaybackWorker:
         pauses after a rendering error.
     on_state : callable (PlaybackState) -> None, optional
         Told whenever ``playing`` changes (worker thread).
+    ready : callable (float) -> bool, optional
+        While playing, a due frame waits until ``ready(frame period, s)`` is true; then the
+        frame due by then is drawn, skipping those whose time has passed (worker thread;
+        keep it quick).
     """
 
     def __init__(
@@ -74,8 +88,10 @@ class PlaybackWorker:
         render: Callable[[int], None],
         on_error: Callable[[BaseException], None],
         on_state: Callable[[PlaybackState], None] | None = None,
+        ready: Callable[[float], bool] | None = None,
     ) -> None:
         self._render = render
+        self._ready = ready
         self._on_error = on_error
         self._on_state = on_state
         self._cond = threading.Condition()
@@ -89,7 +105,7 @@ class PlaybackWorker:
         self._fps = 30.0
         self._stop = False
         self._next_due = 0.0
-        self._shown: collections.deque[float] = collections.deque(maxlen=60)
+        self._shown: collections.deque[float] = collections.deque(maxlen=1000)
         self._thread = threading.Thread(target=self._run, name="playback", daemon=True)
 
     # ------------------------------------------------------------------ control (any thread)
@@ -171,10 +187,11 @@ class PlaybackWorker:
 
     @property
     def shown_fps(self) -> float:
-        """Frames rendered per second over the last (up to) 60 frames; 0 when idle."""
+        """Frames rendered per second over the last ``SHOWN_WINDOW_S``; 0 when idle."""
+        now = time.monotonic()
         with self._cond:
-            ts = list(self._shown)
-        if len(ts) < 2 or time.monotonic() - ts[-1] > 1.0:
+            ts = [t for t in self._shown if t >= now - SHOWN_WINDOW_S]
+        if len(ts) < 2 or now - ts[-1] > 1.0:
             return 0.0
         return (len(ts) - 1) / (ts[-1] - ts[0])
 
@@ -213,17 +230,29 @@ class PlaybackWorker:
                 if self._playing and self._frame_count:
                     now = time.monotonic()
                     if now >= self._next_due:
-                        k = self._frame + 1
+                        period = 1.0 / (self._fps * self._speed)
+                        advance = 1
+                        if self._ready is not None:
+                            if not self._ready(period):
+                                self._cond.wait(READY_POLL_S)
+                                continue
+                            # the frame due now; those whose time passed are not drawn
+                            advance += int((now - self._next_due) / period)
+                        k = self._frame + advance
                         if k >= self._frame_count:
                             if not self._loop:
-                                self._cond.release()
-                                try:
-                                    self._set_playing(False)
-                                finally:
-                                    self._cond.acquire()
-                                continue
-                            k = 0
-                        self._next_due = max(self._next_due + 1.0 / (self._fps * self._speed),
+                                if self._frame < self._frame_count - 1:
+                                    k = self._frame_count - 1  # the last frame is shown
+                                else:
+                                    self._cond.release()
+                                    try:
+                                        self._set_playing(False)
+                                    finally:
+                                        self._cond.acquire()
+                                    continue
+                            else:
+                                k = 0
+                        self._next_due = max(self._next_due + advance * period,
                                              now + MIN_GAP_S)
                         return k
                     self._cond.wait(self._next_due - now)
