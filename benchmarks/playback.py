@@ -25,15 +25,17 @@ is not): ``--skip views`` stops updating the three camera views in the panel, ``
 frusta`` the frustum textures (as unticking "Images on frusta"), ``--skip scene`` the 3D
 markers, estimates, ellipsoids and patch; ``--scene-every N`` updates those only on every
 N-th frame; ``--url-query '?fixedDpr=0.5'`` opens the page with viser's fixed device pixel
-ratio; ``--busy`` keeps one core busy in a separate process throughout; ``--chromium-args``
-replaces the browser's options (default: the browser tests' ones).
+ratio; ``--busy`` keeps one core busy in a separate process throughout; ``--no-pacing``
+draws every frame whether or not the page has taken in the last (as before the app paced
+playback by the browsers); ``--chromium-args`` replaces the browser's options (default: the
+browser tests' ones).
 
 Usage::
 
     python benchmarks/playback.py [REC] [--seconds 4] [--width 1400 --height 860]
                                   [--screenshots DIR] [--skip views,frusta,scene]
                                   [--scene-every N] [--url-query Q] [--busy]
-                                  [--chromium-args "ARGS"]
+                                  [--no-pacing] [--chromium-args "ARGS"]
 
 Needs Chromium at /usr/bin/chromium (``apt-get install chromium``).
 """
@@ -279,9 +281,13 @@ class _InertImage:
         self._handle.remove()
 
 
-def change_app(app: App, skip: set[str], scene_every: int) -> None:
-    """Stop some of the served app's per-frame updates (see the module's docstring)."""
+def change_app(app: App, skip: set[str], scene_every: int, pacing: bool = True) -> None:
+    """Stop some of the served app's per-frame updates, or its pacing (see the module's
+    docstring)."""
     from app.viewer.tracking_scene import TrackingScene
+
+    if not pacing:
+        app.pacer = None
 
     if "views" in skip:
         app._images = [_InertImage(h) for h in app._images]
@@ -329,6 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--url-query", default="", help="appended to the page's address")
     ap.add_argument("--busy", action="store_true",
                     help="keep one core busy in another process while measuring")
+    ap.add_argument("--no-pacing", action="store_true",
+                    help="draw every frame, whether or not the page took in the last")
     ap.add_argument("--chromium-args", default=None,
                     help="the browser's options, replacing the browser tests' ones")
     args = ap.parse_args(argv)
@@ -354,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
                            "viewport": [args.width, args.height]}
     if skip or args.scene_every > 1:
         out["changed"] = {"skip": sorted(skip), "scene_every": args.scene_every}
-    for key in ("url_query", "busy", "chromium_args"):
+    for key in ("url_query", "busy", "no_pacing", "chromium_args"):
         if getattr(args, key):
             out[key] = getattr(args, key)
     stop_busy = multiprocessing.Event()
@@ -367,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
             "document.querySelectorAll(\"img[src^='blob:']\").length") or 0) >= 3,
             60.0, "the three camera images")
         time.sleep(5.0)  # the app loads (or compiles) the tracker's kernels as it starts
-        change_app(app, skip, args.scene_every)
+        change_app(app, skip, args.scene_every, pacing=not args.no_pacing)
         if args.busy:
             busy.start()
         cpu = CpuMeter(proc.pid)
