@@ -11,8 +11,9 @@ leaving ``MIN_GAP_S`` between frames for viser's thread, and does not try to cat
 burst afterwards. Given a ``ready`` test (whether the browsers can take the next frame, see
 :mod:`app.viewer.pacing`), a due frame waits until it passes, and the frame then drawn is
 the one due by then: frames the browsers could not have shown are not drawn, and playback
-keeps the recording's time. (A tracking session still sees every frame: it steps through
-those not drawn.) The achieved rate is measured (:attr:`PlaybackWorker.shown_fps`).
+keeps the recording's time (only then: a late frame that did not wait is drawn as before).
+A tracking session still sees every frame: it steps through those not drawn. The achieved
+rate is measured (:attr:`PlaybackWorker.shown_fps`).
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ class PlaybackWorker:
     ) -> None:
         self._render = render
         self._ready = ready
+        self._held = False  # the due frame waited for ``ready``
         self._on_error = on_error
         self._on_state = on_state
         self._cond = threading.Condition()
@@ -207,6 +209,7 @@ class PlaybackWorker:
                         and self._seek is None:
                     self._seek = 0
                 self._next_due = time.monotonic()
+                self._held = False
             self._playing = playing and self._frame_count > 0
             self._cond.notify_all()
             snapshot = PlaybackState(self._frame, self._playing, self._speed, self._loop,
@@ -234,10 +237,13 @@ class PlaybackWorker:
                         advance = 1
                         if self._ready is not None:
                             if not self._ready(period):
+                                self._held = True
                                 self._cond.wait(READY_POLL_S)
                                 continue
-                            # the frame due now; those whose time passed are not drawn
-                            advance += int((now - self._next_due) / period)
+                            if self._held:
+                                # the frame due now; those whose time passed are not drawn
+                                advance += int((now - self._next_due) / period)
+                                self._held = False
                         k = self._frame + advance
                         if k >= self._frame_count:
                             if not self._loop:

@@ -3,15 +3,17 @@ due once the browsers are ready."""
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 
 from app.server import App
 from app.viewer.pacing import SAMPLES, BrowserPacer
-from app.viewer.playback import PlaybackWorker
+from app.viewer.playback import PlaybackState, PlaybackWorker
 
 
 class FakeStorage:
@@ -191,15 +193,33 @@ class Gate:
         return self.open
 
 
+@contextlib.contextmanager
+def playing_from(first: int, frames: list[int], ready: Callable[[float], bool], *,
+                 frame_count: int, fps: float, loop: bool = True, render_s: float = 0.0,
+                 on_state: Callable[[PlaybackState], None] | None = None
+                 ) -> Iterator[PlaybackWorker]:
+    """A worker shown frame ``first``, appending the frames it draws (in ``render_s`` each)
+    to ``frames``."""
+    def render(k: int) -> None:
+        frames.append(k)
+        time.sleep(render_s)
+
+    w = PlaybackWorker(render, lambda e: None, on_state, ready=ready)
+    w.set_recording(frame_count=frame_count, fps=fps)
+    w.set_loop(loop)
+    w.start()
+    try:
+        w.seek(first)
+        wait_for(lambda: frames == [first])
+        yield w
+    finally:
+        w.stop()
+
+
 def test_while_the_browsers_lag_the_frame_drawn_is_the_one_due_by_then() -> None:
     frames: list[int] = []
     gate = Gate()
-    w = PlaybackWorker(frames.append, lambda e: None, ready=gate)
-    w.set_recording(frame_count=1000, fps=100.0)
-    w.start()
-    try:
-        w.seek(0)
-        wait_for(lambda: frames == [0])
+    with playing_from(0, frames, gate, frame_count=1000, fps=100.0) as w:
         gate.open = False
         w.play()
         wait_for(lambda: gate.asked > 20)
@@ -211,53 +231,33 @@ def test_while_the_browsers_lag_the_frame_drawn_is_the_one_due_by_then() -> None
         # the frame due now, about 20 on, not frame 1: playback kept the recording's time
         assert frames[1] >= 15, frames[:5]
         assert frames == sorted(frames)
-    finally:
-        w.stop()
 
 
 def test_with_the_browsers_ready_every_frame_is_drawn_in_order() -> None:
     frames: list[int] = []
-    done = threading.Event()
-
-    def render(k: int) -> None:
-        frames.append(k)
-        if k == 29:
-            done.set()
-
-    w = PlaybackWorker(render, lambda e: None, ready=lambda period_s: True)
-    w.set_recording(frame_count=30, fps=200.0)
-    w.set_loop(False)
-    w.start()
-    try:
-        w.seek(0)
-        wait_for(lambda: frames == [0])
+    states: list[bool] = []
+    # each frame takes twice its period to draw: late, but it never waited for the
+    # browsers, so none is skipped
+    with playing_from(0, frames, lambda period_s: True, frame_count=30, fps=200.0,
+                      loop=False, render_s=0.01,
+                      on_state=lambda s: states.append(s.playing)) as w:
         w.play()
-        assert done.wait(5.0)
+        wait_for(lambda: states[-1:] == [False] and len(frames) > 1)
         assert frames == list(range(30))
-    finally:
-        w.stop()
 
 
 def test_frames_skipped_at_the_end_still_show_the_last_frame_before_stopping() -> None:
     frames: list[int] = []
     gate = Gate()
     states: list[bool] = []
-    w = PlaybackWorker(frames.append, lambda e: None, lambda s: states.append(s.playing),
-                       ready=gate)
-    w.set_recording(frame_count=10, fps=100.0)
-    w.set_loop(False)
-    w.start()
-    try:
-        w.seek(5)
-        wait_for(lambda: frames == [5])
+    with playing_from(5, frames, gate, frame_count=10, fps=100.0, loop=False,
+                      on_state=lambda s: states.append(s.playing)) as w:
         gate.open = False
         w.play()
         time.sleep(0.15)  # frames 6..9 and beyond fall due
         gate.open = True
-        wait_for(lambda: states and states[-1] is False)
+        wait_for(lambda: states[-1:] == [False] and len(frames) > 1)
         assert frames == [5, 9]
-    finally:
-        w.stop()
 
 
 # ---------------------------------------------------------------------- the app
