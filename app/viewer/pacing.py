@@ -26,6 +26,7 @@ import collections
 import statistics
 import threading
 import time
+from collections.abc import Iterable
 from typing import Protocol
 
 ACK_KEY = "heart-tracker-frame-ack"
@@ -90,10 +91,24 @@ class BrowserPacer:
 
     def holding(self, period_s: float) -> bool:
         """Whether no page keeps up with frames ``period_s`` apart (see the module)."""
-        ids = set(self._server.get_clients())
+        return self._holding_for(self._server.get_clients().keys(), period_s)
+
+    def ready(self, period_s: float) -> bool:
+        """Whether playback may draw its next frame (frames ``period_s`` apart): no page is
+        connected, some page keeps up, or some page has answered its round trip or been
+        silent for over ``max_lag_s``."""
+        ids = self._server.get_clients().keys()
+        if not ids or not self._holding_for(ids, period_s):
+            return True
+        now = time.monotonic()
         with self._lock:
-            medians = [statistics.median(d) for cid, d in self._rtts.items()
-                       if cid in ids and len(d) >= SAMPLES // 2 + 1]
+            return any(cid not in self._asked or now - self._asked[cid] > self.max_lag_s
+                       for cid in ids)
+
+    def _holding_for(self, ids: Iterable[int], period_s: float) -> bool:
+        with self._lock:
+            medians = [statistics.median(d) for cid in ids
+                       if len(d := self._rtts.get(cid, ())) >= SAMPLES // 2 + 1]
             if not medians:
                 self._holding = False
             elif self._holding:
@@ -101,18 +116,6 @@ class BrowserPacer:
             else:
                 self._holding = min(medians) > HOLD_ABOVE * period_s
             return self._holding
-
-    def ready(self, period_s: float) -> bool:
-        """Whether playback may draw its next frame (frames ``period_s`` apart): no page is
-        connected, some page keeps up, or some page has answered its round trip or been
-        silent for over ``max_lag_s``."""
-        ids = self._server.get_clients().keys()
-        if not ids or not self.holding(period_s):
-            return True
-        now = time.monotonic()
-        with self._lock:
-            return any(cid not in self._asked or now - self._asked[cid] > self.max_lag_s
-                       for cid in ids)
 
     def outstanding(self) -> int:
         """Round trips not answered yet."""
@@ -122,14 +125,13 @@ class BrowserPacer:
     def _round_trip(self, cid: int, client: object) -> None:
         answered = False
         try:
-            # any answer will do (an error too: the page answered); a page that leaves
-            # raises at once, and one that never answers times out
             client.local_storage.get_item(  # type: ignore[attr-defined]
                 ACK_KEY, timeout=ANSWER_TIMEOUT_S)
             answered = True
-        except RuntimeError as e:
-            answered = "disconnected" not in str(e)
-        except Exception:
+        except RuntimeError:
+            # the page answered with an error, or it left (then it is forgotten below)
+            answered = True
+        except Exception:  # no answer in time
             pass
         finally:
             gone = cid not in self._server.get_clients()
