@@ -3,7 +3,8 @@
 ``heart-tracker`` with no arguments serves the app on the bundled sample recording at
 http://127.0.0.1:8080. Subcommands:
 
-- ``serve [REC] [--host H] [--port P] [--root DIR ...]``: the browser app;
+- ``serve [REC] [--host H] [--port P] [--root DIR ...] [--allow-origin URL ...]
+  [--token T]``: the browser app;
 - ``info REC``: validate a recording and print a summary;
 - ``synth OUT --scenario NAME --seed N``: write a synthetic recording;
 - ``track REC --out DIR [--occlude A:B ...] [--horizon K]``: track a recording;
@@ -27,11 +28,24 @@ SAMPLE_RECORDING = REPO_ROOT / "sample_data" / "standard"
 EXIT_USER_ERROR = 2
 
 
+def _port(text: str) -> int:
+    """argparse type of a TCP port: 0..65535."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is not a port: ports lie in 0..65535 "
+                                         "(0: any free port)")
+    return port
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     from app.server import serve
 
     recording = Path(args.recording) if args.recording else None
-    serve(recording, host=args.host, port=args.port, roots=[Path(r) for r in args.root])
+    serve(recording, host=args.host, port=args.port, roots=[Path(r) for r in args.root],
+          allow_origins=args.allow_origin, token=args.token)
     return 0
 
 
@@ -158,10 +172,18 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("serve", help="serve the browser app (default command)")
     s.add_argument("recording", nargs="?", help="recording folder (default: the bundled sample)")
     s.add_argument("--host", default="127.0.0.1",
-                   help="address to listen on (default 127.0.0.1, this machine only)")
-    s.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+                   help="address to listen on (default 127.0.0.1, this machine only; any "
+                        "other needs the access token, generated and printed at start)")
+    s.add_argument("--port", type=_port, default=8080,
+                   help="port, 0..65535 (default 8080; 0: any free port)")
     s.add_argument("--root", action="append", default=[], metavar="DIR",
                    help="folder whose recordings the app may open (repeatable)")
+    s.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                   help="another origin whose pages may connect, e.g. https://lab.example "
+                        "for a proxy in front of the app (repeatable)")
+    s.add_argument("--token", default=None,
+                   help="access token browsers must bring (default: none on 127.0.0.1, a "
+                        "random one otherwise)")
     s.set_defaults(func=_cmd_serve)
 
     s = sub.add_parser("info", help="validate a recording and print a summary")

@@ -15,6 +15,7 @@ today the ground truth; a tracking session plugs in through :meth:`App.set_annot
 
 from __future__ import annotations
 
+import socket
 import sys
 import threading
 import time
@@ -27,7 +28,7 @@ import numpy as np
 import viser
 import viser.uplot
 
-from app.viewer import geometry
+from app.viewer import access, geometry
 from app.viewer.export import MAX_EXPORT_FRAMES, export_static_html
 from app.viewer.overlay import (
     FrameAnnotations,
@@ -43,6 +44,7 @@ from app.viewer.paths import (
     SAMPLE_ROOT,
     list_samples,
     resolve_recording_folder,
+    resolve_sample,
 )
 from app.viewer.playback import SPEEDS, PlaybackState, PlaybackWorker
 from app.viewer.scene import (
@@ -111,6 +113,12 @@ class App:
     tracking_config : TrackingConfig, optional
         Configuration of the tracking sessions started from the page; default the
         tracker's.
+    allow_origins : sequence of str
+        Origins (``http(s)://host[:port]``) besides the app's own whose pages may connect,
+        for a proxy in front of the app (see :mod:`app.viewer.access`).
+    token : str, optional
+        Access token every browser must bring (in the URL, then a cookie). Default: none on
+        loopback; generated at start when ``host`` reaches beyond this machine.
     """
 
     def __init__(
@@ -123,12 +131,18 @@ class App:
         export_dir: Path | None = None,
         sample_root: Path = SAMPLE_ROOT,
         tracking_config: TrackingConfig | None = None,
+        allow_origins: Sequence[str] = (),
+        token: str | None = None,
     ) -> None:
         self.sample_root = Path(sample_root)
         self._default = self.sample_root / DEFAULT_SAMPLE.name
         self._first = Path(recording) if recording is not None else self._default
         self.host = host
         self._port_asked = port
+        self._allow_origins = tuple(allow_origins)
+        self.token = (token if token is not None
+                      else None if access.is_loopback(host) else access.generate_token())
+        self._policy: access.AccessPolicy | None = None
         self.roots: tuple[Path, ...] = tuple(Path(r) for r in roots)
         self.export_dir = Path(export_dir) if export_dir is not None else DEFAULT_EXPORT_DIR
         self.server: viser.ViserServer | None = None
@@ -158,10 +172,24 @@ class App:
         if not self._first.exists() and self._first == self._default:
             raise RecordingError(self._first, "the bundled sample recording is missing; give "
                                               "a recording folder explicitly")
+        access.check_listen_address(self.host, self._port_asked)
+        port = self._port_asked or access.free_port(self.host)
+        self._policy = access.AccessPolicy.build(port, listen_host=self.host,
+                                                 allowed_origins=self._allow_origins,
+                                                 token=self.token)
         rec = load_recording(self._first)
         self.roots = (*self.roots, rec.path)  # the first recording may be opened again
-        server = quiet_server(self.host, self._port_asked, label="Heart surface tracker")
+        # the checks are in place before the server accepts its first connection
+        access.register(self._policy)
+        try:
+            server = quiet_server(self.host, port, label="Heart surface tracker")
+        except BaseException:
+            access.unregister(port)
+            rec.close()
+            raise
         self.server = server
+        self._guard_actual_port(server)
+        access.disable_share_url(server)
         self.pacer = BrowserPacer(server)
         try:
             plain_lighting(server)
@@ -170,7 +198,7 @@ class App:
             self._build_gui()
             self._adopt(rec)
         except BaseException:
-            stop_quietly(server)
+            self._stop_server()
             rec.close()
             raise
         self.worker.start()
@@ -189,14 +217,37 @@ class App:
 
     @property
     def url(self) -> str:
-        host = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
-        return f"http://{host}:{self.port}"
+        """The address to open in a browser on this machine (with the token, if any)."""
+        host = "127.0.0.1" if self.host in ("0.0.0.0", "", "::") else self.host
+        if ":" in host:
+            host = f"[{host}]"
+        query = f"/?{access.TOKEN_QUERY}={self.token}" if self.token is not None else ""
+        return f"http://{host}:{self.port}{query}"
+
+    def _guard_actual_port(self, server: viser.ViserServer) -> None:
+        """A busy port moves viser to the next one: check that one, and drop any
+        connection it accepted before its check was in place."""
+        assert self._policy is not None
+        actual = int(server.get_port())
+        if actual == self._policy.port:
+            return
+        access.unregister(self._policy.port)
+        self._policy = access.AccessPolicy.build(actual, listen_host=self.host,
+                                                 allowed_origins=self._allow_origins,
+                                                 token=self.token)
+        access.register(self._policy)
+        server._websock_server.disconnect_all_clients()
+
+    def _stop_server(self) -> None:
+        if self.server is not None:
+            stop_quietly(self.server)
+        if self._policy is not None:
+            access.unregister(self._policy.port)
 
     def stop(self) -> None:
         """Stop the worker and the server, close the recording."""
         self.worker.stop()
-        if self.server is not None:
-            stop_quietly(self.server)
+        self._stop_server()
         if self.recording is not None:
             self.recording.close()
 
@@ -304,8 +355,7 @@ class App:
         self._play.on_click(lambda _: self.worker.toggle())
         self._step.on_click(lambda ev: self.worker.step(-1 if ev.target.value == "Back" else 1))
         self._slider.on_update(self._on_slider)
-        self._speed.on_update(lambda _: self.worker.set_speed(
-            float(self._speed.value.rstrip("x"))))
+        self._speed.on_update(self._on_speed)
         self._loop.on_update(lambda _: self.worker.set_loop(self._loop.value))
         self._samples.on_update(self._on_sample)
         self._view_btns.on_click(self._on_view)
@@ -342,15 +392,43 @@ class App:
 
     # ------------------------------------------------------------------ callbacks (viser)
 
+    def _browser_int(self, value: object, what: str, client: viser.ClientHandle | None
+                     ) -> int | None:
+        """A whole number a browser sent (viser checks neither type nor range), or None
+        after telling the browser what was wrong."""
+        if isinstance(value, (int, float)) and not isinstance(value, bool) \
+                and np.isfinite(value) and float(value).is_integer():
+            return int(value)
+        self._notify(client, "Refused", f"{what}: {str(value)[:40]!r} is not a whole number",
+                     error=True)
+        return None
+
     def _on_slider(self, event: viser.GuiEvent) -> None:
         if event.client is None:  # set by the worker while playing: not a user action
             return
-        self.worker.seek(int(self._slider.value))
+        k = self._browser_int(self._slider.value, "Frame", event.client)
+        if k is not None:
+            self.worker.seek(k)
+
+    def _on_speed(self, event: viser.GuiEvent) -> None:
+        labels = {_speed_label(s): s for s in SPEEDS}
+        value = self._speed.value
+        if value not in labels:
+            self._notify(event.client, "Refused", f"Speed: {str(value)[:40]!r} is not one of "
+                         f"{', '.join(labels)}", error=True)
+            self._speed.value = _speed_label(self.worker.state().speed)  # type: ignore[misc]
+            return
+        self.worker.set_speed(labels[value])
 
     def _on_sample(self, event: viser.GuiEvent) -> None:
         if event.client is None or self._samples.value == NO_SAMPLE:
             return
-        path = self.sample_root / self._samples.value
+        try:
+            path = resolve_sample(str(self._samples.value), self.sample_root)
+        except RecordingError as e:
+            self._notify(event.client, "Cannot open recording", str(e), error=True)
+            self._sync_sample_dropdown()
+            return
         self.worker.submit(lambda: self._open_recording(path, event.client))
 
     def _on_open_folder(self, event: viser.GuiEvent) -> None:
@@ -363,7 +441,10 @@ class App:
         self.worker.submit(lambda: self._open_recording(path, event.client))
 
     def _on_export(self, event: viser.GuiEvent) -> None:
-        first, last = int(self._exp_first.value), int(self._exp_last.value)
+        first = self._browser_int(self._exp_first.value, "First frame", event.client)
+        last = self._browser_int(self._exp_last.value, "Last frame", event.client)
+        if first is None or last is None:
+            return
         self.worker.submit(lambda: self._export_range(first, last, event.client))
 
     def _on_frustum_click(self, camera: int, event: viser.SceneNodePointerEvent) -> None:
@@ -640,20 +721,30 @@ def serve(
     host: str = "127.0.0.1",
     port: int = 8080,
     roots: Sequence[Path] = (),
+    allow_origins: Sequence[str] = (),
+    token: str | None = None,
 ) -> None:
     """Serve ``recording`` (default: the bundled sample) until Ctrl-C.
 
-    Prints the URL actually served (a busy port moves to the next free one).
+    Prints the URL actually served (a busy port moves to the next free one), with its
+    access token where there is one.
 
     Raises
     ------
     RecordingError
         When the recording cannot be opened.
+    AccessError
+        For an address or port the server cannot listen on, or a malformed origin or token.
     """
-    app = App(recording, host=host, port=port, roots=roots)
+    app = App(recording, host=host, port=port, roots=roots, allow_origins=allow_origins,
+              token=token)
     app.start()
     try:
         print(f"Heart surface tracker: open {app.url} in a browser (Ctrl-C to stop)", flush=True)
+        if not access.is_loopback(host):
+            print(f"From other machines: http://{socket.gethostname()}:{app.port}/"
+                  f"?{access.TOKEN_QUERY}={app.token} (or this machine's address); anyone "
+                  "with this URL can drive the app", flush=True)
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:

@@ -28,6 +28,26 @@ def list_samples(sample_root: Path = SAMPLE_ROOT) -> list[Path]:
     return sorted(p for p in sample_root.iterdir() if (p / "recording.json").is_file())
 
 
+def resolve_sample(name: str, sample_root: Path = SAMPLE_ROOT) -> Path:
+    """The bundled sample called ``name`` (a value of the app's Sample dropdown).
+
+    A browser can send any value for a dropdown (viser does not check it against the
+    options), so ``name`` must be one of :func:`list_samples`' names, and the folder then
+    passes :func:`resolve_recording_folder`'s check like any other path from a browser.
+
+    Raises
+    ------
+    RecordingError
+        For a name that is not one of the bundled samples.
+    """
+    names = {p.name: p for p in list_samples(sample_root)}
+    if name not in names:
+        shown = name if len(name) <= 60 else name[:57] + "..."
+        raise RecordingError(None, f"{shown!r} is not one of the bundled samples "
+                                   f"({', '.join(sorted(names)) or 'none'})")
+    return resolve_recording_folder(names[name], (), sample_root=sample_root)
+
+
 def is_inside(path: Path, root: Path) -> bool:
     """Whether ``path`` is ``root`` or lies below it, after resolving both."""
     try:
@@ -60,15 +80,24 @@ def resolve_recording_folder(
     Raises
     ------
     RecordingError
-        For an empty path, or one outside every allowed folder.
+        For an empty path, one with control characters (a NUL byte included), one the
+        file system cannot resolve (too long, a loop of links), or one outside every
+        allowed folder.
     """
     raw = str(text).strip()
     if not raw:
         raise RecordingError(None, "no folder given: type the path of a recording folder")
-    p = Path(raw).expanduser()
-    if not p.is_absolute():
-        p = (base or Path.cwd()) / p
-    resolved = p.resolve()
+    bad = next((c for c in raw if ord(c) < 32 or ord(c) == 127), None)
+    if bad is not None:
+        raise RecordingError(None, f"the folder path contains the control character "
+                                   f"{bad!r}; type a plain path")
+    try:
+        p = Path(raw).expanduser()
+        if not p.is_absolute():
+            p = (base or Path.cwd()) / p
+        resolved = p.resolve()
+    except (OSError, RuntimeError, ValueError) as e:
+        raise RecordingError(None, f"cannot use the folder path {raw[:80]!r}: {e}") from None
     allowed = [sample_root, *roots]
     if not any(is_inside(resolved, r) for r in allowed):
         names = ", ".join(str(r) for r in allowed)
