@@ -13,14 +13,19 @@ from core.data.recording import (
     decompose_projection,
     load_recording,
 )
+from core.data.tracks import PointTracks, check_window, load_tracks, write_tracks_csv
 
 __all__ = [
     "CameraCalibration",
     "GroundTruth",
     "MarkerSpec",
+    "PointTracks",
     "Recording",
     "RecordingWriter",
     "Signals",
+    "check_window",
     "decompose_projection",
     "load_recording",
+    "load_tracks",
+    "write_tracks_csv",
 ]

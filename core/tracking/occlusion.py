@@ -94,3 +94,46 @@ class OcclusionSchedule:
         parts += [f"camera {c} {r}" for c, rs in sorted(self.cameras.items()) for r in rs]
         parts += [f"landmark {j} {r}" for j, rs in sorted(self.landmarks.items()) for r in rs]
         return ", ".join(parts) if parts else "none"
+
+
+@dataclass(frozen=True)
+class PointOcclusion:
+    """Some points' measurements withheld over a frame range: ``IDS@A:B``.
+
+    ``3@600:700`` withholds point 3 on frames 600..699, ``0,2@100:180`` points 0 and 2 on
+    frames 100..179. The ids are the input's point (landmark) ids; whether they exist is for
+    the input to say (``PointTracks.require_points``).
+    """
+
+    point_ids: tuple[int, ...]
+    frames: FrameRange
+
+    def __post_init__(self) -> None:
+        if not self.point_ids:
+            raise TrackingError("a point occlusion needs at least one point id")
+        if any(i < 0 for i in self.point_ids):
+            raise TrackingError(f"point occlusion {self}: point ids are whole numbers >= 0")
+
+    @classmethod
+    def parse(cls, text: str) -> PointOcclusion:
+        """Parse ``"IDS@A:B"``: comma-separated point ids, ``@``, a frame range ``A:B``."""
+        example = "write it as IDS@A:B, e.g. 3@600:700 or 0,2@100:180"
+        ids_text, at, range_text = text.strip().partition("@")
+        if not at or not ids_text.strip() or not range_text.strip():
+            raise TrackingError(f"point occlusion {text!r}: {example}")
+        try:
+            ids = tuple(int(p) for p in ids_text.split(","))
+        except ValueError:
+            raise TrackingError(f"point occlusion {text!r}: the point ids must be whole "
+                                f"numbers; {example}") from None
+        if len(set(ids)) != len(ids):
+            raise TrackingError(f"point occlusion {text!r}: a point id appears twice")
+        return cls(ids, FrameRange.parse(range_text.strip()))
+
+    def add_to(self, schedule: OcclusionSchedule) -> None:
+        """Add this occlusion to ``schedule``, one landmark occlusion per point."""
+        for i in self.point_ids:
+            schedule.add_landmark(i, self.frames)
+
+    def __str__(self) -> str:
+        return f"{','.join(map(str, self.point_ids))}@{self.frames}"
