@@ -105,9 +105,10 @@ class Predictor(Protocol):
 
     name: str
 
-    def fit(self, train: FloatArray, time_s: FloatArray, fps: float) -> dict[str, Any]:
-        """Identify from ``train`` (N, M, 3) mm (NaN = not measured) at times ``time_s``
-        (N,) s; return what was identified, for the report (JSON-able)."""
+    def fit(self, train: PointTracks) -> dict[str, Any]:
+        """Identify from the training frames only (``train.positions`` (N, M, 3) mm, NaN =
+        not measured, with their times, frame rate and point ids); return what was
+        identified, for the report (JSON-able)."""
         ...
 
     def start(self, first_frame: int, time_s: FloatArray) -> OnlineRun:
@@ -124,8 +125,8 @@ class HoldPredictor:
 
     name = "hold"
 
-    def fit(self, train: FloatArray, time_s: FloatArray, fps: float) -> dict[str, Any]:
-        self._m = train.shape[1]
+    def fit(self, train: PointTracks) -> dict[str, Any]:
+        self._m = train.point_count
         return {}
 
     def start(self, first_frame: int, time_s: FloatArray) -> OnlineRun:
@@ -164,9 +165,9 @@ class ArPredictor:
         self.order = order
         self.name = name
 
-    def fit(self, train: FloatArray, time_s: FloatArray, fps: float) -> dict[str, Any]:
-        N, M, _ = train.shape
-        y = train.reshape(N, 3 * M)
+    def fit(self, train: PointTracks) -> dict[str, Any]:
+        N, M, _ = train.positions.shape
+        y = np.asarray(train.positions).reshape(N, 3 * M)
         order = choose_ar_order(y) if self.order == "bic" else int(self.order)
         self.model: ArxModel = fit_arx(y, np.zeros((N, 1)), ArxConfig(order=order, input_order=0))
         self._m = M
@@ -367,9 +368,10 @@ class HarmonicPredictor:
     def __init__(self, harmonics: int | None = None) -> None:
         self.harmonics = harmonics
 
-    def fit(self, train: FloatArray, time_s: FloatArray, fps: float) -> dict[str, Any]:
-        N, M, _ = train.shape
-        y = train.reshape(N, 3 * M)
+    def fit(self, train: PointTracks) -> dict[str, Any]:
+        N, M, _ = train.positions.shape
+        y = np.asarray(train.positions).reshape(N, 3 * M)
+        time_s, fps = np.asarray(train.time_s), train.fps
         self.period_s = find_period(time_s, y, fps)
         self.h = self.harmonics or choose_harmonics(time_s, y, self.period_s, fps)
         X = harmonic_design(time_s, self.period_s, self.h)
@@ -429,16 +431,17 @@ class MapPredictor:
     def __init__(self, poi_column: int) -> None:
         self.poi = poi_column
 
-    def fit(self, train: FloatArray, time_s: FloatArray, fps: float) -> dict[str, Any]:
-        N, M, _ = train.shape
+    def fit(self, train: PointTracks) -> dict[str, Any]:
+        M = train.point_count
+        pos = np.asarray(train.positions)
         others = [m for m in range(M) if m != self.poi]
-        full = np.all(np.isfinite(train), axis=(1, 2))
+        full = np.all(np.isfinite(pos), axis=(1, 2))
         if full.sum() < 3 * len(others) + 1:
             raise IdentificationError(f"{int(full.sum())} training frames with every point "
                                       "measured; too few for the same-time map")
-        X = np.concatenate([train[full][:, others].reshape(-1, 3 * len(others)),
+        X = np.concatenate([pos[full][:, others].reshape(-1, 3 * len(others)),
                             np.ones((int(full.sum()), 1))], axis=1)
-        self.coef, _, rank, _ = np.linalg.lstsq(X, train[full, self.poi], rcond=None)
+        self.coef, _, rank, _ = np.linalg.lstsq(X, pos[full, self.poi], rcond=None)
         self._others, self._m = others, M
         return {"inputs": 3 * len(others) + 1, "rank": int(rank), "frames": int(full.sum())}
 
@@ -642,8 +645,8 @@ def benchmark(tracks: PointTracks, train: tuple[int, int], predictors: Sequence[
     poi = default_poi(tracks, train) if poi_column is None else poi_column
     protos = phantom_protocols(b, T, tracks.point_count, poi, horizon=horizon, bridge=bridge,
                                poi_frames=poi_frames)
-    train_pos = np.array(tracks.positions[a:b])
-    train_t = np.array(tracks.time_s[a:b])
+    train_tracks = PointTracks(tracks.positions[a:b], tracks.point_id, tracks.time_s[a:b],
+                               tracks.fps, tracks.source)
     setup = {"tracks": tracks.source.name if tracks.source else None, "frames": T,
              "points": [int(i) for i in tracks.point_id], "fps": tracks.fps,
              "train": [a, b], "poi": int(tracks.point_id[poi]),
@@ -657,7 +660,7 @@ def benchmark(tracks: PointTracks, train: tuple[int, int], predictors: Sequence[
             raise RecordingError(None, f"no predictor {name!r}; choose from "
                                        f"{', '.join(factories)}")
         pred = factories[name](poi)
-        result.fitted[name] = pred.fit(train_pos, train_t, tracks.fps)
+        result.fitted[name] = pred.fit(train_tracks)
         result.results[name] = {p.name: score(run_protocol(pred, tracks, p, a), tracks, p)
                                 for p in protos}
     return result

@@ -89,17 +89,17 @@ def test_hold_error_equals_its_closed_form_on_a_ramp():
 
 
 class _Spy:
-    """A predictor that fails the test when it is shown anything it must not see."""
+    """A predictor that records what it is shown, and checks the order of the calls."""
 
     name = "spy"
 
-    def __init__(self, tracks: PointTracks, withheld: dict[str, tuple[tuple[int, int], list]]):
-        self.tracks, self.withheld = tracks, withheld
+    def __init__(self, tracks: PointTracks):
+        self.tracks = tracks
         self.seen: list[tuple[int, np.ndarray]] = []
 
-    def fit(self, train, time_s, fps):
-        assert train.shape[0] == TRAIN[1] - TRAIN[0]
-        np.testing.assert_array_equal(train, self.tracks.positions[TRAIN[0]:TRAIN[1]])
+    def fit(self, train):
+        assert train.frame_count == TRAIN[1] - TRAIN[0]
+        np.testing.assert_array_equal(train.positions, self.tracks.positions[TRAIN[0]:TRAIN[1]])
         return {}
 
     def start(self, first_frame, time_s):
@@ -131,7 +131,7 @@ def test_withheld_measurements_never_reach_a_predictor():
     tr = _tracks(pos)
     protos = rt.phantom_protocols(TRAIN[1], T, 4, 3, bridge=(240, 270), poi_frames=(200, 230))
     for p in protos:
-        spy = _Spy(tr, {})
+        spy = _Spy(tr)
         rt.run_protocol(spy, tr, p, TRAIN[0])
         assert [k for k, _ in spy.seen] == list(range(TRAIN[0], p.frames[1]))
         for k, measured in spy.seen:
@@ -173,7 +173,7 @@ def test_a_predictor_that_peeks_is_caught():
                                       poi_frames=(200, 230)):
         strict = Strict()
         strict.proto = proto.name
-        strict.fit(tr.positions[:200], tr.time_s[:200], FPS)
+        strict.fit(PointTracks(tr.positions[:200], tr.point_id, tr.time_s[:200], FPS))
         rt.run_protocol(strict, tr, proto, 0)
         leaky = rt.BenchProtocol(proto.name, proto.kind, proto.frames, (), proto.horizon)
         if proto.name in hidden:
