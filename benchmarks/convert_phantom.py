@@ -107,7 +107,7 @@ def phantom_facts(tracks: PointTracks, train: tuple[int, int] = (0, 600),
         return rt.find_period(t[lo:hi], flat[lo:hi], fps) * fps
 
     h = rt.HarmonicPredictor()
-    fitted = h.fit(PointTracks(P[a:b], tracks.point_id, t[a:b], fps, tracks.source))
+    fitted = h.fit(tracks.window(a, b))
     beat = float(fitted["period_frames"])
     win = int(round(4 * beat))
     local = []

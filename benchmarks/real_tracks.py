@@ -645,8 +645,7 @@ def benchmark(tracks: PointTracks, train: tuple[int, int], predictors: Sequence[
     poi = default_poi(tracks, train) if poi_column is None else poi_column
     protos = phantom_protocols(b, T, tracks.point_count, poi, horizon=horizon, bridge=bridge,
                                poi_frames=poi_frames)
-    train_tracks = PointTracks(tracks.positions[a:b], tracks.point_id, tracks.time_s[a:b],
-                               tracks.fps, tracks.source)
+    train_tracks = tracks.window(a, b)
     setup = {"tracks": tracks.source.name if tracks.source else None, "frames": T,
              "points": [int(i) for i in tracks.point_id], "fps": tracks.fps,
              "train": [a, b], "poi": int(tracks.point_id[poi]),

@@ -103,6 +103,13 @@ class PointTracks:
         """(T, M) bool: point m was measured on frame k."""
         return np.all(np.isfinite(self.positions), axis=2)
 
+    def window(self, start: int, stop: int) -> PointTracks:
+        """The frames ``start <= k < stop`` as tracks of their own (times kept)."""
+        if not 0 <= start < stop <= self.frame_count:
+            raise ValueError(f"window {start}:{stop} outside the {self.frame_count} frames")
+        return PointTracks(self.positions[start:stop], self.point_id, self.time_s[start:stop],
+                           self.fps, self.source)
+
     def column_of(self, point_id: int) -> int:
         """Index m of point ``point_id`` in :attr:`positions` (KeyError when absent)."""
         hits = np.flatnonzero(self.point_id == point_id)
@@ -135,8 +142,8 @@ class PointTracks:
 
 
 def _id_list(ids: np.ndarray) -> str:
-    ids = [int(i) for i in ids]
-    return ", ".join(map(str, ids)) if len(ids) <= 12 else f"{ids[0]} .. {ids[-1]} ({len(ids)})"
+    n = [int(i) for i in ids]
+    return ", ".join(map(str, n)) if len(n) <= 12 else f"{n[0]} .. {n[-1]} ({len(n)})"
 
 
 def load_tracks(path: Path | str, *, fps: float | None = None) -> PointTracks:
@@ -283,10 +290,10 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
                                            f"twice (first on line {seen[key]}); one row per "
                                            "point per frame")
             seen[key] = line
-            xyz = [_parse_number(path, line, n, s)
-                   for n, s in zip(("x_mm", "y_mm", "z_mm"), (x_txt, y_txt, z_txt), strict=True)]
+            x, y, z = (_parse_number(path, line, n, s) for n, s in
+                       zip(("x_mm", "y_mm", "z_mm"), (x_txt, y_txt, z_txt), strict=True))
             t = _parse_number(path, line, "time_s", t_txt[0]) if has_time else None
-            rows.append((line, frame, point, *xyz, t))
+            rows.append((line, frame, point, x, y, z, t))
     except csv.Error as e:
         raise RecordingError(path, f"line {reader.line_num}: not valid CSV ({e})") from None
     if header is None:
@@ -296,11 +303,11 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     lines = np.array([r[0] for r in rows], dtype=np.int64)
     frames = np.array([r[1] for r in rows], dtype=np.int64)
     points = np.array([r[2] for r in rows], dtype=np.int64)
-    xyz = np.array([r[3:6] for r in rows], dtype=np.float64)
+    coords = np.array([r[3:6] for r in rows], dtype=np.float64)
     ids = np.unique(points)
     T = int(frames.max()) + 1
     positions = np.full((T, ids.size, 3), np.nan)
-    positions[frames, np.searchsorted(ids, points)] = xyz
+    positions[frames, np.searchsorted(ids, points)] = coords
     time_s = None
     if has_time:
         t_rows = np.array([r[6] for r in rows], dtype=np.float64)

@@ -113,6 +113,17 @@ def test_npz_with_nan_gaps_ids_and_time(tmp_path: Path):
     assert tr.fps == pytest.approx(50.0)
 
 
+def test_window_keeps_ids_times_and_frame_rate():
+    tr = _tracks(seed=2)
+    w = tr.window(5, 12)
+    np.testing.assert_array_equal(w.positions, tr.positions[5:12])
+    np.testing.assert_array_equal(w.time_s, tr.time_s[5:12])
+    np.testing.assert_array_equal(w.point_id, tr.point_id)
+    assert w.fps == tr.fps
+    with pytest.raises(ValueError, match="outside the 30 frames"):
+        tr.window(20, 31)
+
+
 def test_npz_default_ids_and_fps(tmp_path: Path):
     np.savez(tmp_path / "t.npz", positions=np.ones((3, 4, 3)))
     tr = load_tracks(tmp_path / "t.npz", fps=30)
