@@ -6,21 +6,34 @@ http://127.0.0.1:8080. Subcommands:
 - ``serve [REC] [--host H] [--port P] [--root DIR ...]``: the browser app;
 - ``info REC``: validate a recording and print a summary;
 - ``synth OUT --scenario NAME --seed N``: write a synthetic recording;
-- ``track REC --out DIR [--occlude A:B ...] [--horizon K]``: track a recording;
+- ``track REC --out DIR [--occlude A:B ...] [--horizon K] [--overwrite] [...]``: track a
+  recording; every field of :class:`core.tracking.config.TrackingConfig` is an option
+  (``--gate-probability``, ``--no-carrier-motion``, ...), generated with its docstring, unit
+  and range by :func:`add_config_options`;
 - ``paper-sim [--json] [--plot PNG]``: the paper's simulation and Table 1;
 
 Errors in the user's input end with one line on stderr (``heart-tracker: error: ...``) and a
-non-zero exit status, never a traceback.
+non-zero exit status (2), never a traceback. Every output path is checked before any work,
+written into a staging folder beside it and moved into place only when the command
+succeeded (:mod:`core.data.output`); JSON output is strict (no NaN tokens).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import re
+import signal
 import sys
-from collections.abc import Sequence
+import typing
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any, Literal, NoReturn, TypeVar
 
-from core.errors import HeartTrackerError
+from core.config_fields import default_of, field_docs, field_types, optional_inner, setting_of
+from core.errors import ConfigError, HeartTrackerError
+
+T = TypeVar("T")
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SAMPLE_RECORDING = REPO_ROOT / "sample_data" / "standard"
@@ -57,98 +70,234 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     if args.scenario not in SCENARIOS:
         raise HeartTrackerError(f"unknown scenario {args.scenario!r}; choose one of "
                                 f"{', '.join(sorted(SCENARIOS))}")
-    if args.frames is not None and args.frames < 1:
-        raise HeartTrackerError(f"--frames must be a positive integer, got {args.frames}")
     bar = ProgressBar(f"synth {args.scenario}")
     try:
         out = write_scenario(Path(args.out), args.scenario, args.seed, overwrite=args.overwrite,
                              progress=bar, frame_count=args.frames)
+    except ConfigError as e:
+        option = {"seed": "--seed", "frame_count": "--frames"}.get(e.name or "", e.name)
+        raise ConfigError(option, e.problem) from None
     finally:
         bar.close()
     print(f"wrote {out}")
     return 0
 
 
-def _cmd_track(args: argparse.Namespace) -> int:
-    import json
+TRACK_FILES = ("estimates.npz", "metrics.json", "initialization.json")
+"""The files ``track`` writes into ``--out`` (``metrics.json`` only with ground truth); with
+``--overwrite`` they are replaced, and one an earlier run left that this run does not write
+is removed. Other files in the folder are never touched."""
 
+
+def _cmd_track(args: argparse.Namespace) -> int:
     from app.progress import ProgressBar
     from core.data import load_recording
     from core.data.estimates import write_estimates
+    from core.data.output import StagedOutput, write_json
     from core.tracking.config import TrackingConfig
     from core.tracking.experiment import run_recording
     from core.tracking.occlusion import FrameRange
 
-    out = Path(args.out)
-    targets = [out / "estimates.npz", out / "metrics.json", out / "initialization.json"]
-    if not args.overwrite:
-        for t in targets:
-            if t.exists():
-                raise HeartTrackerError(f"{t}: already exists; choose another --out folder or "
-                                        "pass --overwrite")
-    if args.horizon < 0 or args.horizon > 60:
-        raise HeartTrackerError(f"--horizon must lie in 0..60 frames, got {args.horizon}")
+    config = config_from_args(TrackingConfig, args)
     occl = [FrameRange.parse(o) for o in args.occlude]
+    out = Path(args.out)
+    staged = StagedOutput(out, option="--out folder", owned=TRACK_FILES,
+                          overwrite=args.overwrite)
+    staged.check()
     rec = load_recording(args.recording)
     try:
         for r in occl:
             if r.stop > rec.frame_count:
                 raise HeartTrackerError(f"--occlude {r}: the recording has {rec.frame_count} "
                                         f"frames (0..{rec.frame_count - 1})")
-        config = TrackingConfig(horizon=args.horizon)
-        bar = ProgressBar("track")
-        print("initializing ...", file=sys.stderr)
-        try:
-            result = run_recording(rec, config, occlusions=occl, progress=bar)
-        finally:
-            bar.close()
-        out.mkdir(parents=True, exist_ok=True)
-        write_estimates(targets[0], result.estimates, overwrite=args.overwrite)
-        (targets[2]).write_text(json.dumps(result.report.summary(), indent=2) + "\n")
-        print(f"wrote {targets[0]}")
-        if result.metrics is not None:
-            targets[1].write_text(json.dumps(result.metrics, indent=2) + "\n")
-            m = result.metrics
-            print(f"wrote {targets[1]}")
-            print(f"landmarks {m['landmarks']} of {m['true_markers']} markers, "
-                  f"{m['false_landmarks']} false; estimate error "
-                  f"{m['estimate_error_mm']['mean']:.3f} mm mean; one-step prediction "
-                  f"{m['one_step_prediction_error_mm']['mean']:.3f} mm; consistency "
-                  f"{m['consistency_3sigma']:.3f}")
-            if m["occluded_frames"]:
-                print(f"occlusion bridging over {m['occluded_frames']} frames: "
-                      f"{m['occlusion_bridging_error_mm']['mean']:.3f} mm mean")
-            t = m["time_per_frame_ms"]["total"]
-            print(f"time per frame {t['median']:.2f} ms median, {t['p99']:.2f} ms p99; "
-                  f"initialization {m['initialization_s']:.2f} s")
+        with staged:
+            bar = ProgressBar("track")
+            print("initializing ...", file=sys.stderr)
+            try:
+                result = run_recording(rec, config, occlusions=occl, progress=bar)
+            finally:
+                bar.close()
+            write_estimates(staged.path("estimates.npz"), result.estimates)
+            write_json(staged.path("initialization.json"), result.report.summary())
+            if result.metrics is not None:
+                write_json(staged.path("metrics.json"), result.metrics)
+            foreign = staged.commit()
     finally:
         rec.close()
+    print(f"wrote {out / 'estimates.npz'}")
+    print(f"wrote {out / 'initialization.json'}")
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
+        print(f"note: {out} also holds {len(foreign)} entr{'y' if len(foreign) == 1 else 'ies'} "
+              f"that the tracker did not write ({shown}); they were left as they are",
+              file=sys.stderr)
+    if result.metrics is not None:
+        print(f"wrote {out / 'metrics.json'}")
+        _print_metrics(result.metrics)
     return 0
+
+
+def _print_metrics(m: dict[str, Any]) -> None:
+    print(f"landmarks {m['landmarks']} of {m['true_markers']} markers, "
+          f"{m['false_landmarks']} false; estimate error "
+          f"{m['estimate_error_mm']['mean']:.3f} mm mean; one-step prediction "
+          f"{m['one_step_prediction_error_mm']['mean']:.3f} mm; consistency "
+          f"{m['consistency_3sigma']:.3f}")
+    if m["occluded_frames"]:
+        print(f"occlusion bridging over {m['occluded_frames']} frames: "
+              f"{m['occlusion_bridging_error_mm']['mean']:.3f} mm mean")
+    t = m["time_per_frame_ms"]["total"]
+    print(f"time per frame {t['median']:.2f} ms median, {t['p99']:.2f} ms p99; "
+          f"initialization {m['initialization_s']:.2f} s")
 
 
 def _cmd_paper_sim(args: argparse.Namespace) -> int:
-    import json
-
+    from core.data.output import StagedOutput, dumps_json
+    from core.errors import OutputError, TrackingError
     from core.tracking.paper_sim import PaperSimConfig, run_paper_simulation, write_figure
 
+    staged = None
+    if args.plot:
+        if Path(args.plot).suffix.lower() != ".png":
+            raise OutputError(args.plot, "--plot writes a PNG; give the file a .png name")
+        staged = StagedOutput(args.plot, option="--plot path", kind="file",
+                              overwrite=args.overwrite)
+        staged.check()
     result = run_paper_simulation(PaperSimConfig(), seed=args.seed)
     if args.json:
-        print(json.dumps(result.to_json(), indent=2))
+        print(dumps_json(result.to_json()))
     else:
         print(result.table())
-    if args.plot:
-        plot = Path(args.plot)
-        if plot.exists() and not args.overwrite:
-            raise HeartTrackerError(f"{plot}: already exists; choose another --plot path or "
-                                    "pass --overwrite")
-        write_figure(result, plot)
+    if staged is not None:
+        with staged:
+            try:
+                write_figure(result, staged.path())
+            except TrackingError:
+                raise OutputError(args.plot, "the figure could not be written; nothing was "
+                                             "kept") from None
+            staged.commit()
         if not args.json:
-            print(f"wrote {plot}")
+            print(f"wrote {args.plot}")
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line, like every other error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USER_ERROR, f"heart-tracker: error: {message} (see "
+                                   f"'{self.prog} --help')\n")
+
+
+# ---------------------------------------------------------------- options from a config
+
+
+def _option_name(field_name: str) -> str:
+    return "--" + field_name.replace("_", "-")
+
+
+def _dest(field_name: str) -> str:
+    return f"config__{field_name}"
+
+
+def _scalar_parser(tp: Any, optional: bool, what: str) -> Callable[[str], Any]:
+    def parse(text: str) -> Any:
+        if optional and text.strip().lower() in ("none", "auto"):
+            return None
+        try:
+            return tp(text)
+        except ValueError:
+            none = " or 'none'" if optional else ""
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}{none}") from None
+    return parse
+
+
+def _pair_parser(elem: Any, optional: bool) -> Callable[[str], Any]:
+    def parse(text: str) -> Any:
+        if optional and text.strip().lower() in ("none", "auto"):
+            return None
+        parts = text.split(":")
+        try:
+            if len(parts) != 2:
+                raise ValueError(text)
+            return (elem(parts[0]), elem(parts[1]))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: write it as A:B, e.g. 0:60") from None
+    return parse
+
+
+def _plain(doc: str) -> str:
+    """A docstring without its reStructuredText markup (``x``, :func:`x`), for ``--help``."""
+    return re.sub(r":\w+:`~?([^`]+)`", r"\1", doc).replace("``", "")
+
+
+def add_config_options(parser: argparse.ArgumentParser, cls: type, *,
+                       title: str | None = None) -> None:
+    """Add one ``--field-name`` option per field of configuration dataclass ``cls``.
+
+    The help of each option is the field's docstring, then its unit and range (from its
+    :class:`core.config_fields.Setting`) and its default; the default itself stays in the
+    dataclass (an option not given is not passed, see :func:`config_from_args`). Booleans
+    get ``--name/--no-name``, ``Literal`` fields their choices, ``X | None`` fields accept
+    ``none``, pairs are written ``A:B``.
+    """
+    docs = field_docs(cls)
+    types = field_types(cls)
+    group = parser.add_argument_group(
+        title or f"{cls.__name__} options",
+        f"every field of {cls.__module__}.{cls.__name__}; not given: its default")
+    for f in dataclasses.fields(cls):
+        tp, optional = optional_inner(types[f.name])
+        st = setting_of(f)
+        default = default_of(f)
+        kw: dict[str, Any] = {"dest": _dest(f.name), "default": None}
+        origin = typing.get_origin(tp)
+        if tp is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+            shown = "on" if default else "off"
+        elif origin is Literal:
+            kw["choices"] = list(typing.get_args(tp))
+            shown = str(default)
+        elif origin is tuple:
+            elem = typing.get_args(tp)[0]
+            kw["type"] = _pair_parser(elem, optional)
+            kw["metavar"] = "A:B"
+            shown = "none" if default is None else ":".join(map(str, default))
+        elif tp in (int, float):
+            what = "an integer" if tp is int else "a number"
+            kw["type"] = _scalar_parser(tp, optional, what)
+            kw["metavar"] = "N" if tp is int else "X"
+            shown = "none" if default is None else str(default)
+        else:
+            continue  # nested or unusual types: not an option
+        parts = [p for p in (st.describe() or st.unit, f"default {shown}") if p]
+        doc = _plain(docs.get(f.name, f.name.replace("_", " ")))
+        kw["help"] = f"{doc} [{'; '.join(parts)}]".replace("%", "%%")
+        group.add_argument(_option_name(f.name), **kw)
+
+
+def config_from_args(cls: type[T], args: argparse.Namespace) -> T:
+    """The configuration ``cls`` from the options :func:`add_config_options` added: the
+    given ones, every other field at its default.
+
+    Raises
+    ------
+    core.errors.ConfigError
+        A value outside its field's range, named by its option (``--horizon must lie in
+        0..60 frames, got 70``).
+    """
+    given = {f.name: getattr(args, _dest(f.name)) for f in dataclasses.fields(cls)
+             if getattr(args, _dest(f.name), None) is not None}
+    try:
+        return cls(**given)
+    except ConfigError as e:
+        if e.name is None:
+            raise
+        raise ConfigError(_option_name(e.name), e.problem) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="heart-tracker",
         description="Physics-based tracking of the beating heart's surface from a trinocular "
                     "camera rig. Without a command, serves the app on the bundled sample.",
@@ -172,27 +321,37 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("out", help="output folder")
     s.add_argument("--scenario", default="standard",
                    help="standard, breathing, hard, stereo or fast (default standard)")
-    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--seed", type=int, default=0,
+                   help="random seed, 0 <= seed < 2**64 (default 0)")
     s.add_argument("--frames", type=int, default=None,
-                   help="number of frames (default: the scenario's duration)")
+                   help="number of frames (default: the scenario's duration; bounded so that "
+                        "a run renders at most 64 GiB of images)")
     s.add_argument("--overwrite", action="store_true",
                    help="replace an existing recording in OUT")
     s.set_defaults(func=_cmd_synth)
 
     s = sub.add_parser("track", help="track a recording and write estimates.npz (and "
-                                     "metrics.json when it has ground truth)")
+                                     "metrics.json when it has ground truth)",
+                       description="Track a recording from start to end and write "
+                                   "estimates.npz, initialization.json and, with ground truth, "
+                                   "metrics.json into --out. The output is checked before the "
+                                   "run and moved into place only when the run succeeded.")
     s.add_argument("recording", help="recording folder")
-    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--out", required=True, help="output folder (created if needed)")
     s.add_argument("--occlude", action="append", default=[], metavar="A:B",
                    help="withhold all measurements of frames A..B-1 (repeatable)")
-    s.add_argument("--horizon", type=int, default=0, metavar="K",
-                   help="also predict K frames ahead, with covariance (default 0)")
-    s.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace the tracker's files of an earlier run in --out (a file of "
+                        "that run that this run does not write, such as metrics.json, is "
+                        "removed; other files stay)")
+    from core.tracking.config import TrackingConfig
+
+    add_config_options(s, TrackingConfig, title="tracking options")
     s.set_defaults(func=_cmd_track)
 
     s = sub.add_parser("paper-sim", help="the paper's simulation (Section 7.1): Table 1")
     s.add_argument("--json", action="store_true", help="print the results as one JSON object")
-    s.add_argument("--plot", metavar="PNG", help="write a Fig. 7-style plot")
+    s.add_argument("--plot", metavar="PNG", help="write a Fig. 7-style plot (a .png file)")
     s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing plot")
     s.set_defaults(func=_cmd_paper_sim)
@@ -214,14 +373,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     single_threaded_blas()
     parser = build_parser()
     args = parser.parse_args(_with_command(sys.argv[1:] if argv is None else argv))
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.func(args))
     except HeartTrackerError as e:
         print(f"heart-tracker: error: {e}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except OSError as e:  # a file system refusal that no check foresaw: still one line
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"heart-tracker: error: {where}{e.strerror or e}", file=sys.stderr)
+        return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("heart-tracker: interrupted", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate(signum: int, frame: object) -> None:
+    """SIGTERM unwinds like Ctrl-C, so that a half-written output is removed."""
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

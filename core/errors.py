@@ -49,3 +49,41 @@ class EstimationError(HeartTrackerError):
 
 class TrackingError(HeartTrackerError):
     """A tracking-session action is not possible (wrong state, click on no marker, ...)."""
+
+
+class ConfigError(HeartTrackerError, ValueError):
+    """A configuration value (a field of one of the frozen ``*Config`` dataclasses, or the
+    command-line option made from it) is of the wrong type or outside its plausible range.
+
+    A ``ValueError`` too, so that callers that catch bad values generically still do.
+
+    Parameters
+    ----------
+    name : str or None
+        The field at fault (``horizon``, ``fps``); it starts the message.
+    problem : str
+        What is wrong with it (``must lie in 0..60 frames, got 70``).
+    """
+
+    def __init__(self, name: str | None, problem: str) -> None:
+        self.name = name
+        self.problem = problem
+        super().__init__(f"{name} {problem}" if name else problem)
+
+
+class OutputError(HeartTrackerError):
+    """An output file or folder cannot be written (a file in the way, no permission, no
+    space left, a name too long); nothing of the run was left behind.
+
+    Parameters
+    ----------
+    path : Path or str
+        The output path as the user gave it; it starts the message.
+    problem : str
+        What is wrong and what to do about it.
+    """
+
+    def __init__(self, path: Path | str, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{path}: {problem}")

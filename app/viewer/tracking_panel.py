@@ -44,7 +44,7 @@ from app.viewer.tracking_view import (
 from core.data import Recording
 from core.data.estimates import write_estimates
 from core.errors import HeartTrackerError, TrackingError
-from core.tracking.config import TrackingConfig
+from core.tracking.config import HORIZON_MAX_FRAMES, TrackingConfig
 from core.tracking.occlusion import FrameRange
 from core.tracking.session import TrackingSession
 
@@ -139,8 +139,9 @@ class TrackingPanel:
                                                hint="Variance per coordinate of a 3D point")
                 self.noise_state = gui.add_text("State (mm²)", "",
                                                 hint="Model-mismatch state noise")
-                self.horizon = gui.add_slider("Horizon (frames)", min=0, max=30, step=1,
-                                              initial_value=int(min(self.config.horizon, 30)))
+                self.horizon = gui.add_slider("Horizon (frames)", min=0,
+                                              max=HORIZON_MAX_FRAMES, step=1,
+                                              initial_value=int(self.config.horizon))
             with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
                 self.plot_md = gui.add_markdown("Select a landmark (Landmarks tab).")
                 self.plots = [self._new_plot(f"{a} (mm) over time (s)") for a in AXES]
@@ -353,7 +354,7 @@ class TrackingPanel:
         self.noise_meas.value = (  # type: ignore[misc]
             f"{float(np.mean(np.diag(session.measurement_cov_mm2))):.4g}")
         self.noise_state.value = f"{session.state_noise_mm2:.4g}"  # type: ignore[misc]
-        self.horizon.value = int(min(session.horizon, 30))  # type: ignore[misc]
+        self.horizon.value = int(session.horizon)  # type: ignore[misc]
         self._update_matches()
         self.app.set_annotator("tracking", self.annotator)
 

@@ -2,8 +2,8 @@
 
 The arrays named by the format are always present; the k-step-ahead predictions of
 ``heart-tracker track --horizon K`` are a compatible extension (``ahead_prediction`` and
-``ahead_cov``, absent without a horizon). Nothing is pickled, and an existing file is never
-overwritten unless asked.
+``ahead_cov``, absent without a horizon). Nothing is pickled, an existing file is never
+overwritten unless asked, and a file is written whole or not at all.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from core.errors import RecordingError
+from core.data.output import write_file_atomic
+from core.errors import OutputError, RecordingError
 
 REQUIRED = ("time_s", "landmark_id", "reference", "estimate", "estimate_cov", "prediction",
             "measurement", "phase", "occluded")
@@ -77,9 +78,21 @@ class TrackerEstimates:
 
 
 def write_estimates(path: Path | str, est: TrackerEstimates, *, overwrite: bool = False) -> Path:
-    """Write ``estimates.npz``; refuses to replace an existing file unless ``overwrite``."""
+    """Write ``estimates.npz``; refuses to replace an existing file unless ``overwrite``.
+
+    The file is written under a temporary name beside ``path`` and renamed over it at the
+    end (:func:`core.data.output.write_file_atomic`): a failure (full disk, a folder in the
+    way) leaves neither a partial file nor a damaged earlier one.
+
+    Raises
+    ------
+    core.errors.RecordingError
+        ``path`` exists and ``overwrite`` is False.
+    core.errors.OutputError
+        ``path`` is a folder, or the file system refuses the write.
+    """
     path = Path(path)
-    if path.exists() and not overwrite:
+    if path.exists() and not path.is_dir() and not overwrite:
         raise RecordingError(path, "already exists; choose another output folder or allow "
                                    "overwriting")
     arrays = {
@@ -96,11 +109,12 @@ def write_estimates(path: Path | str, est: TrackerEstimates, *, overwrite: bool 
     if est.ahead_prediction is not None and est.ahead_cov is not None:
         arrays["ahead_prediction"] = np.asarray(est.ahead_prediction, np.float64)
         arrays["ahead_cov"] = np.asarray(est.ahead_cov, np.float64)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial.npz")
-    np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
-    tmp.replace(path)
-    return path
+    if not path.parent.is_dir():
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise OutputError(path, f"its folder cannot be created ({e.strerror})") from None
+    return write_file_atomic(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
 
 
 def read_estimates(path: Path | str) -> TrackerEstimates:

@@ -1,6 +1,8 @@
-"""Configuration of a tracking session: every tunable, with its unit, in one place.
+"""Configuration of a tracking session: every tunable, with its unit and range, in one place.
 
-The command line and the app take their defaults from here.
+The command line (``heart-tracker track``, one option per field, generated from the fields and
+their docstrings) and the app take their defaults, units and bounds from here; a value out of
+range raises :class:`core.errors.ConfigError` naming the field.
 """
 
 from __future__ import annotations
@@ -8,31 +10,38 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from core.config_fields import check_fields, setting
+from core.errors import ConfigError
+
+HORIZON_MAX_FRAMES = 60
+"""The longest prediction horizon, frames (the command line, the session and the app's slider
+all read it here)."""
+
 
 @dataclass(frozen=True)
 class TrackingConfig:
     """Options of :class:`core.tracking.session.TrackingSession`."""
 
-    init_beats: int = 2
+    init_beats: int = setting(2, unit="heartbeats", low=1, high=20)
     """Heartbeats observed by the initialization (the paper: two), found in the pressure."""
-    init_frames: tuple[int, int] | None = None
+    init_frames: tuple[int, int] | None = setting(None, unit="frames", low=0)
     """Explicit initialization window [start, stop) in frames; overrides ``init_beats``."""
-    min_track_coverage: float = 0.9
+    min_track_coverage: float = setting(0.9, low=0.0, high=1.0, low_open=True)
     """A measurement track becomes a landmark if it was reconstructed on at least this share
     of the initialization window (reflections may hide a marker for a few frames)."""
-    wall_thickness_mm: float = 10.0
+    wall_thickness_mm: float = setting(10.0, unit="mm", low=0.0, high=100.0, low_open=True)
     """Thickness of the heart wall below the landmarks, mm (the inner wall carries the
     pressure)."""
     model_layout: Literal["paper", "refined"] = "refined"
     """Model nodes: the paper's (each landmark and its inner-wall twin) or a refined grid."""
     identify_parameters: bool = True
     """Identify the model parameters from the initialization window (else keep the priors)."""
-    process_noise_kpa2: float | None = None
+    process_noise_kpa2: float | None = setting(None, unit="kPa^2", low=0.0, high=1e3)
     """Variance of the pressure (input) noise, kPa^2; None: identified from the data."""
-    measurement_noise_mm2: float | None = None
+    measurement_noise_mm2: float | None = setting(None, unit="mm^2", low=0.0, high=100.0)
     """Variance of one coordinate of a 3D measurement, mm^2; None: identified from the
     residuals of the measurement-based tracks."""
-    state_noise_mm2: float | None = None
+    state_noise_mm2: float | None = setting(None, unit="mm^2", low=0.0, high=100.0)
     """Extra process noise on the displacement states for model mismatch, mm^2 per step;
     None: identified with the process noise."""
     pressure_hold: Literal["mean", "end"] = "mean"
@@ -52,51 +61,37 @@ class TrackingConfig:
     from its filtered modes, where it exceeds what the initialization window showed
     (beyond the paper, see core/tracking/carrier_noise.py); off: the identified noise
     throughout."""
-    initial_cov_mm2: float = 3.0
+    initial_cov_mm2: float = setting(3.0, unit="mm^2", low=0.0, high=1e4, low_open=True)
     """Initial state covariance (diagonal), mm^2 (the paper's Section 7.2.3: 3 mm^2)."""
-    gate_probability: float = 0.999
+    gate_probability: float = setting(0.999, low=0.0, high=1.0, low_open=True,
+                                        high_open=True)
     """Probability mass of the Mahalanobis gate of a measurement against its landmark."""
-    pixel_sigma_px: float = 0.3
+    pixel_sigma_px: float = setting(0.3, unit="px", low=0.0, high=10.0, low_open=True)
     """Standard deviation of a detected marker centre, pixels (for the 3D covariances)."""
-    window_sigmas: float = 4.0
+    window_sigmas: float = setting(4.0, unit="standard deviations", low=0.5, high=20.0)
     """Search windows around projected predictions extend this many predicted standard
     deviations (plus the marker radius)."""
-    horizon: int = 0
+    horizon: int = setting(0, unit="frames", low=0, high=HORIZON_MAX_FRAMES)
     """Also predict this many frames ahead, with covariance (0: off)."""
-    reduced_order: int | None = 12
+    reduced_order: int | None = setting(12, unit="states", low=1, high=1000)
     """Run the filter on a reduced model of this order (None: the full model)."""
-    join_after_frames: int = 20
+    join_after_frames: int = setting(20, unit="frames", low=2, high=10_000)
     """A marker found by the measurement-based tracker beside the landmarks joins the model
     after it was reconstructed on this many frames."""
-    join_margin_mm: float = 6.0
+    join_margin_mm: float = setting(6.0, unit="mm", low=0.0, high=50.0)
     """A marker may join up to this far outside the intervention area of the initialization
     (the model's shape functions extrapolate smoothly over a few mm; farther out, the patch
     would have to be rebuilt)."""
-    discovery_every_frames: int = 15
+    discovery_every_frames: int = setting(15, unit="frames", low=1, high=10_000)
     """The whole-image search for markers that are not landmarks yet runs every this many
     frames (each candidate is then followed on every frame in a small window)."""
     two_view_fallback: bool = True
     """Reconstruct markers that only two cameras see (flagged, larger covariance)."""
 
     def __post_init__(self) -> None:
-        if self.init_beats < 1:
-            raise ValueError(f"init_beats must be >= 1, got {self.init_beats}")
-        if not 0 < self.min_track_coverage <= 1:
-            raise ValueError("min_track_coverage must lie in (0, 1]")
-        if self.wall_thickness_mm <= 0:
-            raise ValueError("wall_thickness_mm must be positive")
-        if not 0 < self.gate_probability < 1:
-            raise ValueError("gate_probability must lie in (0, 1)")
-        if self.pressure_hold not in ("mean", "end"):
-            raise ValueError(f"pressure_hold must be 'mean' or 'end', got {self.pressure_hold!r}")
-        if self.horizon < 0:
-            raise ValueError("horizon must be >= 0")
-        for name in ("process_noise_kpa2", "measurement_noise_mm2", "state_noise_mm2"):
-            v = getattr(self, name)
-            if v is not None and v < 0:
-                raise ValueError(f"{name} must be >= 0, got {v}")
+        check_fields(self)  # the type and range of every field, from its setting above
         if self.init_frames is not None:
             a, b = self.init_frames
-            if a < 0 or b <= a:
-                raise ValueError(f"init_frames must be [start, stop) with 0 <= start < stop, "
-                                 f"got {self.init_frames}")
+            if b <= a:
+                raise ConfigError("init_frames", f"must be [start, stop) with 0 <= start < "
+                                                 f"stop, got {self.init_frames}")

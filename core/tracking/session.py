@@ -31,7 +31,7 @@ from core.errors import ModelError, TrackingError
 from core.estimation import FilterConfig, KalmanFilter
 from core.model.state_space import HeartModel
 from core.tracking.carrier_noise import CarrierNoise
-from core.tracking.config import TrackingConfig
+from core.tracking.config import HORIZON_MAX_FRAMES, TrackingConfig
 from core.tracking.discovery import MarkerDiscovery
 from core.tracking.frame_step import MeasureConfig, StepOutcome, kalman_update, measure_frame
 from core.tracking.history import FrameRecord, RunHistory
@@ -788,9 +788,9 @@ class TrackingSession:
 
     def set_horizon(self, frames: int) -> None:
         with self._lock:
-            if not 0 <= frames <= 60:
-                raise TrackingError(f"the prediction horizon must lie in 0..60 frames, got "
-                                    f"{frames}")
+            if not 0 <= frames <= HORIZON_MAX_FRAMES:
+                raise TrackingError(f"the prediction horizon must lie in 0..{HORIZON_MAX_FRAMES}"
+                                    f" frames, got {frames}")
             self.horizon = int(frames)
 
     # ------------------------------------------------------------------ outputs

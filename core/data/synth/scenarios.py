@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import os
 import zipfile
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -28,7 +29,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from core.data.recording import DEFAULT_GROUND_TRUTH, MarkerSpec, RecordingWriter
+from core.data.output import StagedOutput, entries_named_by
+from core.data.recording import (
+    DEFAULT_GROUND_TRUTH,
+    DEFAULT_SIGNALS,
+    RECORDING_JSON,
+    MarkerSpec,
+    RecordingWriter,
+)
 from core.data.synth.config import (
     HeartConfig,
     InstrumentConfig,
@@ -40,6 +48,7 @@ from core.data.synth.config import (
 from core.data.synth.render import CameraRenderer
 from core.data.synth.texture import make_texture
 from core.data.synth.world import World, build_world
+from core.errors import ConfigError, OutputError, RecordingError
 
 SCENARIOS: dict[str, ScenarioConfig] = {
     "standard": ScenarioConfig(name="standard"),
@@ -115,11 +124,85 @@ class SceneRenderer:
         return cam.render(self.world.frame_state(k), noise)
 
 
+MAX_RENDERED_BYTES = 64 * 2**30
+"""Largest synthetic recording, in rendered image bytes (frames x cameras x width x height x
+3 colours): 64 GiB, about 24,000 frames (13 minutes at 30 fps) of three 640 x 480 cameras."""
+MAX_TRUTH_BYTES = 4 * 2**30
+"""Largest estimate of the ground-truth arrays held in memory while a recording is written."""
+VIDEO_COMPRESSION = 20
+"""Assumed ratio of rendered to encoded bytes when checking the free disk space. The mp4v
+encoder compressed the noisiest bundled scenario (``hard``, 90 frames) 59-fold and
+``breathing`` 116-fold; 20 leaves a margin."""
+
+
+def estimate_bytes(cfg: ScenarioConfig, frame_count: int) -> dict[str, int]:
+    """What writing ``frame_count`` frames of ``cfg`` will take, estimated before any work.
+
+    Returns
+    -------
+    dict
+        ``rendered``: image bytes the renderer produces (frames x cameras x width x height x
+        3); ``memory``: the ground-truth arrays (per frame, per camera and marker a few
+        hundred bytes, conservatively: measured with tracemalloc, ``hard`` needs about 12 kB
+        per frame for 3 cameras and 28 markers, this says 19 kB); ``disk``: the recording's
+        size on disk (``rendered / VIDEO_COMPRESSION``).
+    """
+    n = int(frame_count)
+    cams, markers = cfg.rig.camera_count, cfg.heart.marker_count
+    rendered = n * cams * cfg.rig.width * cfg.rig.height * 3
+    memory = n * (200 * cams * markers + 64 * markers + 64)
+    return {"rendered": rendered, "memory": memory, "disk": rendered // VIDEO_COMPRESSION}
+
+
+def _check_run(cfg: ScenarioConfig, seed: object, frame_count: object) -> tuple[int, int]:
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise ConfigError("seed", f"must be an integer, got {seed!r}")
+    if not 0 <= int(seed) < 2**64:
+        raise ConfigError("seed", f"must be a non-negative integer below 2**64, got {seed}")
+    if frame_count is None:
+        n = cfg.frame_count
+    elif isinstance(frame_count, bool) or not isinstance(frame_count, int | np.integer):
+        raise ConfigError("frame_count", f"must be a positive integer, got {frame_count!r}")
+    else:
+        n = int(frame_count)
+    if n < 1:
+        raise ConfigError("frame_count", f"must be positive, got {frame_count}")
+    need = estimate_bytes(cfg, n)
+    most = min(MAX_RENDERED_BYTES * n // max(need["rendered"], 1),
+               MAX_TRUTH_BYTES * n // max(need["memory"], 1))
+    if n > most:
+        raise ConfigError("frame_count", f"must be at most {most} for scenario {cfg.name!r}: "
+                          f"{n} frames would render {need['rendered'] / 2**30:.1f} GiB of "
+                          f"images and hold {need['memory'] / 2**30:.1f} GiB of ground truth; "
+                          "write a shorter recording")
+    return int(seed), n
+
+
+def _old_entries(folder: Path) -> list[str]:
+    """The top-level entries that the recording in ``folder`` names (to replace them)."""
+    try:
+        meta = json.loads((folder / RECORDING_JSON).read_text(encoding="utf-8"))
+        names = [c["frames"] for c in meta["cameras"]]
+        names += [meta[k] for k in ("signals", "ground_truth") if k in meta]
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        return [RECORDING_JSON]
+    names = [n for n in names if isinstance(n, str)]
+    return [RECORDING_JSON, *(e for e in entries_named_by(names) if e != RECORDING_JSON)]
+
+
 def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *,
                    overwrite: bool = False,
                    progress: Callable[[int, int], None] | None = None,
                    frame_count: int | None = None) -> Path:
     """Write the synthetic recording of ``scenario`` with ``seed`` into folder ``out``.
+
+    Everything is checked before the world is built (the seed, the frame count against
+    :data:`MAX_RENDERED_BYTES` and :data:`MAX_TRUTH_BYTES`, the output folder, the free disk
+    space); the recording is written into a staging folder beside ``out`` and moved into
+    place at the end (:class:`core.data.output.StagedOutput`), so a failed run leaves
+    nothing behind and an existing recording stays whole until the new one replaces it.
+    With ``overwrite``, the files the old recording named are replaced or removed; other
+    files in ``out`` stay.
 
     Parameters
     ----------
@@ -128,7 +211,7 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
     scenario : str or ScenarioConfig
         A name in :data:`SCENARIOS` or a configuration.
     seed : int
-        Seed of every random part; the same seed gives the same bytes.
+        Seed of every random part, 0 <= seed < 2**64; the same seed gives the same bytes.
     overwrite : bool
         Replace an existing recording in ``out``.
     progress : callable (done, total), optional
@@ -144,33 +227,49 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
     Raises
     ------
     ValueError
-        Unknown scenario, a non-positive ``frame_count`` or a negative ``seed``.
+        Unknown scenario.
+    core.errors.ConfigError
+        A bad ``seed`` or ``frame_count`` (too many frames included; a ``ValueError`` too).
     core.errors.RecordingError
         A recording exists in ``out`` and ``overwrite`` is False.
+    core.errors.OutputError
+        ``out`` cannot be written (a file in the way, no permission, too little space).
     """
     cfg = resolve_scenario(scenario)
-    n = cfg.frame_count if frame_count is None else int(frame_count)
-    if n < 1:
-        raise ValueError(f"frame_count must be positive, got {frame_count}")
-    if int(seed) < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed}")
-    world = build_world(cfg, int(seed), n)
-    meta = {"synthetic": {"scenario": cfg.name, "seed": int(seed),
-                          "config": json.loads(json.dumps(dataclasses.asdict(cfg)))}}
-    writer = RecordingWriter(out, fps=cfg.fps, cameras=world.cameras,
-                             markers=MarkerSpec(diameter_mm=cfg.heart.marker_diameter_mm),
-                             overwrite=overwrite, video_quality=cfg.render.video_quality,
-                             extra_metadata=meta)
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)  # parallel over cameras instead; OpenCV's own pool would compete
-    try:
-        scene = SceneRenderer(world)
-        _render_all(scene, writer, n, progress)
-    finally:
-        cv2.setNumThreads(threads)
-    folder = writer.close(world.signals, world.ground_truth)
-    _make_npz_deterministic(folder / DEFAULT_GROUND_TRUTH)
-    return folder
+    seed, n = _check_run(cfg, seed, frame_count)
+    out = Path(out)
+    if (out / RECORDING_JSON).exists() and not overwrite:
+        raise RecordingError(out / RECORDING_JSON, "a recording already exists here; choose "
+                                                   "another folder or pass --overwrite")
+    owned = _old_entries(out) if (out / RECORDING_JSON).is_file() else [RECORDING_JSON]
+    staged = StagedOutput(out, option="output folder", owned=owned, overwrite=overwrite,
+                          need_bytes=estimate_bytes(cfg, n)["disk"], files_only=False)
+    staged.check()
+    with staged:
+        world = build_world(cfg, seed, n)
+        new = entries_named_by([c.frames for c in world.cameras]
+                               + [DEFAULT_SIGNALS, DEFAULT_GROUND_TRUTH])
+        for name in new:
+            if os.path.lexists(out / name) and name not in owned:
+                raise OutputError(out / name, "is in the way of the new recording and is not "
+                                              "part of an earlier one; move it away or choose "
+                                              "another folder")
+        meta = {"synthetic": {"scenario": cfg.name, "seed": seed,
+                              "config": json.loads(json.dumps(dataclasses.asdict(cfg)))}}
+        writer = RecordingWriter(staged.path(), fps=cfg.fps, cameras=world.cameras,
+                                 markers=MarkerSpec(diameter_mm=cfg.heart.marker_diameter_mm),
+                                 video_quality=cfg.render.video_quality, extra_metadata=meta)
+        threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)  # parallel over cameras instead; OpenCV's own pool would compete
+        try:
+            scene = SceneRenderer(world)
+            _render_all(scene, writer, n, progress)
+        finally:
+            cv2.setNumThreads(threads)
+        folder = writer.close(world.signals, world.ground_truth)
+        _make_npz_deterministic(folder / DEFAULT_GROUND_TRUTH)
+        staged.commit()
+    return out
 
 
 def _render_all(scene: SceneRenderer, writer: RecordingWriter, n: int,
@@ -204,4 +303,5 @@ def _make_npz_deterministic(path: Path) -> None:
     path.write_bytes(buf.getvalue())
 
 
-__all__ = ["SCENARIOS", "SceneRenderer", "resolve_scenario", "write_scenario"]
+__all__ = ["MAX_RENDERED_BYTES", "MAX_TRUTH_BYTES", "SCENARIOS", "SceneRenderer", "estimate_bytes",
+           "resolve_scenario", "write_scenario"]
