@@ -250,7 +250,7 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type, *,
         tp, optional = optional_inner(types[f.name])
         st = setting_of(f)
         default = default_of(f)
-        kw: dict[str, Any] = {"dest": _dest(f.name), "default": None}
+        kw: dict[str, Any] = {"dest": _dest(f.name), "default": argparse.SUPPRESS}
         origin = typing.get_origin(tp)
         if tp is bool:
             kw["action"] = argparse.BooleanOptionalAction
@@ -287,7 +287,7 @@ def config_from_args(cls: type[T], args: argparse.Namespace) -> T:
         0..60 frames, got 70``).
     """
     given = {f.name: getattr(args, _dest(f.name)) for f in dataclasses.fields(cls)
-             if getattr(args, _dest(f.name), None) is not None}
+             if hasattr(args, _dest(f.name))}
     try:
         return cls(**given)
     except ConfigError as e:
@@ -372,7 +372,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     single_threaded_blas()
     parser = build_parser()
-    args = parser.parse_args(_with_command(sys.argv[1:] if argv is None else argv))
+    try:
+        args = parser.parse_args(_with_command(sys.argv[1:] if argv is None else argv))
+    except SystemExit as e:  # --help, or a usage error already printed as one line
+        return e.code if isinstance(e.code, int) else EXIT_USER_ERROR
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.func(args))

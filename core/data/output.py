@@ -129,10 +129,13 @@ class StagedOutput:
             With one line that names the path and what to do.
         """
         raw = str(self.target)
-        if not raw:
-            raise OutputError(self.option, "an empty path; name one")
         if "\0" in raw:
             raise self._error("contains a NUL character; choose another name")
+        try:
+            os.fsencode(raw)
+        except UnicodeError:
+            raise self._error("is not a valid file name on this system (it holds characters "
+                              "that cannot be encoded); choose another name") from None
         try:
             abs_path = Path(os.path.abspath(self.target))
             resolved = self.target.resolve()
@@ -166,12 +169,8 @@ class StagedOutput:
         name_max = _fs_limit(anchor_dir, "PC_NAME_MAX", 255)
         path_max = _fs_limit(anchor_dir, "PC_PATH_MAX", 4096)
         longest = max((len(n) for n in self.owned), default=0) + 1
-        try:
-            parts = [os.fsencode(p) for p in abs_path.parts]
-            total = len(os.fsencode(str(abs_path))) + longest
-        except UnicodeError:
-            raise self._error("is not a valid file name on this system (it holds characters "
-                              "that cannot be encoded); choose another name") from None
+        parts = [os.fsencode(p) for p in abs_path.parts]
+        total = len(os.fsencode(str(abs_path))) + longest
         for part in parts:
             if len(part) > name_max:
                 shown = os.fsdecode(part)
@@ -315,13 +314,32 @@ class StagedOutput:
                 _quiet(os.rmdir, d)
         self._created = []
 
+    def _public(self, path: Path | str | None) -> Path | None:
+        """``path`` with the staging folder replaced by the target (for messages)."""
+        if path is None or self._stage is None:
+            return None
+        p = Path(path)
+        if self.kind == "file":
+            return self.target if p == self._stage / self.target.name else None
+        try:
+            return self.target / p.relative_to(self._stage)
+        except ValueError:
+            return None
+
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         committed = self._committed
+        if isinstance(exc, OutputError):
+            where = self._public(exc.path)
+            self._cleanup()
+            if where is not None:
+                raise OutputError(where, exc.problem) from None
+            return
+        where = self._public(exc.filename) if isinstance(exc, OSError) else None
         self._cleanup()
         if isinstance(exc, OSError) and not committed:
             raise self._error(f"writing failed ({_strerror(exc)}); nothing of this run was "
-                              "kept") from None
+                              "kept", where) from None
 
 
 def _quiet(fn: Callable[..., Any], *args: Any) -> None:
@@ -357,8 +375,8 @@ def write_file_atomic(path: Path | str, write: Callable[[IO[bytes]], None]) -> P
         os.replace(tmp, path)
     except OSError as e:
         _quiet(os.unlink, tmp)
-        raise OutputError(path, f"cannot be written ({_strerror(e)}); nothing was "
-                                "changed") from None
+        raise OutputError(path, f"cannot be written ({_strerror(e)}); nothing of it was "
+                                "kept") from None
     except BaseException:
         _quiet(os.unlink, tmp)
         raise

@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike
 
-from core.errors import EstimationError
+from core.errors import ConfigError, EstimationError
 from core.estimation._checks import FloatArray, as_covariance, as_float_array, check_spd
 from core.estimation._gain_cache import GainEntry, SteadyStateGains
 from core.estimation._steps import (
@@ -93,11 +93,11 @@ class FilterConfig:
 
     def __post_init__(self) -> None:
         if not self.state_noise_mm2 >= 0:
-            raise EstimationError(f"state_noise_mm2 must be >= 0, got {self.state_noise_mm2}")
+            raise ConfigError("state_noise_mm2", f"must be >= 0, got {self.state_noise_mm2}")
         if not 0 < self.convergence_tol < 1:
-            raise EstimationError(f"convergence_tol must lie in (0, 1), got {self.convergence_tol}")
+            raise ConfigError("convergence_tol", f"must lie in (0, 1), got {self.convergence_tol}")
         if self.max_cached_patterns < 1:
-            raise EstimationError("max_cached_patterns must be >= 1")
+            raise ConfigError("max_cached_patterns", "must be >= 1")
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from core.errors import ModelError, TrackingError
+from core.errors import ConfigError, ModelError, TrackingError
 from core.estimation import ArxConfig, KalmanFilter, fit_arx, run_filter
 from core.model import PARAM_BOUNDS, HeartModel, MaterialParams
 from core.model.validation import LameCase, cap_landmarks
@@ -168,30 +168,31 @@ class PaperSimConfig:
         }
         for name, value in positive.items():
             if not (np.isfinite(value) and value > 0):
-                raise TrackingError(f"PaperSimConfig.{name} must be positive, got {value}")
+                raise ConfigError(None, f"PaperSimConfig.{name} must be positive, got {value}")
         if not 0 <= self.poisson_ratio < 0.5:
-            raise TrackingError(f"PaperSimConfig.poisson_ratio must lie in [0, 0.5), got "
+            raise ConfigError(None, f"PaperSimConfig.poisson_ratio must lie in [0, 0.5), got "
                                 f"{self.poisson_ratio}")
         if self.pressure_noise_var_kpa2 < 0 or self.eta1_per_s < 0 or self.eta2_s < 0:
-            raise TrackingError("PaperSimConfig: noise variance and damping must be >= 0")
+            raise ConfigError(None, "PaperSimConfig: noise variance and damping must be >= 0")
         if self.pressure_amplitude_kpa is not None and not self.pressure_amplitude_kpa > 0:
-            raise TrackingError("PaperSimConfig.pressure_amplitude_kpa must be positive or None")
+            raise ConfigError(None, "PaperSimConfig.pressure_amplitude_kpa must be positive or "
+                                    "None")
         if self.n_landmarks < 7:
-            raise TrackingError("PaperSimConfig.n_landmarks must be >= 7 (6 on the rim)")
+            raise ConfigError(None, "PaperSimConfig.n_landmarks must be >= 7 (6 on the rim)")
         if not 0 < self.cap_half_angle_deg < 90:
-            raise TrackingError("PaperSimConfig.cap_half_angle_deg must lie in (0, 90)")
+            raise ConfigError(None, "PaperSimConfig.cap_half_angle_deg must lie in (0, 90)")
         if self.wall_thickness_mm >= self.outer_radius_mm:
-            raise TrackingError("PaperSimConfig.wall_thickness_mm must be below the radius")
+            raise ConfigError(None, "PaperSimConfig.wall_thickness_mm must be below the radius")
         if self.arx_order < 1:
-            raise TrackingError("PaperSimConfig.arx_order must be >= 1")
+            raise ConfigError(None, "PaperSimConfig.arx_order must be >= 1")
         if self.burn_in_steps < self.arx_order or self.burn_in_steps >= self.n_steps - 10:
-            raise TrackingError(
+            raise ConfigError(None,
                 f"PaperSimConfig.burn_in_s must cover the ARX lag ({self.arx_order} steps) and "
                 f"leave at least 10 steps of the {self.n_steps}"
             )
         obs = self.observed_landmark
         if obs is not None and not 0 <= obs < self.n_landmarks:
-            raise TrackingError(f"PaperSimConfig.observed_landmark must lie in "
+            raise ConfigError(None, f"PaperSimConfig.observed_landmark must lie in "
                                 f"[0, {self.n_landmarks}), got {self.observed_landmark}")
 
     @property

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import errno
+import json
+import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -10,7 +14,8 @@ import pytest
 from core.data import GroundTruth
 from core.data.estimates import TrackerEstimates, read_estimates, write_estimates
 from core.data.evaluation import CHI2_3SIGMA_3DOF, evaluate, match_landmarks
-from core.errors import RecordingError
+from core.data.output import write_json
+from core.errors import OutputError, RecordingError
 
 
 def _run(rng: np.random.Generator, T: int = 50, M: int = 5, sigma: float = 0.1,
@@ -86,3 +91,48 @@ def test_errors_and_consistency_match_the_noise() -> None:
     e2 = TrackerEstimates(e.time_s, e.landmark_id, e.reference, e.estimate, e.estimate_cov / 25,
                           e.prediction, e.measurement, e.phase, e.occluded)
     assert evaluate(e2, gt)["consistency_3sigma"] < 0.5
+
+
+def test_a_full_disk_keeps_the_earlier_file_and_leaves_no_partial_one(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    e, _, _ = _run(np.random.default_rng(7))
+    p = write_estimates(tmp_path / "estimates.npz", e)
+    before = p.read_bytes()
+    real = np.savez_compressed
+
+    def full(file: Any, **arrays: Any) -> None:
+        real(file, **arrays)  # some bytes reach the file, then the disk is full
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(np, "savez_compressed", full)
+    with pytest.raises(OutputError, match="No space left on device"):
+        write_estimates(p, e, overwrite=True)
+    assert p.read_bytes() == before
+    assert [q.name for q in tmp_path.iterdir()] == ["estimates.npz"]
+    with pytest.raises(OutputError, match="No space left"):
+        write_estimates(tmp_path / "new.npz", e)
+    assert [q.name for q in tmp_path.iterdir()] == ["estimates.npz"]
+
+
+def test_a_folder_in_the_way_is_refused_and_nothing_is_written(tmp_path: Path) -> None:
+    e, _, _ = _run(np.random.default_rng(8))
+    (tmp_path / "estimates.npz").mkdir()
+    with pytest.raises(OutputError, match="is a folder in the way"):
+        write_estimates(tmp_path / "estimates.npz", e, overwrite=True)
+    assert [q.name for q in tmp_path.iterdir()] == ["estimates.npz"]
+    assert list((tmp_path / "estimates.npz").iterdir()) == []
+
+
+def test_metrics_with_nan_are_written_as_strict_json(tmp_path: Path) -> None:
+    e, gt, _ = _run(np.random.default_rng(9))
+    e.estimate[:] = np.nan  # no estimate at all: every error statistic is NaN
+    metrics = evaluate(e, gt)
+    with pytest.raises(ValueError):
+        json.dumps(metrics, allow_nan=False)  # the raw dictionary is not JSON
+    path = write_json(tmp_path / "metrics.json", metrics)
+
+    def refuse(token: str) -> None:
+        raise ValueError(token)
+
+    back = json.loads(path.read_text(), parse_constant=refuse)
+    assert back["estimate_error_mm"]["mean"] is None

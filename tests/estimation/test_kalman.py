@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from core.errors import EstimationError
+from core.errors import ConfigError, EstimationError
 from core.estimation import (
     FilterConfig,
     KalmanFilter,
@@ -341,7 +341,7 @@ def test_run_filter_records_one_step_predictions():
     ],
 )
 def test_config_rejects_bad_values(field, value, match):
-    with pytest.raises(EstimationError, match=match):
+    with pytest.raises(ConfigError, match=match):
         FilterConfig(**{field: value})
 
 

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from core.errors import TrackingError
+from core.errors import ConfigError, TrackingError
 from core.tracking.paper_sim import (
     METHOD_LABELS,
     PAPER_TABLE_1,
@@ -182,5 +182,5 @@ def test_figure_is_a_png_of_the_stated_size(default_result: PaperSimResult,
     ],
 )
 def test_config_rejects_bad_values(changes: dict[str, float], match: str) -> None:
-    with pytest.raises(TrackingError, match=match):
+    with pytest.raises(ConfigError, match=match):
         PaperSimConfig(**changes)
