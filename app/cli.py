@@ -25,6 +25,7 @@ import dataclasses
 import re
 import signal
 import sys
+import threading
 import typing
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -376,7 +377,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(_with_command(sys.argv[1:] if argv is None else argv))
     except SystemExit as e:  # --help, or a usage error already printed as one line
         return e.code if isinstance(e.code, int) else EXIT_USER_ERROR
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         return int(args.func(args))
     except HeartTrackerError as e:
@@ -390,7 +392,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("heart-tracker: interrupted", file=sys.stderr)
         return 130
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _terminate(signum: int, frame: object) -> None:

@@ -442,3 +442,35 @@ def test_synth_refuses_to_replace_a_file_that_is_not_a_recordings(
     one_error_line(capsys, "cam0.mp4: is in the way of the new recording")
     assert sorted(p.name for p in out.iterdir()) == ["cam0.mp4"]
     assert (out / "cam0.mp4").read_bytes() == b"someone's video"
+
+
+def test_a_terminated_run_leaves_nothing(recordings: tuple[Path, Path],
+                                         tmp_path: Path) -> None:
+    """SIGTERM (as ``kill`` or a job scheduler sends it) unwinds the run like Ctrl-C."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "import sys, time\n"
+        "import core.tracking.experiment as experiment\n"
+        "from app.cli import main\n"
+        "experiment.run_recording = lambda *a, **k: time.sleep(60)\n"
+        "sys.exit(main(sys.argv[1:]))\n")
+    out = tmp_path / "new" / "out"
+    proc = subprocess.Popen([sys.executable, "-c", script, "track", str(recordings[0]),
+                             "--out", str(out)], cwd=Path(__file__).resolve().parents[2],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not leftovers(tmp_path) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert leftovers(tmp_path), "the run never started staging"
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
