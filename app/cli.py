@@ -213,18 +213,26 @@ def _scalar_parser(tp: Any, optional: bool, what: str) -> Callable[[str], Any]:
     return parse
 
 
-def _pair_parser(elem: Any, optional: bool) -> Callable[[str], Any]:
+def _tuple_parser(elem: Any, size: int | None, optional: bool) -> Callable[[str], Any]:
+    """``"A:B"`` (``size`` values, any number for None) as a tuple of ``elem``."""
+    example = ":".join(["0", "60", "90"][: size or 2])
+
     def parse(text: str) -> Any:
         if optional and text.strip().lower() in ("none", "auto"):
             return None
         parts = text.split(":")
         try:
-            if len(parts) != 2:
+            if size is not None and len(parts) != size:
                 raise ValueError(text)
-            return (elem(parts[0]), elem(parts[1]))
+            return tuple(elem(p) for p in parts)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r}: write it as A:B, e.g. 0:60") from None
+            raise argparse.ArgumentTypeError(f"{text!r}: write it as {_tuple_metavar(size)}, "
+                                             f"e.g. {example}") from None
     return parse
+
+
+def _tuple_metavar(size: int | None) -> str:
+    return ":".join("ABCDEFGH"[: size or 2]) + ("" if size else ":...")
 
 
 def _plain(doc: str) -> str:
@@ -240,7 +248,8 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type, *,
     :class:`core.config_fields.Setting`) and its default; the default itself stays in the
     dataclass (an option not given is not passed, see :func:`config_from_args`). Booleans
     get ``--name/--no-name``, ``Literal`` fields their choices, ``X | None`` fields accept
-    ``none``, pairs are written ``A:B``.
+    ``none``, tuples of numbers are written ``A:B`` (``A:B:C``, ...). A field of another
+    type (a nested configuration) gets no option.
     """
     docs = field_docs(cls)
     types = field_types(cls)
@@ -259,11 +268,12 @@ def add_config_options(parser: argparse.ArgumentParser, cls: type, *,
         elif origin is Literal:
             kw["choices"] = list(typing.get_args(tp))
             shown = str(default)
-        elif origin is tuple:
-            elem = typing.get_args(tp)[0]
-            kw["type"] = _pair_parser(elem, optional)
-            kw["metavar"] = "A:B"
-            shown = "none" if default is None else ":".join(map(str, default))
+        elif origin is tuple and typing.get_args(tp)[0] in (int, float):
+            targs = typing.get_args(tp)
+            size = None if Ellipsis in targs else len(targs)
+            kw["type"] = _tuple_parser(targs[0], size, optional)
+            kw["metavar"] = _tuple_metavar(size)
+            shown = "none" if default is None else ":".join(map(str, default)) or "empty"
         elif tp in (int, float):
             what = "an integer" if tp is int else "a number"
             kw["type"] = _scalar_parser(tp, optional, what)
