@@ -10,10 +10,9 @@ and the problem; nothing is silently guessed.
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import shutil
+import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +20,28 @@ from typing import Any, Literal
 
 import numpy as np
 
+from core.data import checks
+from core.data.checks import (
+    integer,
+    number,
+    number_list,
+    numeric_array,
+    os_reason,
+    plain_text,
+    printable,
+    read_json_object,
+)
 from core.data.frames import FrameSource, ImageFolderFrames, VideoFrames
+from core.data.signals import (  # Signals, read/write_signals re-exported: used from here
+    NO_PRESSURE,
+    SIGNALS_HEADER,  # noqa: F401
+    Signals,
+    check_fps,
+    frame_ranges,
+    read_signals,  # noqa: F401
+    read_signals_and_warnings,
+    write_signals,
+)
 from core.errors import RecordingError
 
 FORMAT_NAME = "heart-recording"
@@ -29,7 +49,10 @@ FORMAT_VERSION = 1
 RECORDING_JSON = "recording.json"
 DEFAULT_SIGNALS = "signals.csv"
 DEFAULT_GROUND_TRUTH = "ground_truth.npz"
-SIGNALS_HEADER = ("frame", "time_s", "pressure_kpa")
+#: most true markers in a ground truth
+MAX_TRUE_MARKERS = 10_000
+#: most bytes of all arrays of a ground_truth.npz together, uncompressed
+MAX_GROUND_TRUTH_BYTES = 2**31
 _DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
 
 
@@ -113,38 +136,6 @@ class CameraCalibration:
 
 
 @dataclass(frozen=True, eq=False)
-class Signals:
-    """The per-frame signals of ``signals.csv``.
-
-    Attributes
-    ----------
-    frame : (T,) int64
-        Frame indices 0..T-1.
-    time_s : (T,) float64
-        Acquisition time of each frame, s.
-    pressure_kpa : (T,) float64
-        Measured heart pressure, kPa; NaN where the sample is missing.
-    """
-
-    frame: np.ndarray
-    time_s: np.ndarray
-    pressure_kpa: np.ndarray
-
-    @property
-    def missing_frames(self) -> np.ndarray:
-        """(K,) int64: frames whose pressure sample is missing."""
-        return self.frame[~np.isfinite(self.pressure_kpa)]
-
-    def pressure_filled(self) -> np.ndarray:
-        """(T,) float64, kPa: pressure with missing samples linearly interpolated in time."""
-        p = self.pressure_kpa
-        ok = np.isfinite(p)
-        if ok.all() or not ok.any():
-            return p.copy()
-        return np.interp(self.time_s, self.time_s[ok], p[ok])
-
-
-@dataclass(frozen=True, eq=False)
 class GroundTruth:
     """Optional ground truth of a synthetic or phantom recording.
 
@@ -168,6 +159,9 @@ class Recording:
 
     Use :func:`load_recording` to make one. Frames are decoded on demand through a bounded
     per-camera cache, so scrubbing back and forth stays cheap.
+
+    ``warnings`` holds what the loader found usable but worth telling the user (missing
+    samples, a suspicious ground truth), one line each; every command and the app show them.
     """
 
     def __init__(
@@ -182,6 +176,7 @@ class Recording:
         ground_truth: GroundTruth | None,
         sources: tuple[FrameSource, ...],
         metadata: dict[str, Any],
+        warnings: tuple[str, ...] = (),
     ) -> None:
         self.path = path
         self.fps = fps
@@ -192,6 +187,7 @@ class Recording:
         self.ground_truth = ground_truth
         self._sources = sources
         self.metadata = metadata
+        self.warnings = tuple(warnings)
 
     @property
     def camera_count(self) -> int:
@@ -219,9 +215,9 @@ class Recording:
 
     def summary(self) -> str:
         """A human-readable multi-line summary (what ``heart-tracker info`` prints)."""
-        p = self.signals.pressure_kpa
+        sig = self.signals
         lines = [
-            f"recording   {self.path}",
+            f"recording   {printable(str(self.path))}",
             f"frames      {self.frame_count} at {self.fps:g} fps ({self.duration_s:.2f} s)",
             f"cameras     {len(self.cameras)}",
         ]
@@ -232,15 +228,24 @@ class Recording:
                 f"  {cam.name:<8} {cam.width}x{cam.height}  f=({fx:.1f}, {fy:.1f}) px  "
                 f"centre {dist_mm:.1f} mm from origin  calib={cam.source}  frames={cam.frames}"
             )
-        missing = self.signals.missing_frames
-        if np.isfinite(p).any():
+        if sig.has_pressure:
+            p, missing = sig.pressure_kpa, sig.missing_frames
             lines.append(
                 f"pressure    {np.nanmin(p):.2f} .. {np.nanmax(p):.2f} kPa"
-                + (f", {missing.size} missing sample(s): frames {_ranges(missing)}"
+                + (f", {missing.size} missing sample(s): frames {frame_ranges(missing)}"
                    if missing.size else "")
             )
         else:
-            lines.append("pressure    no samples")
+            lines.append(f"pressure    none: {NO_PRESSURE}")
+        if sig.has_ecg and sig.ecg_mv is not None:
+            e, missing = sig.ecg_mv, sig.missing_ecg_frames
+            lines.append(
+                f"ecg         {np.nanmin(e):.2f} .. {np.nanmax(e):.2f} mV"
+                + (f", {missing.size} missing sample(s): frames {frame_ranges(missing)}"
+                   if missing.size else "")
+            )
+        else:
+            lines.append("ecg         none")
         m = self.markers
         lines.append(f"markers     {m.diameter_mm:g} mm, HSV {list(m.hsv_min)}..{list(m.hsv_max)}")
         if self.ground_truth is not None:
@@ -249,22 +254,6 @@ class Recording:
         else:
             lines.append("truth       none")
         return "\n".join(lines)
-
-
-def _ranges(frames: np.ndarray, limit: int = 8) -> str:
-    parts: list[str] = []
-    if frames.size == 0:
-        return ""
-    start = prev = int(frames[0])
-    for f in list(map(int, frames[1:])) + [None]:  # type: ignore[list-item]
-        if f is not None and f == prev + 1:
-            prev = f
-            continue
-        parts.append(str(start) if start == prev else f"{start}-{prev}")
-        if f is not None:
-            start = prev = f
-    text = ", ".join(parts[:limit])
-    return text + (", ..." if len(parts) > limit else "")
 
 
 # ---------------------------------------------------------------------------- loading
@@ -278,15 +267,32 @@ def load_recording(path: Path | str, *, check_frames: bool = True) -> Recording:
     path : Path or str
         The recording folder (or its ``recording.json``).
     check_frames : bool
-        Open every camera's frames and check their count, size and that the last frame
-        decodes (catches truncated videos). On by default.
+        Open every camera's frames and check them: a video's frame count and that its first
+        and last frames decode at the calibrated size (catches truncated videos); every image
+        of an image folder (its header: intact, readable, the calibrated size) and the first
+        and last decoded. On by default.
 
     Raises
     ------
     RecordingError
-        Naming the file at fault and the problem.
+        Naming the file at fault and the problem, in one line. Whatever the file system or
+        a parser raises on bad input ends as one.
     """
     folder = Path(path)
+    try:
+        return _load(folder, check_frames)
+    except OSError as e:  # a path too long, a permission, an I/O error, ...
+        where = e.filename if isinstance(e.filename, str | Path) else folder
+        raise RecordingError(printable(str(where)), f"cannot be read ({os_reason(e)})") from None
+    except RecursionError:
+        raise RecordingError(folder, "nested too deeply to read") from None
+    except MemoryError:
+        raise RecordingError(folder, "too large to load into memory") from None
+
+
+def _load(folder: Path, check_frames: bool) -> Recording:
+    if "\x00" in str(folder):
+        raise RecordingError(printable(repr(str(folder))), "a path cannot hold a NUL character")
     if folder.name == RECORDING_JSON and folder.is_file():
         folder = folder.parent
     if not folder.exists():
@@ -295,25 +301,27 @@ def load_recording(path: Path | str, *, check_frames: bool = True) -> Recording:
         raise RecordingError(folder, "not a folder; a recording is a folder with recording.json")
     folder = folder.resolve()
     meta_path = folder / RECORDING_JSON
-    meta = _read_json(meta_path)
+    meta = read_json_object(meta_path)
+    warnings: list[str] = []
 
     fmt = meta.get("format")
     if fmt != FORMAT_NAME:
-        raise RecordingError(meta_path, f'"format" must be "{FORMAT_NAME}", found {fmt!r}')
+        raise RecordingError(meta_path, f'"format" must be "{FORMAT_NAME}", found '
+                                        f"{checks._show(fmt)}")
     version = meta.get("version")
-    if version != FORMAT_VERSION:
+    if isinstance(version, bool) or not isinstance(version, int) or version != FORMAT_VERSION:
         raise RecordingError(
             meta_path,
-            f"unknown format version {version!r}; this tool reads version {FORMAT_VERSION}",
+            f"unknown format version {checks._show(version)}; this tool reads version "
+            f"{FORMAT_VERSION} (the integer {FORMAT_VERSION})",
         )
     units = meta.get("units", "mm")
     if units != "mm":
-        raise RecordingError(meta_path, f'"units" must be "mm" in version 1, found {units!r}')
-    fps = _positive_number(meta, "fps", meta_path)
-    frame_count = meta.get("frame_count")
-    if isinstance(frame_count, bool) or not isinstance(frame_count, int) or frame_count < 1:
-        raise RecordingError(meta_path, f'"frame_count" must be a positive integer, '
-                                        f"found {frame_count!r}")
+        raise RecordingError(meta_path, f'"units" must be "mm" in version 1, found '
+                                        f"{checks._show(units)}")
+    fps = number(meta.get("fps"), '"fps"', meta_path, *checks.FPS_RANGE, "frames per second")
+    frame_count = integer(meta.get("frame_count"), '"frame_count"', meta_path,
+                          *checks.FRAME_COUNT_RANGE)
 
     cams_json = meta.get("cameras")
     if not isinstance(cams_json, list):
@@ -323,10 +331,11 @@ def load_recording(path: Path | str, *, check_frames: bool = True) -> Recording:
                                         f"found {len(cams_json)}")
     if len(cams_json) > 3:
         raise RecordingError(meta_path, f"at most 3 cameras are supported, found {len(cams_json)}")
-    cameras = tuple(_parse_camera(c, i, meta_path, folder) for i, c in enumerate(cams_json))
+    cameras = tuple(_parse_camera(c, i, meta_path) for i, c in enumerate(cams_json))
     names = [c.name for c in cameras]
     if len(set(names)) != len(names):
         raise RecordingError(meta_path, f"camera names must be unique, found {names}")
+    _check_baselines(cameras, meta_path)
 
     markers = _parse_markers(meta.get("markers"), meta_path)
     sources: list[FrameSource] = []
@@ -338,13 +347,16 @@ def load_recording(path: Path | str, *, check_frames: bool = True) -> Recording:
             if check_frames:
                 _check_source(src, fpath, cam, frame_count)
         signals_rel = meta.get("signals", DEFAULT_SIGNALS)
-        signals_path = _inside(folder, signals_rel, meta_path, "signals")
-        signals = read_signals(signals_path, frame_count)
+        signals_path = _inside(folder, signals_rel, meta_path, '"signals"')
+        signals, signal_warnings = read_signals_and_warnings(signals_path, frame_count)
+        check_fps(fps, signals.time_s, meta_path, signals_path)
+        warnings += signal_warnings
         gt: GroundTruth | None = None
         gt_rel = meta.get("ground_truth")
         if gt_rel is not None:
-            gt_path = _inside(folder, gt_rel, meta_path, "ground_truth")
-            gt = read_ground_truth(gt_path, frame_count, len(cameras))
+            gt_path = _inside(folder, gt_rel, meta_path, '"ground_truth"')
+            gt, gt_warnings = _read_ground_truth(gt_path, frame_count, len(cameras))
+            warnings += gt_warnings
     except BaseException:
         for s in sources:
             s.close()
@@ -359,62 +371,26 @@ def load_recording(path: Path | str, *, check_frames: bool = True) -> Recording:
         ground_truth=gt,
         sources=tuple(sources),
         metadata=meta,
+        warnings=tuple(warnings),
     )
 
 
-def _read_json(meta_path: Path) -> dict[str, Any]:
-    if not meta_path.is_file():
-        raise RecordingError(meta_path, "missing; every recording folder needs a recording.json")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise RecordingError(meta_path, "not UTF-8 text") from None
-    except json.JSONDecodeError as e:
-        raise RecordingError(meta_path, f"invalid JSON at line {e.lineno}, column {e.colno}: "
-                                        f"{e.msg}") from None
-    if not isinstance(meta, dict):
-        raise RecordingError(meta_path, "must hold one JSON object")
-    return meta
-
-
-def _positive_number(obj: dict[str, Any], key: str, where: Path) -> float:
-    v = obj.get(key)
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
-        raise RecordingError(where, f'"{key}" must be a positive number, found {v!r}')
-    return float(v)
-
-
-def _matrix(value: Any, shape: tuple[int, ...], what: str, where: Path) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise RecordingError(where, f"{what} must be a numeric array of shape {shape}") from None
-    if arr.shape != shape:
-        raise RecordingError(where, f"{what} must have shape {shape}, found {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise RecordingError(where, f"{what} holds non-finite values")
-    return arr
-
-
-def _parse_camera(c: Any, i: int, where: Path, folder: Path) -> CameraCalibration:
+def _parse_camera(c: Any, i: int, where: Path) -> CameraCalibration:
     if not isinstance(c, dict):
         raise RecordingError(where, f"cameras[{i}] must be an object")
-    name = c.get("name", f"cam{i}")
-    if not isinstance(name, str) or not name:
-        raise RecordingError(where, f"cameras[{i}].name must be a non-empty string")
+    name = plain_text(c.get("name", f"cam{i}"), f"cameras[{i}].name", where, max_length=64)
     label = f"camera {name!r}"
-    width, height = c.get("width"), c.get("height")
-    for key, v in (("width", width), ("height", height)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise RecordingError(where, f"{label}: {key} must be a positive integer, found {v!r}")
-    frames = c.get("frames")
-    if not isinstance(frames, str) or not frames:
-        raise RecordingError(where, f"{label}: frames must name a video file or image folder")
+    width = integer(c.get("width"), f"{label}: width", where, *checks.IMAGE_SIZE_RANGE)
+    height = integer(c.get("height"), f"{label}: height", where, *checks.IMAGE_SIZE_RANGE)
+    frames = plain_text(c.get("frames"), f"{label}: frames", where)
     if "P" in c:
         if any(k in c for k in ("K", "R", "t")):
             raise RecordingError(where, f"{label}: give either P or K/R/t, not both")
-        P = _matrix(c["P"], (3, 4), f"{label}: P", where)
-        K, R, t = decompose_projection(P, where=where, label=label)
+        P = numeric_array(c["P"], (3, 4), f"{label}: P", where)
+        scale = float(np.abs(P).max())
+        if scale == 0.0:
+            raise RecordingError(where, f"{label}: P is all zeros")
+        K, R, t = decompose_projection(P / scale, where=where, label=label)  # P is scale-free
         dist = np.zeros(0)
         if c.get("dist"):
             raise RecordingError(where, f"{label}: a P-matrix camera cannot carry distortion")
@@ -423,20 +399,24 @@ def _parse_camera(c: Any, i: int, where: Path, folder: Path) -> CameraCalibratio
         for key in ("K", "R", "t"):
             if key not in c:
                 raise RecordingError(where, f"{label}: missing {key!r} (or give a 3x4 'P')")
-        K = _matrix(c["K"], (3, 3), f"{label}: K", where)
-        R = _matrix(c["R"], (3, 3), f"{label}: R", where)
-        t = _matrix(c["t"], (3,), f"{label}: t", where)
-        raw = c.get("dist") or []
-        try:
-            dist = np.asarray(raw, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            raise RecordingError(where, f"{label}: dist must be a list of numbers") from None
-        if dist.size not in _DIST_LENGTHS or not np.all(np.isfinite(dist)):
-            raise RecordingError(where, f"{label}: dist must hold 0, 4, 5, 8, 12 or 14 finite "
-                                        f"numbers (OpenCV order), found {dist.size}")
+        K = numeric_array(c["K"], (3, 3), f"{label}: K", where)
+        R = numeric_array(c["R"], (3, 3), f"{label}: R", where)
+        t = numeric_array(c["t"], (3,), f"{label}: t", where)
+        raw = c.get("dist")
+        dist = np.zeros(0) if raw is None else number_list(raw, f"{label}: dist", where)
+        if dist.size not in _DIST_LENGTHS:
+            raise RecordingError(where, f"{label}: dist must hold 0, 4, 5, 8, 12 or 14 numbers "
+                                        f"(OpenCV order), found {dist.size}")
+        _check_distortion(dist, where, label)
         source = "KRt"
     _check_intrinsics(K, where, label)
+    _check_intrinsic_ranges(K, width, height, where, label)
     _check_rotation(R, where, label)
+    lim = checks.TRANSLATION_MAX_MM
+    if np.abs(t).max() > lim:
+        raise RecordingError(where, f"{label}: t = {np.array2string(t, precision=4)} mm; each "
+                                    f"component must lie in -{lim:g}..{lim:g} mm (t is in mm: "
+                                    "check its unit)")
     return CameraCalibration(name=name, width=width, height=height, K=K, dist=dist, R=R, t=t,
                              frames=frames, source=source)
 
@@ -451,6 +431,45 @@ def _check_intrinsics(K: np.ndarray, where: Path, label: str) -> None:
         raise RecordingError(where, f"{label}: K must have positive focal lengths")
 
 
+def _check_intrinsic_ranges(K: np.ndarray, width: int, height: int, where: Path,
+                            label: str) -> None:
+    side = max(width, height)
+    lo, hi = (side * f for f in checks.FOCAL_PER_SIDE_RANGE)
+    for name, f in (("fx (K[0][0])", K[0, 0]), ("fy (K[1][1])", K[1, 1])):
+        if not lo <= f <= hi:
+            raise RecordingError(where, f"{label}: focal length {name} = {f:g} px; for "
+                                        f"{width}x{height} images it must lie in {lo:g}..{hi:g} "
+                                        "px (0.05 to 1000 times the larger side)")
+    aspect = K[1, 1] / K[0, 0]
+    if not checks.ASPECT_RANGE[0] <= aspect <= checks.ASPECT_RANGE[1]:
+        raise RecordingError(where, f"{label}: fy / fx = {aspect:.3g}; pixels are not that far "
+                                    "from square (0.1..10)")
+    if abs(K[0, 1]) > checks.SKEW_MAX * K[0, 0]:
+        raise RecordingError(where, f"{label}: skew K[0][1] = {K[0, 1]:g} exceeds fx")
+    m = checks.PRINCIPAL_POINT_MARGIN
+    for name, c, size in (("cx (K[0][2])", K[0, 2], width), ("cy (K[1][2])", K[1, 2], height)):
+        if not -m * size <= c <= (1 + m) * size:
+            raise RecordingError(where, f"{label}: principal point {name} = {c:g} px lies more "
+                                        f"than one image size outside the {width}x{height} "
+                                        f"image ({-m * size:g}..{(1 + m) * size:g} px)")
+
+
+def _check_distortion(dist: np.ndarray, where: Path, label: str) -> None:
+    # OpenCV order: k1 k2 p1 p2 [k3 [k4 k5 k6 [s1 s2 s3 s4 [tau_x tau_y]]]]
+    names = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4", "tau_x",
+             "tau_y")
+    for i, v in enumerate(dist):
+        if names[i] in ("p1", "p2"):
+            lim, unit = checks.DIST_TANGENTIAL_MAX, ""
+        elif names[i].startswith("tau"):
+            lim, unit = checks.DIST_TILT_MAX, " rad"
+        else:
+            lim, unit = checks.DIST_RADIAL_MAX, ""
+        if abs(v) > lim:
+            raise RecordingError(where, f"{label}: distortion {names[i]} (dist[{i}]) = {v:g}; "
+                                        f"it must lie in -{lim:g}..{lim:g}{unit}")
+
+
 def _check_rotation(R: np.ndarray, where: Path, label: str) -> None:
     err = float(np.abs(R @ R.T - np.eye(3)).max())
     det = float(np.linalg.det(R))
@@ -460,6 +479,17 @@ def _check_rotation(R: np.ndarray, where: Path, label: str) -> None:
             f"{label}: R is not a rotation matrix (|R R^T - I| = {err:.2g}, det R = {det:.4g}); "
             "it must be orthonormal with determinant +1",
         )
+
+
+def _check_baselines(cameras: Sequence[CameraCalibration], where: Path) -> None:
+    for i in range(len(cameras)):
+        for j in range(i + 1, len(cameras)):
+            d = float(np.linalg.norm(cameras[i].center_world - cameras[j].center_world))
+            if d < checks.MIN_BASELINE_MM:
+                raise RecordingError(where, f"cameras {cameras[i].name!r} and "
+                                            f"{cameras[j].name!r} sit at the same place "
+                                            f"(centres {d:.3g} mm apart); 3D reconstruction "
+                                            f"needs at least {checks.MIN_BASELINE_MM:g} mm")
 
 
 def decompose_projection(
@@ -478,7 +508,8 @@ def decompose_projection(
     import scipy.linalg
 
     M = P[:, :3]
-    if abs(np.linalg.det(M)) < 1e-12 * max(1.0, float(np.abs(M).max()) ** 3):
+    if not np.all(np.isfinite(P)) or abs(np.linalg.det(M)) < 1e-12 * max(
+            1.0, float(np.abs(M).max())) ** 3:
         raise RecordingError(where, f"{label}: P is degenerate (its left 3x3 block is singular)")
     # Make the scale such that the camera looks along +z for points in front of it.
     if np.linalg.det(M) < 0:
@@ -502,21 +533,20 @@ def _parse_markers(m: Any, where: Path) -> MarkerSpec:
     if not isinstance(m, dict):
         raise RecordingError(where, '"markers" must be an object')
     d = MarkerSpec()
-    diameter = m.get("diameter_mm", d.diameter_mm)
-    if isinstance(diameter, bool) or not isinstance(diameter, int | float) or not diameter > 0:
-        raise RecordingError(where, f"markers.diameter_mm must be a positive number, "
-                                    f"found {diameter!r}")
+    diameter = number(m.get("diameter_mm", d.diameter_mm), "markers.diameter_mm", where,
+                      *checks.MARKER_DIAMETER_RANGE_MM, "mm")
     lo = _hsv(m.get("hsv_min", list(d.hsv_min)), "markers.hsv_min", where)
     hi = _hsv(m.get("hsv_max", list(d.hsv_max)), "markers.hsv_max", where)
     if any(a > b for a, b in zip(lo, hi, strict=True)):
         raise RecordingError(where, f"markers.hsv_min {list(lo)} exceeds hsv_max {list(hi)}")
-    return MarkerSpec(float(diameter), lo, hi)
+    return MarkerSpec(diameter, lo, hi)
 
 
 def _hsv(v: Any, what: str, where: Path) -> tuple[int, int, int]:
     if (not isinstance(v, list) or len(v) != 3
             or not all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
-        raise RecordingError(where, f"{what} must be three integers [H, S, V], found {v!r}")
+        raise RecordingError(where, f"{what} must be three integers [H, S, V], found "
+                                    f"{checks._show(v)}")
     h, s, val = v
     if not (0 <= h <= 179 and 0 <= s <= 255 and 0 <= val <= 255):
         raise RecordingError(where, f"{what} out of range (H 0..179, S and V 0..255): {v}")
@@ -526,6 +556,7 @@ def _hsv(v: Any, what: str, where: Path) -> tuple[int, int, int]:
 def _inside(folder: Path, rel: Any, where: Path, what: str) -> Path:
     if not isinstance(rel, str) or not rel:
         raise RecordingError(where, f"{what} must be a path relative to the recording folder")
+    plain_text(rel, what, where)
     p = Path(rel)
     if p.is_absolute():
         raise RecordingError(where, f"{what} path {rel!r} is absolute; it must be relative to "
@@ -537,109 +568,108 @@ def _inside(folder: Path, rel: Any, where: Path, what: str) -> Path:
     return full
 
 
-def read_signals(path: Path, frame_count: int) -> Signals:
-    """Read and check ``signals.csv`` against the recording's frame count."""
-    if not path.is_file():
-        raise RecordingError(path, "missing; signals.csv (frame,time_s,pressure_kpa) is required")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise RecordingError(path, "not UTF-8 text") from None
-    rows = list(csv.reader(text.splitlines()))
-    rows = [r for r in rows if r and any(x.strip() for x in r)]
-    if not rows:
-        raise RecordingError(path, "empty; expected a header frame,time_s,pressure_kpa")
-    header = tuple(x.strip() for x in rows[0])
-    missing_cols = [h for h in SIGNALS_HEADER if h not in header]
-    if missing_cols:
-        raise RecordingError(path, f"header lacks column(s) {missing_cols}; expected "
-                                   f"{','.join(SIGNALS_HEADER)}")
-    idx = [header.index(h) for h in SIGNALS_HEADER]
-    body = rows[1:]
-    if len(body) != frame_count:
-        few = "too few" if len(body) < frame_count else "too many"
-        raise RecordingError(path, f"{few} rows: {len(body)} data rows for frame_count "
-                                   f"{frame_count}; one row per frame is required")
-    frame = np.empty(frame_count, np.int64)
-    time_s = np.empty(frame_count)
-    pressure = np.empty(frame_count)
-    for n, r in enumerate(body):
-        line = n + 2
-        if len(r) < len(header):
-            raise RecordingError(path, f"line {line}: {len(r)} fields, header has {len(header)}")
-        f_txt, t_txt, p_txt = (r[i].strip() for i in idx)
-        try:
-            frame[n] = int(f_txt)
-        except ValueError:
-            raise RecordingError(path, f"line {line}: frame {f_txt!r} is not an integer") from None
-        try:
-            time_s[n] = float(t_txt)
-        except ValueError:
-            raise RecordingError(path, f"line {line}: time_s {t_txt!r} is not a number") from None
-        if p_txt == "":
-            pressure[n] = np.nan
-        else:
-            try:
-                pressure[n] = float(p_txt)
-            except ValueError:
-                raise RecordingError(path, f"line {line}: pressure_kpa {p_txt!r} is not a "
-                                           "number (leave the field empty for a missing sample)"
-                                     ) from None
-            if not math.isfinite(pressure[n]):
-                raise RecordingError(path, f"line {line}: pressure_kpa {p_txt!r} is not finite")
-        if not math.isfinite(time_s[n]):
-            raise RecordingError(path, f"line {line}: time_s {t_txt!r} is not finite")
-    if not np.array_equal(frame, np.arange(frame_count)):
-        bad = int(np.flatnonzero(frame != np.arange(frame_count))[0])
-        raise RecordingError(path, f"line {bad + 2}: frame {frame[bad]} out of order; rows must "
-                                   f"be frames 0..{frame_count - 1} in order")
-    if frame_count > 1 and np.any(np.diff(time_s) <= 0):
-        bad = int(np.flatnonzero(np.diff(time_s) <= 0)[0]) + 1
-        raise RecordingError(path, f"line {bad + 2}: time_s must increase from frame to frame")
-    return Signals(frame=frame, time_s=time_s, pressure_kpa=pressure)
+def _npz_headers(path: Path) -> dict[str, tuple[tuple[int, ...], np.dtype[Any]]]:
+    """Shape and dtype of every array of an .npz, from the headers, before loading any."""
+    out: dict[str, tuple[tuple[int, ...], np.dtype[Any]]] = {}
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            if not info.filename.endswith(".npy"):
+                raise RecordingError(path, f"member {printable(info.filename)!r} is not a "
+                                           "NumPy array (.npy)")
+            with zf.open(info) as f:
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+                else:
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+            out[info.filename[:-4]] = (tuple(shape), dtype)
+    return out
 
 
 def read_ground_truth(path: Path, frame_count: int, camera_count: int) -> GroundTruth:
-    """Read and check ``ground_truth.npz`` (never unpickles)."""
-    if not path.is_file():
-        raise RecordingError(path, "missing, but recording.json names it as ground_truth")
+    """Read and check ``ground_truth.npz`` (never unpickles).
+
+    ``positions`` is returned as float64. An integer-typed or an all-NaN one loads; the
+    recording's ``warnings`` say why it is suspicious.
+    """
+    return _read_ground_truth(path, frame_count, camera_count)[0]
+
+
+def _read_ground_truth(path: Path, frame_count: int, camera_count: int
+                       ) -> tuple[GroundTruth, list[str]]:
     try:
+        if not path.is_file():
+            raise RecordingError(path, "missing, but recording.json names it as ground_truth")
+        headers = _npz_headers(path)
+        nbytes = 0
+        for key, (shape, dtype) in headers.items():
+            if dtype.hasobject:
+                raise RecordingError(path, f"array {printable(key)!r} holds Python objects; "
+                                           "ground truth must be plain numeric arrays (nothing "
+                                           "is unpickled)")
+            nbytes += int(np.prod(shape, dtype=np.float64)) * dtype.itemsize
+        if nbytes > MAX_GROUND_TRUTH_BYTES:
+            raise RecordingError(path, f"its arrays hold {nbytes} bytes; at most "
+                                       f"{MAX_GROUND_TRUTH_BYTES} are loaded")
+        if "positions" not in headers:
+            raise RecordingError(path, "lacks the 'positions' array (T, M, 3)")
+        shape, dtype = headers["positions"]
+        if dtype.kind not in "fiu" or len(shape) != 3 or shape[0] != frame_count \
+                or shape[2] != 3 or not 1 <= shape[1] <= MAX_TRUE_MARKERS:
+            raise RecordingError(path, f"'positions' must be a float array ({frame_count}, M, "
+                                       f"3) with 1 <= M <= {MAX_TRUE_MARKERS}, found {dtype} "
+                                       f"{shape}")
         with np.load(path, allow_pickle=False) as z:
-            arrays = {}
-            for key in z.files:
-                try:
-                    arrays[key] = z[key]
-                except ValueError:
-                    raise RecordingError(path, f"array {key!r} holds Python objects; ground truth "
-                                               "must be plain numeric arrays (nothing is "
-                                               "unpickled)") from None
+            arrays = {key: np.asarray(z[key]) for key in headers}
     except RecordingError:
         raise
-    except Exception as e:  # zipfile.BadZipFile, OSError, ValueError from a corrupt header
-        raise RecordingError(path, f"not a readable .npz file ({type(e).__name__}: {e})") from None
-    if "positions" not in arrays:
-        raise RecordingError(path, "lacks the 'positions' array (T, M, 3)")
-    pos = arrays.pop("positions")
-    if pos.dtype.kind not in "fiu" or pos.ndim != 3 or pos.shape[0] != frame_count \
-            or pos.shape[2] != 3:
-        raise RecordingError(path, f"'positions' must be a float array ({frame_count}, M, 3), "
-                                   f"found {pos.dtype} {pos.shape}")
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile,
+            NotImplementedError, RuntimeError) as e:  # a corrupt zip or array header
+        raise RecordingError(path, f"not a readable .npz file ({type(e).__name__}: "
+                                   f"{checks.one_line(str(e))[:120]})") from None
+    pos_raw = arrays.pop("positions")
+    pos = pos_raw.astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        if np.isinf(pos).any():
+            raise RecordingError(path, "'positions' holds infinite values; use NaN where a "
+                                       "marker does not exist")
+        lim = checks.GROUND_TRUTH_MAX_MM
+        if np.nanmax(np.abs(pos), initial=0.0) > lim:
+            raise RecordingError(path, f"'positions' holds coordinates beyond {lim:g} mm; "
+                                       "positions are in mm, in the world frame")
     visible = arrays.pop("visible", None)
     if visible is not None:
         if visible.dtype != np.bool_ or visible.shape != (frame_count, camera_count, pos.shape[1]):
             raise RecordingError(path, f"'visible' must be a bool array ({frame_count}, "
                                        f"{camera_count}, {pos.shape[1]}), found {visible.dtype} "
                                        f"{visible.shape}")
-    return GroundTruth(positions=pos.astype(np.float64), visible=visible, extras=arrays)
+    gt = GroundTruth(positions=pos, visible=visible, extras=arrays)
+    return gt, _ground_truth_warnings(gt, pos_raw.dtype, path)
+
+
+def _ground_truth_warnings(gt: GroundTruth, stored: np.dtype[Any], path: Path) -> list[str]:
+    """Why a loaded ground truth may give meaningless metrics: integer-typed, all NaN."""
+    out = []
+    if stored.kind in "iu":
+        out.append(f"{path}: 'positions' is integer-typed ({stored}); true positions in whole "
+                   "millimetres are suspicious, metrics computed from it may not be meaningful")
+    if not np.isfinite(gt.positions).any():
+        out.append(f"{path}: 'positions' holds no finite value (all NaN); metrics computed from "
+                   "it are not meaningful")
+    return out
 
 
 def _open_frames(path: Path, cam: CameraCalibration) -> FrameSource:
     if path.is_dir():
-        return ImageFolderFrames(path)
-    if not path.exists():
+        src: FrameSource = ImageFolderFrames(path)
+    elif not path.exists():
         raise RecordingError(path, f"camera {cam.name!r}: frames not found (a video file or a "
                                    "folder of numbered images)")
-    return VideoFrames(path)
+    else:
+        src = VideoFrames(path)
+    src.expected_size = (cam.width, cam.height)
+    src.label = f"camera {cam.name!r}"
+    return src
 
 
 def _check_source(src: FrameSource, path: Path, cam: CameraCalibration, frame_count: int) -> None:
@@ -647,12 +677,10 @@ def _check_source(src: FrameSource, path: Path, cam: CameraCalibration, frame_co
     if n != frame_count:
         raise RecordingError(path, f"camera {cam.name!r}: holds {n} frames but recording.json "
                                    f"says frame_count {frame_count}")
+    if isinstance(src, ImageFolderFrames):
+        src.check_all()  # every header: readable, intact, the calibrated size
     for k in (0, frame_count - 1):
-        img = src.read(k)  # raises RecordingError on a truncated or unreadable file
-        if img.shape[:2] != (cam.height, cam.width):
-            raise RecordingError(path, f"camera {cam.name!r}: frame {k} is "
-                                       f"{img.shape[1]}x{img.shape[0]}, calibration says "
-                                       f"{cam.width}x{cam.height}")
+        src.read(k)  # decodes; RecordingError on a truncated or unreadable file, or a size
 
 
 # ---------------------------------------------------------------------------- writing
@@ -783,14 +811,6 @@ class RecordingWriter:
         (self.folder / RECORDING_JSON).write_text(json.dumps(meta, indent=2) + "\n",
                                                   encoding="utf-8")
         return self.folder
-
-
-def write_signals(path: Path, signals: Signals) -> None:
-    """Write ``signals.csv``; a NaN pressure becomes an empty field."""
-    lines = [",".join(SIGNALS_HEADER)]
-    for f, t, p in zip(signals.frame, signals.time_s, signals.pressure_kpa, strict=True):
-        lines.append(f"{int(f)},{t:.6f}," + ("" if not np.isfinite(p) else f"{p:.6f}"))
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def write_ground_truth(path: Path, gt: GroundTruth) -> None:

@@ -216,7 +216,7 @@ def _bad_signals_too_few(d: Path) -> None:
 
 def _bad_signals_column(d: Path) -> None:
     lines = (d / "signals.csv").read_text().splitlines()
-    lines[0] = "frame,time_s,pressure"
+    lines[0] = "frame,time,pressure_kpa"
     (d / "signals.csv").write_text("\n".join(lines) + "\n")
 
 
