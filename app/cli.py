@@ -35,16 +35,19 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_warnings(warnings: Sequence[str]) -> None:
+    """The loader's (or the evaluation's) warnings, one ``warning:`` line each on stderr."""
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+
+
 def _cmd_info(args: argparse.Namespace) -> int:
     from core.data import load_recording
 
     rec = load_recording(args.recording)
     try:
         print(rec.summary())
-        missing = rec.signals.missing_frames
-        if missing.size:
-            print(f"warning: {missing.size} frame(s) lack a pressure sample; the tracker "
-                  "interpolates them", file=sys.stderr)
+        _print_warnings(rec.warnings)
     finally:
         rec.close()
     return 0
@@ -62,7 +65,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     bar = ProgressBar(f"synth {args.scenario}")
     try:
         out = write_scenario(Path(args.out), args.scenario, args.seed, overwrite=args.overwrite,
-                             progress=bar, frame_count=args.frames)
+                             progress=bar, frame_count=args.frames,
+                             pressure=not args.no_pressure)
     finally:
         bar.close()
     print(f"wrote {out}")
@@ -91,6 +95,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
     occl = [FrameRange.parse(o) for o in args.occlude]
     rec = load_recording(args.recording)
     try:
+        _print_warnings(rec.warnings)
         for r in occl:
             if r.stop > rec.frame_count:
                 raise HeartTrackerError(f"--occlude {r}: the recording has {rec.frame_count} "
@@ -118,6 +123,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
             if m["occluded_frames"]:
                 print(f"occlusion bridging over {m['occluded_frames']} frames: "
                       f"{m['occlusion_bridging_error_mm']['mean']:.3f} mm mean")
+            _print_warnings(m.get("warnings", ()))
             t = m["time_per_frame_ms"]["total"]
             print(f"time per frame {t['median']:.2f} ms median, {t['p99']:.2f} ms p99; "
                   f"initialization {m['initialization_s']:.2f} s")
@@ -177,6 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="number of frames (default: the scenario's duration)")
     s.add_argument("--overwrite", action="store_true",
                    help="replace an existing recording in OUT")
+    s.add_argument("--no-pressure", action="store_true",
+                   help="write no pressure column (a recording without pressure; the ECG stays)")
     s.set_defaults(func=_cmd_synth)
 
     s = sub.add_parser("track", help="track a recording and write estimates.npz (and "

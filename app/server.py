@@ -431,6 +431,8 @@ class App:
         self.worker.seek(0)
         self._notify(client, "Recording opened", f"{rec.path.name}: {rec.frame_count} frames "
                                                  f"at {rec.fps:g} fps")
+        if rec.warnings:
+            self._notify(client, "Recording warnings", "\n".join(rec.warnings), seconds=20.0)
 
     def _adopt(self, rec: Recording) -> None:
         """Make ``rec`` the shown recording: scene, images, plot, slider, info."""

@@ -16,6 +16,9 @@ false landmark.
   measurements were withheld;
 - consistency: share of landmark-frames of the tracking phase where the truth lies inside the
   estimate's 3-sigma ellipsoid (chi-square, 3 dof, probability 0.9973).
+
+A ground truth that cannot describe the run (all NaN, or far from every landmark) still gives
+numbers; ``metrics["warnings"]`` then says that they are not meaningful.
 """
 
 from __future__ import annotations
@@ -29,6 +32,11 @@ from scipy.stats import chi2
 
 from core.data.estimates import TrackerEstimates
 from core.data.recording import GroundTruth
+
+#: landmarks this many marker diameters (median) from every true marker: a ground truth that
+#: does not describe the measurements
+FAR_TRUTH_DIAMETERS = 3.0
+_NO_PAIR = 1e6
 
 #: chi-square quantile of the 3-sigma probability for 3 degrees of freedom (~14.16)
 CHI2_3SIGMA_3DOF = float(chi2.ppf(0.9973002039367398, 3))
@@ -53,10 +61,25 @@ class LandmarkMatch:
 def match_landmarks(est: TrackerEstimates, truth: GroundTruth, *,
                     match_tol_mm: float = 2.0) -> LandmarkMatch:
     """Match tracked landmarks to true markers (see the module docstring)."""
+    cost = _match_cost(est, truth)
+    L = cost.shape[0]
+    rows, cols = linear_sum_assignment(cost)
+    marker = np.full(L, -1, np.int64)
+    dist = np.full(L, np.inf)
+    for r, c in zip(rows, cols, strict=True):
+        if cost[r, c] <= match_tol_mm:
+            marker[r] = c
+            dist[r] = cost[r, c]
+    return LandmarkMatch(marker, dist)
+
+
+def _match_cost(est: TrackerEstimates, truth: GroundTruth) -> np.ndarray:
+    """(L, M) float64, mm: landmark-to-marker distance of the means; ``_NO_PAIR`` where the
+    two never exist on the same frames."""
     gt = truth.positions
     T, L = est.estimate.shape[:2]
     M = gt.shape[1]
-    cost = np.full((L, M), 1e6)
+    cost = np.full((L, M), _NO_PAIR)
     for j in range(L):
         src = est.measurement[:, j]
         have = np.isfinite(src).all(axis=1)
@@ -72,14 +95,37 @@ def match_landmarks(est: TrackerEstimates, truth: GroundTruth, *,
             continue
         mean_t = tr[:, ok].mean(axis=0)
         cost[j, ok] = np.linalg.norm(mean_t - mean_l, axis=1)
-    rows, cols = linear_sum_assignment(cost)
-    marker = np.full(L, -1, np.int64)
-    dist = np.full(L, np.inf)
-    for r, c in zip(rows, cols, strict=True):
-        if cost[r, c] <= match_tol_mm:
-            marker[r] = c
-            dist[r] = cost[r, c]
-    return LandmarkMatch(marker, dist)
+    return cost
+
+
+def truth_warnings(est: TrackerEstimates, truth: GroundTruth, *,
+                   marker_diameter_mm: float = 5.0) -> list[str]:
+    """Why the metrics against ``truth`` would not be meaningful (empty when they are).
+
+    - the truth holds no finite position;
+    - the landmarks lie far from every true marker: the median over landmarks of the distance
+      to the nearest true marker exceeds ``FAR_TRUTH_DIAMETERS`` marker diameters (a ground
+      truth in another frame or unit, or of another recording).
+    """
+    out: list[str] = []
+    if not np.isfinite(truth.positions).any():
+        out.append("the ground truth holds no finite marker position (all NaN): these metrics "
+                   "are not meaningful")
+        return out
+    cost = _match_cost(est, truth)
+    paired = cost < _NO_PAIR
+    rows = paired.any(axis=1)
+    if rows.any():
+        nearest = np.where(paired, cost, np.inf)[rows].min(axis=1)
+        median = float(np.median(nearest))
+        limit = FAR_TRUTH_DIAMETERS * marker_diameter_mm
+        if median > limit:
+            out.append(f"the tracked landmarks lie {median:.3g} mm (median) from the nearest "
+                       f"true marker, more than {FAR_TRUTH_DIAMETERS:g} marker diameters "
+                       f"({limit:g} mm): the ground truth does not describe these measurements "
+                       "(another frame, unit or recording?), and these metrics are not "
+                       "meaningful")
+    return out
 
 
 def _stats(err: np.ndarray) -> dict[str, float | int]:
@@ -107,8 +153,12 @@ def truth_for_landmarks(est: TrackerEstimates, truth: GroundTruth,
 
 
 def evaluate(est: TrackerEstimates, truth: GroundTruth, *,
-             match_tol_mm: float = 2.0) -> dict[str, Any]:
-    """All metrics of a run, as a JSON-ready dict (what ``metrics.json`` holds)."""
+             match_tol_mm: float = 2.0, marker_diameter_mm: float = 5.0) -> dict[str, Any]:
+    """All metrics of a run, as a JSON-ready dict (what ``metrics.json`` holds).
+
+    ``warnings`` (list of str) says why the metrics are not meaningful, when they are not
+    (see :func:`truth_warnings`); empty otherwise.
+    """
     match = match_landmarks(est, truth, match_tol_mm=match_tol_mm)
     tru = truth_for_landmarks(est, truth, match)
     tracking = est.phase == 1
@@ -151,5 +201,6 @@ def evaluate(est: TrackerEstimates, truth: GroundTruth, *,
         "consistency_3sigma": float(np.mean(cons_vals)) if cons_vals.size else float("nan"),
         "tracking_frames": int(tracking.sum()),
         "occluded_frames": int((tracking & est.occluded).sum()),
+        "warnings": truth_warnings(est, truth, marker_diameter_mm=marker_diameter_mm),
     }
     return out

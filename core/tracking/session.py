@@ -27,6 +27,7 @@ import numpy as np
 
 from core.data.estimates import TrackerEstimates
 from core.data.recording import Recording
+from core.data.signals import NO_PRESSURE
 from core.errors import ModelError, TrackingError
 from core.estimation import FilterConfig, KalmanFilter
 from core.model.state_space import HeartModel
@@ -112,8 +113,8 @@ class TrackingSession:
                                                 gate_probability=self.config.gate_probability)
         self.pressure_kpa = recording.signals.pressure_filled()
         if not np.all(np.isfinite(self.pressure_kpa)):
-            raise TrackingError(f"{recording.path}: signals.csv holds no pressure samples; the "
-                                "physical model is driven by the measured pressure")
+            raise TrackingError(f"{recording.path}: {NO_PRESSURE}; the physical model is "
+                                "driven by the measured pressure")
         # the model's input of each frame's step (see core.tracking.system.step_inputs)
         self.input_kpa = step_inputs(self.pressure_kpa, self.config.pressure_hold)
         self.time_s = recording.signals.time_s

@@ -139,3 +139,64 @@ def measure_pressure(true_kpa: np.ndarray, cfg: PressureConfig,
                      rng: np.random.Generator) -> np.ndarray:
     """The sensor's reading: ``true_kpa`` (T,) plus white noise; (T,) float64, kPa."""
     return true_kpa + rng.normal(0.0, cfg.sensor_noise_kpa, true_kpa.shape)
+
+
+#: the waves of one synthetic ECG beat (a lead-II-like shape): name, centre relative to the R
+#: peak (s; the T wave's offset scales with sqrt(RR), as the QT interval does), amplitude (mV)
+#: and width (standard deviation, s)
+ECG_WAVES = (
+    ("P", -0.16, 0.15, 0.025),
+    ("Q", -0.03, -0.12, 0.010),
+    ("R", 0.0, 1.20, 0.012),
+    ("S", 0.035, -0.25, 0.012),
+    ("T", 0.28, 0.25, 0.045),
+)
+#: baseline wander at the breathing rate, mV (amplitude)
+ECG_WANDER_MV = 0.05
+#: white noise of the ECG amplifier, mV (standard deviation)
+ECG_NOISE_MV = 0.01
+
+
+def synthetic_ecg(trace: PressureTrace, time_s: np.ndarray, cfg: PressureConfig,
+                  rng: np.random.Generator) -> np.ndarray:
+    """A plausible ECG sampled once per frame, its R peaks at the pressure's beat onsets.
+
+    Each beat is a sum of Gaussian waves (:data:`ECG_WAVES`) centred on its onset (the R
+    peak), built on the pressure's fine grid. A frame's sample is the mean of the ECG over the
+    frame's interval (an acquisition that averages over the frame, so that a narrow R wave is
+    not missed at camera frame rates): the R peak of a beat is the largest sample in the frame
+    that holds its onset (or, for an onset on a frame boundary, in one of the two frames).
+    Baseline wander at the breathing rate and white noise are added.
+
+    Parameters
+    ----------
+    trace : PressureTrace
+        The true pressure, with its beat onsets (s).
+    time_s : (T,) float64, s
+        Frame times, evenly spaced.
+    cfg : PressureConfig
+        The waveform's configuration (its breathing rate sets the wander's).
+    rng : numpy.random.Generator
+        The ECG's own random stream.
+
+    Returns
+    -------
+    (T,) float64, mV
+    """
+    t = trace.time_s
+    onsets = trace.beat_onset_s
+    rr = np.diff(onsets, append=onsets[-1] + np.median(np.diff(onsets)))
+    ecg = np.zeros_like(t)
+    for t0, rr_k in zip(onsets, rr, strict=True):
+        for name, offset, amp, width in ECG_WAVES:
+            c = t0 + (offset * np.sqrt(rr_k) if name == "T" else offset)
+            lo, hi = np.searchsorted(t, [c - 5 * width, c + 5 * width])
+            ecg[lo:hi] += amp * np.exp(-0.5 * ((t[lo:hi] - c) / width) ** 2)
+    dt = float(np.median(np.diff(time_s))) if time_s.size > 1 else FINE_DT_S
+    area = np.concatenate([[0.0], np.cumsum(ecg) * FINE_DT_S])
+    edges = np.concatenate([t, [t[-1] + FINE_DT_S]]) - 0.5 * FINE_DT_S
+    frame_mean = (np.interp(time_s + dt / 2, edges, area)
+                  - np.interp(time_s - dt / 2, edges, area)) / dt
+    phase = rng.uniform(0.0, 2.0 * np.pi)
+    wander = ECG_WANDER_MV * np.sin(2.0 * np.pi * cfg.sinus_arrhythmia_hz * time_s + phase)
+    return frame_mean + wander + rng.normal(0.0, ECG_NOISE_MV, time_s.shape)

@@ -118,7 +118,7 @@ class SceneRenderer:
 def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *,
                    overwrite: bool = False,
                    progress: Callable[[int, int], None] | None = None,
-                   frame_count: int | None = None) -> Path:
+                   frame_count: int | None = None, pressure: bool = True) -> Path:
     """Write the synthetic recording of ``scenario`` with ``seed`` into folder ``out``.
 
     Parameters
@@ -135,6 +135,9 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
         Called after every frame.
     frame_count : int, optional
         Number of frames, overriding the scenario's duration (short test recordings).
+    pressure : bool
+        Write the measured pressure column; False writes a recording without pressure (the
+        ECG column and the true pressure in the ground truth stay).
 
     Returns
     -------
@@ -155,7 +158,9 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
     if int(seed) < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed}")
     world = build_world(cfg, int(seed), n)
-    meta = {"synthetic": {"scenario": cfg.name, "seed": int(seed),
+    signals = world.signals if pressure else dataclasses.replace(
+        world.signals, pressure_kpa=np.full(n, np.nan))
+    meta = {"synthetic": {"scenario": cfg.name, "seed": int(seed), "pressure": bool(pressure),
                           "config": json.loads(json.dumps(dataclasses.asdict(cfg)))}}
     writer = RecordingWriter(out, fps=cfg.fps, cameras=world.cameras,
                              markers=MarkerSpec(diameter_mm=cfg.heart.marker_diameter_mm),
@@ -168,7 +173,7 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
         _render_all(scene, writer, n, progress)
     finally:
         cv2.setNumThreads(threads)
-    folder = writer.close(world.signals, world.ground_truth)
+    folder = writer.close(signals, world.ground_truth)
     _make_npz_deterministic(folder / DEFAULT_GROUND_TRUTH)
     return folder
 

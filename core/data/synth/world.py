@@ -1,7 +1,7 @@
 """The synthetic world of one scenario and seed: truth over time, and the frames to render.
 
 Every random part draws from its own stream spawned from the seed (pressure, markers,
-motion, rig, texture, noise, pressure sensor), so changing one part's configuration does not
+motion, rig, texture, noise, pressure sensor, ECG), so changing one part's configuration does not
 reshuffle the others.
 
 Ground truth (``ground_truth.npz``):
@@ -26,11 +26,12 @@ from core.data.recording import CameraCalibration, GroundTruth, Signals
 from core.data.synth.config import ScenarioConfig
 from core.data.synth.instrument import covered_fraction, disk_samples, instrument_pose
 from core.data.synth.motion import HeartMotion, marker_sites
-from core.data.synth.pressure import measure_pressure, simulate_pressure
+from core.data.synth.pressure import measure_pressure, simulate_pressure, synthetic_ecg
 from core.data.synth.render import MIN_FACING_COS, FrameState
 from core.data.synth.rig import make_rig, project
 
-_STREAMS = ("pressure", "markers", "motion", "rig", "texture", "noise", "sensor", "look")
+# appending a stream leaves the others' draws unchanged (spawned children depend on their index)
+_STREAMS = ("pressure", "markers", "motion", "rig", "texture", "noise", "sensor", "look", "ecg")
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,8 +77,9 @@ def build_world(cfg: ScenarioConfig, seed: int, frame_count: int) -> World:
     trace = simulate_pressure(cfg.pressure, frame_count / cfg.fps, rngs["pressure"])
     p_true = trace.at(t)
     p_meas = measure_pressure(p_true, cfg.pressure, rngs["sensor"])
+    ecg = synthetic_ecg(trace, t, cfg.pressure, rngs["ecg"])
     signals = Signals(frame=np.arange(frame_count, dtype=np.int64), time_s=t,
-                      pressure_kpa=p_meas)
+                      pressure_kpa=p_meas, ecg_mv=ecg)
 
     sites = marker_sites(heart, rngs["markers"])
     m = len(sites)
