@@ -382,7 +382,7 @@ def _parse_camera(c: Any, i: int, where: Path) -> CameraCalibration:
     label = f"camera {name!r}"
     width = integer(c.get("width"), f"{label}: width", where, *checks.IMAGE_SIZE_RANGE)
     height = integer(c.get("height"), f"{label}: height", where, *checks.IMAGE_SIZE_RANGE)
-    frames = plain_text(c.get("frames"), f"{label}: frames", where)
+    frames = plain_text(c.get("frames"), f"{label}: frames", where, max_length=4096)
     if "P" in c:
         if any(k in c for k in ("K", "R", "t")):
             raise RecordingError(where, f"{label}: give either P or K/R/t, not both")
@@ -556,7 +556,7 @@ def _hsv(v: Any, what: str, where: Path) -> tuple[int, int, int]:
 def _inside(folder: Path, rel: Any, where: Path, what: str) -> Path:
     if not isinstance(rel, str) or not rel:
         raise RecordingError(where, f"{what} must be a path relative to the recording folder")
-    plain_text(rel, what, where)
+    plain_text(rel, what, where, max_length=4096)
     p = Path(rel)
     if p.is_absolute():
         raise RecordingError(where, f"{what} path {rel!r} is absolute; it must be relative to "
