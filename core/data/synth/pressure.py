@@ -147,9 +147,9 @@ def measure_pressure(true_kpa: np.ndarray, cfg: PressureConfig,
 ECG_WAVES = (
     ("P", -0.16, 0.15, 0.025),
     ("Q", -0.03, -0.12, 0.010),
-    ("R", 0.0, 1.20, 0.012),
-    ("S", 0.035, -0.25, 0.012),
-    ("T", 0.28, 0.25, 0.045),
+    ("R", 0.0, 1.60, 0.012),
+    ("S", 0.035, -0.30, 0.012),
+    ("T", 0.28, 0.22, 0.045),
 )
 #: baseline wander at the breathing rate, mV (amplitude)
 ECG_WANDER_MV = 0.05
