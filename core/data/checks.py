@@ -95,6 +95,12 @@ def printable(text: str) -> str:
     return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
+def escaped(text: str) -> str:
+    """``text`` with every non-printable character (line break, NUL, lone surrogate, ...)
+    written as its Python escape: one printable line."""
+    return "".join(c if c.isprintable() else ascii(c)[1:-1] for c in text)
+
+
 def read_json_object(path: Path) -> dict[str, Any]:
     """Read ``path`` as one JSON object, strictly (see the module docstring).
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from core.data import checks
 from core.data.checks import (
+    escaped,
     integer,
     number,
     number_list,
@@ -281,6 +282,12 @@ def load_recording(path: Path | str, *, check_frames: bool = True) -> Recording:
     folder = Path(path)
     try:
         return _load(folder, check_frames)
+    except RecordingError as e:
+        if escaped(str(e)) == str(e):
+            raise
+        # a path with a line break or undecodable bytes: said with escapes, on one line
+        raise RecordingError(None if e.path is None else escaped(str(e.path)),
+                             escaped(e.problem)) from None
     except OSError as e:  # a path too long, a permission, an I/O error, ...
         where = e.filename if isinstance(e.filename, str | Path) else folder
         raise RecordingError(printable(str(where)), f"cannot be read ({os_reason(e)})") from None

@@ -472,3 +472,9 @@ def test_evaluation_warns_when_truth_is_far_from_every_landmark() -> None:
     nan = evaluate(_estimates(truth, 0.0, rng), GroundTruth(np.full_like(truth, np.nan)))
     assert "all NaN" in nan["warnings"][0]
     json.dumps(far)  # still JSON-ready
+
+
+@pytest.mark.parametrize("name", ["line\nbreak", "undecodable-\udcff"])
+def test_an_odd_folder_name_is_said_on_one_printable_line(name: str, tmp_path: Path) -> None:
+    msg = _refused(tmp_path / name, "no such recording folder")
+    msg.encode("utf-8")
