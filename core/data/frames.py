@@ -5,12 +5,13 @@ that scrubbing back and forth in the app does not decode the same frame twice, a
 forward through a video decodes each frame once (no seek).
 
 Every error names the file and the frame. OpenCV's and FFmpeg's own log lines (such as
-"moov atom not found") are silenced when this module is imported, so that a failure reaches
-the user as the project's one-line message only; set ``OPENCV_LOG_LEVEL`` or
-``OPENCV_FFMPEG_LOGLEVEL`` before starting to see them again. libpng and libjpeg print their
-complaints straight to stderr, past any log level; PNG and JPEG files are therefore checked
-here (signature, header, chunk checksums, end marker) before they are handed to the decoder,
-so a truncated or corrupt file is reported by this module and never reaches it.
+"moov atom not found", or libtiff's complaints, which go through OpenCV's log) are silenced
+when this module is imported, so that a failure reaches the user as the project's one-line
+message only; set ``OPENCV_LOG_LEVEL`` or ``OPENCV_FFMPEG_LOGLEVEL`` before starting to see
+them again. libpng and libjpeg print their complaints straight to stderr, past any log level;
+PNG and JPEG files are therefore checked here (signature, header, chunk checksums, end
+marker) before they are handed to the decoder, so a truncated or corrupt file is reported by
+this module and never reaches it.
 """
 
 from __future__ import annotations
@@ -43,10 +44,10 @@ def quiet_opencv() -> None:
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", _FFMPEG_QUIET)  # read when FFmpeg starts
     if "OPENCV_LOG_LEVEL" in os.environ:
         return
-    os.environ["OPENCV_LOG_LEVEL"] = "ERROR"  # read when OpenCV loads
+    os.environ["OPENCV_LOG_LEVEL"] = "SILENT"  # read when OpenCV loads
     cv2 = sys.modules.get("cv2")
     if cv2 is not None:  # already loaded: tell it directly
-        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
 
 
 quiet_opencv()
@@ -198,8 +199,6 @@ class ImageFolderFrames(FrameSource):
                                         f"{ew}x{eh}")
 
     def _decode(self, k: int) -> np.ndarray:
-        import cv2
-
         if not 0 <= k < len(self._files):
             raise IndexError(f"frame {k} out of range 0..{len(self._files) - 1}")
         f = self._files[k]
@@ -208,7 +207,7 @@ class ImageFolderFrames(FrameSource):
             image_size(f, data)
         except _BadImage as e:
             raise RecordingError(f, f"{self.label}: frame {k}: {e}") from None
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        img = _imdecode(data)
         if img is None:
             raise RecordingError(f, f"{self.label}: frame {k}: unreadable image (corrupt or "
                                     "not an image)")
@@ -263,12 +262,22 @@ def image_size(path: Path, data: bytes) -> tuple[int, int]:
         return _jpeg_size(data)
     if suffix == ".bmp":
         return _bmp_size(data)
-    import cv2
-
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    img = _imdecode(data)
     if img is None:
         raise _BadImage("unreadable image (corrupt or not an image)")
     return int(img.shape[1]), int(img.shape[0])
+
+
+def _imdecode(data: bytes) -> np.ndarray | None:
+    """OpenCV's decoding of an image file's bytes; None where it cannot."""
+    import cv2
+
+    if not data:
+        return None
+    try:
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error:
+        return None
 
 
 def _png_size(data: bytes) -> tuple[int, int]:

@@ -478,3 +478,19 @@ def test_evaluation_warns_when_truth_is_far_from_every_landmark() -> None:
 def test_an_odd_folder_name_is_said_on_one_printable_line(name: str, tmp_path: Path) -> None:
     msg = _refused(tmp_path / name, "no such recording folder")
     msg.encode("utf-8")
+
+
+@pytest.mark.parametrize("suffix", [".png", ".jpg", ".bmp", ".tif"])
+def test_image_headers_of_every_format_give_the_size_and_catch_truncation(
+        suffix: str, tmp_path: Path, capfd: pytest.CaptureFixture) -> None:
+    from core.data.frames import image_size
+
+    img = np.random.default_rng(0).integers(0, 255, (37, 53, 3), dtype=np.uint8)
+    ok, buf = cv2.imencode(suffix, img)
+    data = buf.tobytes()
+    assert image_size(tmp_path / f"a{suffix}", data) == (53, 37)
+    with pytest.raises(ValueError):
+        image_size(tmp_path / f"a{suffix}", data[: len(data) // 2])
+    with pytest.raises(ValueError):
+        image_size(tmp_path / f"a{suffix}", b"")
+    assert capfd.readouterr().err == ""  # libtiff's complaints too: OpenCV's log is silent

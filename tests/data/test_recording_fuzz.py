@@ -254,3 +254,46 @@ def test_mutated_ground_truth_npz(pristine: Path, raw: bytes) -> None:
     for folder in _copy(pristine):
         (folder / "ground_truth.npz").write_bytes(raw)
         _loads_or_one_line(folder)
+
+
+# ---------------------------------------------------------------------------- frames
+
+
+@st.composite
+def png_mutations(draw: st.DrawFn, data: bytes) -> bytes:
+    b = bytearray(data)
+    action = draw(st.sampled_from(["flip", "truncate", "replace", "append"]))
+    if action == "flip":
+        for _ in range(draw(st.integers(1, 4))):
+            i = draw(st.integers(0, len(b) - 1))
+            b[i] ^= 1 << draw(st.integers(0, 7))
+    elif action == "truncate":
+        del b[draw(st.integers(0, len(b) - 1)):]
+    elif action == "replace":
+        b = bytearray(draw(st.binary(max_size=64)))
+    else:
+        b += draw(st.binary(min_size=1, max_size=16))
+    return bytes(b)
+
+
+@settings(SETTINGS, suppress_health_check=[HealthCheck.too_slow,
+                                           HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_mutated_image_frame(pristine: Path, data: st.DataObject,
+                             capfd: pytest.CaptureFixture) -> None:
+    frame = sorted((pristine / "cam2").glob("*.png"))[FRAMES // 2]
+    raw = data.draw(png_mutations(frame.read_bytes()))
+    for folder in _copy(pristine):
+        (folder / "cam2" / frame.name).write_bytes(raw)
+        _loads_or_one_line(folder)
+        rec = None
+        try:
+            rec = load_recording(folder, check_frames=False)
+            rec.image(2, FRAMES // 2)  # the tracker's reading
+        except RecordingError as e:
+            assert "\n" not in str(e) and frame.name in str(e) and f"frame {FRAMES // 2}" \
+                in str(e)
+        finally:
+            if rec is not None:
+                rec.close()
+    assert capfd.readouterr().err == ""  # no decoder's complaint reaches stderr
