@@ -63,16 +63,19 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_warnings(warnings: Sequence[str]) -> None:
+    """The loader's (or the evaluation's) warnings, one ``warning:`` line each on stderr."""
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+
+
 def _cmd_info(args: argparse.Namespace) -> int:
     from core.data import load_recording
 
     rec = load_recording(args.recording)
     try:
         print(rec.summary())
-        missing = rec.signals.missing_frames
-        if missing.size:
-            print(f"warning: {missing.size} frame(s) lack a pressure sample; the tracker "
-                  "interpolates them", file=sys.stderr)
+        _print_warnings(rec.warnings)
     finally:
         rec.close()
     return 0
@@ -88,7 +91,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     bar = ProgressBar(f"synth {args.scenario}")
     try:
         out = write_scenario(Path(args.out), args.scenario, args.seed, overwrite=args.overwrite,
-                             progress=bar, frame_count=args.frames)
+                             progress=bar, frame_count=args.frames,
+                             pressure=not args.no_pressure)
     except ConfigError as e:
         option = {"seed": "--seed", "frame_count": "--frames"}.get(e.name or "", e.name)
         raise ConfigError(option, e.problem) from None
@@ -121,6 +125,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
     staged.check()
     rec = load_recording(args.recording)
     try:
+        _print_warnings(rec.warnings)
         for r in occl:
             if r.stop > rec.frame_count:
                 raise HeartTrackerError(f"--occlude {r}: the recording has {rec.frame_count} "
@@ -161,6 +166,7 @@ def _print_metrics(m: dict[str, Any]) -> None:
     if m["occluded_frames"]:
         print(f"occlusion bridging over {m['occluded_frames']} frames: "
               f"{m['occlusion_bridging_error_mm']['mean']:.3f} mm mean")
+    _print_warnings(m.get("warnings", ()))
     t = m["time_per_frame_ms"]["total"]
     print(f"time per frame {t['median']:.2f} ms median, {t['p99']:.2f} ms p99; "
           f"initialization {m['initialization_s']:.2f} s")
@@ -361,6 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "a run renders at most 64 GiB of images)")
     s.add_argument("--overwrite", action="store_true",
                    help="replace an existing recording in OUT")
+    s.add_argument("--no-pressure", action="store_true",
+                   help="write no pressure column (a recording without pressure; the ECG stays)")
     s.set_defaults(func=_cmd_synth)
 
     s = sub.add_parser("track", help="track a recording and write estimates.npz (and "

@@ -193,7 +193,7 @@ def _old_entries(folder: Path) -> list[str]:
 def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *,
                    overwrite: bool = False,
                    progress: Callable[[int, int], None] | None = None,
-                   frame_count: int | None = None) -> Path:
+                   frame_count: int | None = None, pressure: bool = True) -> Path:
     """Write the synthetic recording of ``scenario`` with ``seed`` into folder ``out``.
 
     Everything is checked before the world is built (the seed, the frame count against
@@ -218,6 +218,9 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
         Called after every frame.
     frame_count : int, optional
         Number of frames, overriding the scenario's duration (short test recordings).
+    pressure : bool
+        Write the measured pressure column; False writes a recording without pressure (the
+        ECG column and the true pressure in the ground truth stay).
 
     Returns
     -------
@@ -254,7 +257,9 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
                 raise OutputError(out / name, "is in the way of the new recording and is not "
                                               "part of an earlier one; move it away or choose "
                                               "another folder")
-        meta = {"synthetic": {"scenario": cfg.name, "seed": seed,
+        signals = world.signals if pressure else dataclasses.replace(
+            world.signals, pressure_kpa=np.full(n, np.nan))
+        meta = {"synthetic": {"scenario": cfg.name, "seed": seed, "pressure": bool(pressure),
                               "config": json.loads(json.dumps(dataclasses.asdict(cfg)))}}
         writer = RecordingWriter(staged.path(), fps=cfg.fps, cameras=world.cameras,
                                  markers=MarkerSpec(diameter_mm=cfg.heart.marker_diameter_mm),
@@ -266,7 +271,7 @@ def write_scenario(out: Path | str, scenario: str | ScenarioConfig, seed: int, *
             _render_all(scene, writer, n, progress)
         finally:
             cv2.setNumThreads(threads)
-        folder = writer.close(world.signals, world.ground_truth)
+        folder = writer.close(signals, world.ground_truth)
         _make_npz_deterministic(folder / DEFAULT_GROUND_TRUTH)
         staged.commit()
     return out
