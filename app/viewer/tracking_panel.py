@@ -45,6 +45,7 @@ from core.data import Recording
 from core.data.estimates import write_estimates
 from core.errors import HeartTrackerError, TrackingError
 from core.tracking.config import TrackingConfig
+from core.tracking.live import LIVE_BOUNDS, check_live
 from core.tracking.occlusion import FrameRange
 from core.tracking.session import TrackingSession
 
@@ -86,6 +87,7 @@ class TrackingPanel:
         self._table_md = ""
         self._ids: tuple[int, ...] = ()
         self._ranges: dict[int, tuple[float, float]] = {}
+        self._occ_n_good = 80  # the last accepted "occlude next N frames"
 
     # ------------------------------------------------------------------ GUI
 
@@ -122,7 +124,9 @@ class TrackingPanel:
                     hint="What a click on a camera image in the 3D view does")
                 self.table_md = gui.add_markdown("No landmarks yet.")
             with tabs.add_tab("Occlusion", viser.Icon.EYE_OFF):
-                self.occ_n = gui.add_number("Frames", 80, min=1, step=1)
+                occ = LIVE_BOUNDS["occlusion_frames"]
+                self.occ_n = gui.add_number("Frames", 80, min=int(occ.low), max=int(occ.high),
+                                            step=1)
                 self.occ_next = gui.add_button("Occlude next N frames",
                                                icon=viser.Icon.EYE_OFF)
                 self.occ_range = gui.add_text("Range A:B", "", hint="Frames A to B-1")
@@ -133,14 +137,24 @@ class TrackingPanel:
                 self.occ_clear = gui.add_button("Clear occlusions", color="gray")
                 self.occ_md = gui.add_markdown("Occlusions: none")
             with tabs.add_tab("Noise", viser.Icon.ADJUSTMENTS):
-                self.noise_process = gui.add_text("Process (kPa²)", "",
-                                                  hint="Variance of the pressure noise")
-                self.noise_meas = gui.add_text("Measurement (mm²)", "",
-                                               hint="Variance per coordinate of a 3D point")
-                self.noise_state = gui.add_text("State (mm²)", "",
-                                                hint="Model-mismatch state noise")
-                self.horizon = gui.add_slider("Horizon (frames)", min=0, max=30, step=1,
-                                              initial_value=int(min(self.config.horizon, 30)))
+                proc = LIVE_BOUNDS["process_noise_kpa2"]
+                scale = LIVE_BOUNDS["measurement_scale"]
+                state = LIVE_BOUNDS["state_noise_mm2"]
+                hor = LIVE_BOUNDS["horizon_frames"]
+                self.noise_process = gui.add_number(
+                    "Process (kPa²)", 0.0, min=0.0, max=proc.high, step=1e-6,
+                    hint="Variance of the pressure noise (identified by the initialization)")
+                self.noise_meas = gui.add_number(
+                    "Measurement (× R)", 1.0, min=scale.low, max=scale.high, step=1e-3,
+                    hint="Scales the identified 3x3 measurement covariance R: each axis "
+                         "alike, so its shape (which axis is noisier) stays")
+                self.noise_meas_md = gui.add_markdown("")
+                self.noise_state = gui.add_number(
+                    "State (mm²)", 0.0, min=0.0, max=state.high, step=1e-9,
+                    hint="Model-mismatch state noise per step (identified)")
+                self.horizon = gui.add_slider(
+                    "Horizon (frames)", min=int(hor.low), max=int(hor.high), step=1,
+                    initial_value=int(min(self.config.horizon, hor.high)))
             with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
                 self.plot_md = gui.add_markdown("Select a landmark (Landmarks tab).")
                 self.plots = [self._new_plot(f"{a} (mm) over time (s)") for a in AXES]
@@ -169,8 +183,9 @@ class TrackingPanel:
         self.occ_next.on_click(self._on_occlude_next)
         self.occ_range_btn.on_click(self._on_occlude_range)
         self.occ_clear.on_click(lambda ev: self._submit(self._clear_occlusions, ev.client))
-        for h in (self.noise_process, self.noise_meas, self.noise_state):
-            h.on_update(self._on_noise)
+        self.noise_process.on_update(lambda ev: self._on_noise(ev, "process_kpa2"))
+        self.noise_meas.on_update(lambda ev: self._on_noise(ev, "measurement_scale"))
+        self.noise_state.on_update(lambda ev: self._on_noise(ev, "state_mm2"))
         self.horizon.on_update(self._on_horizon)
         def save(client: viser.ClientHandle | None) -> None:
             self._save(client)
@@ -349,11 +364,7 @@ class TrackingPanel:
         self.reset_btn.disabled = False
         self.save_btn.disabled = False
         self.params_md.content = summary_markdown(summary)
-        self.noise_process.value = f"{session.process_noise_kpa2:.4g}"  # type: ignore[misc]
-        self.noise_meas.value = (  # type: ignore[misc]
-            f"{float(np.mean(np.diag(session.measurement_cov_mm2))):.4g}")
-        self.noise_state.value = f"{session.state_noise_mm2:.4g}"  # type: ignore[misc]
-        self.horizon.value = int(min(session.horizon, 30))  # type: ignore[misc]
+        self._show_settings(session)
         self._update_matches()
         self.app.set_annotator("tracking", self.annotator)
 
@@ -455,36 +466,30 @@ class TrackingPanel:
 
     def _occlude(self, r: FrameRange, client: viser.ClientHandle | None) -> None:
         s = self._tracking_session()
-        first = s.first_tracked_frame
-        if r.stop <= first:
-            raise TrackingError(
-                f"frames {r.start}..{r.stop - 1} belong to the initialization window (tracking "
-                f"starts at frame {first}); occlude frames from {first} on")
-        start = max(r.start, first)
-        rewound = start <= s.frame
-        if rewound:  # frames tracked already: go back and track them again, occluded
-            s.rewind(start)
-            if self.annotator is not None:
-                self.annotator.forget_from(start)
         cams = self._cameras_checked()
-        if cams:
-            for c in cams:
-                s.occlusions.add_camera(c, r)
-        else:
-            s.occlusions.add_total(r)
+        again = s.occlude(r, cams)  # frames tracked already are tracked again
+        if again is not None and self.annotator is not None:
+            self.annotator.forget_from(again)  # the results drawn of them are gone
+        start = max(r.start, s.first_tracked_frame)
         self.occ_md.content = f"Occlusions: {s.occlusions.describe()}"
         who = ("cameras " + ", ".join(s.recording.cameras[c].name for c in cams)) if cams \
             else "all cameras"
-        note = (f"; tracking went back to frame {start} to track them again (landmark "
-                 "changes made after that frame are undone)" if rewound else "")
+        note = (f"; tracking went back to frame {again} to track them again (landmark "
+                "changes made after that frame are undone)" if again is not None else "")
         self._notify(client, "Occlusion added", f"frames {start}..{r.stop - 1}, {who}{note}")
-        if rewound:
-            self.app.worker.seek(start)
+        if again is not None:
+            self.app.worker.seek(again)
 
     def _on_occlude_next(self, event: viser.GuiEvent) -> None:
-        n = int(self.occ_n.value)
+        value = self.occ_n.value
 
         def task(client: viser.ClientHandle | None) -> None:
+            try:
+                n = int(check_live("occlusion_frames", value))
+            except TrackingError:
+                self.occ_n.value = self._occ_n_good  # type: ignore[misc]
+                raise
+            self._occ_n_good = n
             s = self._tracking_session()
             a = max(s.frame, self.app.current_frame) + 1
             if a >= s.frame_count:
@@ -501,29 +506,49 @@ class TrackingPanel:
 
     def _clear_occlusions(self, client: viser.ClientHandle | None) -> None:
         s = self._tracking_session()
-        s.occlusions.clear()
+        s.clear_occlusions()
         self.occ_md.content = "Occlusions: none"
         self._notify(client, "Occlusions cleared", "every measurement is used again")
 
-    def _on_noise(self, event: viser.GuiEvent) -> None:
-        if event.client is None:
+    def _show_settings(self, session: TrackingSession) -> None:
+        """The live settings' widgets show the session's values (the filter's noise)."""
+        R = session.measurement_cov_mm2
+        self.noise_process.value = session.process_noise_kpa2  # type: ignore[misc]
+        self.noise_meas.value = round(session.measurement_scale, 6)  # type: ignore[misc]
+        self.noise_state.value = session.state_noise_mm2  # type: ignore[misc]
+        self.noise_meas_md.content = (
+            "R per axis (mm²): " + " · ".join(f"{a} {v:.3g}" for a, v in
+                                               zip(AXES, np.diag(R), strict=True)))
+        self.horizon.value = int(session.horizon)  # type: ignore[misc]
+
+    def _on_noise(self, event: viser.GuiEvent, which: str) -> None:
+        """One noise field changed: only its value goes to the session (which checks it);
+        a refused value is notified and every field shows the session's values again."""
+        if event.client is None:  # the app set it
             return
-        texts = (self.noise_process.value, self.noise_meas.value, self.noise_state.value)
+        value = {"process_kpa2": self.noise_process, "measurement_scale": self.noise_meas,
+                 "state_mm2": self.noise_state}[which].value
 
         def task(client: viser.ClientHandle | None) -> None:
             s = self._tracking_session()
             try:
-                p, m, q = (float(t) for t in texts)
-            except ValueError:
-                raise TrackingError(f"noise variances must be numbers, got {texts}") from None
-            s.set_noise(process_kpa2=p, measurement_mm2=m, state_mm2=q)
+                s.set_noise(**{which: value})
+            finally:
+                self._show_settings(s)
         self._submit(task, event.client)
 
     def _on_horizon(self, event: viser.GuiEvent) -> None:
         if event.client is None:
             return
-        k = int(self.horizon.value)
-        self._submit(lambda c: self._tracking_session().set_horizon(k), event.client)
+        k = self.horizon.value
+
+        def task(client: viser.ClientHandle | None) -> None:
+            s = self._tracking_session()
+            try:
+                s.set_horizon(k)
+            finally:
+                self.horizon.value = int(s.horizon)  # type: ignore[misc]
+        self._submit(task, event.client)
 
     # ------------------------------------------------------------------ export
 

@@ -36,7 +36,7 @@ Choices made here (the paper gives only the textbook equations):
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -71,11 +71,12 @@ if TYPE_CHECKING:
 class FilterConfig:
     """Options of :class:`KalmanFilter`.
 
+    The noise itself is not an option: it lives in the filter (``process_cov``,
+    ``measurement_cov``, ``state_noise_mm2``, and Q and R made of them), set at construction
+    and changed with :meth:`KalmanFilter.set_noise`.
+
     Attributes
     ----------
-    state_noise_mm2 : float
-        Extra process noise ``q`` (mm^2 per step) added to the diagonal of Q on the states in
-        ``state_noise_mask`` (the displacement part): covers model mismatch. 0 = off.
     cache_gains : bool
         Use stored steady-state gains per visibility pattern once the covariance converged.
     convergence_tol : float
@@ -86,14 +87,11 @@ class FilterConfig:
         each costs two n x n matrices.
     """
 
-    state_noise_mm2: float = 0.0
     cache_gains: bool = True
     convergence_tol: float = 1e-10
     max_cached_patterns: int = 16
 
     def __post_init__(self) -> None:
-        if not self.state_noise_mm2 >= 0:
-            raise EstimationError(f"state_noise_mm2 must be >= 0, got {self.state_noise_mm2}")
         if not 0 < self.convergence_tol < 1:
             raise EstimationError(f"convergence_tol must lie in (0, 1), got {self.convergence_tol}")
         if self.max_cached_patterns < 1:
@@ -132,7 +130,10 @@ class KalmanFilter:
     landmark_rows : mapping of int to (3, n) float64, optional
         Initial landmarks: id -> its three rows of H (x, y, z).
     state_noise_mask : (n,) bool, optional
-        States that get the extra state noise ``config.state_noise_mm2``; all when omitted.
+        States that get the extra state noise ``state_noise_mm2``; all when omitted.
+    state_noise_mm2 : float
+        Extra process noise ``q`` (mm^2 per step) added to the diagonal of Q on the states in
+        ``state_noise_mask`` (the displacement part): covers model mismatch. 0 = off.
     config : FilterConfig
         Options.
     reduction : ReducedModel, optional
@@ -143,6 +144,15 @@ class KalmanFilter:
     A, Q : (k, k) float64
         Transition and process-noise covariance in the filter's own coordinates (k = n
         without a reduction).
+    R : (3, 3) float64
+        Covariance of one landmark's 3D measurement, mm^2 (``measurement_cov``).
+    process_cov : (p, p) float64
+        Covariance Cw of the input noise (kPa^2 for a pressure input).
+    state_noise_mm2 : float
+        The extra state noise q, mm^2 per step.
+
+    The noise has this one home: whoever needs R or Q (a gate, a display) reads it here;
+    :meth:`set_noise` changes it.
     last_update : UpdateResult or None
         Diagnostics of the last measurement update (posterior, innovation, S, gain, NIS).
     used_cached_gain : bool
@@ -169,6 +179,7 @@ class KalmanFilter:
         *,
         landmark_rows: Mapping[int, ArrayLike] | None = None,
         state_noise_mask: ArrayLike | None = None,
+        state_noise_mm2: float = 0.0,
         config: FilterConfig = FilterConfig(),
         reduction: ReducedModel | None = None,
     ) -> None:
@@ -205,7 +216,7 @@ class KalmanFilter:
             self._x, self._P = reduction.reduce_state(x0_arr, P0_arr)
         self.n = self._A.shape[0]
         self.A = self._A
-        self._set_noise_matrices(process_cov, measurement_cov)
+        self._set_noise_matrices(process_cov, measurement_cov, state_noise_mm2)
         # landmarks
         self._ids: list[int] = []
         self._index: dict[int, int] = {}
@@ -229,25 +240,44 @@ class KalmanFilter:
     # ---- configuration ----------------------------------------------------------------------
 
     def _set_noise_matrices(
-        self, process_cov: ArrayLike | float, measurement_cov: ArrayLike | float
+        self,
+        process_cov: ArrayLike | float,
+        measurement_cov: ArrayLike | float,
+        state_noise_mm2: float,
     ) -> None:
-        self.process_cov = as_covariance(
-            process_cov, "process_cov", self.n_inputs, semidefinite=True
-        )
-        self.measurement_cov = as_covariance(measurement_cov, "measurement_cov", 3)
+        """Check the noise and make Q and R of it; nothing changes when a check fails."""
+        q = float(state_noise_mm2)
+        if not (np.isfinite(q) and q >= 0):
+            raise EstimationError(f"state_noise_mm2 must be a finite variance >= 0, got {q}")
+        Cw = as_covariance(process_cov, "process_cov", self.n_inputs, semidefinite=True)
+        R = as_covariance(measurement_cov, "measurement_cov", 3)
         # Q = B Cw Bᵀ (+ q diag(mask)), precomputed once
-        Q = self._B @ self.process_cov @ self._B.T
-        q = self.config.state_noise_mm2
+        Q = self._B @ Cw @ self._B.T
         if q > 0:
             if self._reduction is None:
                 Q[np.diag_indices(self.n)] += q * self._mask
             else:
                 W = self._reduction.W
                 Q += q * (W.T * self._mask) @ W
+        R_inv = np.asarray(np.linalg.inv(R), dtype=np.float64)
+        log_det_R = float(np.linalg.slogdet(R)[1])
+        if not (np.all(np.isfinite(Q)) and np.all(np.isfinite(R_inv)) and np.isfinite(log_det_R)):
+            raise EstimationError("the noise covariances overflow or underflow float64; give "
+                                  "variances of a plausible size")
+        self.process_cov = Cw
+        self.measurement_cov = R
+        self.state_noise_mm2 = q
         self.Q = 0.5 * (Q + Q.T)
         self._R_memo: dict[int, FloatArray] = {}
-        self._R_block_inv = np.asarray(np.linalg.inv(self.measurement_cov), dtype=np.float64)
-        self._log_det_R_block = float(np.linalg.slogdet(self.measurement_cov)[1])
+        self._R_block_inv = R_inv
+        self._log_det_R_block = log_det_R
+
+    @property
+    def R(self) -> FloatArray:
+        """(3, 3) float64, mm^2: one landmark's measurement covariance (read-only view)."""
+        view = self.measurement_cov.view()
+        view.setflags(write=False)
+        return view
 
     def _block_R(self, m: int) -> FloatArray:
         """(3m, 3m) block-diagonal measurement covariance of m landmarks (memoized)."""
@@ -263,15 +293,13 @@ class KalmanFilter:
     ) -> None:
         """Change the noise: input (kPa^2), measurement (mm^2), state noise q (mm^2).
 
-        None keeps a value. Stored steady-state gains are cleared.
+        None keeps a value. Stored steady-state gains are cleared. All or nothing: a value
+        that fails its check raises :class:`EstimationError` and the noise stays as it was.
         """
-        if state_noise_mm2 is not None:
-            if state_noise_mm2 < 0:
-                raise EstimationError("state_noise_mm2 must be >= 0")
-            self.config = replace(self.config, state_noise_mm2=float(state_noise_mm2))
         self._set_noise_matrices(
             self.process_cov if process_cov is None else process_cov,
             self.measurement_cov if measurement_cov is None else measurement_cov,
+            self.state_noise_mm2 if state_noise_mm2 is None else state_noise_mm2,
         )
         self._clear_cache()
 

@@ -77,6 +77,32 @@ class TrackingConfig:
     frames (each candidate is then followed on every frame in a small window)."""
     two_view_fallback: bool = True
     """Reconstruct markers that only two cameras see (flagged, larger covariance)."""
+    lost_after_s: float = 0.5
+    """A landmark counts as lost after this long without an accepted measurement, s (and
+    after at least 3 frames); before that it is predicted."""
+    residual_refit_s: float = 1.0
+    """With ``residual_states``: the landmarks' coloured model error is fitted after this
+    much tracking and then again every this long, s (at least 30 frames)."""
+    residual_window_refits: int = 4
+    """With ``residual_states``: each fit uses the last this many refit periods."""
+    carrier_noise_checks_per_s: float = 6.0
+    """With ``adapt_carrier_noise``: how often per second the carrier's unexplained motion is
+    measured again, 1/s (at least 5 frames apart)."""
+    carrier_noise_window_s: float = 4.0
+    """With ``adapt_carrier_noise``: the measured frames it is measured over, s (at least 30
+    frames)."""
+    beat_refresh_s: float = 0.5
+    """With a ``horizon``: the beat period of the pressure forecast is found again this often,
+    s (the forecast repeats the pressure of one beat earlier)."""
+    beat_window_s: float = 6.0
+    """With a ``horizon``: the beat period is the median over the last this long, s."""
+    beat_fallback_s: float = 0.8
+    """With a ``horizon``: the beat period assumed while the pressure shows fewer than two
+    beats, s."""
+    joining_states_kept: int = 120
+    """Filtered states of this many recent frames are kept for a marker that joins (its rest
+    position subtracts the model displacement over its measured frames), frames; at least
+    ``join_after_frames``."""
 
     def __post_init__(self) -> None:
         if self.init_beats < 1:

@@ -103,7 +103,8 @@ def measure_frame(
     images : C (H, W, 3) uint8 BGR images, or None for a total occlusion
     predicted_mm : (L, 3) float64, mm, world: predicted landmark positions
     predicted_cov_mm2 : (L, 3, 3) float64, mm^2: their covariances
-    measurement_cov_mm2 : (3, 3) float64, mm^2: the filter's measurement covariance
+    measurement_cov_mm2 : (3, 3) float64, mm^2: the filter's measurement covariance R (the
+        gate's, and a three-view measurement's)
     blocked : (C,) bool: cameras whose images are withheld
     """
     t0 = time.perf_counter()
@@ -179,12 +180,12 @@ def _with_radius(v: CameraView, radius: float) -> CameraView:
 
 
 def kalman_update(kf: KalmanFilter, ids: np.ndarray, rest_mm: np.ndarray,
-                  outcome: StepOutcome, measurement_cov_mm2: np.ndarray) -> None:
+                  outcome: StepOutcome) -> None:
     """Fuse the accepted measurements (as displacements from the rest positions).
 
-    Three-view measurements use the filter's own measurement covariance, so that the
+    Three-view measurements use the filter's own measurement covariance R, so that the
     steady-state gains per visibility pattern apply; a frame with a two-view point passes
-    per-measurement covariances.
+    per-measurement covariances (the filter's R plus the fallback's own, as gated).
     """
     ok = np.isfinite(outcome.measurement[:, 0])
     if not ok.any():

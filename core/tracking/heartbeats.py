@@ -91,3 +91,58 @@ def initialization_window(time_s: np.ndarray, pressure_kpa: np.ndarray, *, beats
             "pressure column of signals.csv, or set the initialization window in frames"
         )
     return int(onsets[0]), int(onsets[beats])
+
+
+class PressureForecast:
+    """The model's input over the next frames as a tracker knows it at frame ``k``.
+
+    The future is not measured yet: the pressure of one heartbeat earlier stands for it (the
+    cardiac cycle repeats), with the beat period taken from the recent pressure signal
+    (:func:`beat_onsets` over the last ``window_s``; ``fallback_s`` when it shows fewer than
+    two beats). Finding the period costs a smoothing and a peak search, so it is found again
+    only every ``refresh_s``: the caller keeps the last ``(frame found, period)`` (it belongs
+    to the tracking state, which can go back) and hands it in.
+
+    Parameters
+    ----------
+    time_s : (T,) float64, s
+        Frame times.
+    pressure_kpa : (T,) float64, kPa
+        The measured pressure (gaps filled).
+    input_kpa : (T,) float64, kPa
+        The model's input of each frame's step (what is forecast).
+    dt_s : float
+        The frame period, s.
+    refresh_s, window_s, fallback_s : float
+        See above, s.
+    """
+
+    def __init__(self, time_s: np.ndarray, pressure_kpa: np.ndarray, input_kpa: np.ndarray,
+                 dt_s: float, *, refresh_s: float = 0.5, window_s: float = 6.0,
+                 fallback_s: float = 0.8) -> None:
+        self.time_s = time_s
+        self.pressure_kpa = pressure_kpa
+        self.input_kpa = input_kpa
+        self.dt_s = dt_s
+        self.refresh_s = refresh_s
+        self.window_s = window_s
+        self.fallback_s = fallback_s
+
+    def beat_period(self, k: int, cached: tuple[int, int] | None) -> tuple[int, int]:
+        """``(frame found, period in frames)`` at frame ``k``: ``cached`` while recent."""
+        dt = self.dt_s
+        if cached is not None and k - cached[0] < max(1, int(round(self.refresh_s / dt))):
+            return cached
+        lo = max(0, k - int(round(self.window_s / dt)))
+        on = beat_onsets(self.time_s[lo:k + 1], self.pressure_kpa[lo:k + 1])
+        if on.size >= 2:
+            period = max(1, int(round(np.median(np.diff(on)))))
+        else:
+            period = max(1, int(round(self.fallback_s / dt)))
+        return (k, period)
+
+    def future(self, k: int, horizon: int, period_frames: int) -> np.ndarray:
+        """(horizon,) float64, kPa: the input of frames k+1..k+horizon, one beat earlier."""
+        idx = np.arange(k + 1, k + horizon + 1) - period_frames
+        idx = np.clip(idx, 0, k)
+        return self.input_kpa[idx]

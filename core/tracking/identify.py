@@ -29,7 +29,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from core.errors import IdentificationError
-from core.estimation import FilterConfig, KalmanFilter, identify_process_noise
+from core.estimation import KalmanFilter, identify_process_noise
 from core.model.carrier import CarrierMotion, fit_carrier
 from core.model.identification import identify_parameters
 from core.model.state_space import HeartModel
@@ -182,7 +182,7 @@ def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
                         np.eye(n) * config.initial_cov_mm2,
                         landmark_rows={j: rows[3 * j:3 * j + 3] for j in range(refs.shape[0])},
                         state_noise_mask=system.displacement_mask(),
-                        config=FilterConfig(state_noise_mm2=1e-8),
+                        state_noise_mm2=1e-8,
                         reduction=system.reduction)
 
     def make_filter(q_state: float, q_affine: float) -> KalmanFilter:

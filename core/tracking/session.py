@@ -4,10 +4,16 @@ State machine ``idle -> initializing -> tracking`` (the paper's Fig. 2).
 :meth:`start_initialization` runs the automatic initialization
 (:mod:`core.tracking.initialization`), then :meth:`step` processes one frame after the other
 with the physics-based loop (:mod:`core.tracking.frame_step`). Landmarks can be added (from
-a pixel in a camera view or a 3D point), dropped and replaced at any time; markers that were
-lost during initialization or attached later are found by the measurement-based tracker
-running alongside and join automatically. Occlusions are simulated through
-:attr:`occlusions`; noise covariances and the prediction horizon can be changed live.
+a pixel in a camera view or a 3D point, :mod:`core.tracking.picking`), dropped and replaced
+at any time; markers that were lost during initialization or attached later are found by the
+measurement-based tracker running alongside (:mod:`core.tracking.discovery`) and join
+automatically (:mod:`core.tracking.joining`). Occlusions are simulated with :meth:`occlude`
+(frames tracked already are tracked again); the noise and the prediction horizon can be
+changed live, within :data:`core.tracking.live.LIVE_BOUNDS`.
+
+Everything the per-frame loop changes is one :class:`LoopState`: a snapshot (to go back to,
+:meth:`rewind`) is one copy of it. The noise lives in the filter alone (its ``Q`` and
+``R``): the session reads it there and changes it there.
 
 The session is thread-safe: every public method takes one lock, so the app may call it from
 viser's callbacks while a worker thread steps it.
@@ -19,21 +25,21 @@ import copy
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
 from typing import Any, Literal
 
 import numpy as np
 
 from core.data.estimates import TrackerEstimates
 from core.data.recording import Recording
-from core.errors import ModelError, TrackingError
-from core.estimation import FilterConfig, KalmanFilter
+from core.errors import EstimationError, TrackingError
+from core.estimation import KalmanFilter
 from core.model.state_space import HeartModel
 from core.tracking.carrier_noise import CarrierNoise
 from core.tracking.config import TrackingConfig
 from core.tracking.discovery import MarkerDiscovery
-from core.tracking.frame_step import MeasureConfig, StepOutcome, kalman_update, measure_frame
+from core.tracking.frame_step import MeasureConfig
+from core.tracking.heartbeats import PressureForecast
 from core.tracking.history import FrameRecord, RunHistory
 from core.tracking.identify import identify_all
 from core.tracking.initialization import (
@@ -45,14 +51,21 @@ from core.tracking.initialization import (
     find_window,
     select_landmarks,
 )
+from core.tracking.joining import join_numerics
 from core.tracking.landmarks import Landmark, LandmarkRegistry, LandmarkSource
-from core.tracking.occlusion import OcclusionSchedule
+from core.tracking.live import check_live
+from core.tracking.loop import FrameResult, LoopContext, LoopState, track_frame
+from core.tracking.occlusion import FrameRange, OcclusionSchedule
+from core.tracking.picking import marker_at_pixel, marker_near_point, recent_measurements
 from core.tracking.residuals import ResidualStates
 from core.tracking.system import TrackingSystem, step_inputs
 from core.vision.camera import Camera
-from core.vision.correspondence import CorrespondenceConfig, find_correspondences
+from core.vision.correspondence import CorrespondenceConfig
 from core.vision.detection import MarkerDetector
 from core.vision.rig import Rig
+
+__all__ = ["SNAPSHOTS_KEPT", "SNAPSHOT_EVERY", "FrameResult", "LoopState", "SessionState",
+           "TrackingSession"]
 
 SessionState = Literal["idle", "initializing", "tracking"]
 
@@ -62,30 +75,6 @@ re-tracks at most this many frames)."""
 SNAPSHOTS_KEPT = 100
 """Snapshots kept (the initialization's is kept apart): 3000 frames back at 30 fps, about
 0.2 MB each on the sample; going back further re-tracks from the initialization."""
-
-
-@dataclass(frozen=True, eq=False)
-class FrameResult:
-    """One processed frame, for the app and the command line.
-
-    Attributes
-    ----------
-    record : FrameRecord: the numbers that go into ``estimates.npz``
-    states : list of str: "tracked" / "predicted" / "lost" per landmark, in id order
-    n_views : (L,) int64: views of the accepted measurement (0: none)
-    outcome : StepOutcome or None: detections and projected predictions per camera
-    timings_ms : dict of stage -> ms (and "total")
-    """
-
-    record: FrameRecord
-    states: list[str]
-    n_views: np.ndarray
-    outcome: StepOutcome | None
-    timings_ms: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def frame(self) -> int:
-        return self.record.frame
 
 
 class TrackingSession:
@@ -105,56 +94,54 @@ class TrackingSession:
     def __init__(self, recording: Recording, config: TrackingConfig | None = None, *,
                  history_frames: int | None = None) -> None:
         self.recording = recording
-        self.config = config or TrackingConfig()
+        self.config = cfg = config or TrackingConfig()
         self.rig = Rig([Camera.from_calibration(c) for c in recording.cameras])
         self.detector = MarkerDetector(self.rig, recording.markers)
-        self.corr_config = CorrespondenceConfig(two_view=self.config.two_view_fallback,
-                                                gate_probability=self.config.gate_probability)
+        self.corr_config = CorrespondenceConfig(two_view=cfg.two_view_fallback,
+                                                gate_probability=cfg.gate_probability)
         self.pressure_kpa = recording.signals.pressure_filled()
         if not np.all(np.isfinite(self.pressure_kpa)):
             raise TrackingError(f"{recording.path}: signals.csv holds no pressure samples; the "
                                 "physical model is driven by the measured pressure")
         # the model's input of each frame's step (see core.tracking.system.step_inputs)
-        self.input_kpa = step_inputs(self.pressure_kpa, self.config.pressure_hold)
+        self.input_kpa = step_inputs(self.pressure_kpa, cfg.pressure_hold)
         self.time_s = recording.signals.time_s
         self.dt_s = 1.0 / recording.fps
+        self.forecast = PressureForecast(self.time_s, self.pressure_kpa, self.input_kpa,
+                                         self.dt_s, refresh_s=cfg.beat_refresh_s,
+                                         window_s=cfg.beat_window_s,
+                                         fallback_s=cfg.beat_fallback_s)
         self.occlusions = OcclusionSchedule()
         self.history = RunHistory(max_frames=history_frames)
-        self.landmarks = LandmarkRegistry()
         self.state: SessionState = "idle"
-        self.frame = -1
         self.report: InitializationReport | None = None
         self.model: HeartModel | None = None
-        self.kf: KalmanFilter | None = None
         self.system: TrackingSystem | None = None
-        self.measurement_cov_mm2 = np.eye(3) * (self.config.measurement_noise_mm2 or 0.01)
-        self.process_noise_kpa2 = self.config.process_noise_kpa2 or 1.0
-        self.state_noise_mm2 = self.config.state_noise_mm2 or 0.0
         self._affine_identified_mm2 = 0.0
-        self.horizon = self.config.horizon
+        self.horizon = int(cfg.horizon)
         self.messages: deque[str] = deque(maxlen=50)
         self._lock = threading.RLock()
-        self._discovery: MarkerDiscovery | None = None
-        self.residuals: ResidualStates | None = None
-        self.carrier_noise: CarrierNoise | None = None
-        self._measure_cfg = MeasureConfig(window_sigmas=self.config.window_sigmas,
-                                          gate_probability=self.config.gate_probability)
-        self._state_means: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=120)
-        self._lags = np.zeros(0)
-        self._lags_frame = -1
-        self._beat_period: tuple[int, int] | None = None  # (frame found, period in frames)
-        self._last_result: FrameResult | None = None
-        # the state after some processed frames, to go back to (see rewind)
-        self._snapshots: deque[tuple[int, dict[str, Any]]] = deque(maxlen=SNAPSHOTS_KEPT)
+        self._loop = LoopState(state_means=deque(maxlen=max(cfg.joining_states_kept,
+                                                            cfg.join_after_frames)))
+        self._measure_cfg = MeasureConfig(window_sigmas=cfg.window_sigmas,
+                                          gate_probability=cfg.gate_probability)
+        # the loop's state after some processed frames, to go back to (see rewind)
+        self._snapshots: deque[tuple[int, LoopState]] = deque(maxlen=SNAPSHOTS_KEPT)
         self._first_tracked = -1
-        self._initial_snapshot: dict[str, Any] = {}
-        self._lost_after = max(3, int(round(0.5 / self.dt_s)))
+        self._initial_snapshot: LoopState | None = None
+        self._lost_after = max(3, int(round(cfg.lost_after_s / self.dt_s)))
+        self._context: LoopContext | None = None  # once the model is identified
 
     # ------------------------------------------------------------------ properties
 
     @property
     def frame_count(self) -> int:
         return self.recording.frame_count
+
+    @property
+    def frame(self) -> int:
+        """The last processed frame (-1 before the initialization)."""
+        return self._loop.frame
 
     @property
     def finished(self) -> bool:
@@ -168,7 +155,24 @@ class TrackingSession:
 
     @property
     def last_result(self) -> FrameResult | None:
-        return self._last_result
+        return self._loop.last_result
+
+    @property
+    def kf(self) -> KalmanFilter | None:
+        """The filter (None before the initialization); the home of the noise."""
+        return self._loop.kf
+
+    @property
+    def landmarks(self) -> LandmarkRegistry:
+        return self._loop.landmarks
+
+    @property
+    def residuals(self) -> ResidualStates | None:
+        return self._loop.residuals
+
+    @property
+    def carrier_noise(self) -> CarrierNoise | None:
+        return self._loop.carrier_noise
 
     def landmark_ids(self) -> np.ndarray:
         with self._lock:
@@ -184,6 +188,47 @@ class TrackingSession:
                              "reference_mm": lm.reference_mm.tolist(),
                              "joined_frame": lm.joined_frame})
             return rows
+
+    # ------------------------------------------------------------------ the noise, read
+
+    def _filter(self) -> KalmanFilter:
+        kf = self._loop.kf
+        if kf is None:
+            raise TrackingError(f"the noise is identified by the initialization; start it "
+                                f"first (the session is {self.state})")
+        return kf
+
+    @property
+    def process_noise_kpa2(self) -> float:
+        """The pressure (input) noise variance now, kPa^2 (the filter's)."""
+        return float(self._filter().process_cov[0, 0])
+
+    @property
+    def measurement_cov_mm2(self) -> np.ndarray:
+        """(3, 3) float64, mm^2: one landmark's measurement covariance now (the filter's R,
+        read-only)."""
+        return self._filter().R
+
+    @property
+    def measurement_scale(self) -> float:
+        """The measurement covariance now relative to the identified one (1: as identified;
+        :meth:`set_noise` scales it, keeping its shape)."""
+        assert self.report is not None
+        ident = self.report.measurement_cov_mm2
+        return float(np.trace(self._filter().measurement_cov) / np.trace(ident))
+
+    @property
+    def state_noise_mm2(self) -> float:
+        """The model-mismatch state noise now, mm^2 per step (the filter's)."""
+        return self._filter().state_noise_mm2
+
+    @property
+    def affine_noise_mm2(self) -> float | np.ndarray:
+        """The innovation variance of the carrier's affine modes now, mm^2: per mode where
+        tracking learnt it (:attr:`carrier_noise`), else the identified one."""
+        if self.carrier_noise is not None:
+            return self.carrier_noise.noise_mm2.copy()
+        return self._affine_identified_mm2
 
     # ------------------------------------------------------------------ initialization
 
@@ -227,12 +272,12 @@ class TrackingSession:
         ident = identify_all(model, self.input_kpa[a:b], Y, col, cfg, self.rig)
         timings.update(ident.timings_s)
         self.model = ident.model
-        self.measurement_cov_mm2 = ident.measurement_cov_mm2
-        self.process_noise_kpa2 = ident.process_noise_kpa2
-        self.state_noise_mm2 = ident.state_noise_mm2
         self._affine_identified_mm2 = ident.affine_noise_mm2
         self.system = ident.system
-        self.carrier_noise = None
+        self._context = LoopContext(self.recording, self.rig, self.detector, self.corr_config,
+                                    self._measure_cfg, ident.system, self.input_kpa,
+                                    self.time_s, self.forecast, self.occlusions, self.history,
+                                    self._lost_after)
         report = InitializationReport(
             window=(a, b), track_ids=track_ids, references_mm=refs, rest_mm=ident.rest_mm,
             measurements_mm=Y, measurement_views=views, rejected_tracks=rejected,
@@ -250,7 +295,11 @@ class TrackingSession:
                 self._start_residuals(report)
             if cfg.adapt_carrier_noise and self.system.carrier is not None:
                 self._start_carrier_noise(report)
-            self._discovery = MarkerDiscovery(self, col.tracker, b)
+            last = self.history.last()
+            self._loop.discovery = MarkerDiscovery(
+                self.recording, self.rig, self.detector, self.corr_config, self.occlusions,
+                col.tracker, b, last.estimate if last is not None else np.zeros((0, 3)),
+                every=cfg.discovery_every_frames, join_after=cfg.join_after_frames)
             self.report = report
             self.state = "tracking"
             self._first_tracked = b
@@ -263,59 +312,56 @@ class TrackingSession:
 
     def _start_residuals(self, report: InitializationReport) -> None:
         """Tracking starts learning the landmarks' coloured model error
-        (:mod:`core.tracking.residuals`): a fit after one second, then every second on the
-        last four."""
-        every = max(30, int(round(1.0 / self.dt_s)))
-        self.residuals = ResidualStates(every, 4 * every)
-        self.residuals.sync(self.landmarks.ids)
+        (:mod:`core.tracking.residuals`): a fit after ``residual_refit_s`` of tracking, then
+        every ``residual_refit_s`` on the last ``residual_window_refits`` periods."""
+        cfg = self.config
+        every = max(30, int(round(cfg.residual_refit_s / self.dt_s)))
+        res = ResidualStates(every, cfg.residual_window_refits * every)
+        res.sync(self.landmarks.ids)
+        self._loop.residuals = res
         report.identification["residual_offsets"] = (
             f"identified online: after the first {every} tracked frames, then every {every}")
 
-    @property
-    def affine_noise_mm2(self) -> float | np.ndarray:
-        """The innovation variance of the carrier's affine modes now, mm^2: per mode where
-        tracking learnt it (:attr:`carrier_noise`), else the identified one."""
-        if self.carrier_noise is not None:
-            return self.carrier_noise.noise_mm2.copy()
-        return self._affine_identified_mm2
-
     def _start_carrier_noise(self, report: InitializationReport) -> None:
         """Tracking measures the size of the carrier's unexplained motion
-        (:mod:`core.tracking.carrier_noise`): every sixth of a second, over the last four
-        seconds of measured frames."""
+        (:mod:`core.tracking.carrier_noise`): ``carrier_noise_checks_per_s`` times a second,
+        over the last ``carrier_noise_window_s`` of measured frames."""
         assert self.system is not None and self.system.carrier is not None
+        cfg = self.config
         per_s = 1.0 / self.dt_s
-        self.carrier_noise = CarrierNoise(
+        self._loop.carrier_noise = CarrierNoise(
             self._affine_identified_mm2, self.system.carrier.affine_decay,
-            self.system.carrier.n_states, every=max(5, int(round(per_s / 6))),
-            window=max(30, int(round(4 * per_s))))
+            self.system.carrier.n_states,
+            every=max(5, int(round(per_s / cfg.carrier_noise_checks_per_s))),
+            window=max(30, int(round(cfg.carrier_noise_window_s * per_s))))
         report.identification["carrier_noise"] = (
             "learnt online from the filtered affine modes, where larger than identified")
 
     def _start_filter(self, report: InitializationReport, first_frame: int) -> None:
+        """The filter, with the identified noise (from then on its only home)."""
         assert self.system is not None
-        system = self.system
+        system, st = self.system, self._loop
         x0 = system.initial_state(float(self.input_kpa[first_frame]))
-        self._lags = system.initial_lags(float(self.input_kpa[first_frame]))
-        self._lags_frame = first_frame
+        st.lags = system.initial_lags(float(self.input_kpa[first_frame]))
+        st.lags_frame = first_frame
         P0 = np.eye(system.n_states) * self.config.initial_cov_mm2
-        self.kf = KalmanFilter(
-            system.A, system.B, system.process_cov(self.process_noise_kpa2,
+        st.carrier_noise = None
+        kf = st.kf = KalmanFilter(
+            system.A, system.B, system.process_cov(report.process_noise_kpa2,
                                                    self.affine_noise_mm2),
-            self.measurement_cov_mm2, x0, P0, state_noise_mask=system.displacement_mask(),
-            config=FilterConfig(state_noise_mm2=self.state_noise_mm2),
-            reduction=system.reduction,
+            report.measurement_cov_mm2, x0, P0, state_noise_mask=system.displacement_mask(),
+            state_noise_mm2=report.state_noise_mm2, reduction=system.reduction,
         )
         for j, (ref, rest) in enumerate(zip(report.references_mm, report.rest_mm, strict=True)):
-            lid = self.landmarks.new_id()
+            lid = st.landmarks.new_id()
             assert lid == j
             rows = system.rows(ref[None])
-            self.landmarks.add(Landmark(lid, ref.copy(), rest.copy(), rows,
-                                        system.pressure_rows(ref)[0], "initialization",
-                                        first_frame))
+            st.landmarks.add(Landmark(lid, ref.copy(), rest.copy(), rows,
+                                      system.pressure_rows(ref)[0], "initialization",
+                                      first_frame))
             self.history.set_reference(lid, ref)
-            self.kf.add_landmark(lid, rows)
-        self.frame = first_frame - 1
+            kf.add_landmark(lid, rows)
+        st.frame = first_frame - 1
 
     # ------------------------------------------------------------------ the loop
 
@@ -333,7 +379,7 @@ class TrackingSession:
             progress: Callable[[int, int], None] | None = None) -> FrameResult | None:
         """Step until frame ``until`` (default: the end of the recording)."""
         stop = self.frame_count - 1 if until is None else min(until, self.frame_count - 1)
-        res = self._last_result
+        res = self.last_result
         first = self.frame
         while self.frame < stop:
             res = self.step()
@@ -341,143 +387,55 @@ class TrackingSession:
                 progress(self.frame - first, stop - first)
         return res
 
-    def _track_frame(self, k: int, *, phase: int, given: np.ndarray | None = None) -> FrameResult:
-        assert self.kf is not None
-        kf = self.kf
-        t0 = time.perf_counter()
-        ids = self.landmarks.ids
-        assert self.system is not None
-        if k > self._lags_frame:
-            self._lags = self.system.step_lags(self._lags, float(self.input_kpa[k]))
-            self._lags_frame = k
-        rest = self.landmarks.offsets(self.system.lag_outputs(self._lags))
-        disp = kf.predict(self.system.inputs(float(self.input_kpa[k])))
-        if not ids.size:
-            disp = np.zeros((0, 3))
-        # the true position's uncertainty: the state's, plus what no state explains, plus the
-        # uncertainty of a late landmark's rest position
-        model_err = self.system.model_error_mm2
-        self.landmarks.rest_time_update()
-        pred_cov = (kf.landmark_covs() + model_err + self.landmarks.rest_covs() if ids.size
-                    else np.zeros((0, 3, 3)))
-        res = self.residuals if given is None else None
-        if res is not None:  # the coloured part of the model error, predicted
-            res.sync(ids)
-            res.predict()
-            rest = rest + res.mean
-            pred_cov = pred_cov + res.cov
-            offset_prior = res.mean
-        pred = disp + rest
-        t1 = time.perf_counter()
-        total = self.occlusions.is_total(k)
-        outcome: StepOutcome | None = None
-        timings = {"predict": 1e3 * (t1 - t0)}
-        if given is not None:  # the initialization window replays its own tracks
-            meas = np.where(total, np.nan, given)
-            n_views = np.where(np.isfinite(meas[:, 0]), 3, 0).astype(np.int64)
-            outcome = StepOutcome(meas, np.broadcast_to(self.measurement_cov_mm2,
-                                                        (ids.size, 3, 3)).copy(),
-                                  n_views, np.full(ids.size, np.nan), [], None, {})
-        else:
-            blocked = [self.occlusions.camera_blocked(c, k) for c in range(self.rig.size)]
-            td = time.perf_counter()
-            images = None if total or all(blocked) else self.recording.images(k)
-            decode_ms = 1e3 * (time.perf_counter() - td)
-            timings["decode"] = decode_ms
-            outcome = measure_frame(images, self.rig, self.detector, self.corr_config, pred,
-                                    pred_cov, self.measurement_cov_mm2, blocked,
-                                    self._measure_cfg)
-            timings.update(outcome.timings_ms)
-            if self.occlusions.landmarks:  # per-landmark simulated occlusions
-                for j, lid in enumerate(ids):
-                    if self.occlusions.landmark_blocked(int(lid), k):
-                        outcome.measurement[j] = np.nan
-                        outcome.n_views[j] = 0
-            refined = self._refine_rest(ids, outcome, pred, pred_cov, rest)
-            if res is not None:
-                ok = np.isfinite(outcome.measurement[:, 0])
-                innov = np.where(ok[:, None], outcome.measurement - pred, 0.0)
-                S = pred_cov + np.where(ok[:, None, None], outcome.measurement_cov, 0.0)
-                refined = refined + res.update(ok, innov, S)
-            rest = refined
-        t2 = time.perf_counter()
-        if ids.size:
-            kalman_update(kf, ids, rest, outcome, self.measurement_cov_mm2)
-            est = kf.landmark_means() + rest
-            est_cov = kf.landmark_covs() + model_err + self.landmarks.rest_covs()
-            if res is not None:
-                est_cov = est_cov + res.cov
-                # after the update: a refit takes effect from the next prediction on
-                res.observe(k, outcome.measurement - (pred - offset_prior),
-                            outcome.measurement - pred, est - pred)
-        else:
-            est, est_cov = np.zeros((0, 3)), np.zeros((0, 3, 3))
-        t3 = time.perf_counter()
-        timings["update"] = 1e3 * (t3 - t2)
-        measured = np.isfinite(outcome.measurement[:, 0])
-        self.landmarks.mark_measured(ids[measured], k)
-        ahead = ahead_cov = None
-        if self.horizon > 0 and ids.size:
-            u = self._future_pressure(k, self.horizon)
-            m, c = kf.predict_ahead(self.horizon, self.system.inputs(u), project=True)
-            offs, lags = [], self._lags
-            for pk in u:
-                lags = self.system.step_lags(lags, float(pk))
-                offs.append(self.landmarks.offsets(self.system.lag_outputs(lags)))
-            ahead, ahead_cov = m + np.array(offs), c + model_err
-            if res is not None and res.model is not None:  # the offsets decay towards zero
-                steps = np.arange(1, self.horizon + 1)
-                ahead = ahead + res.model.decay ** steps[:, None, None] * res.mean[None]
-                ahead_cov = ahead_cov + np.array([res.model.ahead_cov(res.cov, h)
-                                                  for h in steps])
-        x = kf.x.copy()
-        self._state_means.append((k, x, self.system.lag_outputs(self._lags)))
-        cn = self.carrier_noise if given is None else None
-        if cn is not None and measured.any():  # the modes as measurements left them
-            q = cn.observe(k, x[-cn.noise_mm2.size:])
-            if q is not None:
-                kf.set_noise(self.system.process_cov(self.process_noise_kpa2, q))
-        t4 = time.perf_counter()
-        timings["horizon"] = 1e3 * (t4 - t3)
-        rec = FrameRecord(k, float(self.time_s[k]), phase, total, ids, est, est_cov, pred,
-                          pred_cov, outcome.measurement, ahead, ahead_cov)
-        self.history.append(rec)
-        self.frame = k
-        if self._discovery is not None and given is None:
-            self._discovery.after_frame(k, outcome)
-        # the loop's own time, from decoded images (decoding is the recording's, not the
-        # tracker's: a live rig delivers decoded frames)
-        timings["total"] = 1e3 * (time.perf_counter() - t0) - timings.get("decode", 0.0)
-        states = self.landmarks.states(ids, k, self._lost_after)
-        res = FrameResult(rec, states, outcome.n_views, outcome, timings)
-        self._last_result = res
+    def _track_frame(self, k: int, *, phase: int, given: np.ndarray | None = None
+                     ) -> FrameResult:
+        """One frame of the loop (:func:`core.tracking.loop.track_frame`); a snapshot every
+        ``SNAPSHOT_EVERY`` tracked frames."""
+        assert self._context is not None
+        joins = (self._join_discovered if given is None and self._loop.discovery is not None
+                 else None)
+        result = track_frame(self._loop, self._context, k, phase=phase, horizon=self.horizon,
+                             given=given, on_recorded=joins)
         if phase == 1 and (k - self._first_tracked + 1) % SNAPSHOT_EVERY == 0:
             self._snapshots.append((k, self._snapshot()))
-        return res
+        return result
+
+    def _join_discovered(self, k: int, record: FrameRecord) -> None:
+        """Markers the discovery followed long enough join (or are remembered as not)."""
+        disc = self._loop.discovery
+        assert disc is not None
+        for c in disc.after_frame(k, record.estimate):
+            series = disc.take(c)
+            try:
+                self.join_landmark(series, source="automatic")
+            except TrackingError as e:
+                disc.reject(c)
+                self.messages.append(str(e))
 
     # ------------------------------------------------------------------ going back
 
-    _STATE = ("kf", "landmarks", "residuals", "carrier_noise", "_lags", "_lags_frame",
-              "_state_means", "_discovery", "_beat_period", "frame", "_last_result")
-
     def _shared(self) -> dict[int, Any]:
         """Objects a snapshot shares instead of copying: the recording, the rig, the model,
-        the session itself, and what never changes once made (a landmark's rows of H, the
+        the occlusions, and what never changes once made (a landmark's rows of H, the
         reduced model, recorded states, results). On the sample a snapshot then takes about
         0.2 MB instead of 1.8 MB."""
-        keep: list[Any] = [self, self.recording, self.rig, self.detector, self.model,
-                           self.system, self.history, self._last_result]
-        if self.kf is not None:
-            keep += [getattr(self.kf, "_reduction", None), getattr(self.kf, "last_update", None)]
-        for lm in self.landmarks.all():
+        st = self._loop
+        keep: list[Any] = [*self._fixed(), st.last_result]
+        if st.kf is not None:
+            keep += [getattr(st.kf, "_reduction", None), getattr(st.kf, "last_update", None)]
+        for lm in st.landmarks.all():
             keep += [lm.rows, lm.pressure_rows, lm.reference_mm]
-        keep += list(self._state_means)
+        keep += list(st.state_means)
         return {id(o): o for o in keep if o is not None}
 
-    def _snapshot(self) -> dict[str, Any]:
-        """A copy of everything that tracking changes (see :meth:`_shared`)."""
-        return copy.deepcopy({name: getattr(self, name) for name in self._STATE},
-                             self._shared())
+    def _fixed(self) -> list[Any]:
+        """What the loop's state refers to and never owns."""
+        return [self, self.recording, self.rig, self.detector, self.corr_config, self.model,
+                self.system, self.history, self.occlusions, self._context]
+
+    def _snapshot(self) -> LoopState:
+        """A copy of the loop's state (see :meth:`_shared`)."""
+        return copy.deepcopy(self._loop, self._shared())
 
     def _remember(self) -> None:
         """Snapshot now (after a landmark changed), so that going back keeps the change."""
@@ -513,73 +471,64 @@ class TrackingSession:
             while self._snapshots and self._snapshots[-1][0] >= frame:
                 self._snapshots.pop()
             snap = self._snapshots[-1][1] if self._snapshots else self._initial_snapshot
+            assert snap is not None and self.system is not None
+            live = self._filter()
             next_id = self.landmarks.next_id
-            memo = {id(o): o for o in (self, self.recording, self.rig, self.detector,
-                                       self.model, self.system, self.history)}
             # the snapshot stays usable: restore a copy (sharing what it shares)
-            for name, value in copy.deepcopy(snap, memo).items():
-                setattr(self, name, value)
+            self._loop = copy.deepcopy(snap, {id(o): o for o in self._fixed()})
             self.landmarks.reserve_ids(next_id)  # ids are never reused
             self.history.truncate(self.frame)
-            self.set_noise()  # the settings of now, on the restored filter
+            # the noise set now stays (the carrier's learnt part is the restored one's)
+            self._filter().set_noise(
+                self.system.process_cov(float(live.process_cov[0, 0]), self.affine_noise_mm2),
+                live.measurement_cov, live.state_noise_mm2)
             while self.frame < frame - 1:
                 self._track_frame(self.frame + 1, phase=1)
 
-    def _refine_rest(self, ids: np.ndarray, outcome: StepOutcome, pred: np.ndarray,
-                     pred_cov: np.ndarray, rest: np.ndarray) -> np.ndarray:
-        """Refine the rest position of landmarks that joined late (their own small filter).
+    def occlude(self, frames: FrameRange, cameras: Sequence[int] = ()) -> int | None:
+        """Withhold the measurements of ``frames``: of every camera, or only of ``cameras``.
 
-        The rest position is a constant with covariance ``P_r``; a measurement updates it by
-        ``K = P_r S^-1`` of the innovation, ``S`` the innovation covariance, before the main
-        filter sees what is left. Landmarks of the initialization have ``P_r = 0``.
+        Frames the session has tracked already are tracked again, occluded (:meth:`rewind`:
+        landmark changes made after the first of them are undone).
+
+        Returns
+        -------
+        int or None
+            The first frame that will be tracked again (the next :meth:`step` tracks it),
+            or None when none of the frames was tracked yet.
+
+        Raises
+        ------
+        TrackingError
+            Not tracking, a camera that does not exist, or frames that all belong to the
+            initialization window. Nothing changes then.
         """
-        out = rest
-        # (one vectorized test: most landmarks have no rest uncertainty, and numpy's cost
-        # per call made a per-landmark test the most expensive line of the frame)
-        rest_var = np.einsum("lii->l", self.landmarks.rest_covs()) if ids.size else np.zeros(0)
-        active = np.flatnonzero(np.isfinite(outcome.measurement[:, 0]) & (rest_var > 1e-12))
-        for j in active:
-            lm = self.landmarks[int(ids[j])]
-            Pr = lm.rest_cov_mm2
-            S = pred_cov[j] + outcome.measurement_cov[j]
-            K = np.linalg.solve(S.T, Pr.T).T
-            delta = K @ (outcome.measurement[j] - pred[j])
-            lm.rest_mm = lm.rest_mm + delta
-            Pr = (np.eye(3) - K) @ Pr
-            keep = np.trace(Pr) > 1e-8 or lm.extra_error_mm2.any()
-            lm.rest_cov_mm2 = 0.5 * (Pr + Pr.T) if keep else np.zeros((3, 3))
-            if out is rest:
-                out = rest.copy()
-            out[j] = out[j] + delta
-        return out
+        with self._lock:
+            self._require_tracking()
+            cams = [int(c) for c in cameras]
+            for c in cams:
+                if not 0 <= c < self.rig.size:
+                    raise TrackingError(f"camera {c} does not exist (0..{self.rig.size - 1})")
+            first = self._first_tracked
+            if frames.stop <= first:
+                raise TrackingError(
+                    f"frames {frames.start}..{frames.stop - 1} belong to the initialization "
+                    f"window (tracking starts at frame {first}); occlude frames from {first} "
+                    "on")
+            start = max(frames.start, first)
+            rewound = start <= self.frame
+            if rewound:  # frames tracked already: go back, they are tracked again occluded
+                self.rewind(start)
+            for c in cams:
+                self.occlusions.add_camera(c, frames)
+            if not cams:
+                self.occlusions.add_total(frames)
+            return start if rewound else None
 
-    def _future_pressure(self, k: int, horizon: int) -> np.ndarray:
-        """The model's input (pressure) for frames k+1..k+horizon as the tracker knows it at
-        frame k.
-
-        The future is not measured yet: the pressure of one heartbeat earlier is used (the
-        cardiac cycle repeats), with the beat period taken from the recent pressure signal.
-        """
-        period = self._beat_period_frames(k)
-        idx = np.arange(k + 1, k + horizon + 1) - period
-        idx = np.clip(idx, 0, k)
-        return self.input_kpa[idx]
-
-    def _beat_period_frames(self, k: int) -> int:
-        """The recent beat period, frames; found again once per half second, not per frame."""
-        from core.tracking.heartbeats import beat_onsets
-
-        cached = self._beat_period
-        if cached is not None and k - cached[0] < max(1, int(round(0.5 / self.dt_s))):
-            return cached[1]
-        lo = max(0, k - int(round(6.0 / self.dt_s)))
-        on = beat_onsets(self.time_s[lo:k + 1], self.pressure_kpa[lo:k + 1])
-        if on.size >= 2:
-            period = max(1, int(round(np.median(np.diff(on)))))
-        else:
-            period = max(1, int(round(0.8 / self.dt_s)))
-        self._beat_period = (k, period)
-        return period
+    def clear_occlusions(self) -> None:
+        """Use every measurement again from the next frame on (tracked frames stay)."""
+        with self._lock:
+            self.occlusions.clear()
 
     # ------------------------------------------------------------------ landmarks live
 
@@ -598,51 +547,20 @@ class TrackingSession:
         """
         with self._lock:
             self._require_tracking()
-            if not 0 <= camera < self.rig.size:
-                raise TrackingError(f"camera {camera} does not exist (0..{self.rig.size - 1})")
-            xy = np.asarray(pixel_xy, np.float64).reshape(2)
-            cam = self.rig.cameras[camera]
-            if not (0 <= xy[0] < cam.width and 0 <= xy[1] < cam.height):
-                raise TrackingError(f"pixel ({xy[0]:.0f}, {xy[1]:.0f}) lies outside camera "
-                                    f"{cam.name}'s {cam.width}x{cam.height} image")
-            k = self.frame
-            images = self.recording.images(k)
-            dets = self.detector.detect(images)
-            d = dets[camera].centers_px
-            r = self.detector.expected_radius_px(camera)
-            if len(d) == 0 or np.min(np.linalg.norm(d - xy, axis=1)) > 1.5 * r:
-                raise TrackingError(f"no marker near pixel ({xy[0]:.0f}, {xy[1]:.0f}) in camera "
-                                    f"{cam.name} at frame {k}: click on a green marker")
-            i = int(np.argmin(np.linalg.norm(d - xy, axis=1)))
-            corr = find_correspondences(self.rig, dets, self.corr_config)
-            hit = np.flatnonzero(corr.pixel_index[:, camera] == i)
-            if hit.size == 0:
-                raise TrackingError(f"the marker at ({d[i, 0]:.0f}, {d[i, 1]:.0f}) in camera "
-                                    f"{cam.name} is not seen by a second camera at frame {k}; "
-                                    "try another frame")
-            return self._add_point(corr.points_world[int(hit[0])], k, source)
+            X = marker_at_pixel(self.recording, self.rig, self.detector, self.corr_config,
+                                camera, pixel_xy, self.frame)
+            return self._add_point(X, self.frame, source)
 
     def add_landmark_from_point(self, point_mm: np.ndarray, *,
                                 source: LandmarkSource = "user") -> int:
         """Add the marker nearest a 3D point (mm, world; e.g. a click on the patch)."""
         with self._lock:
             self._require_tracking()
-            X = np.asarray(point_mm, np.float64).reshape(3)
-            k = self.frame
-            dets = self.detector.detect(self.recording.images(k))
-            corr = find_correspondences(self.rig, dets, self.corr_config)
-            if len(corr) == 0:
-                raise TrackingError(f"no marker is reconstructed at frame {k}")
-            dist = np.linalg.norm(corr.points_world - X, axis=1)
-            j = int(np.argmin(dist))
-            if dist[j] > self.recording.markers.diameter_mm:
-                raise TrackingError(f"no marker within {self.recording.markers.diameter_mm:g} mm"
-                                    f" of the point ({X[0]:.1f}, {X[1]:.1f}, {X[2]:.1f}) mm at "
-                                    f"frame {k}")
-            return self._add_point(corr.points_world[j], k, source)
+            X = marker_near_point(self.recording, self.rig, self.detector, self.corr_config,
+                                  point_mm, self.frame)
+            return self._add_point(X, self.frame, source)
 
     def _add_point(self, X: np.ndarray, k: int, source: LandmarkSource) -> int:
-        assert self.model is not None and self.kf is not None
         # a marker that is a landmark already?
         rec = self.history.last()
         if rec is not None and rec.landmark_id.size:
@@ -652,93 +570,40 @@ class TrackingSession:
             if dd[near] < 0.5 * self.recording.markers.diameter_mm:
                 raise TrackingError(f"this marker is landmark {int(rec.landmark_id[near])} "
                                     "already")
-        series = self._recent_measurements(X, k)
+        earlier = [f for f, _, _ in self._loop.state_means if f < k]
+        series = recent_measurements(self.recording, self.rig, self.detector,
+                                     self.corr_config, X, k,
+                                     earlier[-self.config.join_after_frames:])
         return self.join_landmark(series, source=source)
-
-    def _recent_measurements(self, X: np.ndarray, k: int) -> list[tuple[int, np.ndarray]]:
-        """Measurements of the marker at X (frame k) on recent frames, for its reference."""
-        out = [(k, X)]
-        frames = [f for f, _, _ in self._state_means if f < k][-self.config.join_after_frames:]
-        last = X
-        for f in reversed(frames):
-            dets = self.detector.detect_windows(
-                self.recording.images(f), [cam.project(last[None]) for cam in self.rig.cameras],
-                self.detector.expected_radius_px(0) * 2.5)
-            corr = find_correspondences(self.rig, dets, self.corr_config)
-            if len(corr) == 0:
-                continue
-            dist = np.linalg.norm(corr.points_world - last, axis=1)
-            j = int(np.argmin(dist))
-            if dist[j] < 0.3 * self.recording.markers.diameter_mm:
-                last = corr.points_world[j]
-                out.append((f, last))
-        return sorted(out, key=lambda t: t[0])
 
     def join_landmark(self, series: list[tuple[int, np.ndarray]], *,
                       source: LandmarkSource) -> int:
         """Make a landmark of a marker measured on some frames (frame, position mm).
 
         Its reference is the mean measured position; its rest position subtracts the mean
-        model displacement over the same frames. Only H changes (eq. 4).
+        model displacement over the same frames (:func:`core.tracking.joining.join_numerics`).
+        Only H changes (eq. 4).
+
+        Raises
+        ------
+        TrackingError
+            The marker lies outside the modelled patch. Nothing changes then.
         """
-        assert self.system is not None and self.kf is not None
-        frames = np.array([f for f, _ in series])
-        Y = np.array([y for _, y in series])
-        ref = Y.mean(axis=0)
-        geom = self.system.model.geometry
-        margin = self.config.join_margin_mm
-        if not geom.contains(ref[None], tolerance_mm=margin)[0]:
-            raise TrackingError(
-                f"the marker at ({ref[0]:.1f}, {ref[1]:.1f}, {ref[2]:.1f}) mm lies outside the "
-                f"modelled patch (more than {margin:g} mm beyond the intervention area of the "
-                "initialization); only markers on the patch can become landmarks")
-        # a marker just beyond the patch's edge: the model is evaluated at the nearest point
-        # inside (the shape functions must not extrapolate), its own error is estimated below
-        at = ref
-        inside_mm = 1.0  # "inside": within 1 mm of the hull and of the wall's surfaces
-        if not geom.contains(ref[None], tolerance_mm=inside_mm)[0]:
-            centre = geom.reference_positions_mm.mean(axis=0)
-            lo, hi = 0.0, 1.0
-            for _ in range(20):
-                mid = 0.5 * (lo + hi)
-                if geom.contains((ref + mid * (centre - ref))[None],
-                                 tolerance_mm=inside_mm)[0]:
-                    hi = mid
-                else:
-                    lo = mid
-            at = ref + hi * (centre - ref)
-        try:
-            rows = self.system.rows(at[None])
-        except ModelError:
-            raise TrackingError(
-                f"the marker at ({ref[0]:.1f}, {ref[1]:.1f}, {ref[2]:.1f}) mm cannot be "
-                "modelled (it lies outside the patch's wall)") from None
-        prow = self.system.pressure_rows(ref)[0]
-        states = {f: (x, lg) for f, x, lg in self._state_means}
-        pairs = [(y, rows @ states[int(f)][0] + prow @ states[int(f)][1])
-                 for f, y in zip(frames, Y, strict=True) if int(f) in states]
-        disp = [d for _, d in pairs]
-        mean_disp = (np.mean(disp, axis=0) if disp
-                     else rows @ self.kf.x + prow @ self.system.lag_outputs(self._lags))
-        rest = ref - mean_disp
-        # how well those frames fix the rest position: the scatter of the per-frame values
-        # (reference error and model error included), never below a tenth of a millimetre
-        per_frame = np.array([y - d for y, d in pairs]) if pairs else Y - mean_disp
-        spread = np.cov(per_frame.T) if per_frame.shape[0] > 3 else np.eye(3) * 0.1**2
-        n = max(per_frame.shape[0], 1)
-        rest_cov = spread / n + np.eye(3) * 0.05**2
-        # the landmark's own error beyond the model's common one; as a random walk of the rest
-        # position, a tenth of it per frame (it changes over a few frames, like the motion)
-        extra = 0.1 * np.clip(spread - self.system.model_error_mm2, 0.0, None) * np.eye(3)
-        lid = self.landmarks.new_id()
-        self.landmarks.add(Landmark(lid, ref, rest, rows, prow, source, self.frame + 1,
-                                    last_measured=int(frames.max()), rest_cov_mm2=rest_cov,
-                                    extra_error_mm2=extra))
-        self.kf.add_landmark(lid, rows)
-        self.history.set_reference(lid, ref)
-        self.messages.append(f"landmark {lid} joined ({source}) at frame {self.frame}")
-        self._remember()
-        return lid
+        with self._lock:
+            st, system = self._loop, self.system
+            assert system is not None and st.kf is not None
+            j = join_numerics(series, system, st.state_means, st.kf.x,
+                              system.lag_outputs(st.lags), margin_mm=self.config.join_margin_mm)
+            lid = st.landmarks.new_id()
+            st.landmarks.add(Landmark(lid, j.reference_mm, j.rest_mm, j.rows, j.pressure_rows,
+                                      source, self.frame + 1, last_measured=j.last_measured,
+                                      rest_cov_mm2=j.rest_cov_mm2,
+                                      extra_error_mm2=j.extra_error_mm2))
+            st.kf.add_landmark(lid, j.rows)
+            self.history.set_reference(lid, j.reference_mm)
+            self.messages.append(f"landmark {lid} joined ({source}) at frame {self.frame}")
+            self._remember()
+            return lid
 
     def drop_landmark(self, landmark_id: int) -> None:
         """Remove a landmark from the model; its id is never used again."""
@@ -746,8 +611,8 @@ class TrackingSession:
             self._require_tracking()
             if landmark_id not in self.landmarks:
                 raise TrackingError(f"there is no landmark {landmark_id}")
-            assert self.kf is not None
-            self.kf.drop_landmark(landmark_id)
+            kf = self._filter()
+            kf.drop_landmark(landmark_id)
             self.landmarks.drop(landmark_id)
             self.messages.append(f"landmark {landmark_id} dropped at frame {self.frame}")
             self._remember()
@@ -765,33 +630,45 @@ class TrackingSession:
     # ------------------------------------------------------------------ settings
 
     def set_noise(self, *, process_kpa2: float | None = None,
-                  measurement_mm2: float | None = None,
+                  measurement_scale: float | None = None,
                   state_mm2: float | None = None) -> None:
-        """Change the noise covariances live (variances; measurement per coordinate)."""
+        """Change the noise live, in the filter; None keeps a value.
+
+        Parameters
+        ----------
+        process_kpa2 : float, optional
+            The pressure (input) noise variance, kPa^2.
+        measurement_scale : float, optional
+            The measurement covariance becomes this multiple of the identified one (its
+            anisotropy stays: each axis is scaled alike).
+        state_mm2 : float, optional
+            The model-mismatch state noise, mm^2 per step.
+
+        Raises
+        ------
+        TrackingError
+            A value outside :data:`core.tracking.live.LIVE_BOUNDS`, one the filter refuses,
+            or no initialization yet. Nothing changes then: the previous values stay.
+        """
         with self._lock:
-            for name, v in (("process", process_kpa2), ("measurement", measurement_mm2),
-                            ("state", state_mm2)):
-                if v is not None and not (np.isfinite(v) and v >= 0):
-                    raise TrackingError(f"{name} noise must be a non-negative variance, got {v}")
-            if measurement_mm2 is not None and measurement_mm2 <= 0:
-                raise TrackingError("measurement noise must be positive")
-            if process_kpa2 is not None:
-                self.process_noise_kpa2 = float(process_kpa2)
-            if measurement_mm2 is not None:
-                self.measurement_cov_mm2 = np.eye(3) * float(measurement_mm2)
-            if state_mm2 is not None:
-                self.state_noise_mm2 = float(state_mm2)
-            if self.kf is not None and self.system is not None:
-                self.kf.set_noise(
-                    self.system.process_cov(self.process_noise_kpa2, self.affine_noise_mm2),
-                    self.measurement_cov_mm2, self.state_noise_mm2)
+            p = None if process_kpa2 is None else check_live("process_noise_kpa2",
+                                                             process_kpa2)
+            m = None if measurement_scale is None else check_live("measurement_scale",
+                                                                  measurement_scale)
+            q = None if state_mm2 is None else check_live("state_noise_mm2", state_mm2)
+            kf = self._filter()
+            assert self.system is not None and self.report is not None
+            try:
+                kf.set_noise(
+                    None if p is None else self.system.process_cov(p, self.affine_noise_mm2),
+                    None if m is None else self.report.measurement_cov_mm2 * m, q)
+            except EstimationError as e:
+                raise TrackingError(f"{e}; the previous noise stays") from None
 
     def set_horizon(self, frames: int) -> None:
+        """Predict this many frames ahead from the next frame on (0: off)."""
         with self._lock:
-            if not 0 <= frames <= 60:
-                raise TrackingError(f"the prediction horizon must lie in 0..60 frames, got "
-                                    f"{frames}")
-            self.horizon = int(frames)
+            self.horizon = int(check_live("horizon_frames", frames))
 
     # ------------------------------------------------------------------ outputs
 

@@ -124,26 +124,80 @@ def test_showing_a_frame_steps_once_and_scrubbing_back_uses_the_store(tracked: A
     assert f"frame **{k}** (tracking" in app.tracking.state_md.content
 
 
-def test_noise_and_horizon_are_applied_live(tracked: Any) -> None:
+def test_each_noise_field_sends_only_its_value_and_R_stays_as_identified(
+        tracked: Any) -> None:
     app, told = tracked
     panel, s = app.tracking, app.tracking.session
-    panel.noise_process.value = "0.25"
-    panel.noise_meas.value = "0.02"
-    panel.noise_state.value = "0.003"
-    panel._on_noise(event())
+    R0 = s.report.measurement_cov_mm2
+    np.testing.assert_array_equal(s.measurement_cov_mm2, R0)
+    assert np.ptp(np.diag(R0)) > 0.05 * np.mean(np.diag(R0))  # anisotropic as identified
+    assert panel.noise_meas.value == 1.0 and "R per axis (mm²)" in panel.noise_meas_md.content
+    q0 = s.state_noise_mm2
+    # the process noise: R stays exactly as identified (not its mean diagonal)
+    panel.noise_process.value = 0.25
+    panel._on_noise(event(), "process_kpa2")
     flush(app)
-    assert s.process_noise_kpa2 == 0.25 and s.state_noise_mm2 == 0.003
-    np.testing.assert_allclose(s.measurement_cov_mm2, np.eye(3) * 0.02)
-    panel.noise_meas.value = "lots"
-    panel._on_noise(event())
+    assert s.process_noise_kpa2 == 0.25 and s.state_noise_mm2 == q0
+    np.testing.assert_array_equal(s.measurement_cov_mm2, R0)
+    # the measurement field scales the identified R, each axis alike
+    panel.noise_meas.value = 2.0
+    panel._on_noise(event(), "measurement_scale")
     flush(app)
-    assert told[-1][2] and "must be numbers" in told[-1][1]
-    np.testing.assert_allclose(s.measurement_cov_mm2, np.eye(3) * 0.02)
-    panel.noise_meas.value = "0.02"
+    np.testing.assert_allclose(s.measurement_cov_mm2, 2.0 * R0, rtol=1e-15)
+    assert s.process_noise_kpa2 == 0.25
+    assert f"z {2.0 * R0[2, 2]:.3g}" in panel.noise_meas_md.content
+    panel.noise_state.value = 0.003
+    panel._on_noise(event(), "state_mm2")
+    flush(app)
+    assert s.state_noise_mm2 == 0.003
+    np.testing.assert_allclose(s.measurement_cov_mm2, 2.0 * R0, rtol=1e-15)
+    panel.noise_meas.value = 1.0
+    panel._on_noise(event(), "measurement_scale")
+    flush(app)
+    np.testing.assert_allclose(s.measurement_cov_mm2, R0, rtol=1e-15)
     panel.horizon.value = 7
     panel._on_horizon(event())
     flush(app)
     assert s.horizon == 7
+
+
+def test_absurd_live_settings_are_refused_and_the_last_good_value_stays(
+        tracked: Any) -> None:
+    app, told = tracked
+    panel, s = app.tracking, app.tracking.session
+    R = s.measurement_cov_mm2.copy()
+    good = (s.process_noise_kpa2, s.state_noise_mm2)
+    for which, handle, bad in (("process_kpa2", panel.noise_process, 1e300),
+                               ("process_kpa2", panel.noise_process, 1e-300),
+                               ("measurement_scale", panel.noise_meas, 1e-300),
+                               ("measurement_scale", panel.noise_meas, 1e300),
+                               ("state_mm2", panel.noise_state, 1e300)):
+        n = len(told)
+        handle.value = bad
+        panel._on_noise(event(), which)
+        flush(app)
+        assert len(told) == n + 1 and told[-1][2] and "previous value stays" in told[-1][1]
+        assert handle.value != bad  # the widget shows the value in use again
+    assert panel.noise_process.value == good[0] and panel.noise_state.value == good[1]
+    assert panel.noise_meas.value == 1.0
+    np.testing.assert_array_equal(s.measurement_cov_mm2, R)
+    assert (s.process_noise_kpa2, s.state_noise_mm2) == good
+    panel.horizon.value = 1000
+    panel._on_horizon(event())
+    flush(app)
+    assert told[-1][2] and "horizon" in told[-1][1]
+    assert s.horizon == 7 and panel.horizon.value == 7
+    panel.occ_n.value = 1e300
+    panel._on_occlude_next(event())
+    flush(app)
+    assert told[-1][2] and "occluded frames" in told[-1][1] and panel.occ_n.value == 80
+    assert s.occlusions.describe() == "none"
+    # tracking goes on: the next frames are tracked and drawn
+    n = len(told)
+    k = s.frame + 2
+    show(app, k)
+    assert s.frame == k and np.all(np.isfinite(s.history.at(k).estimate))
+    assert not any(t[2] for t in told[n:])
 
 
 def test_camera_occlusion_marks_only_that_camera_and_clears(tracked: Any) -> None:

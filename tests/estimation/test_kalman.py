@@ -137,7 +137,7 @@ def test_occlusion_is_prediction_only_and_covariance_grows():
         cw=1.0,
         cv=0.0081,
         state_noise_mask=s.displacement_mask,
-        config=FilterConfig(state_noise_mm2=1e-4),
+        state_noise_mm2=1e-4,
     )
     _, Y = simulate(s, np.ones(60), 1.0, 0.0081, np.zeros(s.n), seed=3)
     ids = np.arange(6)
@@ -228,7 +228,7 @@ def test_state_noise_adds_on_masked_states_only():
     s = quasi_static_system(n_nodes=10, n_landmarks=2, seed=8)
     base = make_filter(s, cw=1.0)
     noisy = make_filter(
-        s, cw=1.0, state_noise_mask=s.displacement_mask, config=FilterConfig(state_noise_mm2=0.01)
+        s, cw=1.0, state_noise_mask=s.displacement_mask, state_noise_mm2=0.01
     )
     diff = noisy.Q - base.Q
     np.testing.assert_allclose(np.diag(diff), 0.01 * s.displacement_mask, atol=1e-15)
@@ -335,7 +335,6 @@ def test_run_filter_records_one_step_predictions():
 @pytest.mark.parametrize(
     ("field", "value", "match"),
     [
-        ("state_noise_mm2", -1.0, "state_noise_mm2"),
         ("convergence_tol", 0.0, "convergence_tol"),
         ("max_cached_patterns", 0, "max_cached_patterns"),
     ],
@@ -343,6 +342,32 @@ def test_run_filter_records_one_step_predictions():
 def test_config_rejects_bad_values(field, value, match):
     with pytest.raises(EstimationError, match=match):
         FilterConfig(**{field: value})
+
+
+def test_noise_lives_in_the_filter_and_a_failed_change_keeps_it():
+    s = quasi_static_system(n_nodes=10, n_landmarks=2, seed=8)
+    R = np.diag([0.01, 0.02, 0.04])
+    kf = make_filter(s, cw=1.0, cv=R, state_noise_mask=s.displacement_mask,
+                     state_noise_mm2=0.01)
+    np.testing.assert_array_equal(kf.R, R)
+    assert kf.state_noise_mm2 == 0.01
+    Q = kf.Q.copy()
+    kf.set_noise(process_cov=2.0)  # R and q stay as they are
+    np.testing.assert_array_equal(kf.R, R)
+    assert kf.state_noise_mm2 == 0.01 and not np.array_equal(kf.Q, Q)
+    Q = kf.Q.copy()
+    for bad, match in (({"state_noise_mm2": -1.0}, "state_noise_mm2"),
+                       ({"process_cov": 3.0, "measurement_cov": np.eye(3) * 1e-320},
+                        "overflow"),
+                       ({"process_cov": 3.0, "measurement_cov": -np.eye(3)},
+                        "measurement_cov")):
+        with pytest.raises(EstimationError, match=match):
+            kf.set_noise(**bad)
+        np.testing.assert_array_equal(kf.R, R)  # all or nothing
+        np.testing.assert_array_equal(kf.Q, Q)
+        assert kf.state_noise_mm2 == 0.01
+    with pytest.raises(ValueError):
+        kf.R[0, 0] = 1.0  # read it here, change it with set_noise
 
 
 def test_snapshot_restore_replays_exactly_and_reset_starts_over():

@@ -17,7 +17,7 @@ def test_looped_run_keeps_memory_bounded_and_the_covariance_spd(
     s.run()
     assert s.frame == rec.frame_count - 1
     assert len(s.history) == 50
-    assert len(s._state_means) <= 120
+    assert len(s._loop.state_means) <= 120
     assert s.kf is not None
     P = s.kf.P_internal  # the filter's own (reduced) covariance; the lifted one has low rank
     np.testing.assert_allclose(P, P.T, atol=1e-12)

@@ -166,8 +166,12 @@ def test_state_machine_and_settings_errors(short_recording: Recording) -> None:
         s.add_landmark_from_pixel(0, (100.0, 100.0))
     with pytest.raises(TrackingError, match="horizon"):
         s.set_horizon(-1)
-    with pytest.raises(TrackingError, match="non-negative"):
+    with pytest.raises(TrackingError, match="process noise"):
         s.set_noise(process_kpa2=-1.0)
+    with pytest.raises(TrackingError, match="start it first"):  # the noise is identified
+        s.set_noise(process_kpa2=0.5)
+    with pytest.raises(TrackingError, match="initialization first"):
+        s.occlude(FrameRange(10, 20))
 
 
 def test_coloured_model_error_is_learnt_while_tracking(
@@ -208,8 +212,13 @@ def test_rewind_tracks_frames_again_with_an_occlusion(short_recording: Recording
     np.testing.assert_allclose(s.estimates().estimate, plain, rtol=0, atol=1e-9,
                                equal_nan=True)
     occl = FrameRange(f0 + 40, f0 + 60)
-    s.rewind(occl.start)
-    s.occlusions.add_total(occl)
+    with pytest.raises(TrackingError, match="initialization window"):
+        s.occlude(FrameRange(f0 - 10, f0))
+    with pytest.raises(TrackingError, match="camera 7 does not exist"):
+        s.occlude(occl, cameras=(7,))
+    assert s.frame == end and s.occlusions.describe() == "none"  # nothing changed
+    assert s.occlude(occl) == occl.start  # tracked already: the next step tracks it again
+    assert s.frame == occl.start - 1
     s.run(until=end)
     again = s.estimates()
     fresh = TrackingSession(short_recording, CONFIG)
@@ -229,3 +238,43 @@ def test_rewind_tracks_frames_again_with_an_occlusion(short_recording: Recording
         s.rewind(f0 - 1)
     with pytest.raises(TrackingError, match="processed up to"):
         s.rewind(s.frame + 5)
+    assert s.occlude(FrameRange(s.frame + 1, s.frame + 5)) is None  # ahead: no going back
+
+
+def test_noise_lives_in_the_filter_and_survives_a_rewind(short_recording: Recording) -> None:
+    """The measurement noise is scaled, never replaced; the noise of now stays over a
+    rewind; a value out of bounds changes nothing."""
+    s = TrackingSession(short_recording, CONFIG)
+    s.start_initialization()
+    f0 = s.first_tracked_frame
+    s.run(until=f0 + 40)
+    assert s.report is not None and s.kf is not None
+    R0 = s.report.measurement_cov_mm2
+    np.testing.assert_array_equal(s.measurement_cov_mm2, R0)
+    assert np.ptp(np.diag(R0)) > 0.05 * np.mean(np.diag(R0))  # anisotropic as identified
+    q0 = s.state_noise_mm2
+    s.set_noise(process_kpa2=0.5)
+    np.testing.assert_array_equal(s.measurement_cov_mm2, R0)  # R untouched
+    assert s.state_noise_mm2 == q0 and s.kf.process_cov[0, 0] == 0.5
+    s.set_noise(measurement_scale=3.0)
+    np.testing.assert_allclose(s.measurement_cov_mm2, 3.0 * R0, rtol=1e-15)
+    assert s.measurement_scale == pytest.approx(3.0)
+    assert s.process_noise_kpa2 == 0.5
+    s.rewind(f0 + 10)  # the restored filter takes the noise of now
+    np.testing.assert_allclose(s.measurement_cov_mm2, 3.0 * R0, rtol=1e-15)
+    assert s.process_noise_kpa2 == 0.5 and s.state_noise_mm2 == q0
+    Q = s.kf.Q.copy()
+    for kw in ({"measurement_scale": 1e-300}, {"measurement_scale": 1e300},
+               {"process_kpa2": 1e300}, {"process_kpa2": 1e-300}, {"state_mm2": float("nan")},
+               {"state_mm2": -1.0}):
+        with pytest.raises(TrackingError, match="previous value stays"):
+            s.set_noise(**kw)
+    np.testing.assert_allclose(s.measurement_cov_mm2, 3.0 * R0, rtol=1e-15)
+    np.testing.assert_array_equal(s.kf.Q, Q)
+    for bad in (61, -1, 2.5):
+        with pytest.raises(TrackingError, match="horizon"):
+            s.set_horizon(bad)
+    s.set_horizon(4)
+    res = s.step()
+    assert res.record.ahead is not None and res.record.ahead.shape[0] == 4
+    assert np.all(np.isfinite(res.record.estimate))

@@ -1,0 +1,288 @@
+"""The per-frame loop of physics-based tracking, over one :class:`LoopState`.
+
+One frame (DESIGN.md, "One frame, once tracking runs"):
+
+1. predict every landmark: the model's state (Kalman time update with the pressure), the
+   known offsets (rest positions, the carrier's pressure-driven motion) and the coloured
+   model error (:mod:`core.tracking.residuals`);
+2.-4. look for the markers around the predictions and gate what was found with the
+   filter's measurement covariance R (:mod:`core.tracking.frame_step`), withhold what the
+   simulated occlusions withhold, refine late landmarks' rest positions
+   (:mod:`core.tracking.joining`);
+5. fuse what was accepted (Kalman measurement update); predict ahead over the horizon with
+   the pressure forecast (:class:`core.tracking.heartbeats.PressureForecast`); let the
+   carrier's noise learn from the filtered modes (:mod:`core.tracking.carrier_noise`).
+
+Everything the loop changes lives in :class:`LoopState`, so that going back to an earlier
+frame is restoring one copy of it; what it only reads is a :class:`LoopContext`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.data.recording import Recording
+from core.estimation import KalmanFilter
+from core.tracking.carrier_noise import CarrierNoise
+from core.tracking.discovery import MarkerDiscovery
+from core.tracking.frame_step import MeasureConfig, StepOutcome, kalman_update, measure_frame
+from core.tracking.heartbeats import PressureForecast
+from core.tracking.history import FrameRecord, RunHistory
+from core.tracking.joining import refine_rest
+from core.tracking.landmarks import LandmarkRegistry
+from core.tracking.occlusion import OcclusionSchedule
+from core.tracking.residuals import ResidualStates
+from core.tracking.system import TrackingSystem
+from core.vision.correspondence import CorrespondenceConfig
+from core.vision.detection import MarkerDetector
+from core.vision.rig import Rig
+
+
+@dataclass(frozen=True, eq=False)
+class FrameResult:
+    """One processed frame, for the app and the command line.
+
+    Attributes
+    ----------
+    record : FrameRecord: the numbers that go into ``estimates.npz``
+    states : list of str: "tracked" / "predicted" / "lost" per landmark, in id order
+    n_views : (L,) int64: views of the accepted measurement (0: none)
+    outcome : StepOutcome or None: detections and projected predictions per camera
+    timings_ms : dict of stage -> ms (and "total")
+    """
+
+    record: FrameRecord
+    states: list[str]
+    n_views: np.ndarray
+    outcome: StepOutcome | None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def frame(self) -> int:
+        return self.record.frame
+
+
+@dataclass(eq=False)
+class LoopState:
+    """Everything the per-frame loop changes; a snapshot of the tracking is one copy of it.
+
+    Attributes
+    ----------
+    landmarks : LandmarkRegistry: the landmarks, their rest positions and status
+    kf : KalmanFilter or None: the filter (state, covariance, and the noise: Q and R)
+    residuals : ResidualStates or None: the landmarks' coloured model error
+    carrier_noise : CarrierNoise or None: the carrier's noise learnt while tracking
+    lags : (K,) float64: the carrier's lagged pressure state
+    lags_frame : int: the frame ``lags`` belongs to
+    state_means : deque of (frame, (n,) state, (K,) kPa lag responses): recent filtered
+        states, for the rest position of a marker that joins
+    discovery : MarkerDiscovery or None: markers followed before they join
+    beat_period : (frame found, period in frames) or None: the pressure forecast's
+    frame : int: the last processed frame (-1 before the initialization)
+    last_result : FrameResult or None
+    """
+
+    landmarks: LandmarkRegistry = field(default_factory=LandmarkRegistry)
+    kf: KalmanFilter | None = None
+    residuals: ResidualStates | None = None
+    carrier_noise: CarrierNoise | None = None
+    lags: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lags_frame: int = -1
+    state_means: deque[tuple[int, np.ndarray, np.ndarray]] = field(
+        default_factory=lambda: deque(maxlen=120))
+    discovery: MarkerDiscovery | None = None
+    beat_period: tuple[int, int] | None = None
+    frame: int = -1
+    last_result: FrameResult | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class LoopContext:
+    """What the loop reads and never changes (the session's; shared, never copied).
+
+    Attributes
+    ----------
+    recording, rig, detector, corr_config, measure_config : the images and how to measure
+    system : TrackingSystem: the model the filter runs
+    input_kpa : (T,) float64, kPa: the model's input of each frame's step
+    time_s : (T,) float64, s: frame times
+    forecast : PressureForecast: the input over the horizon
+    occlusions : OcclusionSchedule: the simulated occlusions (they change live)
+    history : RunHistory: where each frame's record goes
+    lost_after : int: frames without a measurement after which a landmark is "lost"
+    """
+
+    recording: Recording
+    rig: Rig
+    detector: MarkerDetector
+    corr_config: CorrespondenceConfig
+    measure_config: MeasureConfig
+    system: TrackingSystem
+    input_kpa: np.ndarray
+    time_s: np.ndarray
+    forecast: PressureForecast
+    occlusions: OcclusionSchedule
+    history: RunHistory
+    lost_after: int
+
+
+def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon: int,
+                given: np.ndarray | None = None,
+                on_recorded: Callable[[int, FrameRecord], None] | None = None) -> FrameResult:
+    """Track frame ``k``: the steps of the module docstring, on ``st`` (changed in place).
+
+    Parameters
+    ----------
+    st : LoopState
+        The loop's state after frame ``k - 1``; after frame ``k`` on return.
+    ctx : LoopContext
+        What the loop reads and never changes.
+    k : int
+        The frame.
+    phase : int
+        0: the initialization window, 1: tracking (kept in the record).
+    horizon : int
+        Also predict this many frames ahead (0: off).
+    given : (L, 3) float64, mm, optional
+        The initialization window's own measurements, replayed instead of looking at the
+        images (NaN where none).
+    on_recorded : callable (frame, record), optional
+        Called once the frame's record is in the history (the session joins new markers
+        there); its time counts as the loop's.
+    """
+    kf, system, lms = st.kf, ctx.system, st.landmarks
+    assert kf is not None and system is not None
+    t0 = time.perf_counter()
+    ids = lms.ids
+    # 1. predict: the model's state and the known offsets (rest, carrier, residuals)
+    if k > st.lags_frame:
+        st.lags = system.step_lags(st.lags, float(ctx.input_kpa[k]))
+        st.lags_frame = k
+    rest = lms.offsets(system.lag_outputs(st.lags))
+    disp = kf.predict(system.inputs(float(ctx.input_kpa[k])))
+    if not ids.size:
+        disp = np.zeros((0, 3))
+    # the true position's uncertainty: the state's, plus what no state explains, plus the
+    # uncertainty of a late landmark's rest position
+    model_err = system.model_error_mm2
+    lms.rest_time_update()
+    pred_cov = (kf.landmark_covs() + model_err + lms.rest_covs() if ids.size
+                else np.zeros((0, 3, 3)))
+    res = st.residuals if given is None else None
+    if res is not None:  # the coloured part of the model error, predicted
+        res.sync(ids)
+        res.predict()
+        rest = rest + res.mean
+        pred_cov = pred_cov + res.cov
+        offset_prior = res.mean
+    pred = disp + rest
+    t1 = time.perf_counter()
+    total = ctx.occlusions.is_total(k)
+    timings = {"predict": 1e3 * (t1 - t0)}
+    # 2.-4. measure around the predictions and gate with the filter's R
+    if given is not None:  # the initialization window replays its own tracks
+        meas = np.where(total, np.nan, given)
+        n_views = np.where(np.isfinite(meas[:, 0]), 3, 0).astype(np.int64)
+        outcome = StepOutcome(meas, np.broadcast_to(kf.R, (ids.size, 3, 3)).copy(),
+                              n_views, np.full(ids.size, np.nan), [], None, {})
+    else:
+        outcome = _measure(st, ctx, k, ids, pred, pred_cov, total, timings)
+        refined = refine_rest(lms, ids, outcome, pred, pred_cov, rest)
+        if res is not None:
+            ok = np.isfinite(outcome.measurement[:, 0])
+            innov = np.where(ok[:, None], outcome.measurement - pred, 0.0)
+            S = pred_cov + np.where(ok[:, None, None], outcome.measurement_cov, 0.0)
+            refined = refined + res.update(ok, innov, S)
+        rest = refined
+    t2 = time.perf_counter()
+    # 5. fuse what was accepted
+    if ids.size:
+        kalman_update(kf, ids, rest, outcome)
+        est = kf.landmark_means() + rest
+        est_cov = kf.landmark_covs() + model_err + lms.rest_covs()
+        if res is not None:
+            est_cov = est_cov + res.cov
+            # after the update: a refit takes effect from the next prediction on
+            res.observe(k, outcome.measurement - (pred - offset_prior),
+                        outcome.measurement - pred, est - pred)
+    else:
+        est, est_cov = np.zeros((0, 3)), np.zeros((0, 3, 3))
+    t3 = time.perf_counter()
+    timings["update"] = 1e3 * (t3 - t2)
+    measured = np.isfinite(outcome.measurement[:, 0])
+    lms.mark_measured(ids[measured], k)
+    ahead, ahead_cov = _predict_ahead(st, ctx, k, ids, model_err, horizon)
+    x = kf.x.copy()
+    st.state_means.append((k, x, system.lag_outputs(st.lags)))
+    cn = st.carrier_noise if given is None else None
+    if cn is not None and measured.any():  # the modes as measurements left them
+        q = cn.observe(k, x[-cn.noise_mm2.size:])
+        if q is not None:
+            kf.set_noise(system.process_cov(float(kf.process_cov[0, 0]), q))
+    t4 = time.perf_counter()
+    timings["horizon"] = 1e3 * (t4 - t3)
+    rec = FrameRecord(k, float(ctx.time_s[k]), phase, total, ids, est, est_cov, pred,
+                      pred_cov, outcome.measurement, ahead, ahead_cov)
+    ctx.history.append(rec)
+    st.frame = k
+    if on_recorded is not None:
+        on_recorded(k, rec)
+    # the loop's own time, from decoded images (decoding is the recording's, not the
+    # tracker's: a live rig delivers decoded frames)
+    timings["total"] = 1e3 * (time.perf_counter() - t0) - timings.get("decode", 0.0)
+    states = lms.states(ids, k, ctx.lost_after)
+    result = FrameResult(rec, states, outcome.n_views, outcome, timings)
+    st.last_result = result
+    return result
+
+
+def _measure(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray, pred: np.ndarray,
+             pred_cov: np.ndarray, total: bool, timings: dict[str, float]) -> StepOutcome:
+    """Steps 2.-4. of a frame: look around the predictions, gate with the filter's R,
+    withhold what the occlusions withhold."""
+    kf = st.kf
+    assert kf is not None
+    blocked = [ctx.occlusions.camera_blocked(c, k) for c in range(ctx.rig.size)]
+    td = time.perf_counter()
+    images = None if total or all(blocked) else ctx.recording.images(k)
+    timings["decode"] = 1e3 * (time.perf_counter() - td)
+    outcome = measure_frame(images, ctx.rig, ctx.detector, ctx.corr_config, pred,
+                            pred_cov, kf.R, blocked, ctx.measure_config)
+    timings.update(outcome.timings_ms)
+    if ctx.occlusions.landmarks:  # per-landmark simulated occlusions
+        for j, lid in enumerate(ids):
+            if ctx.occlusions.landmark_blocked(int(lid), k):
+                outcome.measurement[j] = np.nan
+                outcome.n_views[j] = 0
+    return outcome
+
+def _predict_ahead(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray,
+                   model_err: np.ndarray, horizon: int
+                   ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The landmarks over the next ``horizon`` frames, with the pressure forecast:
+    (H, L, 3) mm and (H, L, 3, 3) mm^2, or None without a horizon."""
+    system = ctx.system
+    kf, res = st.kf, st.residuals
+    assert kf is not None
+    if not (horizon > 0 and ids.size):
+        return None, None
+    st.beat_period = ctx.forecast.beat_period(k, st.beat_period)
+    u = ctx.forecast.future(k, horizon, st.beat_period[1])
+    m, c = kf.predict_ahead(horizon, system.inputs(u), project=True)
+    offs, lags = [], st.lags
+    for pk in u:
+        lags = system.step_lags(lags, float(pk))
+        offs.append(st.landmarks.offsets(system.lag_outputs(lags)))
+    ahead, ahead_cov = m + np.array(offs), c + model_err
+    if res is not None and res.model is not None:  # the offsets decay towards zero
+        steps = np.arange(1, horizon + 1)
+        ahead = ahead + res.model.decay ** steps[:, None, None] * res.mean[None]
+        ahead_cov = ahead_cov + np.array([res.model.ahead_cov(res.cov, h)
+                                          for h in steps])
+    return ahead, ahead_cov
+
