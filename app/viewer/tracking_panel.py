@@ -519,7 +519,8 @@ class TrackingPanel:
         self.noise_meas_md.content = (
             "R per axis (mm²): " + " · ".join(f"{a} {v:.3g}" for a, v in
                                                zip(AXES, np.diag(R), strict=True)))
-        self.horizon.value = int(session.horizon)  # type: ignore[misc]
+        self.horizon.value = int(min(session.horizon,  # type: ignore[misc]
+                                     LIVE_BOUNDS["horizon_frames"].high))
 
     def _on_noise(self, event: viser.GuiEvent, which: str) -> None:
         """One noise field changed: only its value goes to the session (which checks it);
@@ -547,7 +548,7 @@ class TrackingPanel:
             try:
                 s.set_horizon(k)
             finally:
-                self.horizon.value = int(s.horizon)  # type: ignore[misc]
+                self._show_settings(s)
         self._submit(task, event.client)
 
     # ------------------------------------------------------------------ export

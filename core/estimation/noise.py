@@ -126,7 +126,7 @@ def identify_process_noise(
         Returns a fresh filter (prior phase, landmarks in the column order of
         ``measurements``) whose process-noise variance is the argument. Any other scalar
         noise parameter can be identified the same way (e.g. the state noise
-        ``FilterConfig.state_noise_mm2`` for model mismatch): the factory decides.
+        ``KalmanFilter(..., state_noise_mm2=q)`` for model mismatch): the factory decides.
     inputs : (N, p) or (N,) float64
         Known inputs (see :func:`core.estimation.runs.run_filter`).
     measurements : (N, L, 3) float64, mm

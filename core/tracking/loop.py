@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,7 +57,7 @@ class FrameResult:
     """
 
     record: FrameRecord
-    states: list[str]
+    states: Sequence[str]
     n_views: np.ndarray
     outcome: StepOutcome | None
     timings_ms: dict[str, float] = field(default_factory=dict)
@@ -282,7 +282,7 @@ def _predict_ahead(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray,
     if res is not None and res.model is not None:  # the offsets decay towards zero
         steps = np.arange(1, horizon + 1)
         ahead = ahead + res.model.decay ** steps[:, None, None] * res.mean[None]
-        ahead_cov = ahead_cov + np.array([res.model.ahead_cov(res.cov, h)
+        ahead_cov = ahead_cov + np.array([res.model.ahead_cov(res.cov, int(h))
                                           for h in steps])
     return ahead, ahead_cov
 
