@@ -143,14 +143,17 @@ class TrackingPanel:
                 hor = LIVE_BOUNDS["horizon_frames"]
                 self.noise_process = gui.add_number(
                     "Process (kPa²)", 0.0, min=0.0, max=proc.high, step=1e-6,
+                    disabled=True,
                     hint="Variance of the pressure noise (identified by the initialization)")
                 self.noise_meas = gui.add_number(
                     "Measurement (× R)", 1.0, min=scale.low, max=scale.high, step=1e-3,
+                    disabled=True,
                     hint="Scales the identified 3x3 measurement covariance R: each axis "
                          "alike, so its shape (which axis is noisier) stays")
                 self.noise_meas_md = gui.add_markdown("")
                 self.noise_state = gui.add_number(
                     "State (mm²)", 0.0, min=0.0, max=state.high, step=1e-9,
+                    disabled=True,
                     hint="Model-mismatch state noise per step (identified)")
                 self.horizon = gui.add_slider(
                     "Horizon (frames)", min=int(hor.low), max=int(hor.high), step=1,
@@ -264,6 +267,9 @@ class TrackingPanel:
         self.start_btn.disabled = False
         self.reset_btn.disabled = True
         self.save_btn.disabled = True
+        for h in (self.noise_process, self.noise_meas, self.noise_state):
+            h.disabled = True  # no noise before the initialization identified it
+        self.noise_meas_md.content = ""
         self.progress.visible = False
         self.progress_md.content = ""
         self.params_md.content = ""
@@ -511,8 +517,11 @@ class TrackingPanel:
         self._notify(client, "Occlusions cleared", "every measurement is used again")
 
     def _show_settings(self, session: TrackingSession) -> None:
-        """The live settings' widgets show the session's values (the filter's noise)."""
+        """The live settings' widgets show the session's values (the filter's noise); the
+        noise fields are usable once the initialization identified the noise."""
         R = session.measurement_cov_mm2
+        for h in (self.noise_process, self.noise_meas, self.noise_state):
+            h.disabled = False
         self.noise_process.value = session.process_noise_kpa2  # type: ignore[misc]
         self.noise_meas.value = round(session.measurement_scale, 6)  # type: ignore[misc]
         self.noise_state.value = session.state_noise_mm2  # type: ignore[misc]

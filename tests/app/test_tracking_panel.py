@@ -132,6 +132,7 @@ def test_each_noise_field_sends_only_its_value_and_R_stays_as_identified(
     np.testing.assert_array_equal(s.measurement_cov_mm2, R0)
     assert np.ptp(np.diag(R0)) > 0.05 * np.mean(np.diag(R0))  # anisotropic as identified
     assert panel.noise_meas.value == 1.0 and "R per axis (mm²)" in panel.noise_meas_md.content
+    assert not panel.noise_process.disabled  # usable once the noise is identified
     q0 = s.state_noise_mm2
     # the process noise: R stays exactly as identified (not its mean diagonal)
     panel.noise_process.value = 0.25
