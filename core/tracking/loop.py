@@ -29,12 +29,14 @@ import numpy as np
 from core.data.recording import Recording
 from core.estimation import KalmanFilter
 from core.tracking.carrier_noise import CarrierNoise
+from core.tracking.config import TrackingConfig
 from core.tracking.discovery import MarkerDiscovery
 from core.tracking.frame_step import MeasureConfig, StepOutcome, kalman_update, measure_frame
 from core.tracking.heartbeats import PressureForecast
 from core.tracking.history import FrameRecord, RunHistory
+from core.tracking.initialization import InitializationReport
 from core.tracking.joining import refine_rest
-from core.tracking.landmarks import LandmarkRegistry
+from core.tracking.landmarks import Landmark, LandmarkRegistry
 from core.tracking.occlusion import OcclusionSchedule
 from core.tracking.residuals import ResidualStates
 from core.tracking.system import TrackingSystem
@@ -129,6 +131,77 @@ class LoopContext:
     occlusions: OcclusionSchedule
     history: RunHistory
     lost_after: int
+
+
+def start_state(st: LoopState, ctx: LoopContext, report: InitializationReport,
+                config: TrackingConfig, first_frame: int, *,
+                affine_noise_mm2: float) -> None:
+    """The state at the start of the initialization window: the filter with the identified
+    noise (from then on the noise's only home) and the landmarks of the initialization.
+
+    Parameters
+    ----------
+    st : LoopState
+        Filled in place (its landmark registry must be empty).
+    report : InitializationReport
+        References, rest positions and the identified noise.
+    first_frame : int
+        The first frame of the window (the filter's prior is for it).
+    affine_noise_mm2 : float
+        The identified innovation variance of the carrier's affine modes, mm^2.
+    """
+    system = ctx.system
+    x0 = system.initial_state(float(ctx.input_kpa[first_frame]))
+    st.lags = system.initial_lags(float(ctx.input_kpa[first_frame]))
+    st.lags_frame = first_frame
+    P0 = np.eye(system.n_states) * config.initial_cov_mm2
+    st.carrier_noise = None
+    kf = st.kf = KalmanFilter(
+        system.A, system.B, system.process_cov(report.process_noise_kpa2, affine_noise_mm2),
+        report.measurement_cov_mm2, x0, P0, state_noise_mask=system.displacement_mask(),
+        state_noise_mm2=report.state_noise_mm2, reduction=system.reduction,
+    )
+    for j, (ref, rest) in enumerate(zip(report.references_mm, report.rest_mm, strict=True)):
+        lid = st.landmarks.new_id()
+        assert lid == j
+        rows = system.rows(ref[None])
+        st.landmarks.add(Landmark(lid, ref.copy(), rest.copy(), rows,
+                                  system.pressure_rows(ref)[0], "initialization",
+                                  first_frame))
+        ctx.history.set_reference(lid, ref)
+        kf.add_landmark(lid, rows)
+    st.frame = first_frame - 1
+
+
+def start_learning(st: LoopState, ctx: LoopContext, report: InitializationReport,
+                   config: TrackingConfig, dt_s: float, *, affine_noise_mm2: float) -> None:
+    """After the window's replay, what tracking learns as it goes (where ``config`` asks):
+
+    - the landmarks' coloured model error (:mod:`core.tracking.residuals`): a fit after
+      ``residual_refit_s`` of tracking, then every ``residual_refit_s`` on the last
+      ``residual_window_refits`` periods;
+    - the size of the carrier's unexplained motion (:mod:`core.tracking.carrier_noise`):
+      ``carrier_noise_checks_per_s`` times a second, over the last
+      ``carrier_noise_window_s`` of measured frames.
+
+    Each writes a line into ``report.identification``.
+    """
+    if config.residual_states:
+        every = max(30, int(round(config.residual_refit_s / dt_s)))
+        res = ResidualStates(every, config.residual_window_refits * every)
+        res.sync(st.landmarks.ids)
+        st.residuals = res
+        report.identification["residual_offsets"] = (
+            f"identified online: after the first {every} tracked frames, then every {every}")
+    carrier = ctx.system.carrier
+    if config.adapt_carrier_noise and carrier is not None:
+        per_s = 1.0 / dt_s
+        st.carrier_noise = CarrierNoise(
+            affine_noise_mm2, carrier.affine_decay, carrier.n_states,
+            every=max(5, int(round(per_s / config.carrier_noise_checks_per_s))),
+            window=max(30, int(round(config.carrier_noise_window_s * per_s))))
+        report.identification["carrier_noise"] = (
+            "learnt online from the filtered affine modes, where larger than identified")
 
 
 def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon: int,

@@ -54,7 +54,14 @@ from core.tracking.initialization import (
 from core.tracking.joining import join_numerics
 from core.tracking.landmarks import Landmark, LandmarkRegistry, LandmarkSource
 from core.tracking.live import check_live
-from core.tracking.loop import FrameResult, LoopContext, LoopState, track_frame
+from core.tracking.loop import (
+    FrameResult,
+    LoopContext,
+    LoopState,
+    start_learning,
+    start_state,
+    track_frame,
+)
 from core.tracking.occlusion import FrameRange, OcclusionSchedule
 from core.tracking.picking import marker_at_pixel, marker_near_point, recent_measurements
 from core.tracking.residuals import ResidualStates
@@ -287,14 +294,14 @@ class TrackingSession:
             affine_noise_mm2=ident.affine_noise_mm2, timings_s=timings,
         )
         with self._lock:
-            self._start_filter(report, a)
+            assert self._context is not None
+            start_state(self._loop, self._context, report, cfg, a,
+                        affine_noise_mm2=self._affine_identified_mm2)
             # replay the window through the filter: the phase-0 records, and a settled state
             for i, k in enumerate(range(a, b)):
                 self._track_frame(k, phase=0, given=Y[i])
-            if cfg.residual_states:
-                self._start_residuals(report)
-            if cfg.adapt_carrier_noise and self.system.carrier is not None:
-                self._start_carrier_noise(report)
+            start_learning(self._loop, self._context, report, cfg, self.dt_s,
+                           affine_noise_mm2=self._affine_identified_mm2)
             last = self.history.last()
             self._loop.discovery = MarkerDiscovery(
                 self.recording, self.rig, self.detector, self.corr_config, self.occlusions,
@@ -309,59 +316,6 @@ class TrackingSession:
         if progress is not None:
             progress(1.0, "tracking")
         return report
-
-    def _start_residuals(self, report: InitializationReport) -> None:
-        """Tracking starts learning the landmarks' coloured model error
-        (:mod:`core.tracking.residuals`): a fit after ``residual_refit_s`` of tracking, then
-        every ``residual_refit_s`` on the last ``residual_window_refits`` periods."""
-        cfg = self.config
-        every = max(30, int(round(cfg.residual_refit_s / self.dt_s)))
-        res = ResidualStates(every, cfg.residual_window_refits * every)
-        res.sync(self.landmarks.ids)
-        self._loop.residuals = res
-        report.identification["residual_offsets"] = (
-            f"identified online: after the first {every} tracked frames, then every {every}")
-
-    def _start_carrier_noise(self, report: InitializationReport) -> None:
-        """Tracking measures the size of the carrier's unexplained motion
-        (:mod:`core.tracking.carrier_noise`): ``carrier_noise_checks_per_s`` times a second,
-        over the last ``carrier_noise_window_s`` of measured frames."""
-        assert self.system is not None and self.system.carrier is not None
-        cfg = self.config
-        per_s = 1.0 / self.dt_s
-        self._loop.carrier_noise = CarrierNoise(
-            self._affine_identified_mm2, self.system.carrier.affine_decay,
-            self.system.carrier.n_states,
-            every=max(5, int(round(per_s / cfg.carrier_noise_checks_per_s))),
-            window=max(30, int(round(cfg.carrier_noise_window_s * per_s))))
-        report.identification["carrier_noise"] = (
-            "learnt online from the filtered affine modes, where larger than identified")
-
-    def _start_filter(self, report: InitializationReport, first_frame: int) -> None:
-        """The filter, with the identified noise (from then on its only home)."""
-        assert self.system is not None
-        system, st = self.system, self._loop
-        x0 = system.initial_state(float(self.input_kpa[first_frame]))
-        st.lags = system.initial_lags(float(self.input_kpa[first_frame]))
-        st.lags_frame = first_frame
-        P0 = np.eye(system.n_states) * self.config.initial_cov_mm2
-        st.carrier_noise = None
-        kf = st.kf = KalmanFilter(
-            system.A, system.B, system.process_cov(report.process_noise_kpa2,
-                                                   self.affine_noise_mm2),
-            report.measurement_cov_mm2, x0, P0, state_noise_mask=system.displacement_mask(),
-            state_noise_mm2=report.state_noise_mm2, reduction=system.reduction,
-        )
-        for j, (ref, rest) in enumerate(zip(report.references_mm, report.rest_mm, strict=True)):
-            lid = st.landmarks.new_id()
-            assert lid == j
-            rows = system.rows(ref[None])
-            st.landmarks.add(Landmark(lid, ref.copy(), rest.copy(), rows,
-                                      system.pressure_rows(ref)[0], "initialization",
-                                      first_frame))
-            self.history.set_reference(lid, ref)
-            kf.add_landmark(lid, rows)
-        st.frame = first_frame - 1
 
     # ------------------------------------------------------------------ the loop
 
