@@ -87,6 +87,33 @@ class TrackingConfig:
     frames (each candidate is then followed on every frame in a small window)."""
     two_view_fallback: bool = True
     """Reconstruct markers that only two cameras see (flagged, larger covariance)."""
+    lost_after_s: float = setting(0.5, unit="s", low=0.0, high=60.0, low_open=True)
+    """A landmark counts as lost after this long without an accepted measurement, s (and
+    after at least 3 frames); before that it is predicted."""
+    residual_refit_s: float = setting(1.0, unit="s", low=0.0, high=600.0, low_open=True)
+    """With ``residual_states``: the landmarks' coloured model error is fitted after this
+    much tracking and then again every this long, s (at least 30 frames)."""
+    residual_window_refits: int = setting(4, unit="refits", low=1, high=1000)
+    """With ``residual_states``: each fit uses the last this many refit periods."""
+    carrier_noise_checks_per_s: float = setting(6.0, unit="1/s", low=0.0, high=1000.0,
+                                                low_open=True)
+    """With ``adapt_carrier_noise``: how often per second the carrier's unexplained motion is
+    measured again, 1/s (at least 5 frames apart)."""
+    carrier_noise_window_s: float = setting(4.0, unit="s", low=0.0, high=600.0, low_open=True)
+    """With ``adapt_carrier_noise``: the measured frames it is measured over, s (at least 30
+    frames)."""
+    beat_refresh_s: float = setting(0.5, unit="s", low=0.0, high=600.0, low_open=True)
+    """With a ``horizon``: the beat period of the pressure forecast is found again this often,
+    s (the forecast repeats the pressure of one beat earlier)."""
+    beat_window_s: float = setting(6.0, unit="s", low=0.0, high=3600.0, low_open=True)
+    """With a ``horizon``: the beat period is the median over the last this long, s."""
+    beat_fallback_s: float = setting(0.8, unit="s", low=0.1, high=10.0)
+    """With a ``horizon``: the beat period assumed while the pressure shows fewer than two
+    beats, s."""
+    joining_states_kept: int = setting(120, unit="frames", low=1, high=100_000)
+    """Filtered states of this many recent frames are kept for a marker that joins (its rest
+    position subtracts the model displacement over its measured frames), frames; at least
+    ``join_after_frames``."""
 
     def __post_init__(self) -> None:
         check_fields(self)  # the type and range of every field, from its setting above
