@@ -75,8 +75,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
     from app.progress import ProgressBar
     from core.data import load_recording
     from core.data.estimates import write_estimates
+    from core.experiments.tracking_run import run_recording
     from core.tracking.config import TrackingConfig
-    from core.tracking.experiment import run_recording
     from core.tracking.occlusion import FrameRange
 
     out = Path(args.out)
@@ -129,7 +129,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
 def _cmd_paper_sim(args: argparse.Namespace) -> int:
     import json
 
-    from core.tracking.paper_sim import PaperSimConfig, run_paper_simulation, write_figure
+    from app.paper_sim_figure import write_figure
+    from core.experiments.paper_sim import PaperSimConfig, run_paper_simulation
 
     result = run_paper_simulation(PaperSimConfig(), seed=args.seed)
     if args.json:

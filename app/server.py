@@ -19,7 +19,7 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -37,6 +37,7 @@ from app.viewer.overlay import (
     draw_annotations,
 )
 from app.viewer.pacing import BrowserPacer
+from app.viewer.panel_host import PixelClickHandler
 from app.viewer.paths import (
     DEFAULT_SAMPLE,
     REPO_ROOT,
@@ -56,11 +57,7 @@ from app.viewer.scene import (
 from app.viewer.tracking_panel import TrackingPanel
 from core.data import Recording, load_recording
 from core.errors import HeartTrackerError, RecordingError
-from core.tracking.config import TrackingConfig
-from core.vision.kernels import warm_up
-
-PixelClickHandler = Callable[[int, np.ndarray, "viser.ClientHandle | None"], None]
-"""``handler(camera index, (2,) float64 pixel, clicking browser or None)``."""
+from core.tracking import TrackingConfig, warm_up
 
 STATIC_DIR = REPO_ROOT / "static"
 DEFAULT_EXPORT_DIR = STATIC_DIR / "exports"

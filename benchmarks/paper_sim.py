@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from core.blas import single_threaded_blas
-from core.tracking.paper_sim import PAPER_TABLE_1, PaperSimConfig, run_paper_simulation
+from core.experiments.paper_sim import PAPER_TABLE_1, PaperSimConfig, run_paper_simulation
 
 READINGS: dict[str, PaperSimConfig] = {
     "default": PaperSimConfig(),

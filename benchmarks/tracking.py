@@ -37,8 +37,8 @@ single_threaded_blas()
 
 from core.data import load_recording  # noqa: E402
 from core.data.synth import write_scenario  # noqa: E402
+from core.experiments.tracking_run import run_recording  # noqa: E402
 from core.tracking.config import TrackingConfig  # noqa: E402
-from core.tracking.experiment import run_recording  # noqa: E402
 from core.tracking.occlusion import FrameRange  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data" / "standard"

@@ -1,6 +1,7 @@
 """The app's tracking controls: initialization, landmarks, occlusions, noise, plots, export.
 
-One :class:`TrackingPanel` belongs to the :class:`app.server.App`. It owns at most one
+One :class:`TrackingPanel` belongs to the app, which it reaches only through
+:class:`app.viewer.panel_host.PanelHost` (what a panel may use of it). It owns at most one
 :class:`core.tracking.session.TrackingSession` (for the recording shown), which
 :class:`SessionAnnotator` plugs into the app's frame annotators: showing frame ``k`` while
 tracking steps the session up to ``k`` (in the app's worker thread, never in a viser
@@ -21,7 +22,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import viser
@@ -29,6 +30,7 @@ import viser.uplot
 
 from app.viewer.export import fresh_path
 from app.viewer.overlay import FrameAnnotations
+from app.viewer.panel_host import PanelHost
 from app.viewer.tracking_scene import TrackingScene
 from app.viewer.tracking_view import (
     SessionAnnotator,
@@ -48,9 +50,6 @@ from core.tracking.config import TrackingConfig
 from core.tracking.occlusion import FrameRange
 from core.tracking.session import TrackingSession
 
-if TYPE_CHECKING:
-    from app.server import App
-
 CLICK_READ = "reads the pixel"
 CLICK_ADD = "adds a landmark"
 CLICK_REPLACE = "replaces the selected"
@@ -64,13 +63,13 @@ class TrackingPanel:
 
     Parameters
     ----------
-    app : App
+    app : PanelHost
         The app (its server, worker and notifications).
     config : TrackingConfig, optional
         The session's configuration; default the tracker's.
     """
 
-    def __init__(self, app: App, config: TrackingConfig | None = None) -> None:
+    def __init__(self, app: PanelHost, config: TrackingConfig | None = None) -> None:
         self.app = app
         self.config = config or TrackingConfig()
         self.session: TrackingSession | None = None

@@ -21,7 +21,8 @@ operations they replace):
 - for blobs cut by a highlight or the image border (their contours and fill stay OpenCV's):
   :func:`partial_outlines`, :func:`fit_ellipses` (``cv2.fitEllipse``'s fit),
   :func:`fit_circles`, :func:`outline_shares` and :func:`fitted_outlines`;
-- :func:`warm_up` compiles them all (and the tracking loop's other kernels) ahead of use.
+- :func:`core.tracking.compilation.warm_up` compiles them all (with the tracking loop's
+  other kernels) ahead of use.
 """
 
 from __future__ import annotations
@@ -753,56 +754,6 @@ def fitted_outlines(keep: np.ndarray, starts: np.ndarray, ell: np.ndarray, fit: 
         axes[k, 1] = 0.5 * min(ell[k, 2], ell[k, 3]) + 0.5
         fit[k] = axes[k, 0] <= r_max[k] * 1.5
     return ell, share, axes, fit
-
-
-def warm_up(n_cameras: int = 3) -> None:
-    """Compile (or load from numba's cache) every kernel of the detector, of the tracking
-    loop's geometry and of its gate, for a rig of ``n_cameras`` cameras, with the argument
-    types the tracker passes. The first run on a machine compiles for about half a minute;
-    a program that wants to answer at once (the app) calls this in the background."""
-    from core.estimation._compiled import mahalanobis_sq
-    from core.vision import geometry_kernels as G
-
-    img = np.zeros((6, 6, 3), np.uint8)
-    img.setflags(write=False)  # recordings hand out read-only frames
-    images = tuple(img for _ in range(n_cameras))
-    zero = np.zeros(1, np.int64)
-    buf = reduce_windows(images, zero, zero, zero, 2, 2, 3, 2, True, mean_table(2))
-    bits = range_bits(np.array([[35, 80, 60]]), np.array([[85, 255, 255]]),
-                      np.array([0, 0, 180]), np.array([179, 79, 255]))
-    lab, hl, st = label_windows(buf, 1, 2, 3, bits)
-    lim = np.ones((n_cameras, 5))
-    dims = np.full(n_cameras, 3, np.int64)
-    labels, geom = select_blobs(st, zero, zero, zero, 2, 2, dims, dims, lim, 0.5)
-    blob_rows(geom, np.ones(0), np.zeros(0, bool), np.ones(0, bool), zero[:0], zero[:0],
-              zero, lim, 2, 0.5, 0.05)
-    filled = np.zeros((2, 3), np.int32)
-    pts = np.zeros((1, 2), np.int32)
-    area, x, y, a, b, whole, hidden_any, keep, starts, fit = partial_outlines(
-        filled, hl, pts, zero, 1, zero, zero, zero, 3, zero, zero, dims, dims, 0.5)
-    ell = np.full((1, 5), np.nan)
-    fitted_outlines(keep, starts, ell, fit, filled, zero, 3, 2, np.ones(1), 0.5)
-    fit_circles(np.zeros((3, 2)), np.array([0, 3]), zero)
-    fit_ellipses(np.zeros((3, 2)), np.array([0, 3]), zero)
-    R = np.broadcast_to(np.eye(3), (n_cameras, 3, 3)).copy()
-    t = np.zeros((n_cameras, 3))
-    t[:, 2] = 100.0
-    lens = G.lens_table(np.broadcast_to(np.eye(3), (n_cameras, 3, 3)).copy(),
-                        np.zeros((n_cameras, 14)),
-                        np.broadcast_to(np.eye(3), (n_cameras, 3, 3)).copy())
-    for flags in ((False, False, False, False), (True, False, False, False)):
-        X = np.zeros((1, 3))
-        px, J = G.project_all(R, t, lens, *flags, X, True)
-        G.project_all(R, t, lens, *flags, X, False)
-        uv = np.zeros((n_cameras, 1, 2))
-        w = np.ones((n_cameras, 1))
-        G.gauss_newton(R, t, lens, *flags, uv, w, X, 1, 0.0, px, J, 0.3)
-        G.gauss_newton(R, t, lens, *flags, uv, w, X, 1, 0.0, np.zeros((0, 0, 2)),
-                       np.zeros((0, 0, 2, 3)), 0.3)
-    S = G.projected_covs(J, np.eye(3)[None].copy())
-    G.gate_view(S[0], px[0], np.zeros((1, 2)), np.zeros(1, bool), 0.1, 10.0)
-    mahalanobis_sq(np.eye(3)[None].copy(), np.zeros((1, 3)))
-    G.window_extents(px, S, np.ones((n_cameras, 1)))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

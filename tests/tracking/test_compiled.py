@@ -14,8 +14,9 @@ ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = """
 import sys
 from core.estimation import _compiled as E
+from core.tracking.compilation import warm_up
 from core.vision import geometry_kernels as G, kernels as K
-K.warm_up(3)
+warm_up(3)
 
 def signatures():
     return {(m.__name__, n): set(map(str, getattr(m, n).signatures)) for m in (K, G, E)

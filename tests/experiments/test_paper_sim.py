@@ -3,21 +3,18 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
 from core.errors import TrackingError
-from core.tracking.paper_sim import (
+from core.experiments.paper_sim import (
     METHOD_LABELS,
     PAPER_TABLE_1,
     PaperSimConfig,
     PaperSimResult,
     build_paper_model,
     run_paper_simulation,
-    write_figure,
 )
 
 SHORT = dict(duration_s=10.0)
@@ -152,22 +149,6 @@ def test_table_lists_methods_and_paper_numbers(default_result: PaperSimResult) -
         assert label in table
     for mean, std in PAPER_TABLE_1.values():
         assert f"{mean:.4f}" in table and f"{std:.4f}" in table
-
-
-def test_figure_is_a_png_of_the_stated_size(default_result: PaperSimResult,
-                                             tmp_path: Path) -> None:
-    path = tmp_path / "fig7.png"
-    write_figure(default_result, path)
-    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    img = cv2.imread(str(path))
-    assert img.shape == (800, 1200, 3)
-    # something is drawn in both curve colours (ARX orange, physics blue)
-    assert np.any(np.all(img == (190, 90, 20), axis=2))
-    assert np.any(np.all(img == (0, 128, 245), axis=2))
-    write_figure(default_result, tmp_path / "small.png", size=(800, 600))
-    assert cv2.imread(str(tmp_path / "small.png")).shape == (600, 800, 3)
-    with pytest.raises(TrackingError, match="at least 640 x 480"):
-        write_figure(default_result, tmp_path / "tiny.png", size=(300, 200))
 
 
 @pytest.mark.parametrize(

@@ -1,6 +1,6 @@
 """The Fig. 7-style figure of the paper's simulation, drawn with OpenCV only.
 
-See :mod:`core.tracking.paper_sim`. Two panels: the observed point's z-displacement over time
+See :mod:`core.experiments.paper_sim`. Two panels: the observed point's z-displacement over time
 (true, measured, ARX and physics-based one-step predictions) and the two prediction errors.
 """
 
@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from core.errors import TrackingError
 
 if TYPE_CHECKING:
-    from core.tracking.paper_sim import PaperSimResult
+    from core.experiments.paper_sim import PaperSimResult
 
 __all__ = ["write_figure"]
 

@@ -29,10 +29,7 @@ from core.data.evaluation import evaluate, match_landmarks, truth_for_landmarks
 from core.data.recording import Recording
 from core.errors import IdentificationError
 from core.estimation import ArxConfig, fit_arx, hold_last_prediction
-from core.tracking.config import TrackingConfig
-from core.tracking.initialization import InitializationReport
-from core.tracking.occlusion import FrameRange
-from core.tracking.session import TrackingSession
+from core.tracking import FrameRange, InitializationReport, TrackingConfig, TrackingSession
 
 
 @dataclass

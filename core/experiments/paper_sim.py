@@ -65,7 +65,6 @@ from core.errors import ModelError, TrackingError
 from core.estimation import ArxConfig, KalmanFilter, fit_arx, run_filter
 from core.model import PARAM_BOUNDS, HeartModel, MaterialParams
 from core.model.validation import LameCase, cap_landmarks
-from core.tracking.paper_sim_figure import write_figure
 
 __all__ = [
     "METHOD_LABELS",
@@ -76,7 +75,6 @@ __all__ = [
     "PaperSimResult",
     "build_paper_model",
     "run_paper_simulation",
-    "write_figure",
 ]
 
 PAPER_TABLE_1: dict[str, tuple[float, float]] = {
