@@ -36,7 +36,6 @@ from app.viewer.tracking_view import (
     SessionAnnotator,
     landmark_plot,
     landmarks_markdown,
-    match_truth,
     metrics_markdown,
     padded_range,
     record_states,
@@ -45,6 +44,7 @@ from app.viewer.tracking_view import (
 )
 from core.data import Recording
 from core.data.estimates import write_estimates
+from core.data.evaluation import landmark_markers
 from core.errors import HeartTrackerError, TrackingError
 from core.tracking.config import TrackingConfig
 from core.tracking.occlusion import FrameRange
@@ -362,14 +362,7 @@ class TrackingPanel:
         if s is None or rec is None or rec.ground_truth is None:
             self._matched = {}
             return
-        refs = s.history.references
-        ids = sorted(refs)
-        if not ids:
-            self._matched = {}
-            return
-        idx = match_truth(np.array([refs[i] for i in ids]), rec.ground_truth.positions,
-                          rec.markers.diameter_mm)
-        self._matched = {i: int(j) for i, j in zip(ids, idx, strict=True) if j >= 0}
+        self._matched = landmark_markers(s.estimates(), rec.ground_truth)
 
     # ------------------------------------------------------------------ landmarks
 
@@ -632,8 +625,10 @@ class TrackingPanel:
         s, a, rec = self.session, self.annotator, self.app.recording
         if s is None or a is None or rec is None:
             return
-        truth = rec.ground_truth.positions if rec.ground_truth is not None else None
-        m = tracking_metrics(s.history.records, truth, self._matched, a.timings_ms)
+        est = s.estimates()
+        if rec.ground_truth is not None:  # the plots' truth: the metrics' matching
+            self._matched = landmark_markers(est, rec.ground_truth)
+        m = tracking_metrics(est, rec.ground_truth, s.frame + 1, a.timings_ms)
         res = s.residuals.summary() if s.residuals is not None else None
         cn = s.carrier_noise.summary() if s.carrier_noise is not None else None
         self.metrics_md.content = metrics_markdown(m, self.init_seconds, res, cn)

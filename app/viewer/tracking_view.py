@@ -16,17 +16,15 @@ Choices made here (display only; the tracker itself is not affected):
   their reference positions, interpolated to the mesh vertices by inverse-distance
   weighting (power 2): the filter's state lives in a reduced basis the app does not
   evaluate, and the landmarks are where the displacement is actually estimated.
-- A landmark is matched to the true marker whose mean position (over all frames) is nearest
-  its reference position, if nearer than one marker diameter; otherwise it has no truth.
-- Error figures follow DESIGN.md: 3D Euclidean norms in mm, the estimate error over frames
-  of the physics-based loop, the one-step prediction error over the same frames, the
-  bridging error over the frames whose measurements were all withheld.
+- Truth and errors are core's (:mod:`core.data.evaluation`): landmarks are matched to true
+  markers and the errors computed exactly as for ``metrics.json``, over the frames the
+  session has processed so far; the Metrics tab shows those figures, the plots the matched
+  marker's truth.
 """
 
 from __future__ import annotations
 
 import threading
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -41,9 +39,10 @@ from app.viewer.overlay import (
     landmark_layers,
     project_points,
 )
-from core.data import CameraCalibration, Recording
-from core.tracking.history import FrameRecord
-from core.tracking.session import FrameResult, TrackingSession
+from core.data import CameraCalibration, GroundTruth, Recording
+from core.data.estimates import TrackerEstimates
+from core.data.evaluation import evaluate_so_far
+from core.tracking import FrameRecord, FrameResult, TrackingSession
 
 STATE_COLORS_RGB: dict[str, tuple[int, int, int]] = {
     s: (c[2], c[1], c[0]) for s, c in STATUS_COLORS_BGR.items()
@@ -236,36 +235,6 @@ def displacement_bands(vertices_mm: np.ndarray, faces: np.ndarray, magnitude_mm:
 # ---------------------------------------------------------------------- truth, plots, metrics
 
 
-def match_truth(references_mm: np.ndarray, truth_positions_mm: np.ndarray,
-                max_distance_mm: float) -> np.ndarray:
-    """The true marker of each landmark: nearest mean true position to its reference.
-
-    Parameters
-    ----------
-    references_mm : (L, 3) float64, mm
-        Landmark reference positions.
-    truth_positions_mm : (T, M, 3) float64, mm
-        True marker positions per frame (NaN where unknown).
-    max_distance_mm : float
-        Farther than this, a landmark has no truth.
-
-    Returns
-    -------
-    (L,) int64
-        Marker index per landmark, -1 where none lies within ``max_distance_mm``.
-    """
-    ref = np.asarray(references_mm, np.float64).reshape(-1, 3)
-    with warnings.catch_warnings():  # a marker never seen: its mean is NaN
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mean = np.nanmean(np.asarray(truth_positions_mm, np.float64), axis=0)
-    if not len(ref) or not len(mean):
-        return np.full(len(ref), -1, np.int64)
-    d = np.linalg.norm(ref[:, None, :] - mean[None, :, :], axis=2)
-    d = np.where(np.isfinite(d), d, np.inf)
-    j = np.argmin(d, axis=1)
-    return np.where(d[np.arange(len(ref)), j] <= max_distance_mm, j, -1).astype(np.int64)
-
-
 @dataclass(frozen=True, eq=False)
 class LandmarkPlot:
     """One landmark's series for the plots, over the frames processed so far.
@@ -327,65 +296,50 @@ def padded_range(*arrays: np.ndarray | None, pad: float = 0.08, floor: float = 1
     return lo - d, hi + d
 
 
-def _cat(xs: list[np.ndarray]) -> np.ndarray:
-    return np.concatenate(xs) if xs else np.zeros(0)
-
-
-def _rms(x: np.ndarray) -> float:
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
-
-
-def tracking_metrics(records: Sequence[FrameRecord], truth_positions_mm: np.ndarray | None,
-                     matched: dict[int, int], timings_total_ms: Sequence[float]
+def tracking_metrics(estimates: TrackerEstimates, truth: GroundTruth | None,
+                     processed_frames: int, timings_total_ms: Sequence[float]
                      ) -> dict[str, float | int]:
-    """Errors so far against the truth and the time per frame.
+    """The Metrics tab's figures: core's evaluation of the frames processed so far.
 
     Parameters
     ----------
-    records : sequence of FrameRecord
-        The run so far; only physics-based frames (phase 1) count for the errors.
-    truth_positions_mm : (T, M, 3) float64 or None, mm
+    estimates : TrackerEstimates
+        The run so far (``TrackingSession.estimates()``).
+    truth : GroundTruth or None
         The recording's ground truth.
-    matched : dict of int to int
-        Landmark id -> true marker index (landmarks without truth left out).
+    processed_frames : int
+        Frames ``0 .. processed_frames - 1`` were processed (the session's frame + 1).
     timings_total_ms : sequence of float, ms
         ``timings_ms["total"]`` of the frames processed by the loop.
 
     Returns
     -------
     dict
-        ``frames`` (phase-1 frames), ``occluded_frames``, ``median_ms``; with truth also
-        ``estimate_rms_mm``, ``prediction_rms_mm``, ``bridging_rms_mm`` (NaN where there is
-        nothing to measure).
+        ``frames`` (frames of the physics-based loop), ``occluded_frames``, ``median_ms``;
+        with truth also, from :func:`core.data.evaluation.evaluate_so_far` (the figures of
+        ``metrics.json``): ``matched_landmarks``, ``false_landmarks``, ``estimate_mean_mm``,
+        ``estimate_rms_mm``, ``prediction_mean_mm``, ``prediction_rms_mm``,
+        ``bridging_mean_mm``, ``bridging_rms_mm`` (NaN where there is nothing to measure)
+        and ``consistency_3sigma``.
     """
-    phase1 = [r for r in records if r.phase == 1]
+    phase = estimates.phase[:processed_frames] == 1
     out: dict[str, float | int] = {
-        "frames": len(phase1),
-        "occluded_frames": sum(1 for r in phase1 if r.occluded),
+        "frames": int(phase.sum()),
+        "occluded_frames": int((phase & estimates.occluded[:processed_frames]).sum()),
         "median_ms": float(np.median(timings_total_ms)) if len(timings_total_ms)
         else float("nan"),
     }
-    if truth_positions_mm is None:
+    if truth is None:
         return out
-    est_e: list[np.ndarray] = []
-    pred_e: list[np.ndarray] = []
-    bridge_e: list[np.ndarray] = []
-    for r in phase1:
-        cols = [(j, matched[int(i)]) for j, i in enumerate(r.landmark_id) if int(i) in matched]
-        if not cols:
-            continue
-        js = np.array([c[0] for c in cols])
-        ms = np.array([c[1] for c in cols])
-        truth = truth_positions_mm[r.frame, ms]
-        est_e.append(np.linalg.norm(r.estimate[js] - truth, axis=1))
-        pe = np.linalg.norm(r.prediction[js] - truth, axis=1)
-        pred_e.append(pe)
-        if r.occluded:
-            bridge_e.append(pe)
-    out["estimate_rms_mm"] = _rms(_cat(est_e))
-    out["prediction_rms_mm"] = _rms(_cat(pred_e))
-    out["bridging_rms_mm"] = _rms(_cat(bridge_e))
+    m = evaluate_so_far(estimates, truth, processed_frames)
+    out["matched_landmarks"] = int(m["matched_landmarks"])
+    out["false_landmarks"] = int(m["false_landmarks"])
+    for key, name in (("estimate", "estimate_error_mm"),
+                      ("prediction", "one_step_prediction_error_mm"),
+                      ("bridging", "occlusion_bridging_error_mm")):
+        out[f"{key}_mean_mm"] = float(m[name]["mean"])
+        out[f"{key}_rms_mm"] = float(m[name]["rms"])
+    out["consistency_3sigma"] = float(m["consistency_3sigma"])
     return out
 
 
@@ -508,12 +462,16 @@ def metrics_markdown(m: dict[str, float | int], init_seconds: float | None,
              f"| time per frame (median) | {_fmt(float(m['median_ms']))} ms |"]
     if init_seconds is not None:
         lines.append(f"| initialization | {init_seconds:.1f} s |")
-    for key, label in (("estimate_rms_mm", "estimate error RMS"),
-                       ("prediction_rms_mm", "one-step prediction error RMS"),
-                       ("bridging_rms_mm", "occlusion-bridging error RMS")):
-        if key in m:
-            lines.append(f"| {label} | {_fmt(float(m[key]))} mm |")
-    if "estimate_rms_mm" not in m:
+    if "estimate_rms_mm" in m:
+        lines.append(f"| landmarks matched to truth | {m['matched_landmarks']} "
+                     f"({m['false_landmarks']} false) |")
+        for key, label in (("estimate", "estimate error"),
+                           ("prediction", "one-step prediction error"),
+                           ("bridging", "occlusion-bridging error")):
+            lines.append(f"| {label} (mean / RMS) | {_fmt(float(m[f'{key}_mean_mm']))} / "
+                         f"{_fmt(float(m[f'{key}_rms_mm']))} mm |")
+        lines.append(f"| consistency (3 sigma) | {_fmt(float(m['consistency_3sigma']))} |")
+    else:
         lines.append("| errors | no ground truth in this recording |")
     if isinstance(residual_offsets, dict):
         mom = residual_offsets.get("momentum")

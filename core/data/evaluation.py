@@ -153,3 +153,77 @@ def evaluate(est: TrackerEstimates, truth: GroundTruth, *,
         "occluded_frames": int((tracking & est.occluded).sum()),
     }
     return out
+
+
+def first_frames(est: TrackerEstimates, truth: GroundTruth, stop: int
+                 ) -> tuple[TrackerEstimates, GroundTruth]:
+    """The frames ``0 .. stop - 1`` of a run and of its ground truth.
+
+    Parameters
+    ----------
+    est : TrackerEstimates
+        A run of T frames.
+    truth : GroundTruth
+        Its ground truth (at least T frames; only the first ``stop`` are kept).
+    stop : int
+        Frames kept, ``0 <= stop <= T``.
+
+    Returns
+    -------
+    (TrackerEstimates, GroundTruth)
+        Both cut to ``stop`` frames (the truth's ``extras`` are left out: they need not be
+        per frame).
+    """
+    T = est.time_s.shape[0]
+    if not 0 <= stop <= T:
+        raise ValueError(f"stop must lie in 0..{T} (the run's frames), got {stop}")
+    if truth.positions.shape[0] < stop:
+        raise ValueError(f"the ground truth has {truth.positions.shape[0]} frames, fewer than "
+                         f"the {stop} asked for")
+    cut = TrackerEstimates(
+        est.time_s[:stop], est.landmark_id, est.reference, est.estimate[:stop],
+        est.estimate_cov[:stop], est.prediction[:stop], est.measurement[:stop],
+        est.phase[:stop], est.occluded[:stop],
+        None if est.ahead_prediction is None else est.ahead_prediction[:stop],
+        None if est.ahead_cov is None else est.ahead_cov[:stop])
+    visible = None if truth.visible is None else truth.visible[:stop]
+    return cut, GroundTruth(truth.positions[:stop], visible)
+
+
+def evaluate_so_far(est: TrackerEstimates, truth: GroundTruth, processed_frames: int, *,
+                    match_tol_mm: float = 2.0) -> dict[str, Any]:
+    """:func:`evaluate` of a run in progress: its first ``processed_frames`` frames.
+
+    What the app's Metrics tab shows while a session tracks; at the end of a run it is
+    ``metrics.json``'s evaluation of the same estimates (the frames not processed yet hold
+    no estimates, and leaving them out leaves out their ground truth too).
+
+    Parameters
+    ----------
+    est : TrackerEstimates
+        The run (e.g. ``TrackingSession.estimates()``, all frames of the recording).
+    truth : GroundTruth
+        Its ground truth.
+    processed_frames : int
+        Frames ``0 .. processed_frames - 1`` are evaluated (a session at frame ``k`` has
+        processed ``k + 1``).
+    match_tol_mm : float, mm
+        As :func:`evaluate`.
+    """
+    cut, tr = first_frames(est, truth, processed_frames)
+    return evaluate(cut, tr, match_tol_mm=match_tol_mm)
+
+
+def landmark_markers(est: TrackerEstimates, truth: GroundTruth, *,
+                     match_tol_mm: float = 2.0) -> dict[int, int]:
+    """The true marker of each matched landmark, by :func:`match_landmarks`.
+
+    Returns
+    -------
+    dict of int to int
+        Landmark id -> marker index (column of ``truth.positions``); false landmarks are
+        left out.
+    """
+    match = match_landmarks(est, truth, match_tol_mm=match_tol_mm)
+    return {int(i): int(m) for i, m in zip(est.landmark_id, match.marker_of_landmark,
+                                           strict=True) if m >= 0}

@@ -24,7 +24,6 @@ from app.viewer.tracking_view import (
     landmark_plot,
     landmarks_markdown,
     magnitude_colors,
-    match_truth,
     metrics_markdown,
     padded_range,
     record_annotations,
@@ -33,7 +32,9 @@ from app.viewer.tracking_view import (
     summary_markdown,
     tracking_metrics,
 )
-from core.data import CameraCalibration
+from core.data import CameraCalibration, GroundTruth
+from core.data.estimates import TrackerEstimates
+from core.data.evaluation import evaluate, first_frames, landmark_markers
 from core.tracking.frame_step import CameraView, StepOutcome
 from core.tracking.history import FrameRecord
 from core.tracking.session import FrameResult
@@ -202,15 +203,6 @@ def test_magnitude_colors_span_the_scale() -> None:
     assert c[2, 1] > c[0, 1]  # viridis: dark purple to bright yellow
 
 
-def test_landmarks_match_their_nearest_true_marker() -> None:
-    rng = np.random.default_rng(6)
-    truth = rng.uniform(-30, 30, size=(1, 5, 3)) + rng.normal(0, 0.2, size=(8, 5, 3))
-    truth[2, 3] = np.nan  # a frame where marker 3 is unknown
-    refs = np.nanmean(truth, axis=0)[[4, 0, 3]] + 0.3
-    refs = np.vstack([refs, [[500.0, 0.0, 0.0]]])
-    np.testing.assert_array_equal(match_truth(refs, truth, max_distance_mm=2.0), [4, 0, 3, -1])
-
-
 def test_landmark_plot_band_and_error() -> None:
     series = {"frame": np.array([0, 1, 2]), "time_s": np.array([0.0, 0.1, 0.2]),
               "estimate": np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]),
@@ -225,26 +217,53 @@ def test_landmark_plot_band_and_error() -> None:
     assert padded_range(np.full(2, np.nan)) == (0.0, 1.0)
 
 
-def test_metrics_against_truth() -> None:
-    truth = np.zeros((4, 2, 3))
-    truth[:, 1, 0] = 10.0
+def _estimates(truth: np.ndarray) -> TrackerEstimates:
+    """A run over ``truth`` (T=5 frames, 2 markers) whose landmark 7 follows marker 1 and
+    landmark 3 marker 0: frame 0 initialization, 1..3 tracking (2 occluded: the estimate is
+    the prediction), frame 4 not processed yet but holding garbage that must not count."""
+    T = truth.shape[0]
     off = np.array([0.3, 0.0, 0.0])
-    recs = [
-        _record(0, truth[0] + 5.0, phase=0),  # initialization window: not counted
-        _record(1, truth[1] + off, pred=truth[1] + 2 * off),
-        _record(2, truth[2][::-1] + off, pred=truth[2][::-1] + 4 * off, ids=(1, 0),
-                occluded=True),
-    ]
-    m = tracking_metrics(recs, truth, {0: 0, 1: 1}, [4.0, 6.0, 100.0])
-    assert m["frames"] == 2 and m["occluded_frames"] == 1
+    tr = truth[:, ::-1]  # landmark column j follows marker 1 - j
+    est = tr + off
+    pred = tr + 2 * off
+    meas = tr.copy()
+    est[2] = pred[2] = tr[2] + 4 * off
+    meas[2] = np.nan
+    phase = np.array([0, 1, 1, 1, 1], np.int8)
+    occl = np.array([False, False, True, False, False])
+    est[4] = pred[4] = meas[4] = tr[4] + 50.0
+    cov = np.broadcast_to(np.eye(3) * 0.04, (T, 2, 3, 3)).copy()
+    return TrackerEstimates(np.arange(T) / 30.0, np.array([3, 7], np.int64), tr[0], est, cov,
+                            pred, meas, phase, occl)
+
+
+def test_metrics_are_cores_evaluation_of_the_frames_so_far() -> None:
+    truth = np.zeros((5, 2, 3))
+    truth[:, 1, 0] = 10.0
+    est, gt = _estimates(truth), GroundTruth(truth)
+    m = tracking_metrics(est, gt, 4, [4.0, 6.0, 100.0])
+    assert m["frames"] == 3 and m["occluded_frames"] == 1
     assert m["median_ms"] == pytest.approx(6.0)
-    assert m["estimate_rms_mm"] == pytest.approx(0.3)
-    assert m["prediction_rms_mm"] == pytest.approx(np.sqrt((0.6**2 + 1.2**2) / 2))
-    assert m["bridging_rms_mm"] == pytest.approx(1.2)
-    no_truth = tracking_metrics(recs, None, {}, [])
+    assert m["matched_landmarks"] == 2 and m["false_landmarks"] == 0
+    assert m["estimate_rms_mm"] == pytest.approx(np.sqrt((0.3**2 * 2 + 1.2**2) / 3))
+    assert m["estimate_mean_mm"] == pytest.approx((0.3 * 2 + 1.2) / 3)
+    assert m["prediction_rms_mm"] == pytest.approx(np.sqrt((0.6**2 * 2 + 1.2**2) / 3))
+    assert m["bridging_mean_mm"] == pytest.approx(1.2) == m["bridging_rms_mm"]
+    assert m["consistency_3sigma"] == pytest.approx(2 / 3)  # 1.2 mm lies outside 3 x 0.2 mm
+    # every figure is the one core's evaluation gives for the same frames
+    core = evaluate(*first_frames(est, gt, 4))
+    assert (m["estimate_mean_mm"], m["prediction_rms_mm"], m["bridging_rms_mm"]) == (
+        core["estimate_error_mm"]["mean"], core["one_step_prediction_error_mm"]["rms"],
+        core["occlusion_bridging_error_mm"]["rms"])
+    assert landmark_markers(*first_frames(est, gt, 4)) == {3: 1, 7: 0}
+    # the frame not processed yet would count if it were
+    assert tracking_metrics(est, gt, 5, [])["matched_landmarks"] == 0
+    no_truth = tracking_metrics(est, None, 4, [])
     assert "estimate_rms_mm" not in no_truth and np.isnan(no_truth["median_ms"])
+    assert no_truth["frames"] == 3
     md = metrics_markdown(m, 2.5)
-    assert "0.3 mm" in md and "2.5 s" in md
+    assert "| occlusion-bridging error (mean / RMS) | 1.2 / 1.2 mm |" in md and "2.5 s" in md
+    assert "| landmarks matched to truth | 2 (0 false) |" in md
     assert "no ground truth" in metrics_markdown(no_truth, None)
     fitted = {"decay_per_frame": 0.9, "stationary_std_mm": [0.1, 0.2, 0.3], "fitted_at_frame": 80}
     assert "decay 0.9/frame, std 0.1, 0.2, 0.3 mm (fit at frame 80)" in metrics_markdown(
