@@ -4,8 +4,8 @@ A panel (:class:`app.viewer.tracking_panel.TrackingPanel`) adds its widgets to t
 GUI and scene, reads the recording and the frame shown, queues its work on the playback
 worker, plugs an annotator into the frame drawing, and tells browsers what happened. That,
 and nothing else of :class:`app.server.App`, is what this protocol names, so that a panel
-cannot reach into the app's own widgets or state, and a test can drive a panel with a small
-stand-in for the app.
+does not reach into the app's own widgets or state (the type checker holds the panel to
+it, and ``tests/app/test_panel_host.py`` checks the panel's uses and the app's side).
 """
 
 from __future__ import annotations
