@@ -626,7 +626,8 @@ class TrackingPanel:
         if s is None or a is None or rec is None:
             return
         est = s.estimates()
-        if rec.ground_truth is not None:  # the plots' truth: the metrics' matching
+        if rec.ground_truth is not None and not set(est.landmark_id.tolist()) <= set(
+                self._matched):  # a landmark without its marker yet: match again
             self._matched = landmark_markers(est, rec.ground_truth)
         m = tracking_metrics(est, rec.ground_truth, s.frame + 1, a.timings_ms)
         res = s.residuals.summary() if s.residuals is not None else None
