@@ -113,8 +113,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
     from core.data import load_recording
     from core.data.estimates import write_estimates
     from core.data.output import StagedOutput, write_json
+    from core.experiments.tracking_run import run_recording
     from core.tracking.config import TrackingConfig
-    from core.tracking.experiment import run_recording
     from core.tracking.occlusion import FrameRange
 
     config = config_from_args(TrackingConfig, args)
@@ -173,9 +173,10 @@ def _print_metrics(m: dict[str, Any]) -> None:
 
 
 def _cmd_paper_sim(args: argparse.Namespace) -> int:
+    from app.paper_sim_figure import write_figure
     from core.data.output import StagedOutput, dumps_json
     from core.errors import OutputError, TrackingError
-    from core.tracking.paper_sim import PaperSimConfig, run_paper_simulation, write_figure
+    from core.experiments.paper_sim import PaperSimConfig, run_paper_simulation
 
     staged = None
     if args.plot:

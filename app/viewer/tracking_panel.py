@@ -1,6 +1,7 @@
 """The app's tracking controls: initialization, landmarks, occlusions, noise, plots, export.
 
-One :class:`TrackingPanel` belongs to the :class:`app.server.App`. It owns at most one
+One :class:`TrackingPanel` belongs to the app, which it reaches only through
+:class:`app.viewer.panel_host.PanelHost` (what a panel may use of it). It owns at most one
 :class:`core.tracking.session.TrackingSession` (for the recording shown), which
 :class:`SessionAnnotator` plugs into the app's frame annotators: showing frame ``k`` while
 tracking steps the session up to ``k`` (in the app's worker thread, never in a viser
@@ -21,7 +22,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import viser
@@ -29,12 +30,12 @@ import viser.uplot
 
 from app.viewer.export import fresh_path
 from app.viewer.overlay import FrameAnnotations
+from app.viewer.panel_host import PanelHost
 from app.viewer.tracking_scene import TrackingScene
 from app.viewer.tracking_view import (
     SessionAnnotator,
     landmark_plot,
     landmarks_markdown,
-    match_truth,
     metrics_markdown,
     padded_range,
     record_states,
@@ -43,14 +44,12 @@ from app.viewer.tracking_view import (
 )
 from core.data import Recording
 from core.data.estimates import write_estimates
+from core.data.evaluation import landmark_markers
 from core.errors import HeartTrackerError, TrackingError
 from core.tracking.config import TrackingConfig
 from core.tracking.live import LIVE_BOUNDS, check_live
 from core.tracking.occlusion import FrameRange
 from core.tracking.session import TrackingSession
-
-if TYPE_CHECKING:
-    from app.server import App
 
 CLICK_READ = "reads the pixel"
 CLICK_ADD = "adds a landmark"
@@ -65,13 +64,13 @@ class TrackingPanel:
 
     Parameters
     ----------
-    app : App
+    app : PanelHost
         The app (its server, worker and notifications).
     config : TrackingConfig, optional
         The session's configuration; default the tracker's.
     """
 
-    def __init__(self, app: App, config: TrackingConfig | None = None) -> None:
+    def __init__(self, app: PanelHost, config: TrackingConfig | None = None) -> None:
         self.app = app
         self.config = config or TrackingConfig()
         self.session: TrackingSession | None = None
@@ -380,14 +379,7 @@ class TrackingPanel:
         if s is None or rec is None or rec.ground_truth is None:
             self._matched = {}
             return
-        refs = s.history.references
-        ids = sorted(refs)
-        if not ids:
-            self._matched = {}
-            return
-        idx = match_truth(np.array([refs[i] for i in ids]), rec.ground_truth.positions,
-                          rec.markers.diameter_mm)
-        self._matched = {i: int(j) for i, j in zip(ids, idx, strict=True) if j >= 0}
+        self._matched = landmark_markers(s.estimates(), rec.ground_truth)
 
     # ------------------------------------------------------------------ landmarks
 
@@ -668,8 +660,11 @@ class TrackingPanel:
         s, a, rec = self.session, self.annotator, self.app.recording
         if s is None or a is None or rec is None:
             return
-        truth = rec.ground_truth.positions if rec.ground_truth is not None else None
-        m = tracking_metrics(s.history.records, truth, self._matched, a.timings_ms)
+        est = s.estimates()
+        if rec.ground_truth is not None and not set(est.landmark_id.tolist()) <= set(
+                self._matched):  # a landmark without its marker yet: match again
+            self._matched = landmark_markers(est, rec.ground_truth)
+        m = tracking_metrics(est, rec.ground_truth, s.frame + 1, a.timings_ms)
         res = s.residuals.summary() if s.residuals is not None else None
         cn = s.carrier_noise.summary() if s.carrier_noise is not None else None
         self.metrics_md.content = metrics_markdown(m, self.init_seconds, res, cn)

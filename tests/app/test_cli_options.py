@@ -11,15 +11,15 @@ from typing import Any
 
 import pytest
 
-import core.tracking.experiment as experiment
+import core.experiments.tracking_run as experiment
 from app.cli import build_parser, config_from_args, main
 from core.config_fields import Setting, check_value, field_docs, field_setting, setting_of
 from core.data.synth import write_scenario
 from core.data.synth.config import RigConfig, ScenarioConfig
 from core.errors import ConfigError, HeartTrackerError, TrackingError
 from core.estimation.kalman import FilterConfig
+from core.experiments.paper_sim import PaperSimConfig
 from core.tracking.config import HORIZON_MAX_FRAMES, TrackingConfig
-from core.tracking.paper_sim import PaperSimConfig
 
 FIELDS = [f.name for f in dataclasses.fields(TrackingConfig)]
 DIMENSIONLESS = {"min_track_coverage", "gate_probability"}

@@ -19,13 +19,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-import core.tracking.experiment as experiment
-import core.tracking.paper_sim as paper_sim
+import app.paper_sim_figure as paper_sim_figure
+import core.experiments.paper_sim as paper_sim
+import core.experiments.tracking_run as experiment
 from app.cli import TRACK_FILES, main
 from core.data.estimates import TrackerEstimates, read_estimates
 from core.data.output import STAGE_PREFIX
 from core.data.synth import write_scenario
-from core.tracking.experiment import RunResult
+from core.experiments.tracking_run import RunResult
 
 
 def strict_json(text: str) -> Any:
@@ -331,7 +332,7 @@ def fake_paper(monkeypatch: pytest.MonkeyPatch) -> list[int]:
         Path(path).write_bytes(b"\x89PNG\r\n\x1a\nfake")
 
     monkeypatch.setattr(paper_sim, "run_paper_simulation", run)
-    monkeypatch.setattr(paper_sim, "write_figure", figure)
+    monkeypatch.setattr(paper_sim_figure, "write_figure", figure)
     return calls
 
 
@@ -454,7 +455,7 @@ def test_a_terminated_run_leaves_nothing(recordings: tuple[Path, Path],
 
     script = (
         "import sys, time\n"
-        "import core.tracking.experiment as experiment\n"
+        "import core.experiments.tracking_run as experiment\n"
         "from app.cli import main\n"
         "experiment.run_recording = lambda *a, **k: time.sleep(60)\n"
         "sys.exit(main(sys.argv[1:]))\n")
