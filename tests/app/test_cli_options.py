@@ -166,7 +166,7 @@ def test_the_horizon_bound_has_one_home(recording: Path) -> None:
     try:
         session = TrackingSession(rec, TrackingConfig())
         session.set_horizon(HORIZON_MAX_FRAMES)
-        with pytest.raises(TrackingError, match=f"0..{HORIZON_MAX_FRAMES} frames"):
+        with pytest.raises(TrackingError, match=f"between 0 and {HORIZON_MAX_FRAMES}"):
             session.set_horizon(HORIZON_MAX_FRAMES + 1)
     finally:
         rec.close()
