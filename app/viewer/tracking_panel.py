@@ -387,6 +387,8 @@ class TrackingPanel:
         v = self.landmark.value
         if v == NO_LANDMARK:
             raise TrackingError("select a landmark first")
+        if v not in self.landmark.options:  # a browser may send any value for a dropdown
+            raise TrackingError(f"{str(v)[:40]!r} is not one of the landmarks")
         return int(v)
 
     def _on_landmark_button(self, event: viser.GuiEvent) -> None:
@@ -422,6 +424,10 @@ class TrackingPanel:
         mode = self.click_mode.value
         if mode == CLICK_READ:
             return
+        if mode not in (CLICK_ADD, CLICK_REPLACE):
+            self.click_mode.value = CLICK_READ  # type: ignore[misc]
+            raise TrackingError(f"camera click: {str(mode)[:40]!r} is not one of "
+                                f"{CLICK_READ!r}, {CLICK_ADD!r}, {CLICK_REPLACE!r}")
         s = self._tracking_session()
         shown = self.app.current_frame
         if shown != s.frame:
@@ -618,7 +624,7 @@ class TrackingPanel:
         if s is None or rec is None or s.state != "tracking":
             return
         v = self.landmark.value
-        if v == NO_LANDMARK:
+        if v == NO_LANDMARK or v not in self.landmark.options:
             return
         lid = int(v)
         truth = None

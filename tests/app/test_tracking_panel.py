@@ -284,6 +284,25 @@ def test_replace_and_refusals_change_nothing(tracked: Any) -> None:
     show(app, s.frame)
 
 
+def test_crafted_dropdown_values_are_refused(tracked: Any) -> None:
+    """A browser may send any value for a dropdown: only the options are taken."""
+    app, _ = tracked
+    panel, s = app.tracking, app.tracking.session
+    ids = list(s.landmark_ids())
+    panel.landmark.value = "../../etc"
+    with pytest.raises(TrackingError, match="not one of the landmarks"):
+        panel._selected()
+    panel.landmark.value = str(max(ids) + 1000)  # a number, but no landmark of this run
+    with pytest.raises(TrackingError, match="not one of the landmarks"):
+        panel._selected()
+    panel.click_mode.value = "deletes everything"
+    with pytest.raises(TrackingError, match="camera click"):
+        in_worker(app, panel._on_pixel, 0, np.array([10.0, 10.0]), None)
+    assert panel.click_mode.value == "reads the pixel"
+    assert list(s.landmark_ids()) == ids
+    panel.landmark.value = str(ids[0])
+
+
 def test_a_jump_forward_reports_its_progress_and_a_sphere_click_selects(tracked: Any
                                                                          ) -> None:
     app, _ = tracked
