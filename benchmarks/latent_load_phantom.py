@@ -1,0 +1,247 @@
+"""The latent-load filter as a per-point 3D predictor on the beating-heart phantom.
+
+No pressure, no ECG, no time stamps: the load is identified from the motion of frames 0-599
+only (:func:`core.tracking.latent_identify.identify_latent_load`, all four points), and each
+point gets its own filter: the point's motion is ``rest + G r(p) + z`` with ``r`` four
+responses of the load (lags and second-order responses, chosen by forward selection on the
+training frames, :func:`core.tracking.latent.select_responses`), ``z`` an AR(1) offset per
+coordinate (its ``phi`` and innovation, and the measurement noise, from the training
+residual's autocovariances), and the load ``p`` the latent quasi-periodic load
+(:func:`core.tracking.latent.augment_state_space`, rate tracked by
+:class:`core.tracking.latent.LatentLoadTracker`). The filter runs over frames 0-599 measured,
+then the test frames under three protocols:
+
+- ``onestep``: every frame measured; the error of the prediction of frame k made at k-1,
+  frames 600-749;
+- ``tenstep``: every frame measured; the 10-step prediction (``predict_ahead``) of frame k
+  made at k-10, frames 610-749;
+- ``bridge``: frames 650-729 withheld; the error of the estimate (the prediction) there.
+
+Beside it, on the same frames, the harmonic fit (the period and the coefficients of six
+cardiac harmonics by least squares on frames 0-599, extrapolated). Errors: mean and RMS of
+the 3D Euclidean error, mm, per point; and the per-coordinate MSE, mm^2. The phantom gives
+no frame rate: ``--fps`` (25 by default) sets the physiological bounds of the period search
+and the response time constants; run with ``--fps 30`` to see that the result does not
+hinge on it. JSON on stdout.
+
+    .venv/bin/python benchmarks/latent_load_phantom.py PATH/measuresPhantom.mat [--fps 25]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"  # before numpy is imported
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from core.errors import HeartTrackerError  # noqa: E402
+from core.estimation.quasi_periodic import estimate_period, harmonic_design  # noqa: E402
+from core.tracking.latent import (  # noqa: E402
+    LatentLoadTracker,
+    LatentStateSpace,
+    fit_state_readout,
+    select_responses,
+)
+from core.tracking.latent_identify import LatentLoadConfig, identify_latent_load  # noqa: E402
+
+TRAIN = 600
+PROTOCOLS = {"onestep": (600, 750), "tenstep": (610, 750), "bridge": (650, 730)}
+HORIZON = 10
+HF_HARMONICS = 6  # the harmonic-fit baseline's harmonics (its figures in the issue's table)
+
+
+def load_phantom(path: Path) -> np.ndarray:
+    """(750, 4, 3) mm from the .mat file (rows 3p..3p+2 = point p's x, y, z)."""
+    import scipy.io
+
+    try:
+        m = scipy.io.loadmat(str(path))["measures"]
+    except (OSError, KeyError, ValueError) as exc:
+        raise HeartTrackerError(f"{path}: not a phantom file with a 'measures' array "
+                                f"({exc})") from exc
+    return np.asarray(m, np.float64).T.reshape(m.shape[1], -1, 3)
+
+
+def ar1_and_noise(e: np.ndarray) -> tuple[float, float, float]:
+    """``phi``, innovation variance and white-noise variance of ``AR(1) + white`` from the
+    autocovariances at lags 0-2 (e (T,), centred)."""
+    e = e - e.mean()
+    g0, g1, g2 = (float(np.mean(e[k:] * e[:e.size - k])) for k in (0, 1, 2))
+    phi = float(np.clip(g2 / g1, 0.0, 0.98)) if g1 > 0 else 0.0
+    sz = g1 / phi if phi > 0 else 0.0
+    sz = float(np.clip(sz, 0.0, 0.95 * g0))
+    return phi, max(sz * (1 - phi * phi), 1e-8), max(g0 - sz, 1e-6)
+
+
+def point_filter(y_train: np.ndarray, ident, dt: float, readout: str):
+    """Build a point's latent-load filter from its training motion (T, 3)."""
+    if readout == "harmonic":
+        return harmonic_point_filter(y_train, ident, *tune_point(y_train, ident))
+    p = ident.pseudo_load_kpa
+    resp, G, c, _ = select_responses(y_train, p, dt, n_responses=4)
+    resid = y_train - (resp.simulate(p) @ G.T + c)
+    stats = [ar1_and_noise(resid[:, i]) for i in range(3)]
+    phi = np.array([s[0] for s in stats])
+    q = np.array([s[1] for s in stats])
+    r = np.array([s[2] for s in stats])
+    m = resp.Ad.shape[0]
+    A = np.zeros((m + 3, m + 3))
+    A[:m, :m] = resp.Ad
+    A[m:, m:] = np.diag(phi)
+    B = np.zeros((m + 3, 4))
+    B[:m, 0] = resp.Bd
+    B[m:, 1:] = np.eye(3)
+    latent = LatentStateSpace.build(A, B, ident.load, hold="mean")
+    rows = np.zeros((3, latent.n_states))
+    rows[:, :m] = G @ resp.Cd
+    rows[:, m:m + 3] = np.eye(3)
+    from core.estimation.varying import VaryingKalmanFilter
+
+    base_cov = np.diag(np.concatenate([[0.0], q]))
+    x0 = np.zeros(latent.n_states)
+    x0[:m] = resp.equilibrium(float(p[0]))
+    x0[latent.load_slice] = ident.states[0]
+    P0 = np.eye(latent.n_states) * 1e-2
+    P0[latent.load_slice, latent.load_slice] = np.eye(ident.load.n_states) * np.var(p)
+    kf = VaryingKalmanFilter(latent.A, latent.B, latent.process_cov(base_cov), np.diag(r),
+                             x0, P0, landmark_rows={0: rows})
+    tracker = LatentLoadTracker(latent, ident.load.nominal_rates_hz)
+    return kf, tracker, latent, c
+
+
+def harmonic_point_filter(y_train: np.ndarray, ident, load_scale: float = 1.0,
+                          ar_scale: float = 1.0):
+    """The point read off the load's oscillators (:func:`fit_state_readout`), plus AR(1);
+    the load's and the AR innovations' variances scaled by the given factors."""
+    from core.estimation.varying import VaryingKalmanFilter
+
+    S = ident.states
+    G, c, _ = fit_state_readout(y_train, S)
+    resid = y_train - (S @ G.T + c)
+    stats = [ar1_and_noise(resid[:, i]) for i in range(3)]
+    phi = np.array([s[0] for s in stats])
+    q = np.array([s[1] for s in stats])
+    r = np.array([s[2] for s in stats])
+    A = np.diag(phi)
+    B = np.hstack([np.zeros((3, 1)), np.eye(3)])  # no pressure column: the rows read the load
+    load = ident.load.with_noise(load_scale * ident.load.cardiac.noise)
+    q = ar_scale * q
+    latent = LatentStateSpace.build(A, B, load, hold="mean")
+    rows = np.hstack([np.eye(3), G])
+    x0 = np.concatenate([np.zeros(3), S[0]])
+    P0 = np.eye(latent.n_states) * 1e-2
+    P0[latent.load_slice, latent.load_slice] = np.eye(ident.load.n_states) * np.var(
+        ident.pseudo_load_kpa)
+    kf = VaryingKalmanFilter(latent.A, latent.B, latent.process_cov(np.diag(
+        np.concatenate([[0.0], q]))), np.diag(r), x0, P0, landmark_rows={0: rows})
+    return kf, LatentLoadTracker(latent, ident.load.nominal_rates_hz), latent, c
+
+
+def tune_point(y_train: np.ndarray, ident, burn_in: int = 100) -> tuple[float, float]:
+    """The noise scales with the largest innovation likelihood on the training frames."""
+    best: tuple[float, float, float] | None = None
+    for ls in (0.1, 0.3, 1.0, 3.0):
+        for ars in (0.3, 1.0, 3.0):
+            kf, tracker, latent, c = harmonic_point_filter(y_train, ident, ls, ars)
+            u = latent.inputs()
+            ll = 0.0
+            for k in range(y_train.shape[0]):
+                kf.predict(u)
+                res = kf.update((y_train[k] - c)[None], [0])
+                tracker.after_update(kf)
+                if k >= burn_in and res is not None:
+                    ll += res.log_likelihood
+            if best is None or ll > best[0]:
+                best = (ll, ls, ars)
+    assert best is not None
+    return best[1], best[2]
+
+
+def run_point(y: np.ndarray, ident, dt: float, withheld: tuple[int, int] | None,
+              horizon: int = 0, readout: str = "harmonic") -> tuple[np.ndarray, np.ndarray]:
+    """One-step predictions (T, 3) and ``horizon``-step predictions (T, 3) of a point."""
+    kf, tracker, latent, c = point_filter(y[:TRAIN], ident, dt, readout)
+    T = y.shape[0]
+    one = np.full((T, 3), np.nan)
+    ahead = np.full((T, 3), np.nan)
+    u = latent.inputs()
+    for k in range(T):
+        one[k] = kf.predict(u)[0] + c
+        if withheld is None or not withheld[0] <= k < withheld[1]:
+            kf.update((y[k] - c)[None], [0])
+            tracker.after_update(kf)
+        if horizon and k + horizon < T:
+            m, _ = kf.predict_ahead(horizon, np.tile(u, (horizon, 1)), project=True)
+            ahead[k + horizon] = m[-1, 0] + c
+    return one, ahead
+
+
+def harmonic_fit(y: np.ndarray, period: float, n_harmonics: int = 6) -> np.ndarray:
+    """(T, 3): the fixed-period harmonic fit of frames 0-599, over all frames."""
+    T = y.shape[0]
+    D = np.hstack([np.ones((T, 1)), harmonic_design(T, period, n_harmonics)])
+    coef, *_ = np.linalg.lstsq(D[:TRAIN], y[:TRAIN], rcond=None)
+    return D @ coef
+
+
+def errors(pred: np.ndarray, truth: np.ndarray, frames: tuple[int, int]) -> dict[str, float]:
+    sl = slice(*frames)
+    d = pred[sl] - truth[sl]
+    e = np.linalg.norm(d, axis=1)
+    return {"mean_mm": round(float(e.mean()), 4), "rms_mm": round(float(np.sqrt(np.mean(e**2))),
+                                                                   4),
+            "mse_per_coord_mm2": round(float(np.mean(d**2)), 5)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("path", type=Path, help="measuresPhantom.mat")
+    ap.add_argument("--fps", type=float, default=25.0, help="assumed frame rate, frames/s")
+    ap.add_argument("--readout", choices=("harmonic", "responses"), default="harmonic",
+                    help="the point read off the load's oscillators (its frequency response "
+                    "at the harmonics), or through four load responses")
+    ap.add_argument("--harmonics", type=int, default=8, help="heartbeat harmonics (at most)")
+    args = ap.parse_args(argv)
+    try:
+        Y = load_phantom(args.path)
+    except HeartTrackerError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    dt = 1.0 / args.fps
+    t0 = time.perf_counter()
+    ident = identify_latent_load(Y[:TRAIN], dt, LatentLoadConfig(n_harmonics=args.harmonics))
+    t_ident = time.perf_counter() - t0
+    period_h, _ = estimate_period(Y[:TRAIN].reshape(TRAIN, -1), 2.5 / dt / 10, TRAIN / 3,
+                                  n_harmonics=HF_HARMONICS)
+    out: dict = {"fps_assumed": args.fps, "identification": ident.report,
+                 "identification_s": round(t_ident, 2), "points": {}}
+    t1 = time.perf_counter()
+    steps = 0
+    for j in range(Y.shape[1]):
+        y = Y[:, j]
+        one, ahead = run_point(y, ident, dt, None, HORIZON, args.readout)
+        bridge, _ = run_point(y, ident, dt, PROTOCOLS["bridge"], readout=args.readout)
+        steps += 2 * Y.shape[0]
+        hf = harmonic_fit(y, period_h)
+        out["points"][str(j)] = {
+            "latent": {"onestep": errors(one, y, PROTOCOLS["onestep"]),
+                       "tenstep": errors(ahead, y, PROTOCOLS["tenstep"]),
+                       "bridge": errors(bridge, y, PROTOCOLS["bridge"])},
+            "harmonic_fit": {name: errors(hf, y, fr) for name, fr in PROTOCOLS.items()},
+        }
+    out["filter_ms_per_frame"] = round(1e3 * (time.perf_counter() - t1) / steps, 3)
+    out["harmonic_fit_period_frames"] = round(period_h, 4)
+    print(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,130 @@
+"""The beat phase from an ECG: R-peaks, and the phase and rate they give every frame.
+
+Where ``signals.csv`` has an ``ecg_mv`` column, its R-peaks mark the beats more sharply than
+any motion does. The detector (in the manner of Pan and Tompkins):
+
+1. the baseline (wander from respiration and electrode drift) is removed by a running median
+   over 0.6 s (wider than a QRS complex, narrower than a beat);
+2. a band-limited derivative: the central difference of the signal smoothed over ~10 ms
+   (Gaussian), squared and integrated over a 100 ms window: a QRS, the steepest part of an
+   ECG, stands out; P and T waves, slower, do not;
+3. an adaptive threshold: half-way between running estimates of the signal peaks' and the
+   noise peaks' levels (exponential averages, started from the first two seconds), so that
+   the detector follows a changing amplitude;
+4. a refractory period of 200 ms (no heart beats faster than 300 bpm) between detections;
+5. the R-peak itself is the sample of the largest baseline-free value within the detected
+   QRS window (+-60 ms of the integrated energy's peak), so it lies on a sample of the input.
+
+From the R-peaks, each frame's beat phase is ``2 pi (t - t_last) / RR`` with the last R-peak
+before the frame and the last whole RR interval (causal: only what was known at that frame),
+and the rate is ``1 / RR``. Frames before the second R-peak have no phase (NaN).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.ndimage import gaussian_filter1d, median_filter, uniform_filter1d
+
+from core.errors import TrackingError
+
+__all__ = ["ecg_phase", "r_peaks"]
+
+REFRACTORY_S = 0.2
+
+
+def r_peaks(time_s: ArrayLike, ecg_mv: ArrayLike) -> np.ndarray:
+    """Sample indices of the R-peaks of an ECG.
+
+    Parameters
+    ----------
+    time_s : (N,) float64, s
+        Sample times, increasing (equally spaced; the median spacing is used).
+    ecg_mv : (N,) float64, mV
+        The ECG; NaN for a missing sample (interpolated).
+
+    Returns
+    -------
+    (B,) int64
+        Index of each R-peak, increasing.
+
+    Raises
+    ------
+    TrackingError
+        When the signal is too short or too sparsely sampled for a QRS to be seen.
+    """
+    t = np.asarray(time_s, np.float64)
+    x = np.asarray(ecg_mv, np.float64)
+    if t.ndim != 1 or t.shape != x.shape:
+        raise TrackingError(f"ecg_mv and time_s must have the same length, got {x.shape} and "
+                            f"{t.shape}")
+    ok = np.isfinite(x)
+    if ok.sum() < 8:
+        return np.zeros(0, np.int64)
+    x = np.interp(t, t[ok], x[ok])
+    dt = float(np.median(np.diff(t)))
+    if not 0 < dt <= 0.05:
+        raise TrackingError(f"the ECG is sampled every {dt * 1e3:.0f} ms; R-peaks need at "
+                            "least 20 samples per second")
+    base = median_filter(x, size=max(3, int(round(0.6 / dt)) | 1), mode="nearest")
+    xb = x - base
+    d = np.gradient(gaussian_filter1d(xb, max(0.5, 0.01 / dt)) if dt < 0.01 else xb, t)
+    energy = uniform_filter1d(d * d, max(1, int(round(0.1 / dt))), mode="nearest")
+    refractory = max(1, int(round(REFRACTORY_S / dt)))
+    # local maxima of the energy, at least a refractory period apart (the larger wins)
+    from scipy.signal import find_peaks
+
+    cand, _ = find_peaks(energy, distance=refractory)
+    if cand.size == 0:
+        return np.zeros(0, np.int64)
+    start = cand[t[cand] - t[0] < 2.0]
+    first = energy[start] if start.size else energy[cand[:2]]
+    signal_level = float(np.max(first))
+    noise_level = float(np.median(energy))
+    half = max(1, int(round(0.06 / dt)))
+    peaks: list[int] = []
+    for k in cand:
+        thr = noise_level + 0.35 * (signal_level - noise_level)
+        if energy[k] > thr and (not peaks or k - peaks[-1] >= refractory):
+            lo, hi = max(0, k - half), min(x.size, k + half + 1)
+            r = lo + int(np.argmax(np.abs(xb[lo:hi])))
+            if peaks and r - peaks[-1] < refractory:
+                continue
+            peaks.append(r)
+            signal_level = 0.875 * signal_level + 0.125 * float(energy[k])
+        else:
+            noise_level = 0.875 * noise_level + 0.125 * float(energy[k])
+    return np.unique(np.asarray(peaks, np.int64))
+
+
+def ecg_phase(time_s: ArrayLike, peak_times_s: ArrayLike
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Beat phase (rad, 0 at an R-peak) and rate (Hz) of each frame, from R-peak times.
+
+    Parameters
+    ----------
+    time_s : (T,) float64, s
+        The frames' times.
+    peak_times_s : (B,) float64, s
+        R-peak times, increasing.
+
+    Returns
+    -------
+    phase_rad : (T,) float64
+        ``2 pi (t - t_last) / RR_last`` (not wrapped past 2 pi: a late beat keeps counting);
+        NaN before the second R-peak.
+    rate_hz : (T,) float64
+        ``1 / RR_last``; NaN before the second R-peak.
+    """
+    t = np.asarray(time_s, np.float64)
+    tp = np.asarray(peak_times_s, np.float64)
+    phase = np.full(t.shape, np.nan)
+    rate = np.full(t.shape, np.nan)
+    if tp.size < 2:
+        return phase, rate
+    i = np.searchsorted(tp, t, side="right") - 1  # last peak at or before each frame
+    ok = i >= 1
+    rr = tp[i[ok]] - tp[i[ok] - 1]
+    phase[ok] = 2.0 * np.pi * (t[ok] - tp[i[ok]]) / rr
+    rate[ok] = 1.0 / rr
+    return phase, rate
