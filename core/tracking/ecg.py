@@ -8,10 +8,12 @@ any motion does. The detector (in the manner of Pan and Tompkins):
 2. a band-limited derivative: the central difference of the signal smoothed over ~10 ms
    (Gaussian), squared and integrated over a 100 ms window: a QRS, the steepest part of an
    ECG, stands out; P and T waves, slower, do not;
-3. an adaptive threshold: half-way between running estimates of the signal peaks' and the
-   noise peaks' levels (exponential averages, started from the first two seconds), so that
-   the detector follows a changing amplitude;
-4. a refractory period of 200 ms (no heart beats faster than 300 bpm) between detections;
+3. an adaptive threshold: a quarter of the way from a running estimate of the noise peaks'
+   level to one of the signal peaks' (exponential averages, started from the first two
+   seconds), so that the detector follows a changing amplitude;
+4. a refractory period of 200 ms (no heart beats faster than 300 bpm) between detections,
+   and a search back: where no beat came for 1.66 mean RR intervals, the largest candidate
+   in the gap above half the threshold is taken (the amplitude fell);
 5. the R-peak itself is the sample of the largest baseline-free value within the detected
    QRS window (+-60 ms of the integrated energy's peak), so it lies on a sample of the input.
 
@@ -31,6 +33,8 @@ from core.errors import TrackingError
 __all__ = ["ecg_phase", "r_peaks"]
 
 REFRACTORY_S = 0.2
+#: where between the noise and the signal peaks' levels the threshold lies
+THRESHOLD = 0.25
 
 
 def r_peaks(time_s: ArrayLike, ecg_mv: ArrayLike) -> np.ndarray:
@@ -83,17 +87,34 @@ def r_peaks(time_s: ArrayLike, ecg_mv: ArrayLike) -> np.ndarray:
     noise_level = float(np.median(energy))
     half = max(1, int(round(0.06 / dt)))
     peaks: list[int] = []
+    seen: list[int] = []  # candidates already judged, for the search back
+
+    def accept(k: int) -> bool:
+        lo, hi = max(0, k - half), min(x.size, k + half + 1)
+        r = lo + int(np.argmax(np.abs(xb[lo:hi])))
+        if peaks and r - peaks[-1] < refractory:
+            return False
+        peaks.append(r)
+        return True
+
     for k in cand:
-        thr = noise_level + 0.35 * (signal_level - noise_level)
-        if energy[k] > thr and (not peaks or k - peaks[-1] >= refractory):
-            lo, hi = max(0, k - half), min(x.size, k + half + 1)
-            r = lo + int(np.argmax(np.abs(xb[lo:hi])))
-            if peaks and r - peaks[-1] < refractory:
-                continue
-            peaks.append(r)
+        if len(peaks) >= 2:
+            rr = float(np.mean(np.diff(peaks[-9:])))
+            if k - peaks[-1] > 1.66 * rr:
+                # a beat was missed (the amplitude fell): search back with half the threshold
+                thr = noise_level + THRESHOLD * (signal_level - noise_level)
+                back = [j for j in seen if j - peaks[-1] >= refractory
+                        and k - j >= refractory and energy[j] > 0.5 * thr]
+                if back:
+                    j = max(back, key=lambda i: energy[i])
+                    if accept(j):
+                        signal_level = 0.75 * signal_level + 0.25 * float(energy[j])
+        thr = noise_level + THRESHOLD * (signal_level - noise_level)
+        if energy[k] > thr and (not peaks or k - peaks[-1] >= refractory) and accept(k):
             signal_level = 0.875 * signal_level + 0.125 * float(energy[k])
         else:
             noise_level = 0.875 * noise_level + 0.125 * float(energy[k])
+        seen.append(int(k))
     return np.unique(np.asarray(peaks, np.int64))
 
 
