@@ -538,6 +538,19 @@ def estimate_period(signal: ArrayLike, min_period_frames: float, max_period_fram
     return p, float(max(-res.fun, scores[i]))
 
 
+def _noise_shape(load: QuasiPeriodicLoad, states: ArrayLike | None, index: int
+                 ) -> FloatArray:
+    comp = load.components[index]
+    if states is None:
+        return np.full(comp.n_harmonics, 1.0 / comp.n_harmonics)
+    z = load.phasors(states, index)
+    w = (np.arange(1, z.size + 1) * np.abs(z)) ** 2
+    if not w.max() > 0:
+        return np.full(comp.n_harmonics, 1.0 / comp.n_harmonics)
+    w = np.maximum(w, 0.01 * w.max())
+    return w / w.sum()
+
+
 def tune_filter_noise(load: QuasiPeriodicLoad, signal: ArrayLike, *,
                       states: ArrayLike | None = None, gain: float = 0.04,
                       relative_q: ArrayLike = (1e-4, 1e-3, 1e-2, 3e-2),
@@ -545,10 +558,13 @@ def tune_filter_noise(load: QuasiPeriodicLoad, signal: ArrayLike, *,
                       burn_in: int = 30) -> tuple[QuasiPeriodicLoad, float, float]:
     """Process and measurement noise of the load by the innovation likelihood on a window.
 
-    A grid over ``q = rq * var`` (the heartbeat's harmonics; respiration, where present,
-    gets the same relative noise of its own variance) and ``r = rr * var`` (``var``: the
-    signal's variance); the pair with the largest log-likelihood of the one-step
-    innovations after ``burn_in`` frames wins.
+    A grid over ``q = rq * var * w_h`` and ``r = rr * var`` (``var``: the signal's variance);
+    the pair with the largest log-likelihood of the one-step innovations after ``burn_in``
+    frames wins. The shape ``w_h`` over the harmonics is that of a phase jitter: a phase
+    error ``d`` moves harmonic ``h`` by ``h d |z_h|``, so ``w_h ~ h^2 |z_h|^2`` (from
+    ``states``, normalized to sum 1, with a floor of 1 % of the largest; equal without
+    states). A harmonic the signal hardly has then gets little noise, and its phase, noise,
+    does not steer the rate.
 
     Returns
     -------
@@ -560,9 +576,11 @@ def tune_filter_noise(load: QuasiPeriodicLoad, signal: ArrayLike, *,
     var = float(np.nanvar(y))
     if not var > 0:
         raise IdentificationError("the signal does not vary: no load can be identified")
+    shapes = [_noise_shape(load, states, i) for i in range(len(load.components))]
     best: tuple[float, QuasiPeriodicLoad, float] | None = None
     for rq in np.atleast_1d(relative_q):
-        cand = load.with_noise(rq * var, None if load.respiration is None else rq * var)
+        cand = load.with_noise(rq * var * shapes[0],
+                               None if load.respiration is None else rq * var * shapes[1])
         for rr in np.atleast_1d(relative_r):
             r = float(rr * var)
             f = QuasiPeriodicFilter(cand, r, states=states, gain=gain,

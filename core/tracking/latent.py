@@ -64,6 +64,7 @@ __all__ = [
     "fit_mode_gains",
     "fit_response_gains",
     "fit_state_readout",
+    "refine_pseudo_load",
     "select_responses",
 ]
 
@@ -600,3 +601,91 @@ def select_responses(outputs: ArrayLike, load_kpa: ArrayLike, dt_s: float, *,
         best = step
     assert best is not None
     return best[1], best[2], best[3], best[0]
+
+
+def _impulse_matrices(responses: PressureResponses, T: int) -> list[FloatArray]:
+    """Per response, the (T, T) map from a load series to the response series (starting
+    at rest under the first load, as :meth:`PressureResponses.simulate`)."""
+    Ad, Bd, Cd = responses.Ad, responses.Bd, responses.Cd
+    m = Ad.shape[0]
+    h = np.empty((Cd.shape[0], T))
+    tail = np.empty((Cd.shape[0], T))
+    z = Bd.copy()
+    rest = np.linalg.solve(np.eye(m) - Ad, Bd)  # sum_i Ad^i Bd
+    zt = Ad @ rest  # sum_{i > 0} Ad^i Bd
+    for i in range(T):
+        h[:, i] = Cd @ z
+        tail[:, i] = Cd @ zt
+        z = Ad @ z
+        zt = Ad @ zt
+    out = []
+    idx = np.arange(T)
+    lag = idx[:, None] - idx[None, :]
+    for k in range(Cd.shape[0]):
+        M = np.where(lag >= 0, h[k][np.clip(lag, 0, T - 1)], 0.0)
+        M[:, 0] += tail[k]
+        out.append(M)
+    return out
+
+
+def refine_pseudo_load(outputs: ArrayLike, load_kpa: ArrayLike, responses: PressureResponses,
+                       *, iterations: int = 6, smoothing: float = 1e-3,
+                       pulse_kpa: float = 10.0
+                       ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """The load that drives the model's responses to the measured outputs: the pseudo-load
+    refined through the model.
+
+    The first pseudo-load is a motion component, i.e. already the model's *response*; fed
+    to the model again it is filtered twice. Alternating least squares undoes that: with
+    the gains ``G`` fixed, the load series solves ``min sum_j |y_j - c_j - M_j p|^2 + lambda
+    |D^2 p|^2`` (``M_j = sum_k G_jk Conv_k`` the responses' convolution matrices, ``D^2`` the
+    second difference, ``lambda`` = ``smoothing`` times the mean diagonal of the normal
+    matrix); with the load fixed, ``G`` and ``c`` by least squares
+    (:func:`fit_response_gains`). Each round the load is rescaled to the pulse convention
+    (2nd percentile 0, 98th ``pulse_kpa``; the scale goes into ``G``).
+
+    Parameters
+    ----------
+    outputs : (T, m) float64 (NaN = missed)
+    load_kpa : (T,) float64: the starting pseudo-load
+    responses : PressureResponses: the model's responses (e.g. :func:`select_responses`)
+
+    Returns
+    -------
+    load_kpa : (T,), gains : (m, K), constants : (m,), rms : float (the residual's RMS)
+    """
+    y = np.asarray(outputs, np.float64)
+    y = y[:, None] if y.ndim == 1 else y
+    p = np.asarray(load_kpa, np.float64).copy()
+    T, m = y.shape
+    conv = _impulse_matrices(responses, T)
+    K = len(conv)
+    ok = np.isfinite(y)
+    cross = [[conv[a].T @ conv[b] for b in range(K)] for a in range(K)]
+    D2 = np.diff(np.eye(T), 2, axis=0)
+    DtD = D2.T @ D2
+    G, c, rms = fit_response_gains(y, p, responses)
+    for _ in range(iterations):
+        if ok.all():
+            N = sum(sum(G[j, a] * G[j, b] * cross[a][b] for a in range(K) for b in range(K))
+                    for j in range(m))
+            rhs = sum(sum(G[j, a] * conv[a] for a in range(K)).T @ (y[:, j] - c[j])
+                      for j in range(m))
+        else:
+            N = np.zeros((T, T))
+            rhs = np.zeros(T)
+            for j in range(m):
+                Mj = sum(G[j, a] * conv[a] for a in range(K))[ok[:, j]]
+                N += Mj.T @ Mj
+                rhs += Mj.T @ (y[ok[:, j], j] - c[j])
+        lam = smoothing * float(np.trace(N)) / T
+        p_new = np.linalg.solve(N + lam * DtD, rhs)
+        lo, hi = np.percentile(p_new, 2), np.percentile(p_new, 98)
+        if not hi > lo:
+            break
+        p_new = pulse_kpa * (p_new - lo) / (hi - lo)
+        if np.corrcoef(p_new, p)[0, 1] < 0:
+            p_new = pulse_kpa - p_new
+        p = p_new
+        G, c, rms = fit_response_gains(y, p, responses)
+    return p, G, c, rms

@@ -51,7 +51,8 @@ from core.estimation.quasi_periodic import (
     tune_filter_noise,
 )
 
-__all__ = ["LatentLoadConfig", "LatentLoadIdentification", "identify_latent_load"]
+__all__ = ["LatentLoadConfig", "LatentLoadIdentification", "identify_latent_load",
+           "with_pseudo_load"]
 
 
 @dataclass(frozen=True)
@@ -252,13 +253,7 @@ def identify_latent_load(positions_mm: ArrayLike, dt_s: float,
         f_r = 1.0 / (resp_period * dt_s)
         resp = Oscillator(config.respiration_harmonics, f_r, f_r / (1 + r), f_r * (1 + r))
     load = QuasiPeriodicLoad(dt_s, card, resp, mean_kpa=float(np.mean(p_kpa)))
-    coef_p, _, _ = fit_harmonics(p_kpa, period, n_h)
-    card_only = QuasiPeriodicLoad(dt_s, card, None, mean_kpa=load.mean_kpa)
-    s0 = card_only.states_from_coefficients([coef_p[0]], [0.0])
-    tuned, r_var, ll = tune_filter_noise(card_only, p_kpa, states=s0, gain=config.rate_gain)
-    f = QuasiPeriodicFilter(tuned, r_var, states=s0, gain=config.rate_gain,
-                            cov=np.eye(card_only.n_states) * np.var(p_kpa))
-    states_c, rates_c = _filtered(f, p_kpa)
+    tuned, r_var, states_c, rates_c = _cardiac_fit(card, p_kpa, period, dt_s, config)
     states, rates = states_c, rates_c
     resp_noise = None
     if resp is not None and resp_signal is not None:
@@ -289,6 +284,42 @@ def identify_latent_load(positions_mm: ArrayLike, dt_s: float,
     })
     return LatentLoadIdentification(load, r_var, p_kpa, resp_signal, states, rates, period,
                                     resp_period, direction, coords, report)
+
+
+def _cardiac_fit(card: Oscillator, p_kpa: np.ndarray, period: float, dt_s: float,
+                 config: LatentLoadConfig
+                 ) -> tuple[QuasiPeriodicLoad, float, np.ndarray, np.ndarray]:
+    """The heartbeat's shape, noise, states over the window and final rate, from a load."""
+    coef_p, _, _ = fit_harmonics(p_kpa, period, card.n_harmonics)
+    card_only = QuasiPeriodicLoad(dt_s, card, None, mean_kpa=float(np.mean(p_kpa)))
+    s0 = card_only.states_from_coefficients([coef_p[0]], [0.0])
+    tuned, r_var, _ = tune_filter_noise(card_only, p_kpa, states=s0, gain=config.rate_gain)
+    f = QuasiPeriodicFilter(tuned, r_var, states=s0, gain=config.rate_gain,
+                            cov=np.eye(card_only.n_states) * np.var(p_kpa))
+    states, rates = _filtered(f, p_kpa)
+    return tuned, r_var, states, rates
+
+
+def with_pseudo_load(ident: LatentLoadIdentification, pseudo_load_kpa: np.ndarray,
+                     config: LatentLoadConfig = LatentLoadConfig()
+                     ) -> LatentLoadIdentification:
+    """The identification redone for the heartbeat with another pseudo-load (e.g. one
+    refined through the model, :func:`core.tracking.latent.refine_pseudo_load`): the same
+    period and respiration, the shape, noise and states of the new load."""
+    from dataclasses import replace
+
+    p = np.asarray(pseudo_load_kpa, np.float64)
+    tuned, r_var, states_c, rates_c = _cardiac_fit(ident.load.cardiac, p,
+                                                   ident.period_frames, ident.load.dt_s,
+                                                   config)
+    nc = states_c.shape[1]
+    states = np.hstack([states_c, ident.states[:, nc:]])
+    rates = np.concatenate([rates_c, ident.rates_hz[1:]])
+    load = replace(ident.load.with_noise(tuned.cardiac.noise), mean_kpa=float(np.mean(p)))
+    report = dict(ident.report, load_noise_kpa2=tuned.cardiac.noise.tolist(),
+                  load_measurement_var_kpa2=r_var, refined_through_model=True)
+    return replace(ident, load=load, measurement_var=r_var, pseudo_load_kpa=p,
+                   states=states, rates_hz=rates, report=report)
 
 
 def _filtered(f: QuasiPeriodicFilter, signal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
