@@ -1,28 +1,33 @@
-"""The latent-load filter as a per-point 3D predictor on the beating-heart phantom.
+"""The latent-load filter as a 3D predictor on the beating-heart phantom.
 
 No pressure, no ECG, no time stamps: the load is identified from the motion of frames 0-599
-only (:func:`core.tracking.latent_identify.identify_latent_load`, all four points), and each
-point gets its own filter: the point's motion is ``rest + G r(p) + z`` with ``r`` four
-responses of the load (lags and second-order responses, chosen by forward selection on the
-training frames, :func:`core.tracking.latent.select_responses`), ``z`` an AR(1) offset per
-coordinate (its ``phi`` and innovation, and the measurement noise, from the training
-residual's autocovariances), and the load ``p`` the latent quasi-periodic load
-(:func:`core.tracking.latent.augment_state_space`, rate tracked by
-:class:`core.tracking.latent.LatentLoadTracker`). The filter runs over frames 0-599 measured,
-then the test frames under three protocols:
+only (:func:`core.tracking.latent_identify.identify_latent_load`, all four points). Each
+coordinate is read off the load's oscillators (``rest + G s + z``: ``G s`` the frequency
+response at each harmonic, :func:`core.tracking.latent.fit_state_readout`, the steady state
+of any linear model the load drives), plus an AR(1) offset ``z`` per coordinate (its
+``phi`` and innovation and the measurement noise from the training residual's
+autocovariances); the oscillators are states of the filter with the rate tracked
+(:func:`core.tracking.latent.augment_state_space`,
+:class:`core.tracking.latent.LatentLoadTracker`); two noise scales (load, AR) by the
+innovation likelihood on the training frames. Two arrangements: ``per_point`` (one filter
+per point, its own load states: the three coordinates alone) and ``joint`` (one filter of
+the four points sharing one load). The filter runs over frames 0-599 measured, then the
+test frames under three protocols:
 
 - ``onestep``: every frame measured; the error of the prediction of frame k made at k-1,
   frames 600-749;
 - ``tenstep``: every frame measured; the 10-step prediction (``predict_ahead``) of frame k
   made at k-10, frames 610-749;
-- ``bridge``: frames 650-729 withheld; the error of the estimate (the prediction) there.
+- ``bridge``: frames 650-729 withheld (every point); the error of the estimate (the
+  prediction) there.
 
 Beside it, on the same frames, the harmonic fit (the period and the coefficients of six
 cardiac harmonics by least squares on frames 0-599, extrapolated). Errors: mean and RMS of
 the 3D Euclidean error, mm, per point; and the per-coordinate MSE, mm^2. The phantom gives
 no frame rate: ``--fps`` (25 by default) sets the physiological bounds of the period search
-and the response time constants; run with ``--fps 30`` to see that the result does not
-hinge on it. JSON on stdout.
+(and the rates' clipping range); run with ``--fps 30`` to see that the result does not hinge
+on it. ``filter_ms_per_frame`` times the filter alone (prediction, update, rate) on the
+bridge protocol. JSON on stdout.
 
     .venv/bin/python benchmarks/latent_load_phantom.py PATH/measuresPhantom.mat [--fps 25]
 """
@@ -44,11 +49,11 @@ import numpy as np  # noqa: E402
 
 from core.errors import HeartTrackerError  # noqa: E402
 from core.estimation.quasi_periodic import estimate_period, harmonic_design  # noqa: E402
+from core.estimation.varying import VaryingKalmanFilter  # noqa: E402
 from core.tracking.latent import (  # noqa: E402
     LatentLoadTracker,
     LatentStateSpace,
     fit_state_readout,
-    select_responses,
 )
 from core.tracking.latent_identify import LatentLoadConfig, identify_latent_load  # noqa: E402
 
@@ -81,81 +86,49 @@ def ar1_and_noise(e: np.ndarray) -> tuple[float, float, float]:
     return phi, max(sz * (1 - phi * phi), 1e-8), max(g0 - sz, 1e-6)
 
 
-def point_filter(y_train: np.ndarray, ident, dt: float, readout: str):
-    """Build a point's latent-load filter from its training motion (T, 3)."""
-    if readout == "harmonic":
-        return harmonic_point_filter(y_train, ident, *tune_point(y_train, ident))
-    p = ident.pseudo_load_kpa
-    resp, G, c, _ = select_responses(y_train, p, dt, n_responses=4)
-    resid = y_train - (resp.simulate(p) @ G.T + c)
-    stats = [ar1_and_noise(resid[:, i]) for i in range(3)]
-    phi = np.array([s[0] for s in stats])
-    q = np.array([s[1] for s in stats])
-    r = np.array([s[2] for s in stats])
-    m = resp.Ad.shape[0]
-    A = np.zeros((m + 3, m + 3))
-    A[:m, :m] = resp.Ad
-    A[m:, m:] = np.diag(phi)
-    B = np.zeros((m + 3, 4))
-    B[:m, 0] = resp.Bd
-    B[m:, 1:] = np.eye(3)
-    latent = LatentStateSpace.build(A, B, ident.load, hold="mean")
-    rows = np.zeros((3, latent.n_states))
-    rows[:, :m] = G @ resp.Cd
-    rows[:, m:m + 3] = np.eye(3)
-    from core.estimation.varying import VaryingKalmanFilter
-
-    base_cov = np.diag(np.concatenate([[0.0], q]))
-    x0 = np.zeros(latent.n_states)
-    x0[:m] = resp.equilibrium(float(p[0]))
-    x0[latent.load_slice] = ident.states[0]
-    P0 = np.eye(latent.n_states) * 1e-2
-    P0[latent.load_slice, latent.load_slice] = np.eye(ident.load.n_states) * np.var(p)
-    kf = VaryingKalmanFilter(latent.A, latent.B, latent.process_cov(base_cov), np.diag(r),
-                             x0, P0, landmark_rows={0: rows})
-    tracker = LatentLoadTracker(latent, ident.load.nominal_rates_hz)
-    return kf, tracker, latent, c
-
-
-def harmonic_point_filter(y_train: np.ndarray, ident, load_scale: float = 1.0,
-                          ar_scale: float = 1.0):
-    """The point read off the load's oscillators (:func:`fit_state_readout`), plus AR(1);
-    the load's and the AR innovations' variances scaled by the given factors."""
-    from core.estimation.varying import VaryingKalmanFilter
-
+def build_filter(y_train: np.ndarray, ident, load_scale: float = 1.0,
+                 ar_scale: float = 1.0):
+    """The filter of points (training motion (T, P, 3)): each coordinate read off the
+    load's oscillators (:func:`fit_state_readout`, its frequency response at the
+    harmonics) plus an AR(1) offset; the load's and the AR innovations' variances scaled by
+    the given factors. Returns the filter, its rate tracker, the system and the constants
+    (P, 3)."""
+    T, P, _ = y_train.shape
     S = ident.states
-    G, c, _ = fit_state_readout(y_train, S)
-    resid = y_train - (S @ G.T + c)
-    stats = [ar1_and_noise(resid[:, i]) for i in range(3)]
-    phi = np.array([s[0] for s in stats])
-    q = np.array([s[1] for s in stats])
-    r = np.array([s[2] for s in stats])
+    flat = y_train.reshape(T, 3 * P)
+    G, c, _ = fit_state_readout(flat, S)
+    resid = flat - (S @ G.T + c)
+    stats = np.array([ar1_and_noise(resid[:, i]) for i in range(3 * P)])
+    phi, q, r = stats[:, 0], ar_scale * stats[:, 1], stats[:, 2]
     A = np.diag(phi)
-    B = np.hstack([np.zeros((3, 1)), np.eye(3)])  # no pressure column: the rows read the load
+    B = np.hstack([np.zeros((3 * P, 1)), np.eye(3 * P)])  # no pressure column: rows read it
     load = ident.load.with_noise(load_scale * ident.load.cardiac.noise)
-    q = ar_scale * q
     latent = LatentStateSpace.build(A, B, load, hold="mean")
-    rows = np.hstack([np.eye(3), G])
-    x0 = np.concatenate([np.zeros(3), S[0]])
+    rows = np.hstack([np.eye(3 * P), G])
+    x0 = np.concatenate([np.zeros(3 * P), S[0]])
     P0 = np.eye(latent.n_states) * 1e-2
-    P0[latent.load_slice, latent.load_slice] = np.eye(ident.load.n_states) * np.var(
+    P0[latent.load_slice, latent.load_slice] = np.eye(load.n_states) * np.var(
         ident.pseudo_load_kpa)
-    kf = VaryingKalmanFilter(latent.A, latent.B, latent.process_cov(np.diag(
-        np.concatenate([[0.0], q]))), np.diag(r), x0, P0, landmark_rows={0: rows})
-    return kf, LatentLoadTracker(latent, ident.load.nominal_rates_hz), latent, c
+    # one 3x3 measurement covariance serves all points: the largest per coordinate
+    R = np.diag(r.reshape(P, 3).max(axis=0))
+    kf = VaryingKalmanFilter(latent.A, latent.B,
+                             latent.process_cov(np.diag(np.concatenate([[0.0], q]))), R, x0,
+                             P0, landmark_rows={j: rows[3 * j:3 * j + 3] for j in range(P)})
+    return kf, LatentLoadTracker(latent, load.nominal_rates_hz), latent, c.reshape(P, 3)
 
 
-def tune_point(y_train: np.ndarray, ident, burn_in: int = 100) -> tuple[float, float]:
+def tune(y_train: np.ndarray, ident, burn_in: int = 100) -> tuple[float, float]:
     """The noise scales with the largest innovation likelihood on the training frames."""
     best: tuple[float, float, float] | None = None
-    for ls in (0.1, 0.3, 1.0, 3.0):
+    P = y_train.shape[1]
+    for ls in (0.01, 0.03, 0.1, 0.3, 1.0, 3.0):
         for ars in (0.3, 1.0, 3.0):
-            kf, tracker, latent, c = harmonic_point_filter(y_train, ident, ls, ars)
+            kf, tracker, latent, c = build_filter(y_train, ident, ls, ars)
             u = latent.inputs()
             ll = 0.0
             for k in range(y_train.shape[0]):
                 kf.predict(u)
-                res = kf.update((y_train[k] - c)[None], [0])
+                res = kf.update(y_train[k] - c, list(range(P)))
                 tracker.after_update(kf)
                 if k >= burn_in and res is not None:
                     ll += res.log_likelihood
@@ -165,23 +138,28 @@ def tune_point(y_train: np.ndarray, ident, burn_in: int = 100) -> tuple[float, f
     return best[1], best[2]
 
 
-def run_point(y: np.ndarray, ident, dt: float, withheld: tuple[int, int] | None,
-              horizon: int = 0, readout: str = "harmonic") -> tuple[np.ndarray, np.ndarray]:
-    """One-step predictions (T, 3) and ``horizon``-step predictions (T, 3) of a point."""
-    kf, tracker, latent, c = point_filter(y[:TRAIN], ident, dt, readout)
-    T = y.shape[0]
-    one = np.full((T, 3), np.nan)
-    ahead = np.full((T, 3), np.nan)
+def run(y: np.ndarray, ident, scales: tuple[float, float],
+        withheld: tuple[int, int] | None, horizon: int = 0
+        ) -> tuple[np.ndarray, np.ndarray, float]:
+    """One-step (T, P, 3) and ``horizon``-step predictions (T, P, 3) of points (T, P, 3),
+    and the filter's time per frame, ms."""
+    kf, tracker, latent, c = build_filter(y[:TRAIN], ident, *scales)
+    T, P, _ = y.shape
+    ids = list(range(P))
+    one = np.full((T, P, 3), np.nan)
+    ahead = np.full((T, P, 3), np.nan)
     u = latent.inputs()
+    uh = np.tile(u, (max(horizon, 1), 1))
+    t0 = time.perf_counter()
     for k in range(T):
-        one[k] = kf.predict(u)[0] + c
+        one[k] = kf.predict(u) + c
         if withheld is None or not withheld[0] <= k < withheld[1]:
-            kf.update((y[k] - c)[None], [0])
+            kf.update(y[k] - c, ids)
             tracker.after_update(kf)
         if horizon and k + horizon < T:
-            m, _ = kf.predict_ahead(horizon, np.tile(u, (horizon, 1)), project=True)
-            ahead[k + horizon] = m[-1, 0] + c
-    return one, ahead
+            m, _ = kf.predict_ahead(horizon, uh, project=True)
+            ahead[k + horizon] = m[-1] + c
+    return one, ahead, 1e3 * (time.perf_counter() - t0) / T
 
 
 def harmonic_fit(y: np.ndarray, period: float, n_harmonics: int = 6) -> np.ndarray:
@@ -205,9 +183,6 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("path", type=Path, help="measuresPhantom.mat")
     ap.add_argument("--fps", type=float, default=25.0, help="assumed frame rate, frames/s")
-    ap.add_argument("--readout", choices=("harmonic", "responses"), default="harmonic",
-                    help="the point read off the load's oscillators (its frequency response "
-                    "at the harmonics), or through four load responses")
     ap.add_argument("--harmonics", type=int, default=8, help="heartbeat harmonics (at most)")
     args = ap.parse_args(argv)
     try:
@@ -222,22 +197,29 @@ def main(argv: list[str] | None = None) -> int:
     period_h, _ = estimate_period(Y[:TRAIN].reshape(TRAIN, -1), 2.5 / dt / 10, TRAIN / 3,
                                   n_harmonics=HF_HARMONICS)
     out: dict = {"fps_assumed": args.fps, "identification": ident.report,
-                 "identification_s": round(t_ident, 2), "points": {}}
-    t1 = time.perf_counter()
-    steps = 0
-    for j in range(Y.shape[1]):
-        y = Y[:, j]
-        one, ahead = run_point(y, ident, dt, None, HORIZON, args.readout)
-        bridge, _ = run_point(y, ident, dt, PROTOCOLS["bridge"], readout=args.readout)
-        steps += 2 * Y.shape[0]
-        hf = harmonic_fit(y, period_h)
-        out["points"][str(j)] = {
-            "latent": {"onestep": errors(one, y, PROTOCOLS["onestep"]),
-                       "tenstep": errors(ahead, y, PROTOCOLS["tenstep"]),
-                       "bridge": errors(bridge, y, PROTOCOLS["bridge"])},
-            "harmonic_fit": {name: errors(hf, y, fr) for name, fr in PROTOCOLS.items()},
-        }
-    out["filter_ms_per_frame"] = round(1e3 * (time.perf_counter() - t1) / steps, 3)
+                 "identification_s": round(t_ident, 2)}
+    times = {}
+    groups = {"per_point": [[j] for j in range(Y.shape[1])], "joint": [list(range(Y.shape[1]))]}
+    for name, sets in groups.items():
+        res: dict[str, dict] = {}
+        ms = []
+        for pts in sets:
+            y = Y[:, pts]
+            scales = tune(y[:TRAIN], ident)
+            one, ahead, t_one = run(y, ident, scales, None, HORIZON)
+            bridge, _, t_bridge = run(y, ident, scales, PROTOCOLS["bridge"])
+            ms += [t_bridge]
+            for i, j in enumerate(pts):
+                res[str(j)] = {"onestep": errors(one[:, i], Y[:, j], PROTOCOLS["onestep"]),
+                               "tenstep": errors(ahead[:, i], Y[:, j], PROTOCOLS["tenstep"]),
+                               "bridge": errors(bridge[:, i], Y[:, j], PROTOCOLS["bridge"]),
+                               "noise_scales": list(scales)}
+        out[name] = res
+        times[name] = round(float(np.mean(ms)), 3)
+    out["harmonic_fit"] = {str(j): {n: errors(harmonic_fit(Y[:, j], period_h), Y[:, j], fr)
+                                    for n, fr in PROTOCOLS.items()}
+                           for j in range(Y.shape[1])}
+    out["filter_ms_per_frame"] = times
     out["harmonic_fit_period_frames"] = round(period_h, 4)
     print(json.dumps(out, indent=1))
     return 0

@@ -323,7 +323,8 @@ class QuasiPeriodicFilter:
     measurement_var : float
         Variance of ``v`` per channel (signal unit^2).
     states : (n,) float64, optional
-        Initial state (default zeros); ``cov`` its covariance (default ``10 q I`` scaled).
+        Initial state (default zeros); ``cov`` its covariance (default
+        ``measurement_var * I``).
     readout : (m, n) float64, optional
     offset : (m,) float64, optional
     gain : float

@@ -61,6 +61,7 @@ __all__ = [
     "LatentSystem",
     "augment_state_space",
     "augment_system",
+    "ecg_phase_offset",
     "fit_mode_gains",
     "fit_response_gains",
     "fit_state_readout",
@@ -470,6 +471,27 @@ class LatentLoadTracker:
             T[i:i + 2, i:i + 2] = [[c, -s], [s, c]]
         kf.transform(T)
         return delta
+
+
+def ecg_phase_offset(load_states: ArrayLike, load: QuasiPeriodicLoad,
+                     ecg_phase_rad: ArrayLike) -> float:
+    """Where in the load's cycle the R-peak lies: the circular mean over a window of the
+    fundamental's phase minus the ECG's beat phase (rad). During tracking the heartbeat's
+    phase to align to (:meth:`LatentLoadTracker.align_phase`) is the ECG's phase plus it.
+
+    Parameters
+    ----------
+    load_states : (T, n) float64: the oscillators over the window (the identification's)
+    ecg_phase_rad : (T,) float64: :func:`core.tracking.ecg.ecg_phase` (NaN where unknown)
+    """
+    S = np.asarray(load_states, np.float64)
+    ph = np.asarray(ecg_phase_rad, np.float64)
+    z1 = np.array([load.phasors(s, 0)[0] for s in S])
+    ok = np.isfinite(ph) & (np.abs(z1) > 0)
+    if not ok.any():
+        raise TrackingError("no frame of the window has both an ECG phase and a heartbeat")
+    d = np.exp(1j * (np.angle(z1[ok]) - ph[ok]))
+    return float(np.angle(np.mean(d)))
 
 
 def fit_response_gains(outputs: ArrayLike, load_kpa: ArrayLike, responses: PressureResponses

@@ -17,6 +17,7 @@ from core.tracking.latent import (
     LatentStateSpace,
     augment_state_space,
     augment_system,
+    ecg_phase_offset,
     refine_pseudo_load,
     select_responses,
 )
@@ -270,3 +271,14 @@ def test_latent_filter_predicts_nearly_as_well_as_with_the_pressure(
     sl = slice(*occ)
     hold_err = float(np.mean(np.linalg.norm((held - truth[sl]).reshape(-1, L, 3), axis=2)))
     assert _mean_error(bridged, truth, sl) < max_bridge_vs_hold * hold_err
+
+
+def test_ecg_phase_offset_is_where_the_r_peak_lies_in_the_load_cycle() -> None:
+    load = _load()
+    s0 = load.states_from_coefficients([np.array([[1.0, 0.0], [0.3, 0.1], [0.1, 0.0]])],
+                                       [0.0])
+    S, _ = _load_series(load, s0, 90)
+    # the fundamental's phase runs 2 pi 1.2 dt k; an ECG whose R-peak lies 0.7 rad later
+    ecg = 2 * np.pi * 1.2 * DT * np.arange(90) - 0.7
+    ecg[:5] = np.nan
+    assert np.isclose(ecg_phase_offset(S, load, ecg), 0.7)
