@@ -194,8 +194,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     ident = identify_latent_load(Y[:TRAIN], dt, LatentLoadConfig(n_harmonics=args.harmonics))
     t_ident = time.perf_counter() - t0
-    period_h, _ = estimate_period(Y[:TRAIN].reshape(TRAIN, -1), 2.5 / dt / 10, TRAIN / 3,
-                                  n_harmonics=HF_HARMONICS)
+    # the baseline's period: the same search range as the identification's
+    period_h, _ = estimate_period(Y[:TRAIN].reshape(TRAIN, -1), max(2.5, 0.3 / dt),
+                                  min(1.5 / dt, TRAIN / 2.5), n_harmonics=HF_HARMONICS)
     out: dict = {"fps_assumed": args.fps, "identification": ident.report,
                  "identification_s": round(t_ident, 2)}
     times = {}

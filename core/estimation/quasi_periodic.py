@@ -465,7 +465,15 @@ def fit_harmonics(signal: ArrayLike, period_frames: float, n_harmonics: int
     D = np.hstack([np.ones((T, 1)), harmonic_design(T, period_frames, n_harmonics)])
     coef = np.zeros((m, 2 * n_harmonics + 1))
     ss_res = ss_tot = 0.0
-    for j in range(m):
+    full = np.isfinite(y).all(axis=0)
+    if full.any() and T > D.shape[1]:  # the complete channels in one solve
+        Q, Rr = np.linalg.qr(D)
+        c = np.linalg.solve(Rr, Q.T @ y[:, full])
+        coef[full] = c.T
+        r = y[:, full] - D @ c
+        ss_res += float(np.sum(r * r))
+        ss_tot += float(np.sum((y[:, full] - y[:, full].mean(axis=0)) ** 2))
+    for j in np.flatnonzero(~full):
         ok = np.isfinite(y[:, j])
         if ok.sum() <= D.shape[1]:
             continue
@@ -490,7 +498,8 @@ def estimate_period(signal: ArrayLike, min_period_frames: float, max_period_fram
     together) that an ``n_harmonics``-harmonic least-squares fit at that period explains: a
     spectral peak that sums the harmonics, robust to a beat shape far from a sine, and, on a
     window of many beats, to beat-to-beat variation of the period (the fit finds the mean
-    period). A coarse grid (steps of 1 % of the period) is refined by a bounded search. A
+    period). A grid (steps of a quarter cycle of the highest harmonic over the window, at
+    most 1 % of the period) is refined by a bounded search. A
     multiple of the period explains at least as much (its harmonics include the true
     ones), so the shortest period within 5 % of the best score is taken.
 
@@ -521,7 +530,12 @@ def estimate_period(signal: ArrayLike, min_period_frames: float, max_period_fram
         raise IdentificationError(
             f"the window has {T} frames, fewer than two periods of {max_period_frames:.1f} "
             "frames: initialize over a longer window")
-    grid = np.exp(np.arange(np.log(min_period_frames), np.log(max_period_frames), 0.01))
+    # steps of a quarter cycle of the highest harmonic over the window (at most 1 %): the
+    # score's peak narrows with the number of cycles the window holds
+    steps = [float(min_period_frames)]
+    while steps[-1] < max_period_frames:
+        steps.append(steps[-1] * (1 + min(0.01, 0.25 * steps[-1] / (T * n_harmonics))))
+    grid = np.array(steps)
     scores = np.array([_score(y, p, n_harmonics) for p in grid])
     best = float(scores.max())
     # local maxima within 5 % of the best; the shortest one
