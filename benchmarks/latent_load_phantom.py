@@ -30,6 +30,7 @@ on it. ``filter_ms_per_frame`` times the filter alone (prediction, update, rate)
 bridge protocol. JSON on stdout.
 
     .venv/bin/python benchmarks/latent_load_phantom.py PATH/measuresPhantom.mat [--fps 25]
+    .venv/bin/python benchmarks/latent_load_phantom.py --irregular 11   # synthetic, irregular
 """
 
 from __future__ import annotations
@@ -73,6 +74,28 @@ def load_phantom(path: Path) -> np.ndarray:
         raise HeartTrackerError(f"{path}: not a phantom file with a 'measures' array "
                                 f"({exc})") from exc
     return np.asarray(m, np.float64).T.reshape(m.shape[1], -1, 3)
+
+
+def irregular_motion(seed: int, fps: float, n: int = 750) -> np.ndarray:
+    """(n, 4, 3) mm: a synthetic stand-in for in-vivo motion, four points whose beats vary
+    by +-15 % from beat to beat (mean 0.67 s) with a respiration (4.2 s) as large as the
+    heartbeat, 0.05 mm noise: where a fixed-period fit fails."""
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / fps
+    bounds = [0.0]
+    while bounds[-1] < n * dt + 3:
+        bounds.append(bounds[-1] + 0.67 * (1 + 0.15 * rng.uniform(-1, 1)))
+    b_arr = np.array(bounds)
+    t = np.arange(n) * dt
+    b = np.searchsorted(b_arr, t, side="right") - 1
+    ph = 2 * np.pi * (b + (t - b_arr[b]) / (b_arr[b + 1] - b_arr[b]))
+    beat = np.stack([np.cos(ph + 0.3 * j) + 0.5 * np.sin(2 * ph + 0.2 * j)
+                     + 0.25 * np.cos(3 * ph) for j in range(4)], axis=1)
+    dirs = rng.standard_normal((4, 3))
+    rdir = rng.standard_normal((4, 3)) * 0.3 + np.array([0.0, 0.0, 1.0])
+    resp = np.sin(2 * np.pi * t / 4.2)
+    return (10 * rng.standard_normal((4, 3))[None] + beat[:, :, None] * dirs[None]
+            + resp[:, None, None] * rdir[None] + 0.05 * rng.standard_normal((n, 4, 3)))
 
 
 def ar1_and_noise(e: np.ndarray) -> tuple[float, float, float]:
@@ -181,15 +204,24 @@ def errors(pred: np.ndarray, truth: np.ndarray, frames: tuple[int, int]) -> dict
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("path", type=Path, help="measuresPhantom.mat")
+    ap.add_argument("path", type=Path, nargs="?", help="measuresPhantom.mat")
+    ap.add_argument("--irregular", type=int, metavar="SEED", default=None,
+                    help="instead of the phantom, a synthetic irregular motion (beats +-15 %%, "
+                    "respiration) made with this seed")
     ap.add_argument("--fps", type=float, default=25.0, help="assumed frame rate, frames/s")
     ap.add_argument("--harmonics", type=int, default=8, help="heartbeat harmonics (at most)")
     args = ap.parse_args(argv)
-    try:
-        Y = load_phantom(args.path)
-    except HeartTrackerError as exc:
-        print(exc, file=sys.stderr)
+    if args.irregular is not None:
+        Y = irregular_motion(args.irregular, args.fps)
+    elif args.path is None:
+        print("give the phantom's .mat file, or --irregular SEED", file=sys.stderr)
         return 2
+    else:
+        try:
+            Y = load_phantom(args.path)
+        except HeartTrackerError as exc:
+            print(exc, file=sys.stderr)
+            return 2
     dt = 1.0 / args.fps
     t0 = time.perf_counter()
     ident = identify_latent_load(Y[:TRAIN], dt, LatentLoadConfig(n_harmonics=args.harmonics))
@@ -197,7 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     # the baseline's period: the same search range as the identification's
     period_h, _ = estimate_period(Y[:TRAIN].reshape(TRAIN, -1), max(2.5, 0.3 / dt),
                                   min(1.5 / dt, TRAIN / 2.5), n_harmonics=HF_HARMONICS)
-    out: dict = {"fps_assumed": args.fps, "identification": ident.report,
+    out: dict = {"input": "irregular" if args.irregular is not None else "phantom",
+                 "fps_assumed": args.fps, "identification": ident.report,
                  "identification_s": round(t_ident, 2)}
     times = {}
     groups = {"per_point": [[j] for j in range(Y.shape[1])], "joint": [list(range(Y.shape[1]))]}
