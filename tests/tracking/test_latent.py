@@ -8,7 +8,7 @@ import pytest
 from core.estimation import KalmanFilter
 from core.estimation.quasi_periodic import Oscillator, QuasiPeriodicLoad
 from core.estimation.varying import VaryingKalmanFilter
-from core.model.carrier import CarrierMotion, PressureResponses
+from core.model.carrier import CarrierMotion, PressureResponses, affine_basis
 from core.model.params import MaterialParams
 from core.model.state_space import HeartModel
 from core.model.validation import LameCase, cap_landmarks
@@ -18,6 +18,8 @@ from core.tracking.latent import (
     augment_state_space,
     augment_system,
     ecg_phase_offset,
+    fit_mode_gains,
+    fit_state_readout,
     refine_pseudo_load,
     select_responses,
 )
@@ -282,3 +284,30 @@ def test_ecg_phase_offset_is_where_the_r_peak_lies_in_the_load_cycle() -> None:
     ecg = 2 * np.pi * 1.2 * DT * np.arange(90) - 0.7
     ecg[:5] = np.nan
     assert np.isclose(ecg_phase_offset(S, load, ecg), 0.7)
+
+
+def test_a_linear_response_is_read_off_the_oscillators_in_steady_state() -> None:
+    """The steady state of any LTI response of the load is linear in the oscillator states
+    (its frequency response at each harmonic): the read-out fits it to round-off."""
+    load = _load()
+    s0 = load.states_from_coefficients([np.array([[2.0, 1.0], [0.5, -0.3], [0.1, 0.2]])],
+                                       [0.3])
+    S, p = _load_series(load, s0, 300)
+    resp = PressureResponses.build((("oscillator", 3.0, 0.4), ("lag", 0.1)), DT)
+    y = resp.simulate(p) @ np.array([[1.0, -0.5], [0.2, 0.8]]).T
+    G, c, rms = fit_state_readout(y[150:], S[150:])  # after the transient
+    assert rms < 1e-6 * np.std(y)
+    # the same read-out predicts the response at other phases
+    assert np.allclose(S[100:150] @ G.T + c, y[100:150], atol=1e-5)
+
+
+def test_mode_gains_are_recovered() -> None:
+    rng = np.random.default_rng(2)
+    pts = rng.normal(size=(10, 3)) * 15
+    basis = affine_basis(pts, pts.mean(axis=0), 15.0)
+    Z = rng.normal(size=(200, 2))
+    Z -= Z.mean(axis=0)
+    G_true = rng.normal(size=(12, 2))
+    R = np.einsum("lcm,mq,tq->tlc", basis, G_true, Z) + 0.01 * rng.normal(size=(200, 10, 3))
+    R[rng.random((200, 10)) < 0.1] = np.nan
+    assert np.allclose(fit_mode_gains(R, Z, basis), G_true, atol=0.02)
