@@ -9,10 +9,11 @@ of any linear model the load drives), plus an AR(1) offset ``z`` per coordinate 
 autocovariances); the oscillators are states of the filter with the rate tracked
 (:func:`core.tracking.latent.augment_state_space`,
 :class:`core.tracking.latent.LatentLoadTracker`); two noise scales (load, AR) by the
-innovation likelihood on the training frames. Two arrangements: ``per_point`` (one filter
-per point, its own load states: the three coordinates alone) and ``joint`` (one filter of
-the four points sharing one load). The filter runs over frames 0-599 measured, then the
-test frames under three protocols:
+innovation likelihood on the training frames; the read-out refitted twice on the load
+states the points' own filter estimates over the training frames. Two arrangements:
+``per_point`` (one filter per point, its own load states: the three coordinates alone) and
+``joint`` (one filter of the four points sharing one load). The filter runs over frames
+0-599 measured, then the test frames under three protocols:
 
 - ``onestep``: every frame measured; the error of the prediction of frame k made at k-1,
   frames 600-749;
@@ -61,6 +62,7 @@ from core.tracking.latent_identify import LatentLoadConfig, identify_latent_load
 TRAIN = 600
 PROTOCOLS = {"onestep": (600, 750), "tenstep": (610, 750), "bridge": (650, 730)}
 HORIZON = 10
+REFINE_ROUNDS = 2  # refits of the read-out on the points' own filtered states
 HF_HARMONICS = 6  # the harmonic-fit baseline's harmonics (its figures in the issue's table)
 
 
@@ -161,6 +163,36 @@ def tune(y_train: np.ndarray, ident, burn_in: int = 100) -> tuple[float, float]:
     return best[1], best[2]
 
 
+def training_states(y_train: np.ndarray, ident, scales: tuple[float, float]) -> np.ndarray:
+    """(T, ns): the load's states as the points' own filter estimates them over training."""
+    kf, tracker, latent, c = build_filter(y_train, ident, *scales)
+    u = latent.inputs()
+    ids = list(range(y_train.shape[1]))
+    out = np.empty((y_train.shape[0], latent.load.n_states))
+    for k in range(y_train.shape[0]):
+        kf.predict(u)
+        kf.update(y_train[k] - c, ids)
+        tracker.after_update(kf)
+        out[k] = kf.x[latent.load_slice]
+    return out
+
+
+def fit_points(y_train: np.ndarray, ident, rounds: int = REFINE_ROUNDS):
+    """The noise scales and the load states the read-out is fitted on, for these points:
+    the identification's states (filtered from the pseudo-load alone) first, then
+    ``rounds`` times the states the points' own filter estimates over the training frames
+    (the read-out fitted on the noisier first states is attenuated, errors in the
+    variables; each round refits it and the noise scales)."""
+    from dataclasses import replace
+
+    idn = ident
+    scales = tune(y_train, idn)
+    for _ in range(rounds):
+        idn = replace(ident, states=training_states(y_train, idn, scales))
+        scales = tune(y_train, idn)
+    return idn, scales
+
+
 def run(y: np.ndarray, ident, scales: tuple[float, float],
         withheld: tuple[int, int] | None, horizon: int = 0
         ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -239,9 +271,9 @@ def main(argv: list[str] | None = None) -> int:
         ms = []
         for pts in sets:
             y = Y[:, pts]
-            scales = tune(y[:TRAIN], ident)
-            one, ahead, t_one = run(y, ident, scales, None, HORIZON)
-            bridge, _, t_bridge = run(y, ident, scales, PROTOCOLS["bridge"])
+            idn, scales = fit_points(y[:TRAIN], ident)
+            one, ahead, t_one = run(y, idn, scales, None, HORIZON)
+            bridge, _, t_bridge = run(y, idn, scales, PROTOCOLS["bridge"])
             ms += [t_bridge]
             for i, j in enumerate(pts):
                 res[str(j)] = {"onestep": errors(one[:, i], Y[:, j], PROTOCOLS["onestep"]),
