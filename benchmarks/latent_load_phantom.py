@@ -3,7 +3,7 @@
 No pressure, no ECG, no time stamps: the load is identified from the motion of frames 0-599
 only (:func:`core.tracking.latent_identify.identify_latent_load`, all four points). Each
 coordinate is read off the load's oscillators (``rest + G s + z``: ``G s`` the frequency
-response at each harmonic, :func:`core.tracking.latent.fit_state_readout`, the steady state
+response at each harmonic, :func:`core.tracking.latent_fit.fit_state_readout`, the steady state
 of any linear model the load drives), plus an AR(1) offset ``z`` per coordinate (its
 ``phi`` and innovation and the measurement noise from the training residual's
 autocovariances); the oscillators are states of the filter with the rate tracked
@@ -52,11 +52,8 @@ import numpy as np  # noqa: E402
 from core.errors import HeartTrackerError  # noqa: E402
 from core.estimation.quasi_periodic import estimate_period, harmonic_design  # noqa: E402
 from core.estimation.varying import VaryingKalmanFilter  # noqa: E402
-from core.tracking.latent import (  # noqa: E402
-    LatentLoadTracker,
-    LatentStateSpace,
-    fit_state_readout,
-)
+from core.tracking.latent import LatentLoadTracker, LatentStateSpace  # noqa: E402
+from core.tracking.latent_fit import fit_state_readout  # noqa: E402
 from core.tracking.latent_identify import LatentLoadConfig, identify_latent_load  # noqa: E402
 
 TRAIN = 600

@@ -304,7 +304,7 @@ def with_pseudo_load(ident: LatentLoadIdentification, pseudo_load_kpa: np.ndarra
                      config: LatentLoadConfig = LatentLoadConfig()
                      ) -> LatentLoadIdentification:
     """The identification redone for the heartbeat with another pseudo-load (e.g. one
-    refined through the model, :func:`core.tracking.latent.refine_pseudo_load`): the same
+    refined through the model, :func:`core.tracking.latent_fit.refine_pseudo_load`): the same
     period and respiration, the shape, noise and states of the new load."""
     from dataclasses import replace
 

@@ -17,6 +17,8 @@ from core.tracking.latent import (
     LatentStateSpace,
     augment_state_space,
     augment_system,
+)
+from core.tracking.latent_fit import (
     ecg_phase_offset,
     fit_mode_gains,
     fit_state_readout,
