@@ -57,6 +57,7 @@ from core.tracking.latent_fit import fit_state_readout  # noqa: E402
 from core.tracking.latent_identify import LatentLoadConfig, identify_latent_load  # noqa: E402
 
 TRAIN = 600
+PHANTOM_TRACKS = Path(__file__).resolve().parents[1] / "sample_data" / "phantom" / "tracks.csv"
 PROTOCOLS = {"onestep": (600, 750), "tenstep": (610, 750), "bridge": (650, 730)}
 HORIZON = 10
 REFINE_ROUNDS = 2  # refits of the read-out on the points' own filtered states
@@ -64,15 +65,10 @@ HF_HARMONICS = 6  # the harmonic-fit baseline's harmonics (its figures in the is
 
 
 def load_phantom(path: Path) -> np.ndarray:
-    """(750, 4, 3) mm from the .mat file (rows 3p..3p+2 = point p's x, y, z)."""
-    import scipy.io
+    """(T, M, 3) mm from a tracks file (the phantom's: ``sample_data/phantom/tracks.csv``)."""
+    from core.data.tracks import load_tracks
 
-    try:
-        m = scipy.io.loadmat(str(path))["measures"]
-    except (OSError, KeyError, ValueError) as exc:
-        raise HeartTrackerError(f"{path}: not a phantom file with a 'measures' array "
-                                f"({exc})") from exc
-    return np.asarray(m, np.float64).T.reshape(m.shape[1], -1, 3)
+    return np.asarray(load_tracks(path, fps=25.0).positions, np.float64)
 
 
 def irregular_motion(seed: int, fps: float, n: int = 750) -> np.ndarray:
@@ -233,7 +229,8 @@ def errors(pred: np.ndarray, truth: np.ndarray, frames: tuple[int, int]) -> dict
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("path", type=Path, nargs="?", help="measuresPhantom.mat")
+    ap.add_argument("path", type=Path, nargs="?", default=PHANTOM_TRACKS,
+                    help="a tracks file (default: the phantom, sample_data/phantom/tracks.csv)")
     ap.add_argument("--irregular", type=int, metavar="SEED", default=None,
                     help="instead of the phantom, a synthetic irregular motion (beats +-15 %%, "
                     "respiration) made with this seed")
@@ -242,9 +239,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.irregular is not None:
         Y = irregular_motion(args.irregular, args.fps)
-    elif args.path is None:
-        print("give the phantom's .mat file, or --irregular SEED", file=sys.stderr)
-        return 2
     else:
         try:
             Y = load_phantom(args.path)

@@ -6,19 +6,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.io
 
+from core.data.tracks import load_tracks
 from core.errors import IdentificationError
 from core.tracking.latent_identify import LatentLoadConfig, identify_latent_load
 
-PHANTOM = Path(__file__).parent / "data" / "phantom-tracks" / "measuresPhantom.mat"
+PHANTOM = Path(__file__).resolve().parents[2] / "sample_data" / "phantom" / "tracks.csv"
 DT = 1.0 / 30.0
 
 
 def phantom_training() -> np.ndarray:
     """(600, 4, 3) mm: the phantom's training frames 0-599 (never a test frame)."""
-    m = scipy.io.loadmat(str(PHANTOM))["measures"]
-    return m[:, :600].T.reshape(600, 4, 3)
+    return np.asarray(load_tracks(PHANTOM, fps=30.0).positions[:600], np.float64)
 
 
 def synthetic_motion(rng: np.random.Generator, n: int, *, beat_s: float = 0.8,
