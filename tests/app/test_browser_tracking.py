@@ -198,7 +198,8 @@ def test_occlusion_shows_and_predictions_go_on(app: App, page: Any) -> None:
     page.get_by_text("Occlusion added", exact=False).first.wait_for(timeout=20_000)
     page.get_by_role("button", name="Forward").click()
     dt = ms_until_text(page, "OCCLUDED - prediction only")
-    for _ in range(4):
+    for i in range(2, 6):  # one frame a click: wait for each (a loaded machine is slow)
+        wait_until(lambda i=i: s.frame >= k0 + i - 1, what=f"occluded frame {k0 + i - 1}")
         page.get_by_role("button", name="Forward").click()
     wait_until(lambda: s.frame >= k0 + 5, what="five occluded frames")
     page.get_by_text(f"frame {k0 + 5} (tracking", exact=False).first.wait_for(timeout=20_000)
