@@ -102,6 +102,7 @@ class PlaybackWorker:
         self._frame = -1
         self._playing = False
         self._speed = 1.0
+        self._rendering: int | None = None  # the frame being drawn now
         self._loop = True
         self._frame_count = 0
         self._fps = 30.0
@@ -137,6 +138,7 @@ class PlaybackWorker:
             self._fps = float(fps)
             self._frame = -1
             self._seek = None
+            self._rendering = None
         self._set_playing(False)
 
     def seek(self, k: int) -> None:
@@ -153,7 +155,11 @@ class PlaybackWorker:
             n = self._frame_count
             if not n:
                 return
-            base = self._seek if self._seek is not None else max(self._frame, 0)
+            # from the newest frame asked for: a pending seek, else the frame being drawn
+            # (a click while it draws must not step from the frame before it again)
+            base = (self._seek if self._seek is not None
+                    else self._rendering if self._rendering is not None
+                    else max(self._frame, 0))
             k = base + int(delta)
             k = k % n if self._loop else min(max(k, 0), n - 1)
             self._seek = k
@@ -229,6 +235,7 @@ class PlaybackWorker:
                     k, self._seek = self._seek, None
                     if self._playing:
                         self._next_due = time.monotonic() + 1.0 / (self._fps * self._speed)
+                    self._rendering = k
                     return k
                 if self._playing and self._frame_count:
                     now = time.monotonic()
@@ -260,6 +267,7 @@ class PlaybackWorker:
                                 k = 0
                         self._next_due = max(self._next_due + advance * period,
                                              now + MIN_GAP_S)
+                        self._rendering = k
                         return k
                     self._cond.wait(self._next_due - now)
                 else:
@@ -274,11 +282,14 @@ class PlaybackWorker:
                 try:
                     self._render(action)
                 except Exception as e:  # shown to the user; the thread must survive
+                    with self._cond:
+                        self._rendering = None
                     self._set_playing(False)
                     self._on_error(e)
                     continue
                 with self._cond:
                     self._frame = action
+                    self._rendering = None
                     self._shown.append(time.monotonic())
             else:
                 try:

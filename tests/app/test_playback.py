@@ -105,6 +105,37 @@ def test_step_pauses_and_moves(worker: PlaybackWorker, rec: Recorder) -> None:
     assert not worker.state().playing
 
 
+def test_steps_while_a_frame_draws_each_count() -> None:
+    """A click on Forward while the worker draws frame k steps to k+1, not to k again."""
+    drawing = threading.Event()
+    release = threading.Event()
+    frames: list[int] = []
+
+    def render(k: int) -> None:
+        frames.append(k)
+        if k == 1:
+            drawing.set()
+            assert release.wait(10.0)
+
+    w = PlaybackWorker(render, lambda e: None)
+    w.set_recording(frame_count=10, fps=30.0)
+    w.start()
+    try:
+        w.seek(0)
+        w.step(+1)
+        assert drawing.wait(10.0)  # frame 1 is being drawn
+        w.step(+1)
+        w.step(+1)
+        release.set()
+        t_end = time.monotonic() + 10.0
+        while w.state().frame != 3 and time.monotonic() < t_end:
+            time.sleep(0.01)
+        assert w.state().frame == 3
+        assert frames[-1] == 3 and 1 in frames
+    finally:
+        w.stop()
+
+
 def test_a_failing_frame_pauses_and_reports(rec: Recorder) -> None:
     rec.fail_at = 3
     w = PlaybackWorker(rec.render, rec.on_error, rec.on_state)
