@@ -23,7 +23,8 @@ class TrackingConfig:
     """Options of :class:`core.tracking.session.TrackingSession`."""
 
     init_beats: int = setting(2, unit="heartbeats", low=1, high=20)
-    """Heartbeats observed by the initialization (the paper: two), found in the pressure."""
+    """Heartbeats observed by the initialization (the paper: two), found in the pressure
+    (without one: in the motion)."""
     init_frames: tuple[int, int] | None = setting(None, unit="frames", low=0)
     """Explicit initialization window [start, stop) in frames; overrides ``init_beats``."""
     min_track_coverage: float = setting(0.9, low=0.0, high=1.0, low_open=True)
@@ -114,6 +115,12 @@ class TrackingConfig:
     """Filtered states of this many recent frames are kept for a marker that joins (its rest
     position subtracts the model displacement over its measured frames), frames; at least
     ``join_after_frames``."""
+    load: Literal["auto", "pressure", "latent"] = "auto"
+    """What drives the model: ``"pressure"``, the recording's measured pressure (the
+    paper's); ``"latent"``, a heartbeat (and respiration) load estimated with the state from
+    the motion alone, where an ECG's R-peaks give its phase (see
+    core/tracking/latent_session.py); ``"auto"``, the pressure where the recording has one,
+    else the latent load."""
 
     def __post_init__(self) -> None:
         check_fields(self)  # the type and range of every field, from its setting above

@@ -88,6 +88,9 @@ def _positions(system_model: HeartModel, carrier: CarrierMotion | None,
     return disp
 
 
+positions_over_window = _positions
+
+
 def identify_all(model: HeartModel, pressure_kpa: np.ndarray, Y: np.ndarray,
                  col: TrackCollection, config: TrackingConfig, rig: Rig) -> IdentifiedSystem:
     """Identify everything the filter needs from the initialization window.

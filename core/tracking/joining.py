@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from core.errors import ModelError, TrackingError
 from core.tracking.frame_step import StepOutcome
 from core.tracking.landmarks import LandmarkRegistry
 from core.tracking.system import TrackingSystem
+
+if TYPE_CHECKING:
+    from core.tracking.latent import LatentSystem
 
 INSIDE_MM = 1.0
 """A point counts as inside the patch within this distance of the hull and the wall, mm."""
@@ -63,7 +67,8 @@ class JoinedLandmark:
     last_measured: int
 
 
-def join_numerics(series: Sequence[tuple[int, np.ndarray]], system: TrackingSystem,
+def join_numerics(series: Sequence[tuple[int, np.ndarray]],
+                  system: TrackingSystem | LatentSystem,
                   state_means: Iterable[tuple[int, np.ndarray, np.ndarray]],
                   state_now: np.ndarray, lag_outputs_now: np.ndarray, *,
                   margin_mm: float) -> JoinedLandmark:
@@ -73,8 +78,8 @@ def join_numerics(series: Sequence[tuple[int, np.ndarray]], system: TrackingSyst
     ----------
     series : list of (frame, (3,) float64 mm)
         The marker's measured positions, world.
-    system : TrackingSystem
-        The tracking model.
+    system : TrackingSystem or LatentSystem
+        The system the filter runs on (its rows).
     state_means : iterable of (frame, (n,) float64, (K,) float64 kPa)
         Recent filtered states and the carrier's lagged pressure responses per frame.
     state_now, lag_outputs_now : (n,) float64, (K,) float64

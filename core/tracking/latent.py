@@ -54,6 +54,7 @@ from core.estimation import ReducedModel
 from core.estimation.quasi_periodic import QuasiPeriodicLoad, RateTracker
 from core.estimation.varying import VaryingKalmanFilter
 from core.model.carrier import PressureResponses, affine_basis
+from core.model.state_space import HeartModel
 from core.tracking.system import TrackingSystem
 
 __all__ = [
@@ -219,6 +220,16 @@ class LatentSystem:
         return self.system.n_states
 
     @property
+    def model(self) -> HeartModel:
+        """The physical model (its geometry: where a landmark may join)."""
+        return self.system.model
+
+    def pressure_rows(self, points_mm: ArrayLike) -> FloatArray:
+        """(L, 3, K): the carrier's pressure-driven displacement per lag response (the
+        known offsets use them with :meth:`known_lag_outputs`)."""
+        return self.system.pressure_rows(np.atleast_2d(np.asarray(points_mm, np.float64)))
+
+    @property
     def n_lags(self) -> int:
         c = self.system.carrier
         return 0 if c is None else int(c.responses.Ad.shape[0])
@@ -332,12 +343,10 @@ class LatentSystem:
                     affine_noise_mm2: float | ArrayLike = 0.0,
                     state_noise_mm2: float = 0.0) -> VaryingKalmanFilter:
         """A filter on this system (no landmarks yet: add them with :meth:`rows`)."""
-        from core.estimation import FilterConfig
-
         return VaryingKalmanFilter(
             self.A, self.B, self.process_cov(pressure_noise_kpa2, affine_noise_mm2),
             measurement_cov_mm2, x0, P0, state_noise_mask=self.displacement_mask(),
-            config=FilterConfig(state_noise_mm2=state_noise_mm2), reduction=self.reduction)
+            state_noise_mm2=state_noise_mm2, reduction=self.reduction)
 
 
 def augment_system(system: TrackingSystem, load: QuasiPeriodicLoad, *, hold: str = "mean",

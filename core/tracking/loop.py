@@ -13,6 +13,12 @@ One frame (DESIGN.md, "One frame, once tracking runs"):
    the pressure forecast (:class:`core.tracking.heartbeats.PressureForecast`); let the
    carrier's noise learn from the filtered modes (:mod:`core.tracking.carrier_noise`).
 
+Without a measured pressure the filter runs on the latent load
+(:mod:`core.tracking.latent_session`, ``LoopContext.latent``): the inputs and the known
+offsets are constant, the load's oscillators are states, their rates are tracked after each
+update (``LoopState.load_tracker``) and an ECG turns their phase; the horizon is the filter's
+own forecast.
+
 Everything the loop changes lives in :class:`LoopState`, so that going back to an earlier
 frame is restoring one copy of it; what it only reads is a :class:`LoopContext`.
 """
@@ -28,6 +34,7 @@ import numpy as np
 
 from core.data.recording import Recording
 from core.estimation import KalmanFilter
+from core.estimation.varying import VaryingKalmanFilter
 from core.tracking.carrier_noise import CarrierNoise
 from core.tracking.config import TrackingConfig
 from core.tracking.discovery import MarkerDiscovery
@@ -37,6 +44,8 @@ from core.tracking.history import FrameRecord, RunHistory
 from core.tracking.initialization import InitializationReport
 from core.tracking.joining import refine_rest
 from core.tracking.landmarks import Landmark, LandmarkRegistry
+from core.tracking.latent import LatentLoadTracker, LatentSystem
+from core.tracking.latent_session import ECG_WEIGHT, LatentRun
 from core.tracking.occlusion import OcclusionSchedule
 from core.tracking.residuals import ResidualStates
 from core.tracking.system import TrackingSystem
@@ -85,6 +94,7 @@ class LoopState:
         states, for the rest position of a marker that joins
     discovery : MarkerDiscovery or None: markers followed before they join
     beat_period : (frame found, period in frames) or None: the pressure forecast's
+    load_tracker : LatentLoadTracker or None: the latent load's rates (without a pressure)
     frame : int: the last processed frame (-1 before the initialization)
     last_result : FrameResult or None
     """
@@ -99,6 +109,7 @@ class LoopState:
         default_factory=lambda: deque(maxlen=120))
     discovery: MarkerDiscovery | None = None
     beat_period: tuple[int, int] | None = None
+    load_tracker: LatentLoadTracker | None = None
     frame: int = -1
     last_result: FrameResult | None = None
 
@@ -111,12 +122,15 @@ class LoopContext:
     ----------
     recording, rig, detector, corr_config, measure_config : the images and how to measure
     system : TrackingSystem: the model the filter runs
-    input_kpa : (T,) float64, kPa: the model's input of each frame's step
+    input_kpa : (T,) float64, kPa: the model's input of each frame's step (zeros on the
+        latent load)
     time_s : (T,) float64, s: frame times
-    forecast : PressureForecast: the input over the horizon
+    forecast : PressureForecast or None: the input over the horizon (None on the latent
+        load, whose forecast is the filter's)
     occlusions : OcclusionSchedule: the simulated occlusions (they change live)
     history : RunHistory: where each frame's record goes
     lost_after : int: frames without a measurement after which a landmark is "lost"
+    latent : LatentRun or None: the latent load, where no pressure drives the model
     """
 
     recording: Recording
@@ -127,10 +141,23 @@ class LoopContext:
     system: TrackingSystem
     input_kpa: np.ndarray
     time_s: np.ndarray
-    forecast: PressureForecast
+    forecast: PressureForecast | None
     occlusions: OcclusionSchedule
     history: RunHistory
     lost_after: int
+    latent: LatentRun | None = None
+
+    @property
+    def filter_system(self) -> TrackingSystem | LatentSystem:
+        """The system the filter runs on (its rows, its input covariance)."""
+        return self.system if self.latent is None else self.latent.system
+
+
+def lag_outputs(st: LoopState, ctx: LoopContext) -> np.ndarray:
+    """(K,) kPa: the carrier's lag responses that enter the landmarks' known offsets now."""
+    if ctx.latent is not None:
+        return ctx.latent.known_lags
+    return ctx.system.lag_outputs(st.lags)
 
 
 def start_state(st: LoopState, ctx: LoopContext, report: InitializationReport,
@@ -151,20 +178,32 @@ def start_state(st: LoopState, ctx: LoopContext, report: InitializationReport,
         The identified innovation variance of the carrier's affine modes, mm^2.
     """
     system = ctx.system
-    x0 = system.initial_state(float(ctx.input_kpa[first_frame]))
-    st.lags = system.initial_lags(float(ctx.input_kpa[first_frame]))
-    st.lags_frame = first_frame
-    P0 = np.eye(system.n_states) * config.initial_cov_mm2
     st.carrier_noise = None
-    kf = st.kf = KalmanFilter(
-        system.A, system.B, system.process_cov(report.process_noise_kpa2, affine_noise_mm2),
-        report.measurement_cov_mm2, x0, P0, state_noise_mask=system.displacement_mask(),
-        state_noise_mm2=report.state_noise_mm2, reduction=system.reduction,
-    )
+    kf: KalmanFilter
+    if ctx.latent is None:
+        x0 = system.initial_state(float(ctx.input_kpa[first_frame]))
+        st.lags = system.initial_lags(float(ctx.input_kpa[first_frame]))
+        st.lags_frame = first_frame
+        P0 = np.eye(system.n_states) * config.initial_cov_mm2
+        kf = st.kf = KalmanFilter(
+            system.A, system.B, system.process_cov(report.process_noise_kpa2,
+                                                   affine_noise_mm2),
+            report.measurement_cov_mm2, x0, P0, state_noise_mask=system.displacement_mask(),
+            state_noise_mm2=report.state_noise_mm2, reduction=system.reduction,
+        )
+    else:
+        lat = ctx.latent
+        kf = st.kf = lat.system.make_filter(
+            lat.initial_state(), lat.initial_cov(config.initial_cov_mm2),
+            report.measurement_cov_mm2, pressure_noise_kpa2=report.process_noise_kpa2,
+            affine_noise_mm2=affine_noise_mm2, state_noise_mm2=report.state_noise_mm2)
+        st.load_tracker = lat.tracker()
+        st.lags_frame = first_frame
+    rows_of = ctx.filter_system.rows
     for j, (ref, rest) in enumerate(zip(report.references_mm, report.rest_mm, strict=True)):
         lid = st.landmarks.new_id()
         assert lid == j
-        rows = system.rows(ref[None])
+        rows = rows_of(ref[None])
         st.landmarks.add(Landmark(lid, ref.copy(), rest.copy(), rows,
                                   system.pressure_rows(ref)[0], "initialization",
                                   first_frame))
@@ -232,12 +271,17 @@ def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon:
     assert kf is not None and system is not None
     t0 = time.perf_counter()
     ids = lms.ids
+    lat = ctx.latent
     # 1. predict: the model's state and the known offsets (rest, carrier, residuals)
-    if k > st.lags_frame:
-        st.lags = system.step_lags(st.lags, float(ctx.input_kpa[k]))
-        st.lags_frame = k
-    rest = lms.offsets(system.lag_outputs(st.lags))
-    disp = kf.predict(system.inputs(float(ctx.input_kpa[k])))
+    if lat is None:
+        if k > st.lags_frame:
+            st.lags = system.step_lags(st.lags, float(ctx.input_kpa[k]))
+            st.lags_frame = k
+        rest = lms.offsets(system.lag_outputs(st.lags))
+        disp = kf.predict(system.inputs(float(ctx.input_kpa[k])))
+    else:  # constant inputs and offsets: the load is in the state
+        rest = lms.offsets(lat.known_lags)
+        disp = kf.predict(lat.inputs)
     if not ids.size:
         disp = np.zeros((0, 3))
     # the true position's uncertainty: the state's, plus what no state explains, plus the
@@ -276,6 +320,8 @@ def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon:
     # 5. fuse what was accepted
     if ids.size:
         kalman_update(kf, ids, rest, outcome)
+        if lat is not None:
+            _follow_load(st, lat, k)
         est = kf.landmark_means() + rest
         est_cov = kf.landmark_covs() + model_err + lms.rest_covs()
         if res is not None:
@@ -291,12 +337,15 @@ def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon:
     lms.mark_measured(ids[measured], k)
     ahead, ahead_cov = _predict_ahead(st, ctx, k, ids, model_err, horizon)
     x = kf.x.copy()
-    st.state_means.append((k, x, system.lag_outputs(st.lags)))
+    st.state_means.append((k, x, lag_outputs(st, ctx)))
     cn = st.carrier_noise if given is None else None
     if cn is not None and measured.any():  # the modes as measurements left them
-        q = cn.observe(k, x[-cn.noise_mm2.size:])
+        # the carrier's affine modes end the base system's state (the latent load's states,
+        # where there are some, follow them)
+        n = system.n_states
+        q = cn.observe(k, x[n - cn.noise_mm2.size:n])
         if q is not None:
-            kf.set_noise(system.process_cov(float(kf.process_cov[0, 0]), q))
+            kf.set_noise(ctx.filter_system.process_cov(float(kf.process_cov[0, 0]), q))
     t4 = time.perf_counter()
     timings["horizon"] = 1e3 * (t4 - t3)
     rec = FrameRecord(k, float(ctx.time_s[k]), phase, total, ids, est, est_cov, pred,
@@ -334,6 +383,19 @@ def _measure(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray, pred: np.
                 outcome.n_views[j] = 0
     return outcome
 
+def _follow_load(st: LoopState, lat: LatentRun, k: int) -> None:
+    """After the measurement update: the latent load's rates, and the ECG's phase."""
+    tr, kf = st.load_tracker, st.kf
+    assert tr is not None and isinstance(kf, VaryingKalmanFilter)
+    phase = lat.ecg_phase_rad[k] if lat.ecg_phase_rad is not None else np.nan
+    if np.isfinite(phase):
+        assert lat.ecg_rate_hz is not None
+        tr.lock_rate(float(lat.ecg_rate_hz[k]))
+    tr.after_update(kf)
+    if np.isfinite(phase):
+        tr.align_phase(kf, float(phase) + lat.ecg_offset_rad, weight=ECG_WEIGHT)
+
+
 def _predict_ahead(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray,
                    model_err: np.ndarray, horizon: int
                    ) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -344,6 +406,13 @@ def _predict_ahead(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray,
     assert kf is not None
     if not (horizon > 0 and ids.size):
         return None, None
+    if ctx.latent is not None:  # the filter's own forecast of the load
+        lat = ctx.latent
+        m, c = kf.predict_ahead(horizon, np.tile(lat.inputs, (horizon, 1)), project=True)
+        ahead = m + st.landmarks.offsets(lat.known_lags)[None]
+        ahead_cov = c + model_err
+        return _ahead_residuals(res, ahead, ahead_cov, horizon)
+    assert ctx.forecast is not None
     st.beat_period = ctx.forecast.beat_period(k, st.beat_period)
     u = ctx.forecast.future(k, horizon, st.beat_period[1])
     m, c = kf.predict_ahead(horizon, system.inputs(u), project=True)
@@ -352,6 +421,12 @@ def _predict_ahead(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray,
         lags = system.step_lags(lags, float(pk))
         offs.append(st.landmarks.offsets(system.lag_outputs(lags)))
     ahead, ahead_cov = m + np.array(offs), c + model_err
+    return _ahead_residuals(res, ahead, ahead_cov, horizon)
+
+
+def _ahead_residuals(res: ResidualStates | None, ahead: np.ndarray, ahead_cov: np.ndarray,
+                     horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """The coloured model error over the horizon: the offsets decay towards zero."""
     if res is not None and res.model is not None:  # the offsets decay towards zero
         steps = np.arange(1, horizon + 1)
         ahead = ahead + res.model.decay ** steps[:, None, None] * res.mean[None]

@@ -11,6 +11,10 @@ automatically (:mod:`core.tracking.joining`). Occlusions are simulated with :met
 (frames tracked already are tracked again); the noise and the prediction horizon can be
 changed live, within :data:`core.tracking.live.LIVE_BOUNDS`.
 
+Without a measured pressure (or with ``config.load == "latent"``) the model is driven by a
+latent load estimated with the state from the motion (:mod:`core.tracking.latent_session`):
+the initialization finds the beats in the motion instead of the pressure.
+
 Everything the per-frame loop changes is one :class:`LoopState`: a snapshot (to go back to,
 :meth:`rewind`) is one copy of it. The noise lives in the filter alone (its ``Q`` and
 ``R``): the session reads it there and changes it there.
@@ -54,11 +58,20 @@ from core.tracking.initialization import (
 )
 from core.tracking.joining import join_numerics
 from core.tracking.landmarks import Landmark, LandmarkRegistry, LandmarkSource
+from core.tracking.latent_identify import LatentLoadIdentification
+from core.tracking.latent_session import (
+    LatentRun,
+    build_latent_run,
+    identify_in,
+    latent_window,
+    probe_frames,
+)
 from core.tracking.live import check_live
 from core.tracking.loop import (
     FrameResult,
     LoopContext,
     LoopState,
+    lag_outputs,
     start_learning,
     start_state,
     track_frame,
@@ -107,18 +120,29 @@ class TrackingSession:
         self.detector = MarkerDetector(self.rig, recording.markers)
         self.corr_config = CorrespondenceConfig(two_view=cfg.two_view_fallback,
                                                 gate_probability=cfg.gate_probability)
-        self.pressure_kpa = recording.signals.pressure_filled()
-        if not np.all(np.isfinite(self.pressure_kpa)):
-            raise TrackingError(f"{recording.path}: {NO_PRESSURE}; the physical model is "
-                                "driven by the measured pressure")
-        # the model's input of each frame's step (see core.tracking.system.step_inputs)
-        self.input_kpa = step_inputs(self.pressure_kpa, cfg.pressure_hold)
+        has_pressure = recording.signals.has_pressure
+        if cfg.load == "pressure" and not has_pressure:
+            raise TrackingError(f"{recording.path}: {NO_PRESSURE}, but the load 'pressure' "
+                                "was asked for; track it with the load 'latent' or 'auto' "
+                                "(--load latent)")
+        self.load: Literal["pressure", "latent"] = (
+            "pressure" if cfg.load == "pressure" or (cfg.load == "auto" and has_pressure)
+            else "latent")
         self.time_s = recording.signals.time_s
         self.dt_s = 1.0 / recording.fps
-        self.forecast = PressureForecast(self.time_s, self.pressure_kpa, self.input_kpa,
-                                         self.dt_s, refresh_s=cfg.beat_refresh_s,
-                                         window_s=cfg.beat_window_s,
-                                         fallback_s=cfg.beat_fallback_s)
+        self.forecast: PressureForecast | None = None
+        if self.load == "pressure":
+            self.pressure_kpa = recording.signals.pressure_filled()
+            # the model's input of each frame's step (see core.tracking.system.step_inputs)
+            self.input_kpa = step_inputs(self.pressure_kpa, cfg.pressure_hold)
+            self.forecast = PressureForecast(self.time_s, self.pressure_kpa, self.input_kpa,
+                                             self.dt_s, refresh_s=cfg.beat_refresh_s,
+                                             window_s=cfg.beat_window_s,
+                                             fallback_s=cfg.beat_fallback_s)
+        else:  # the load is a state: no input series
+            self.pressure_kpa = np.full(recording.frame_count, np.nan)
+            self.input_kpa = np.zeros(recording.frame_count)
+        self.latent: LatentRun | None = None
         self.occlusions = OcclusionSchedule()
         self.history = RunHistory(max_frames=history_frames)
         self.state: SessionState = "idle"
@@ -206,6 +230,14 @@ class TrackingSession:
                                 f"first (the session is {self.state})")
         return kf
 
+    def _process_cov(self, pressure_kpa2: float, affine_mm2: float | np.ndarray
+                     ) -> np.ndarray:
+        """The filter's input covariance for these noise levels (its system's)."""
+        if self.latent is not None:
+            return self.latent.system.process_cov(pressure_kpa2, affine_mm2)
+        assert self.system is not None
+        return self.system.process_cov(pressure_kpa2, affine_mm2)
+
     @property
     def process_noise_kpa2(self) -> float:
         """The pressure (input) noise variance now, kPa^2 (the filter's)."""
@@ -266,9 +298,24 @@ class TrackingSession:
         cfg = self.config
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
-        a, b = find_window(self.recording, cfg)
-        col = collect_tracks(self.recording, self.rig, self.detector, self.corr_config, b,
-                             progress)
+        load_ident: LatentLoadIdentification | None = None
+        if self.load == "latent" and cfg.init_frames is None:
+            # no pressure to count beats in: the beat period from a probe's motion
+            probe = probe_frames(cfg.init_beats, self.dt_s, self.frame_count)
+            col = collect_tracks(self.recording, self.rig, self.detector, self.corr_config,
+                                 probe, progress)
+            _, Yp, _, _ = select_landmarks(col, (0, probe), cfg.min_track_coverage)
+            self._require_landmarks(Yp)
+            (a, b), load_ident = latent_window(Yp, self.dt_s, cfg.init_beats,
+                                               self.recording.path)
+            if b < probe:
+                load_ident = None
+                col = collect_tracks(self.recording, self.rig, self.detector,
+                                     self.corr_config, b, progress)
+        else:
+            a, b = find_window(self.recording, cfg)
+            col = collect_tracks(self.recording, self.rig, self.detector, self.corr_config, b,
+                                 progress)
         timings["measurement_tracking"] = elapsed(t0)
         track_ids, Y, views, rejected = select_landmarks(col, (a, b), cfg.min_track_coverage)
         refs = np.nanmean(Y, axis=0) if track_ids.size else np.zeros((0, 3))
@@ -277,15 +324,26 @@ class TrackingSession:
         timings["model"] = elapsed(t1)
         if progress is not None:
             progress(0.7, "identifying the model parameters")
-        ident = identify_all(model, self.input_kpa[a:b], Y, col, cfg, self.rig)
+        if self.load == "latent":
+            if load_ident is None:
+                load_ident = identify_in(Y, self.dt_s, self.recording.path)
+            # the pseudo-load stands in for the pressure (E absorbs its scale)
+            inputs = step_inputs(load_ident.pseudo_load_kpa, cfg.pressure_hold)
+        else:
+            inputs = self.input_kpa[a:b]
+        ident = identify_all(model, inputs, Y, col, cfg, self.rig)
         timings.update(ident.timings_s)
         self.model = ident.model
         self._affine_identified_mm2 = ident.affine_noise_mm2
         self.system = ident.system
+        if load_ident is not None:
+            self.latent = build_latent_run(load_ident, ident, ident.model, Y, (a, b),
+                                           self.recording.signals, cfg.pressure_hold)
+            ident.report["latent_load"] = self.latent.summary()
         self._context = LoopContext(self.recording, self.rig, self.detector, self.corr_config,
                                     self._measure_cfg, ident.system, self.input_kpa,
                                     self.time_s, self.forecast, self.occlusions, self.history,
-                                    self._lost_after)
+                                    self._lost_after, self.latent)
         report = InitializationReport(
             window=(a, b), track_ids=track_ids, references_mm=refs, rest_mm=ident.rest_mm,
             measurements_mm=Y, measurement_views=views, rejected_tracks=rejected,
@@ -386,7 +444,7 @@ class TrackingSession:
     def _fixed(self) -> list[Any]:
         """What the loop's state refers to and never owns."""
         return [self, self.recording, self.rig, self.detector, self.corr_config, self.model,
-                self.system, self.history, self.occlusions, self._context]
+                self.system, self.history, self.occlusions, self._context, self.latent]
 
     def _snapshot(self) -> LoopState:
         """A copy of the loop's state (see :meth:`_shared`)."""
@@ -435,7 +493,7 @@ class TrackingSession:
             self.history.truncate(self.frame)
             # the noise set now stays (the carrier's learnt part is the restored one's)
             self._filter().set_noise(
-                self.system.process_cov(float(live.process_cov[0, 0]), self.affine_noise_mm2),
+                self._process_cov(float(live.process_cov[0, 0]), self.affine_noise_mm2),
                 live.measurement_cov, live.state_noise_mm2)
             while self.frame < frame - 1:
                 self._track_frame(self.frame + 1, phase=1)
@@ -545,10 +603,10 @@ class TrackingSession:
             The marker lies outside the modelled patch. Nothing changes then.
         """
         with self._lock:
-            st, system = self._loop, self.system
-            assert system is not None and st.kf is not None
-            j = join_numerics(series, system, st.state_means, st.kf.x,
-                              system.lag_outputs(st.lags), margin_mm=self.config.join_margin_mm)
+            st, ctx = self._loop, self._context
+            assert ctx is not None and st.kf is not None
+            j = join_numerics(series, ctx.filter_system, st.state_means, st.kf.x,
+                              lag_outputs(st, ctx), margin_mm=self.config.join_margin_mm)
             lid = st.landmarks.new_id()
             st.landmarks.add(Landmark(lid, j.reference_mm, j.rest_mm, j.rows, j.pressure_rows,
                                       source, self.frame + 1, last_measured=j.last_measured,
@@ -615,7 +673,7 @@ class TrackingSession:
             assert self.system is not None and self.report is not None
             try:
                 kf.set_noise(
-                    None if p is None else self.system.process_cov(p, self.affine_noise_mm2),
+                    None if p is None else self._process_cov(p, self.affine_noise_mm2),
                     None if m is None else self.report.measurement_cov_mm2 * m, q)
             except EstimationError as e:
                 raise TrackingError(f"{e}; the previous noise stays") from None
@@ -631,6 +689,11 @@ class TrackingSession:
         """The run so far in the output contract's layout (all frames of the recording)."""
         with self._lock:
             return self.history.to_estimates(frame_count=self.frame_count, times_s=self.time_s)
+
+    def _require_landmarks(self, Y: np.ndarray) -> None:
+        """The model's error for too few landmarks (before the load is looked for)."""
+        if Y.shape[1] < 4:
+            build_model(np.zeros((Y.shape[1], 3)), self.rig, self.config, self.dt_s)
 
     def _require_tracking(self) -> None:
         if self.state != "tracking":
