@@ -9,12 +9,17 @@ noise, time), then physics-based tracking with an 80-frame total occlusion, and
 - consistency (truth inside the 3-sigma ellipsoid), marker recall, false landmarks;
 - the time per frame by stage (median, p99) and the initialization time;
 - with ``--ablation``: the same run with the paper's model alone (no carrier motion, the
-  pressure at a step's end as its load), and with only the pressure at a step's end.
+  pressure at a step's end as its load), and with only the pressure at a step's end;
+- with ``--load latent``: tracked without the pressure (the latent load estimated from the
+  motion, ``TrackingConfig(load="latent")``; the ECG gives its phase); ``--load both``: the
+  pressure-driven run, and beside it (``"latent"``) the run without pressure, in the same
+  process. The ARX(9) baseline keeps the recording's pressure.
 
 Usage::
 
     python benchmarks/tracking.py [--scenarios standard,hard,...] [--occlude 100:180]
-                                  [--ablation] [--out results.json]
+                                  [--ablation] [--load pressure|latent|both]
+                                  [--out results.json]
 
 Scenarios other than the bundled sample are generated (seed 0) into a temporary folder.
 """
@@ -55,6 +60,7 @@ def summarize(metrics: dict[str, Any], init_s: float) -> dict[str, Any]:
                                         "process_noise_kpa2", "state_noise_mm2",
                                         "affine_noise_mm2")},
         "initialization_s": round(init_s, 3),
+        "init_window": ident["window_frames"],
         "landmarks": metrics["landmarks"],
         "true_markers": metrics["true_markers"],
         "marker_recall": metrics["marker_recall"],
@@ -91,6 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ablation", action="store_true",
                     help="also run the paper's model alone (carrier_motion=False, "
                          "pressure_hold='end') and the pressure held at a step's end")
+    ap.add_argument("--load", choices=("pressure", "latent", "both"), default="pressure",
+                    help="the load driving the model: the measured pressure, the latent load "
+                         "(no pressure), or both runs side by side")
     ap.add_argument("--out", help="also write the JSON to this file")
     args = ap.parse_args(argv)
     occl = FrameRange.parse(args.occlude)
@@ -103,7 +112,12 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 path = write_scenario(Path(tmp) / name, name, seed=0)
             synth_s = time.perf_counter() - t0
-            row = run_one(path, occl, TrackingConfig())
+            if args.load == "latent":
+                row = run_one(path, occl, TrackingConfig(load="latent"))
+            else:
+                row = run_one(path, occl, TrackingConfig(load="pressure"))
+                if args.load == "both":
+                    row["latent"] = run_one(path, occl, TrackingConfig(load="latent"))
             row["synth_s"] = round(synth_s, 2)
             if args.ablation:
                 row["paper_model_only"] = run_one(
@@ -114,6 +128,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name}: bridging {row['occlusion_bridging_mean_mm']:.3f} mm, "
                   f"{row['time_per_frame_ms']['total']['median']:.2f} ms/frame",
                   file=sys.stderr)
+            if "latent" in row:
+                lat = row["latent"]
+                print(f"{name} (latent load): bridging "
+                      f"{lat['occlusion_bridging_mean_mm']:.3f} mm, "
+                      f"{lat['time_per_frame_ms']['total']['median']:.2f} ms/frame",
+                      file=sys.stderr)
     text = json.dumps(out, indent=2)
     print(text)
     if args.out:

@@ -80,18 +80,17 @@ def arx_one_step(measurement: np.ndarray, pressure_kpa: np.ndarray, fit: tuple[i
 
 def compare_predictors(est: TrackerEstimates, recording: Recording, fit: tuple[int, int]
                        ) -> dict[str, Any]:
-    """One-step prediction error (mm, 3D) of the tracker, ARX(9) and hold-last vs the truth."""
+    """One-step prediction error (mm, 3D) of the tracker, ARX(9) (where the recording has a
+    pressure) and hold-last vs the truth."""
     gt = recording.ground_truth
     assert gt is not None
     match = match_landmarks(est, gt)
     truth = truth_for_landmarks(est, gt, match)
     tracking = est.phase == 1
-    p = recording.signals.pressure_filled()
-    preds = {
-        "physics_based": est.prediction,
-        "arx9": arx_one_step(est.measurement, p, fit),
-        "hold_last": hold_last_prediction(est.measurement),
-    }
+    preds = {"physics_based": est.prediction}
+    if recording.signals.has_pressure:  # ARX(9) takes the pressure as its input
+        preds["arx9"] = arx_one_step(est.measurement, recording.signals.pressure_filled(), fit)
+    preds["hold_last"] = hold_last_prediction(est.measurement)
     # "visible": the frame and the 9 before it were measured (a clean history for ARX(9));
     # "occluded": frames whose measurements were withheld on purpose
     measured = np.isfinite(est.measurement).all(axis=2)  # (T, L)

@@ -224,6 +224,11 @@ class LatentSystem:
         """The physical model (its geometry: where a landmark may join)."""
         return self.system.model
 
+    @property
+    def model_error_mm2(self) -> FloatArray:
+        """(3, 3) mm^2: the residual no state explains (the pressure-driven system's)."""
+        return self.system.model_error_mm2
+
     def pressure_rows(self, points_mm: ArrayLike) -> FloatArray:
         """(L, 3, K): the carrier's pressure-driven displacement per lag response (the
         known offsets use them with :meth:`known_lag_outputs`)."""

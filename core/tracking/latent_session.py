@@ -195,7 +195,7 @@ def window_ecg_phase(time_s: np.ndarray, peak_times_s: np.ndarray) -> np.ndarray
 
 def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSystem,
                      model: HeartModel, Y: np.ndarray, window: tuple[int, int],
-                     signals: Signals, hold: str) -> LatentRun:
+                     signals: Signals | None, hold: str) -> LatentRun:
     """The augmented system and what the loop needs of it (steps 3.-5. of the module).
 
     Parameters
@@ -205,7 +205,7 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
     model : the identified model
     Y : (W, L, 3) float64, mm: the window's landmark tracks
     window : (a, b) frames
-    signals : the recording's (for an ECG)
+    signals : the recording's (for an ECG); None: no signals (point tracks)
     hold : the session's ``pressure_hold``
     """
     from core.tracking.system import step_inputs
@@ -223,10 +223,10 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
         basis = affine_basis(refs, carrier.centre_mm, carrier.scale_mm)
         gains = fit_mode_gains(resid, Z, basis)
     latent = augment_system(system, load, hold=hold, respiration_gains=gains)
-    peaks = ecg_peak_times(signals)
+    peaks = None if signals is None else ecg_peak_times(signals)
     ecg = None
     offset = 0.0
-    if peaks is not None:
+    if peaks is not None and signals is not None:
         a, b = window
         t = np.asarray(signals.time_s, np.float64)
         ph = window_ecg_phase(t[a:b], peaks)

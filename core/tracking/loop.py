@@ -121,6 +121,7 @@ class LoopContext:
     Attributes
     ----------
     recording, rig, detector, corr_config, measure_config : the images and how to measure
+        (None for 3D point tracks, ``point_positions``)
     system : TrackingSystem: the model the filter runs
     input_kpa : (T,) float64, kPa: the model's input of each frame's step (zeros on the
         latent load)
@@ -131,12 +132,14 @@ class LoopContext:
     history : RunHistory: where each frame's record goes
     lost_after : int: frames without a measurement after which a landmark is "lost"
     latent : LatentRun or None: the latent load, where no pressure drives the model
+    point_positions : (T, L, 3) float64 or None, mm: for 3D point tracks as input, each
+        landmark's measured position per frame (NaN: not measured), instead of images
     """
 
-    recording: Recording
-    rig: Rig
-    detector: MarkerDetector
-    corr_config: CorrespondenceConfig
+    recording: Recording | None
+    rig: Rig | None
+    detector: MarkerDetector | None
+    corr_config: CorrespondenceConfig | None
     measure_config: MeasureConfig
     system: TrackingSystem
     input_kpa: np.ndarray
@@ -146,6 +149,7 @@ class LoopContext:
     history: RunHistory
     lost_after: int
     latent: LatentRun | None = None
+    point_positions: np.ndarray | None = None
 
     @property
     def filter_system(self) -> TrackingSystem | LatentSystem:
@@ -303,10 +307,7 @@ def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon:
     timings = {"predict": 1e3 * (t1 - t0)}
     # 2.-4. measure around the predictions and gate with the filter's R
     if given is not None:  # the initialization window replays its own tracks
-        meas = np.where(total, np.nan, given)
-        n_views = np.where(np.isfinite(meas[:, 0]), 3, 0).astype(np.int64)
-        outcome = StepOutcome(meas, np.broadcast_to(kf.R, (ids.size, 3, 3)).copy(),
-                              n_views, np.full(ids.size, np.nan), [], None, {})
+        outcome = _given_outcome(kf, np.where(total, np.nan, given), ids.size)
     else:
         outcome = _measure(st, ctx, k, ids, pred, pred_cov, total, timings)
         refined = refine_rest(lms, ids, outcome, pred, pred_cov, rest)
@@ -369,6 +370,14 @@ def _measure(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray, pred: np.
     withhold what the occlusions withhold."""
     kf = st.kf
     assert kf is not None
+    if ctx.point_positions is not None:  # 3D point tracks: measured already, per landmark
+        meas = np.where(total, np.nan, ctx.point_positions[k, ids])
+        for j, lid in enumerate(ids):
+            if ctx.occlusions.landmark_blocked(int(lid), k):
+                meas[j] = np.nan
+        return _given_outcome(kf, meas, ids.size)
+    assert ctx.rig is not None and ctx.recording is not None
+    assert ctx.detector is not None and ctx.corr_config is not None
     blocked = [ctx.occlusions.camera_blocked(c, k) for c in range(ctx.rig.size)]
     td = time.perf_counter()
     images = None if total or all(blocked) else ctx.recording.images(k)
@@ -382,6 +391,13 @@ def _measure(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray, pred: np.
                 outcome.measurement[j] = np.nan
                 outcome.n_views[j] = 0
     return outcome
+
+def _given_outcome(kf: KalmanFilter, meas: np.ndarray, n: int) -> StepOutcome:
+    """The outcome of measurements given as 3D points (NaN: none), with the filter's R."""
+    n_views = np.where(np.isfinite(meas[:, 0]), 3, 0).astype(np.int64)
+    return StepOutcome(meas, np.broadcast_to(kf.R, (n, 3, 3)).copy(), n_views,
+                       np.full(n, np.nan), [], None, {})
+
 
 def _follow_load(st: LoopState, lat: LatentRun, k: int) -> None:
     """After the measurement update: the latent load's rates, and the ECG's phase."""

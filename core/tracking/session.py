@@ -143,6 +143,11 @@ class TrackingSession:
             self.pressure_kpa = np.full(recording.frame_count, np.nan)
             self.input_kpa = np.zeros(recording.frame_count)
         self.latent: LatentRun | None = None
+        self._init_common(history_frames)
+
+    def _init_common(self, history_frames: int | None) -> None:
+        """What every session starts with, whatever its input (after ``config``, ``dt_s``)."""
+        cfg = self.config
         self.occlusions = OcclusionSchedule()
         self.history = RunHistory(max_frames=history_frames)
         self.state: SessionState = "idle"
@@ -352,6 +357,27 @@ class TrackingSession:
             process_noise_kpa2=ident.process_noise_kpa2, state_noise_mm2=ident.state_noise_mm2,
             affine_noise_mm2=ident.affine_noise_mm2, timings_s=timings,
         )
+
+        def discovery(last: np.ndarray) -> MarkerDiscovery:
+            return MarkerDiscovery(
+                self.recording, self.rig, self.detector, self.corr_config, self.occlusions,
+                col.tracker, b, last, every=cfg.discovery_every_frames,
+                join_after=cfg.join_after_frames)
+
+        self._begin_tracking(report, t0, discovery)
+        if progress is not None:
+            progress(1.0, "tracking")
+        return report
+
+    def _begin_tracking(self, report: InitializationReport, t0: float,
+                        discovery: Callable[[np.ndarray], MarkerDiscovery] | None) -> None:
+        """From an identified model (``self._context``) to tracking: the filter at the
+        window's start, the window replayed through it (its phase-0 records, a settled
+        state), what tracking learns as it goes, the markers' discovery, the first
+        snapshot."""
+        cfg = self.config
+        a, b = report.window
+        Y = report.measurements_mm
         with self._lock:
             assert self._context is not None
             start_state(self._loop, self._context, report, cfg, a,
@@ -362,19 +388,15 @@ class TrackingSession:
             start_learning(self._loop, self._context, report, cfg, self.dt_s,
                            affine_noise_mm2=self._affine_identified_mm2)
             last = self.history.last()
-            self._loop.discovery = MarkerDiscovery(
-                self.recording, self.rig, self.detector, self.corr_config, self.occlusions,
-                col.tracker, b, last.estimate if last is not None else np.zeros((0, 3)),
-                every=cfg.discovery_every_frames, join_after=cfg.join_after_frames)
+            if discovery is not None:
+                self._loop.discovery = discovery(last.estimate if last is not None
+                                                 else np.zeros((0, 3)))
             self.report = report
             self.state = "tracking"
             self._first_tracked = b
             self._snapshots.clear()
             self._initial_snapshot = self._snapshot()
-            timings["total"] = elapsed(t0)
-        if progress is not None:
-            progress(1.0, "tracking")
-        return report
+            report.timings_s["total"] = elapsed(t0)
 
     # ------------------------------------------------------------------ the loop
 

@@ -1,0 +1,274 @@
+"""Tracking 3D point tracks (:class:`core.data.tracks.PointTracks`) instead of a recording.
+
+Other rigs and the literature share heart motion as the 3D positions of a few surface points
+per frame. :class:`PointTrackSession` tracks them with the same loop as a recording
+(:func:`core.tracking.loop.track_frame`, the same state, rewind and occlusions); only the
+measurements differ: no cameras, each landmark is one of the input's points and its
+measurement on a frame is the input's position (NaN: not measured, or withheld by an
+occlusion). There is no pressure, so the model is driven by the latent load
+(:mod:`core.tracking.latent_session`).
+
+- **Landmarks** are the input's points, in the input's order; ``estimates()`` gives them the
+  input's point ids as ``landmark_id``. No marker joins later (there are no images to find
+  one in).
+- **The model** is built on the points' rest positions (their mean over the initialization
+  window) as for a recording's markers: the intervention area is their convex hull, the
+  wall below it. With as few as four points (the phantom) the hull is a quad, nearly flat:
+  the patch is that quad, its finite elements spread over it, and its motion is what the
+  four points' motion identifies (the wall's bending between them is interpolated by the
+  shape functions). The carrier motion (the patch moving with the whole heart, twelve affine
+  modes) needs :data:`MIN_CARRIER_POINTS` points; with fewer it is left out and the patch's
+  whole motion is the model's. The outward normal, which a rig takes from where its cameras are,
+  is the points' plane normal turned towards the origin of the coordinates (where a camera
+  frame has its camera); a point set centred on the origin takes +z.
+- **The measurement noise** (no images, so no reprojection residuals) is each coordinate's
+  variance around its smoothed course over the window, the rig's noise floor
+  (:func:`core.tracking.identify.pressure_noise_variance`, the same estimator), unless
+  ``measurement_noise_mm2`` is set.
+- **The window**: ``init_frames`` where given, else the first beats found in the motion
+  (:func:`core.tracking.latent_session.latent_window`); every point must be measured on
+  ``min_track_coverage`` of it (:func:`core.data.tracks.check_window`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from core.data.estimates import TrackerEstimates
+from core.data.tracks import PointTracks, check_window
+from core.errors import TrackingError
+from core.model.state_space import HeartModel
+from core.tracking.config import TrackingConfig
+from core.tracking.identify import identify_all, pressure_noise_variance
+from core.tracking.initialization import (
+    InitializationReport,
+    ProgressCallback,
+    TrackCollection,
+    elapsed,
+)
+from core.tracking.latent_session import (
+    build_latent_run,
+    identify_in,
+    latent_window,
+    probe_frames,
+)
+from core.tracking.loop import LoopContext
+from core.tracking.occlusion import FrameRange, PointOcclusion
+from core.tracking.session import TrackingSession
+from core.tracking.system import step_inputs
+
+__all__ = ["MIN_CARRIER_POINTS", "PointTrackSession", "normal_hint_from_points",
+           "tracks_noise_mm2"]
+
+MIN_CARRIER_POINTS = 6
+"""Fewest points for the carrier motion's affine modes (core.model.carrier.fit_carrier)."""
+
+
+def normal_hint_from_points(points_mm: np.ndarray) -> np.ndarray:
+    """(3,) unit vector: the points' plane normal (least-variance axis), towards the origin
+    of the coordinates (+z where the points' centre is at the origin)."""
+    P = np.asarray(points_mm, np.float64).reshape(-1, 3)
+    c = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P - c, full_matrices=True)
+    n = Vt[-1]
+    towards = -c if np.linalg.norm(c) > 1e-9 else np.array([0.0, 0.0, 1.0])
+    return n if n @ towards >= 0 else -n
+
+
+def tracks_noise_mm2(Y: np.ndarray) -> float:
+    """Variance of one coordinate of a measured point, mm^2: the mean over the coordinates
+    of their variance around the smoothed course (NaN-free stretches only)."""
+    T, L, _ = Y.shape
+    out = []
+    for j in range(L):
+        for c in range(3):
+            y = Y[:, j, c]
+            ok = np.isfinite(y)
+            if ok.sum() >= 8:
+                out.append(pressure_noise_variance(np.interp(np.arange(T), np.flatnonzero(ok),
+                                                             y[ok])))
+    return float(max(np.mean(out), 1e-6)) if out else 0.01
+
+
+class PointTrackSession(TrackingSession):
+    """Physics-based tracking of 3D point tracks (the module docstring says how).
+
+    Parameters
+    ----------
+    tracks : PointTracks
+        The input (see :func:`core.data.tracks.load_tracks`).
+    config : TrackingConfig
+        ``load`` must be "auto" or "latent" (the input has no pressure).
+    history_frames : int or None
+        As :class:`~core.tracking.session.TrackingSession`.
+
+    Raises
+    ------
+    TrackingError
+        ``load="pressure"``.
+    """
+
+    def __init__(self, tracks: PointTracks, config: TrackingConfig | None = None, *,
+                 history_frames: int | None = None) -> None:
+        self.tracks = tracks
+        self.config = cfg = config or TrackingConfig()
+        where = tracks.source if tracks.source is not None else "the point tracks"
+        if cfg.load == "pressure":
+            raise TrackingError(f"{where}: point tracks have no pressure signal; track them "
+                                "with the load 'latent' or 'auto' (--load latent)")
+        self.load = "latent"
+        self.recording = None  # type: ignore[assignment]
+        self.rig = None  # type: ignore[assignment]
+        self.detector = None  # type: ignore[assignment]
+        self.corr_config = None  # type: ignore[assignment]
+        self.time_s = np.asarray(tracks.time_s, np.float64)
+        self.dt_s = 1.0 / float(tracks.fps)
+        self.forecast = None
+        T = tracks.frame_count
+        self.pressure_kpa = np.full(T, np.nan)
+        self.input_kpa = np.zeros(T)
+        self.latent = None
+        # the measurements the loop reads (landmark j = the input's point j); writable, so
+        # that an online caller can give each frame's as it comes (:meth:`give`)
+        self._positions = np.array(tracks.positions, np.float64)
+        self._init_common(history_frames)
+
+    @property
+    def frame_count(self) -> int:
+        return self.tracks.frame_count
+
+    @property
+    def point_ids(self) -> np.ndarray:
+        """(L,) int64: the input's point ids, in landmark order."""
+        return np.asarray(self.tracks.point_id, np.int64)
+
+    def _where(self) -> object:
+        return self.tracks.source if self.tracks.source is not None else "the point tracks"
+
+    def _initialize(self, progress: ProgressCallback | None) -> InitializationReport:
+        cfg = self.config
+        t0 = time.perf_counter()
+        T = self.frame_count
+        where = self._where()
+        load_ident = None
+        if cfg.init_frames is not None:
+            a, b = cfg.init_frames
+            if b > T:
+                raise TrackingError(f"{where}: the initialization window {a}:{b} ends after "
+                                    f"the last frame ({T - 1})")
+        else:
+            probe = probe_frames(cfg.init_beats, self.dt_s, T)
+            (a, b), load_ident = latent_window(self._positions[:probe], self.dt_s,
+                                               cfg.init_beats, where)
+            if b < probe:
+                load_ident = None
+        check_window(self.tracks, a, b, cfg.min_track_coverage)
+        Y = self._positions[a:b].copy()
+        refs = np.nanmean(Y, axis=0)
+        timings: dict[str, float] = {}
+        t1 = time.perf_counter()
+        model = HeartModel.build(refs, normal_hint=normal_hint_from_points(refs),
+                                 wall_thickness_mm=cfg.wall_thickness_mm,
+                                 layout=cfg.model_layout, dt_s=self.dt_s)
+        timings["model"] = elapsed(t1)
+        if progress is not None:
+            progress(0.3, "identifying the model parameters")
+        if load_ident is None:
+            load_ident = identify_in(Y, self.dt_s, where)
+        inputs = step_inputs(load_ident.pseudo_load_kpa, cfg.pressure_hold)
+        icfg = cfg if cfg.measurement_noise_mm2 is not None else dataclasses.replace(
+            cfg, measurement_noise_mm2=tracks_noise_mm2(Y))
+        if refs.shape[0] < MIN_CARRIER_POINTS and cfg.carrier_motion:
+            icfg = dataclasses.replace(icfg, carrier_motion=False)
+        # no images: no reprojection residuals, no triangulation covariances
+        col = TrackCollection(tracker=None, frames=range(a, b))  # type: ignore[arg-type]
+        ident = identify_all(model, inputs, Y, col, icfg, None)  # type: ignore[arg-type]
+        timings.update(ident.timings_s)
+        self.model = ident.model
+        self._affine_identified_mm2 = ident.affine_noise_mm2
+        self.system = ident.system
+        self.latent = build_latent_run(load_ident, ident, ident.model, Y, (a, b), None,
+                                       cfg.pressure_hold)
+        ident.report["latent_load"] = self.latent.summary()
+        self._context = LoopContext(None, None, None, None, self._measure_cfg, ident.system,
+                                    self.input_kpa, self.time_s, None, self.occlusions,
+                                    self.history, self._lost_after, self.latent,
+                                    self._positions)
+        L = refs.shape[0]
+        report = InitializationReport(
+            window=(a, b), track_ids=self.point_ids.copy(), references_mm=refs,
+            rest_mm=ident.rest_mm, measurements_mm=Y,
+            measurement_views=np.where(np.isfinite(Y[..., 0]), 3, 0).astype(np.int64),
+            rejected_tracks=0, params=ident.model.params, identification=ident.report,
+            pixel_sigma_px=float("nan"), measurement_cov_mm2=ident.measurement_cov_mm2,
+            process_noise_kpa2=ident.process_noise_kpa2, state_noise_mm2=ident.state_noise_mm2,
+            affine_noise_mm2=ident.affine_noise_mm2, timings_s=timings,
+        )
+        assert report.references_mm.shape == (L, 3)
+        self._begin_tracking(report, t0, None)
+        if progress is not None:
+            progress(1.0, "tracking")
+        return report
+
+    # ------------------------------------------------------------------ the input online
+
+    def give(self, k: int, positions_mm: np.ndarray) -> None:
+        """Set frame ``k``'s measured positions (L, 3) mm, NaN where not measured, before it
+        is tracked (for a caller that receives the frames one by one)."""
+        with self._lock:
+            if k <= self.frame:
+                raise TrackingError(f"frame {k} is tracked already (up to {self.frame})")
+            self._positions[k] = np.asarray(positions_mm, np.float64).reshape(-1, 3)
+
+    # ------------------------------------------------------------------ occlusions
+
+    def occlude(self, frames: FrameRange, cameras: Sequence[int] = ()) -> int | None:
+        if cameras:
+            raise TrackingError("point tracks have no cameras: occlude all points, or some "
+                                "with occlude_points")
+        return super().occlude(frames)
+
+    def occlude_points(self, occlusion: PointOcclusion) -> int | None:
+        """Withhold some points (the input's ids) over a frame range; frames tracked already
+        are tracked again (as :meth:`occlude`)."""
+        with self._lock:
+            self.tracks.require_points(occlusion.point_ids,
+                                       what=f"the point occlusion {occlusion}")
+            self._require_tracking()
+            frames = occlusion.frames
+            first = self._first_tracked
+            if frames.stop <= first:
+                raise TrackingError(
+                    f"frames {frames.start}..{frames.stop - 1} belong to the initialization "
+                    f"window (tracking starts at frame {first}); occlude frames from {first} "
+                    "on")
+            start = max(frames.start, first)
+            rewound = start <= self.frame
+            if rewound:
+                self.rewind(start)
+            for pid in occlusion.point_ids:
+                self.occlusions.add_landmark(self.tracks.column_of(pid), frames)
+            return start if rewound else None
+
+    # ------------------------------------------------------------------ no images
+
+    def add_landmark_from_pixel(self, camera: int, pixel_xy: object, *,
+                                source: str = "user") -> int:
+        raise TrackingError("point tracks have no images: their landmarks are the input's "
+                            "points")
+
+    def add_landmark_from_point(self, point_mm: np.ndarray, *, source: str = "user") -> int:
+        raise TrackingError("point tracks have no images: their landmarks are the input's "
+                            "points")
+
+    # ------------------------------------------------------------------ outputs
+
+    def estimates(self) -> TrackerEstimates:
+        """The run so far, ``landmark_id`` the input's point ids."""
+        with self._lock:
+            est = self.history.to_estimates(frame_count=self.frame_count, times_s=self.time_s)
+            return dataclasses.replace(est, landmark_id=self.point_ids[est.landmark_id])
