@@ -42,6 +42,16 @@ SAMPLE_RECORDING = REPO_ROOT / "sample_data" / "standard"
 EXIT_USER_ERROR = 2
 
 
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number")
+    return v
+
+
 def _port(text: str) -> int:
     """argparse type of a TCP port: 0..65535."""
     try:
@@ -119,6 +129,13 @@ def _cmd_track(args: argparse.Namespace) -> int:
 
     config = config_from_args(TrackingConfig, args)
     occl = [FrameRange.parse(o) for o in args.occlude]
+    if is_tracks_file(Path(args.recording)):
+        return _cmd_track_points(args, config, occl)
+    for option, value in (("--fps", args.fps), ("--occlude-points", args.occlude_points)):
+        if value:
+            raise HeartTrackerError(f"{option} is for a tracks file (.csv or .npz); a "
+                                    "recording folder has its frame rate in recording.json "
+                                    "and its landmarks are found by the tracker")
     out = Path(args.out)
     staged = StagedOutput(out, option="--out folder", owned=TRACK_FILES,
                           overwrite=args.overwrite)
@@ -154,6 +171,58 @@ def _cmd_track(args: argparse.Namespace) -> int:
     if result.metrics is not None:
         print(f"wrote {out / 'metrics.json'}")
         _print_metrics(result.metrics)
+    return 0
+
+
+def is_tracks_file(path: Path) -> bool:
+    """A 3D point tracks file (``track`` tracks it instead of a recording folder)."""
+    return path.suffix.lower() in (".csv", ".npz") and not path.is_dir()
+
+
+def _cmd_track_points(args: argparse.Namespace, config: Any, occl: list[Any]) -> int:
+    """``track TRACKS.csv|.npz``: the point tracks, estimates.npz and metrics.json."""
+    from app.progress import ProgressBar
+    from core.data.estimates import write_estimates
+    from core.data.output import StagedOutput, write_json
+    from core.data.tracks import load_tracks
+    from core.tracking.occlusion import PointOcclusion
+    from core.tracking.tracks_session import run_tracks
+
+    points = [PointOcclusion.parse(o) for o in args.occlude_points]
+    out = Path(args.out)
+    staged = StagedOutput(out, option="--out folder", owned=TRACK_FILES,
+                          overwrite=args.overwrite)
+    staged.check()
+    tracks = load_tracks(args.recording, fps=args.fps)
+    for p in points:
+        tracks.require_points(p.point_ids, what=f"--occlude-points {p}")
+    for r in [*occl, *(p.frames for p in points)]:
+        if r.stop > tracks.frame_count:
+            raise HeartTrackerError(f"{args.recording}: occlusion {r} ends after the last "
+                                    f"frame ({tracks.frame_count - 1})")
+    with staged:
+        bar = ProgressBar("track")
+        print("initializing ...", file=sys.stderr)
+        try:
+            est, report, metrics = run_tracks(tracks, config, occlusions=occl,
+                                              point_occlusions=points, progress=bar)
+        finally:
+            bar.close()
+        write_estimates(staged.path("estimates.npz"), est)
+        write_json(staged.path("initialization.json"), report.summary())
+        write_json(staged.path("metrics.json"), metrics)
+        staged.commit()
+    for name in ("estimates.npz", "initialization.json", "metrics.json"):
+        print(f"wrote {out / name}")
+    b = metrics["bridging_error_mm"]
+    o = metrics["one_step_prediction_error_mm"]["physics_based"]
+    if b["n"]:
+        print(f"bridging over {metrics['withheld_measurements']} withheld measurements: "
+              f"{b['mean']:.3f} mm mean (holding the last: "
+              f"{metrics['bridging_hold_last_mm']['mean']:.3f} mm)")
+    if o["n"]:
+        print(f"one-step prediction {o['mean']:.3f} mm mean (holding the last: "
+              f"{metrics['one_step_prediction_error_mm']['hold_last']['mean']:.3f} mm)")
     return 0
 
 
@@ -378,10 +447,17 @@ def build_parser() -> argparse.ArgumentParser:
                                    "estimates.npz, initialization.json and, with ground truth, "
                                    "metrics.json into --out. The output is checked before the "
                                    "run and moved into place only when the run succeeded.")
-    s.add_argument("recording", help="recording folder")
+    s.add_argument("recording", help="recording folder, or a 3D point tracks file (.csv with "
+                                     "frame,point,x_mm,y_mm,z_mm[,time_s], or .npz)")
     s.add_argument("--out", required=True, help="output folder (created if needed)")
     s.add_argument("--occlude", action="append", default=[], metavar="A:B",
                    help="withhold all measurements of frames A..B-1 (repeatable)")
+    s.add_argument("--occlude-points", action="append", default=[], metavar="IDS@A:B",
+                   help="tracks file: withhold only these points on frames A..B-1, e.g. "
+                        "3@600:700 or 0,2@100:180 (repeatable)")
+    s.add_argument("--fps", type=_positive_float, default=None, metavar="F",
+                   help="tracks file: its frame rate, frames/s (needed without a time_s "
+                        "column)")
     s.add_argument("--overwrite", action="store_true",
                    help="replace the tracker's files of an earlier run in --out (a file of "
                         "that run that this run does not write, such as metrics.json, is "

@@ -46,12 +46,13 @@ from core.model.state_space import HeartModel
 from core.tracking.ecg import ecg_phase, r_peaks
 from core.tracking.identify import IdentifiedSystem, positions_over_window
 from core.tracking.latent import LatentLoadTracker, LatentSystem, augment_system
-from core.tracking.latent_fit import ecg_phase_offset, fit_mode_gains
+from core.tracking.latent_fit import ecg_phase_offset, fit_mode_gains, fit_state_readout
 from core.tracking.latent_identify import (
     LatentLoadConfig,
     LatentLoadIdentification,
     identify_latent_load,
 )
+from core.tracking.system import step_inputs
 
 __all__ = ["ECG_DELAY_S", "ECG_WEIGHT", "MIN_BEATS", "LatentRun", "build_latent_run",
            "causal_ecg_phase", "ecg_peak_times", "latent_window", "probe_frames",
@@ -80,6 +81,8 @@ class LatentRun:
     ecg_phase_rad : (T,) float64 or None: each frame's causal ECG beat phase (NaN: none)
     ecg_rate_hz : (T,) float64 or None: each frame's causal heart rate from the ECG
     ecg_offset_rad : float: the heartbeat's phase minus the ECG's, over the window
+    readout_mm : (L, 3, n_load) float64 or None: each initial landmark's motion that the
+        model leaves unexplained, read off the load's oscillators (mm per state unit)
     """
 
     system: LatentSystem
@@ -89,6 +92,15 @@ class LatentRun:
     ecg_phase_rad: np.ndarray | None
     ecg_rate_hz: np.ndarray | None
     ecg_offset_rad: float
+    readout_mm: np.ndarray | None = None
+
+    def landmark_rows(self, j: int, reference_mm: np.ndarray) -> np.ndarray:
+        """(3, n) rows of H of initial landmark ``j``: the system's, plus its read-out."""
+        rows = self.system.rows(reference_mm[None])
+        if self.readout_mm is not None:
+            rows = rows.copy()
+            rows[:, self.system.load_slice] += self.readout_mm[j]
+        return rows
 
     @property
     def has_ecg(self) -> bool:
@@ -195,7 +207,8 @@ def window_ecg_phase(time_s: np.ndarray, peak_times_s: np.ndarray) -> np.ndarray
 
 def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSystem,
                      model: HeartModel, Y: np.ndarray, window: tuple[int, int],
-                     signals: Signals | None, hold: str) -> LatentRun:
+                     signals: Signals | None, hold: str, *, readout: bool = False
+                     ) -> LatentRun:
     """The augmented system and what the loop needs of it (steps 3.-5. of the module).
 
     Parameters
@@ -207,9 +220,11 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
     window : (a, b) frames
     signals : the recording's (for an ECG); None: no signals (point tracks)
     hold : the session's ``pressure_hold``
+    readout : bool
+        Read each landmark's motion that the model leaves unexplained off the load's
+        oscillators (:func:`~core.tracking.latent_fit.fit_state_readout` on the window's
+        residual): the periodic part of the model error, with the load's phase and rate.
     """
-    from core.tracking.system import step_inputs
-
     load = ident_load.load
     system = ident.system
     carrier = system.carrier
@@ -223,6 +238,14 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
         basis = affine_basis(refs, carrier.centre_mm, carrier.scale_mm)
         gains = fit_mode_gains(resid, Z, basis)
     latent = augment_system(system, load, hold=hold, respiration_gains=gains)
+    readout_mm = None
+    if readout:
+        u = step_inputs(ident_load.pseudo_load_kpa, hold)
+        refs = np.nanmean(Y, axis=0)
+        resid = Y - positions_over_window(model, carrier, u, refs) - ident.rest_mm[None]
+        W, L, _ = resid.shape
+        G, _, _ = fit_state_readout(resid.reshape(W, 3 * L), ident_load.states)
+        readout_mm = G.reshape(L, 3, -1)
     peaks = None if signals is None else ecg_peak_times(signals)
     ecg = None
     offset = 0.0
@@ -235,4 +258,4 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
             ecg = causal_ecg_phase(t, peaks)
     return LatentRun(latent, ident_load, latent.inputs(), latent.known_lag_outputs(),
                      None if ecg is None else ecg[0], None if ecg is None else ecg[1],
-                     float(offset))
+                     float(offset), readout_mm)

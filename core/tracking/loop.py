@@ -203,11 +203,11 @@ def start_state(st: LoopState, ctx: LoopContext, report: InitializationReport,
             affine_noise_mm2=affine_noise_mm2, state_noise_mm2=report.state_noise_mm2)
         st.load_tracker = lat.tracker()
         st.lags_frame = first_frame
-    rows_of = ctx.filter_system.rows
     for j, (ref, rest) in enumerate(zip(report.references_mm, report.rest_mm, strict=True)):
         lid = st.landmarks.new_id()
         assert lid == j
-        rows = rows_of(ref[None])
+        rows = (system.rows(ref[None]) if ctx.latent is None
+                else ctx.latent.landmark_rows(j, ref))
         st.landmarks.add(Landmark(lid, ref.copy(), rest.copy(), rows,
                                   system.pressure_rows(ref)[0], "initialization",
                                   first_frame))

@@ -192,7 +192,7 @@ class PointTrackSession(TrackingSession):
         self._affine_identified_mm2 = ident.affine_noise_mm2
         self.system = ident.system
         self.latent = build_latent_run(load_ident, ident, ident.model, Y, (a, b), None,
-                                       cfg.pressure_hold)
+                                       cfg.pressure_hold, readout=True)
         ident.report["latent_load"] = self.latent.summary()
         self._context = LoopContext(None, None, None, None, self._measure_cfg, ident.system,
                                     self.input_kpa, self.time_s, None, self.occlusions,
@@ -272,3 +272,116 @@ class PointTrackSession(TrackingSession):
         with self._lock:
             est = self.history.to_estimates(frame_count=self.frame_count, times_s=self.time_s)
             return dataclasses.replace(est, landmark_id=self.point_ids[est.landmark_id])
+
+
+# ---------------------------------------------------------------------------- a whole run
+
+
+def _stats(err: np.ndarray) -> dict[str, float | int | None]:
+    e = err[np.isfinite(err)]
+    if not e.size:
+        return {"n": 0, "mean": None, "rms": None, "p95": None}
+    return {"n": int(e.size), "mean": float(e.mean()), "rms": float(np.sqrt(np.mean(e**2))),
+            "p95": float(np.percentile(e, 95))}
+
+
+def tracks_metrics(est: TrackerEstimates, tracks: PointTracks, withheld: np.ndarray
+                   ) -> dict[str, object]:
+    """Errors against the input's own measurements (mm, 3D).
+
+    Parameters
+    ----------
+    est : the run's estimates (``landmark_id`` = the input's point ids, in its order)
+    tracks : the input
+    withheld : (T, M) bool: the (frame, point) measurements the run did not see
+
+    Returns
+    -------
+    dict, JSON-ready: ``bridging_error_mm`` (the estimate on withheld, measured entries;
+    overall and per point), ``one_step_prediction_error_mm`` (the tracker's one-step
+    prediction on the tracked frames' seen measurements) beside ``hold_last`` (the last
+    seen measurement) on the same entries.
+    """
+    Y = np.asarray(tracks.positions, np.float64)
+    measured = tracks.measured
+    tracked = (est.phase == 1)[:, None]
+    hidden = withheld & measured & tracked
+    seen = measured & ~withheld & tracked
+    bridge = np.linalg.norm(est.estimate - Y, axis=2)
+    pred = np.linalg.norm(est.prediction - Y, axis=2)
+    # hold: the last measurement the tracker saw before each frame
+    shown = np.where((measured & ~withheld)[..., None], Y, np.nan)
+    hold = np.full_like(Y, np.nan)
+    last = np.full(Y.shape[1:], np.nan)
+    for k in range(Y.shape[0]):
+        hold[k] = last
+        ok = np.isfinite(shown[k, :, 0])
+        last[ok] = shown[k, ok]
+    held = np.linalg.norm(hold - Y, axis=2)
+    ids = [int(i) for i in tracks.point_id]
+    return {
+        "withheld_measurements": int(hidden.sum()),
+        "bridging_error_mm": {**_stats(bridge[hidden]),
+                              "per_point_mean": {str(i): _stats(bridge[:, j][hidden[:, j]])
+                                                 ["mean"] for j, i in enumerate(ids)}},
+        "bridging_hold_last_mm": _stats(held[hidden]),
+        "one_step_prediction_error_mm": {
+            "physics_based": {**_stats(pred[seen]),
+                              "per_point_mean": {str(i): _stats(pred[:, j][seen[:, j]])
+                                                 ["mean"] for j, i in enumerate(ids)}},
+            "hold_last": _stats(held[seen]),
+        },
+    }
+
+
+def run_tracks(tracks: PointTracks, config: TrackingConfig | None = None, *,
+               occlusions: Sequence[FrameRange] = (),
+               point_occlusions: Sequence[PointOcclusion] = (),
+               progress: object = None) -> tuple[TrackerEstimates, InitializationReport,
+                                                 dict[str, object]]:
+    """Initialize on point tracks, track to the end with the given occlusions, evaluate
+    against the input's own measurements (:func:`tracks_metrics`).
+
+    Raises
+    ------
+    TrackingError, RecordingError
+        An occlusion outside the frames or naming an unknown point, a window with a point
+        measured too rarely, ...
+    """
+    T = tracks.frame_count
+    for r in [*occlusions, *(p.frames for p in point_occlusions)]:
+        if r.stop > T:
+            raise TrackingError(f"occlusion {r}: the tracks have {T} frames (0..{T - 1})")
+    for p in point_occlusions:
+        tracks.require_points(p.point_ids, what=f"--occlude-points {p}")
+    session = PointTrackSession(tracks, config)
+    for r in occlusions:
+        session.occlusions.add_total(r)
+    for p in point_occlusions:
+        for pid in p.point_ids:
+            session.occlusions.add_landmark(tracks.column_of(pid), p.frames)
+    t0 = time.perf_counter()
+    report = session.start_initialization()
+    init_s = time.perf_counter() - t0
+    totals: list[float] = []
+    first = session.frame
+    while not session.finished:
+        res = session.step()
+        totals.append(res.timings_ms.get("total", float("nan")))
+        if callable(progress):
+            progress(session.frame - first, T - 1 - first)
+    est = session.estimates()
+    withheld = np.zeros((T, tracks.point_count), bool)
+    for r in occlusions:
+        withheld[r.start:r.stop] = True
+    for p in point_occlusions:
+        for pid in p.point_ids:
+            withheld[p.frames.start:p.frames.stop, tracks.column_of(pid)] = True
+    metrics = tracks_metrics(est, tracks, withheld)
+    metrics["initialization"] = report.summary()
+    metrics["initialization_s"] = init_s
+    metrics["time_per_frame_ms"] = {
+        "median": float(np.median(totals)) if totals else None,
+        "p99": float(np.percentile(totals, 99)) if totals else None}
+    metrics["occlusions"] = [str(r) for r in occlusions] + [str(p) for p in point_occlusions]
+    return est, report, metrics
