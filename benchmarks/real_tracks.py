@@ -35,14 +35,18 @@ Errors against the file's measurements, per point and for the point of interest:
 and RMS of the 3D Euclidean error (mm) and the mean squared error per coordinate (mm^2, the
 phantom source's metric; the mean of the x, y, z MSEs, each also given).
 
-Adding a predictor (e.g. the tracker): a class with ``name``, ``fit`` and ``start`` (see
+``tracker``   the physics-based tracker (:class:`TrackerPredictor`): the latent load (a
+              heartbeat whose rate is tracked) and the patch model of the points, identified
+              on the training frames, run through the same loop as a recording's.
+
+Adding a predictor: a class with ``name``, ``fit`` and ``start`` (see
 :class:`Predictor` and :class:`OnlineRun`), registered in :data:`PREDICTORS`.
 
 Usage::
 
     .venv/bin/python benchmarks/real_tracks.py [--tracks PATH] [--fps F] [--train A:B]
         [--poi ID] [--horizon K] [--bridge A:B] [--poi-frames A:B]
-        [--predictors hold,ar,harmonic,map] [--out results.json] [--markdown]
+        [--predictors hold,ar,ar_bic,harmonic,map,tracker] [--out results.json] [--markdown]
 """
 
 from __future__ import annotations
@@ -587,12 +591,95 @@ def score(out: FloatArray, tracks: PointTracks, protocol: BenchProtocol) -> dict
 # ---------------------------------------------------------------------------- the run
 
 
+# ---------------------------------------------------------------------------- the tracker
+
+
+class TrackerPredictor:
+    """The physics-based tracker on point tracks (:class:`core.tracking.tracks_session.
+    PointTrackSession`): the latent load and the model identified on the training frames
+    (``init_frames`` = the training window), then the same loop as for a recording, fed one
+    frame at a time (withheld points as not measured). Its k-step prediction is the loop's
+    own horizon (``horizon`` frames, at least the protocol's)."""
+
+    name = "tracker"
+
+    def __init__(self, horizon: int = 10) -> None:
+        self.horizon = int(horizon)
+        self.train: PointTracks | None = None
+        self.summary: dict[str, Any] = {}
+
+    def fit(self, train: PointTracks) -> dict[str, Any]:
+        self.train = train
+        # identified here to report what was found; each run identifies the same again
+        # (deterministic) on a session spanning every frame's clock
+        run = self.start(0, np.asarray(train.time_s))
+        self.summary = run.summary
+        return self.summary
+
+    def start(self, first_frame: int, time_s: FloatArray) -> OnlineRun:
+        from core.tracking.config import TrackingConfig
+        from core.tracking.tracks_session import PointTrackSession
+
+        train = self.train
+        assert train is not None, "fit first"
+        N = train.frame_count
+        T = len(time_s)
+        pos = np.full((T, train.point_count, 3), np.nan)
+        pos[:N] = train.positions
+        tracks = PointTracks(pos, train.point_id, np.asarray(time_s), train.fps, train.source)
+        session = PointTrackSession(
+            tracks, TrackingConfig(init_frames=(first_frame, first_frame + N),
+                                   horizon=self.horizon))
+        report = session.start_initialization()
+        summary = {"window": list(report.window),
+                   "latent_load": report.identification.get("latent_load"),
+                   "residual_rms_mm": report.identification.get("residual_rms_mm"),
+                   "measurement_cov_mm2": np.diag(report.measurement_cov_mm2).tolist(),
+                   "state_noise_mm2": report.state_noise_mm2}
+        return _TrackerRun(session, first_frame + N, summary)
+
+
+class _TrackerRun:
+    def __init__(self, session: Any, first_tracked: int, summary: dict[str, Any]) -> None:
+        self.session = session
+        self.first = first_tracked
+        self.summary = summary
+        est = session.estimates()
+        self._window_est = np.array(est.estimate)
+        self._window_pred = np.array(est.prediction)
+        self._last = session.last_result.record
+
+    def predict(self, k: int) -> FloatArray:
+        if k < self.first:
+            return self._window_pred[k]
+        rec = self._last
+        assert rec.frame == k - 1 and rec.ahead is not None
+        return np.array(rec.ahead[0])
+
+    def update(self, k: int, measured: FloatArray) -> FloatArray:
+        if k < self.first:
+            return self._window_est[k]
+        self.session.give(k, measured)
+        res = self.session.step()
+        self._last = res.record
+        return np.array(res.record.estimate)
+
+    def ahead(self, k: int, horizon: int) -> FloatArray:
+        rec = self._last
+        assert rec.frame == k
+        if rec.ahead is None or horizon > rec.ahead.shape[0]:
+            raise ValueError(f"the tracker predicts {self.session.horizon} frames ahead, "
+                             f"{horizon} were asked for")
+        return np.array(rec.ahead[:horizon])
+
+
 PREDICTORS: dict[str, Callable[[int], Predictor]] = {
     "hold": lambda poi: HoldPredictor(),
     "ar": lambda poi: ArPredictor(order=9),
     "ar_bic": lambda poi: ArPredictor(order="bic", name="ar_bic"),
     "harmonic": lambda poi: HarmonicPredictor(),
     "map": lambda poi: MapPredictor(poi),
+    "tracker": lambda poi: TrackerPredictor(),
 }
 """Factories from the point of interest's column; a new predictor joins here."""
 
