@@ -12,13 +12,18 @@ occlusion). There is no pressure, so the model is driven by the latent load
   input's point ids as ``landmark_id``. No marker joins later (there are no images to find
   one in).
 - **The model** is built on the points' rest positions (their mean over the initialization
-  window) as for a recording's markers: the intervention area is their convex hull, the
-  wall below it. With as few as four points (the phantom) the hull is a quad, nearly flat:
-  the patch is that quad, its finite elements spread over it, and its motion is what the
-  four points' motion identifies (the wall's bending between them is interpolated by the
-  shape functions). The carrier motion (the patch moving with the whole heart, twelve affine
-  modes) needs :data:`MIN_CARRIER_POINTS` points; with fewer it is left out and the patch's
-  whole motion is the model's. The outward normal, which a rig takes from where its cameras are,
+  window) as for a recording's markers, with one difference: the intervention area is their
+  convex hull grown by :data:`HULL_GROWTH` around their centre (:func:`grown_hull`), so that
+  every point lies inside the patch. On a recording the outer markers lie on the hull's
+  border, where the Robin boundary holds the wall; with as few as four points (the
+  phantom) every point is such a corner: the patch would be a flat quad whose corners
+  hardly move, and the moving least squares fit at a corner has too few nodes around it (it
+  failed to build on some of the phantom's windows). Grown, the patch is a larger quad with
+  the four points inside it, its finite elements spread over it. What the model's states do
+  not explain of each point's motion, its periodic part, is read off the load's
+  oscillators (``build_latent_run(readout=True)``). The carrier motion (the patch moving
+  with the whole heart, twelve affine modes) needs :data:`MIN_CARRIER_POINTS` points; with
+  fewer it is left out. The outward normal, which a rig takes from where its cameras are,
   is the points' plane normal turned towards the origin of the coordinates (where a camera
   frame has its camera); a point set centred on the origin takes +z.
 - **The measurement noise** (no images, so no reprojection residuals) is each coordinate's
@@ -61,8 +66,12 @@ from core.tracking.occlusion import FrameRange, PointOcclusion
 from core.tracking.session import TrackingSession
 from core.tracking.system import step_inputs
 
-__all__ = ["MIN_CARRIER_POINTS", "PointTrackSession", "normal_hint_from_points",
-           "tracks_noise_mm2"]
+__all__ = ["HULL_GROWTH", "MIN_CARRIER_POINTS", "PointTrackSession", "grown_hull",
+           "normal_hint_from_points", "run_tracks", "tracks_metrics", "tracks_noise_mm2"]
+
+HULL_GROWTH = 0.25
+"""The patch of point tracks is the hull of the points grown by this share of their distance
+from the centre (see the module docstring)."""
 
 MIN_CARRIER_POINTS = 6
 """Fewest points for the carrier motion's affine modes (core.model.carrier.fit_carrier)."""
@@ -77,6 +86,15 @@ def normal_hint_from_points(points_mm: np.ndarray) -> np.ndarray:
     n = Vt[-1]
     towards = -c if np.linalg.norm(c) > 1e-9 else np.array([0.0, 0.0, 1.0])
     return n if n @ towards >= 0 else -n
+
+
+def grown_hull(points_mm: np.ndarray, growth: float | None = None) -> np.ndarray:
+    """(L, 3) mm: the points moved away from their centre by ``growth`` (default
+    :data:`HULL_GROWTH`) of their distance: the patch built on them holds every point
+    inside."""
+    g = HULL_GROWTH if growth is None else float(growth)
+    c = points_mm.mean(axis=0)
+    return c + (1.0 + g) * (points_mm - c)
 
 
 def tracks_noise_mm2(Y: np.ndarray) -> float:
@@ -171,7 +189,7 @@ class PointTrackSession(TrackingSession):
         refs = np.nanmean(Y, axis=0)
         timings: dict[str, float] = {}
         t1 = time.perf_counter()
-        model = HeartModel.build(refs, normal_hint=normal_hint_from_points(refs),
+        model = HeartModel.build(grown_hull(refs), normal_hint=normal_hint_from_points(refs),
                                  wall_thickness_mm=cfg.wall_thickness_mm,
                                  layout=cfg.model_layout, dt_s=self.dt_s)
         timings["model"] = elapsed(t1)

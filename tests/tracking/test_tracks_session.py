@@ -1,0 +1,88 @@
+"""Tracking 3D point tracks (core/tracking/tracks_session.py) on the bundled phantom."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.data.tracks import PointTracks, load_tracks
+from core.errors import TrackingError
+from core.tracking.config import TrackingConfig
+from core.tracking.occlusion import FrameRange, PointOcclusion
+from core.tracking.tracks_session import (
+    PointTrackSession,
+    normal_hint_from_points,
+    run_tracks,
+    tracks_noise_mm2,
+)
+
+PHANTOM = Path(__file__).resolve().parents[2] / "sample_data" / "phantom" / "tracks.csv"
+
+
+@pytest.fixture(scope="module")
+def phantom() -> PointTracks:
+    return load_tracks(PHANTOM, fps=25.0)
+
+
+def _renumbered(tracks: PointTracks, ids: list[int]) -> PointTracks:
+    return PointTracks(tracks.positions, np.array(ids), tracks.time_s, tracks.fps,
+                       tracks.source)
+
+
+def test_the_normal_points_from_the_points_towards_the_origin() -> None:
+    rng = np.random.default_rng(0)
+    P = np.column_stack([rng.uniform(-5, 5, 10), rng.uniform(-5, 5, 10), np.full(10, 50.0)])
+    assert np.allclose(normal_hint_from_points(P), [0, 0, -1])
+    assert np.allclose(normal_hint_from_points(P * [1, 1, -1]), [0, 0, 1])
+
+
+def test_the_measurement_noise_is_the_coordinates_white_part() -> None:
+    rng = np.random.default_rng(1)
+    t = np.arange(400) / 25.0
+    Y = np.sin(2 * np.pi * 1.2 * t)[:, None, None] * np.ones((1, 4, 3))
+    Y = Y + 0.1 * rng.standard_normal(Y.shape)
+    assert 0.007 < tracks_noise_mm2(Y) < 0.013  # 0.1 mm: 0.01 mm^2
+
+
+@pytest.mark.slow
+def test_point_3_is_bridged_from_its_neighbours(phantom: PointTracks) -> None:
+    """Point 3 withheld on frames 600-699, points 0-2 measured: its estimate follows it far
+    better than holding it, within twice the rig's noise floor (about 0.1 mm)."""
+    tracks = _renumbered(phantom, [10, 11, 12, 13])
+    est, report, m = run_tracks(tracks, TrackingConfig(init_frames=(0, 600)),
+                                point_occlusions=[PointOcclusion.parse("13@600:700")])
+    assert est.landmark_id.tolist() == [10, 11, 12, 13]
+    assert report.window == (0, 600)
+    b = m["bridging_error_mm"]
+    assert b["n"] == 100
+    assert b["mean"] < 0.2 and b["mean"] < 0.1 * m["bridging_hold_last_mm"]["mean"]
+    one = m["one_step_prediction_error_mm"]
+    assert one["physics_based"]["mean"] < 0.5 * one["hold_last"]["mean"]
+
+
+def test_the_pressure_load_and_cameras_are_refused(phantom: PointTracks) -> None:
+    with pytest.raises(TrackingError, match="no pressure"):
+        PointTrackSession(phantom, TrackingConfig(load="pressure"))
+    s = PointTrackSession(phantom)
+    with pytest.raises(TrackingError, match="no images"):
+        s.add_landmark_from_point(np.zeros(3))
+
+
+@pytest.mark.slow
+def test_occluding_points_live_rewinds_and_names_unknown_points(phantom: PointTracks) -> None:
+    tracks = phantom.window(0, 300)
+    s = PointTrackSession(tracks, TrackingConfig(init_frames=(0, 200)))
+    s.start_initialization()
+    s.run(until=260)
+    with pytest.raises(Exception, match="point"):
+        s.occlude_points(PointOcclusion.parse("9@220:240"))
+    assert s.occlude_points(PointOcclusion.parse("3@220:240")) == 220
+    assert s.frame == 219
+    s.run()
+    est = s.estimates()
+    assert np.isnan(est.measurement[220:240, 3]).all()
+    assert np.isfinite(est.measurement[220:240, :3]).all()
+    with pytest.raises(TrackingError, match="no cameras"):
+        s.occlude(FrameRange(250, 260), cameras=[0])
