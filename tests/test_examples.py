@@ -48,3 +48,25 @@ def test_01_says_what_is_wrong_with_its_arguments(tmp_path: Path) -> None:
     assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
     out = _run("01_track_a_recording.py", "--frames", "0")
     assert out.returncode == 2 and "--frames must be a positive" in out.stderr
+
+
+@pytest.mark.slow
+def test_02_bridges_a_phantom_point_from_its_neighbours() -> None:
+    out = _run("02_tracks_without_pressure.py", "--init", "0:300", "--withhold", "3@300:360")
+    assert out.returncode == 0, out.stderr[-2000:]
+    text = out.stdout
+    assert "tracks.csv: 750 frames, points 0, 1, 2, 3" in text
+    assert "initialized on frames 0..299" in text
+    found = re.search(r"point 3 withheld on frames 300\.\.359: estimate error ([0-9.]+) mm "
+                      r"mean; holding its last position: ([0-9.]+) mm", text)
+    assert found, text
+    bridged, held = float(found.group(1)), float(found.group(2))
+    assert bridged < 0.25 and bridged < 0.2 * held
+    assert 0.0 < _mm(text, "one-step prediction error") < 0.4
+
+
+def test_02_says_what_is_wrong_with_its_arguments() -> None:
+    out = _run("02_tracks_without_pressure.py", "--withhold", "9@600:700")
+    assert out.returncode == 2 and out.stderr.startswith("error: ")
+    assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert "point(s) 9" in out.stderr
