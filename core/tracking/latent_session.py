@@ -64,8 +64,12 @@ MIN_BEATS = 3
 """The fewest beats a window without pressure holds."""
 ECG_DELAY_S = 0.1
 """A frame uses only R-peaks at least this much older, s (the detector looks ahead)."""
-ECG_WEIGHT = 0.1
-"""Share of the way the heartbeat's phase turns towards the ECG's on each frame."""
+ECG_WEIGHT = 0.01
+"""Share of the way the heartbeat's phase turns towards the ECG's on each frame (a time
+constant of 100 frames: the R-peaks lie on the signal's samples, each phase is a little
+off). On 8 s of the synthetic standard scenario (seed 3, frames 100-179 withheld), weights
+0.1 / 0.03 / 0.01 bridged with 0.297 / 0.278 / 0.264 mm and predicted one step with
+0.217 / 0.184 / 0.170 mm; without the ECG 0.381 and 0.161 mm."""
 
 
 @dataclass(frozen=True, eq=False)
