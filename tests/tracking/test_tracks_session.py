@@ -86,3 +86,32 @@ def test_occluding_points_live_rewinds_and_names_unknown_points(phantom: PointTr
     assert np.isfinite(est.measurement[220:240, :3]).all()
     with pytest.raises(TrackingError, match="no cameras"):
         s.occlude(FrameRange(250, 260), cameras=[0])
+
+
+def _real_tracks_bench():  # the benchmark script, loaded as a module
+    import importlib.util
+    import sys
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "real_tracks.py"
+    spec = importlib.util.spec_from_file_location("real_tracks_bench_tracker", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_the_tracker_runs_as_a_benchmark_predictor(phantom: PointTracks) -> None:
+    """Identified on the training frames only, fed one frame at a time: on every protocol
+    its point of interest's error is a fraction of holding's."""
+    rt = _real_tracks_bench()
+    assert "tracker" in rt.PREDICTORS
+    res = rt.benchmark(phantom.window(0, 450), (0, 300), ["hold", "tracker"], poi_column=3,
+                       bridge=(330, 370), poi_frames=(300, 350))
+    table = res.poi_table()
+    assert res.fitted["tracker"]["window"] == [0, 300]
+    for proto in ("onestep", "tenstep", "bridge", "poi_aps"):
+        tracker, hold = table["tracker"][proto], table["hold"][proto]
+        assert tracker is not None and hold is not None
+        assert tracker < 0.4 * hold, (proto, tracker, hold)
