@@ -70,18 +70,7 @@ def fit_response_gains(outputs: ArrayLike, load_kpa: ArrayLike, responses: Press
     y = np.asarray(outputs, np.float64)
     y = y[:, None] if y.ndim == 1 else y
     S = responses.simulate(np.asarray(load_kpa, np.float64))
-    D = np.hstack([S, np.ones((S.shape[0], 1))])
-    G = np.zeros((y.shape[1], S.shape[1]))
-    c = np.zeros(y.shape[1])
-    sq, cnt = 0.0, 0
-    for j in range(y.shape[1]):
-        ok = np.isfinite(y[:, j])
-        g, *_ = np.linalg.lstsq(D[ok], y[ok, j], rcond=None)
-        G[j], c[j] = g[:-1], g[-1]
-        r = y[ok, j] - D[ok] @ g
-        sq += float(r @ r)
-        cnt += int(ok.sum())
-    return G, c, float(np.sqrt(sq / max(cnt, 1)))
+    return _affine_lstsq(y, S)
 
 
 def fit_state_readout(outputs: ArrayLike, states: ArrayLike) -> tuple[FloatArray, FloatArray,
@@ -107,9 +96,14 @@ def fit_state_readout(outputs: ArrayLike, states: ArrayLike) -> tuple[FloatArray
     """
     y = np.asarray(outputs, np.float64)
     y = y[:, None] if y.ndim == 1 else y
-    Z = np.asarray(states, np.float64)
-    D = np.hstack([Z, np.ones((Z.shape[0], 1))])
-    G = np.zeros((y.shape[1], Z.shape[1]))
+    return _affine_lstsq(y, np.asarray(states, np.float64))
+
+
+def _affine_lstsq(y: FloatArray, X: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+    """Per output column of ``y`` (T, m; NaN = missed), least squares ``y_j ~ X g_j + c_j``
+    on its measured rows: gains (m, q), constants (m,) and the RMS residual over all."""
+    D = np.hstack([X, np.ones((X.shape[0], 1))])
+    G = np.zeros((y.shape[1], X.shape[1]))
     c = np.zeros(y.shape[1])
     sq, cnt = 0.0, 0
     for j in range(y.shape[1]):

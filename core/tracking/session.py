@@ -544,21 +544,27 @@ class TrackingSession:
             for c in cams:
                 if not 0 <= c < self.rig.size:
                     raise TrackingError(f"camera {c} does not exist (0..{self.rig.size - 1})")
-            first = self._first_tracked
-            if frames.stop <= first:
-                raise TrackingError(
-                    f"frames {frames.start}..{frames.stop - 1} belong to the initialization "
-                    f"window (tracking starts at frame {first}); occlude frames from {first} "
-                    "on")
-            start = max(frames.start, first)
-            rewound = start <= self.frame
-            if rewound:  # frames tracked already: go back, they are tracked again occluded
-                self.rewind(start)
+            again = self._go_back_for(frames)
             for c in cams:
                 self.occlusions.add_camera(c, frames)
             if not cams:
                 self.occlusions.add_total(frames)
-            return start if rewound else None
+            return again
+
+    def _go_back_for(self, frames: FrameRange) -> int | None:
+        """Before an occlusion of ``frames``: refuse frames that all belong to the
+        initialization window; go back to the first of them tracked already (they are
+        tracked again, occluded). That frame, or None when none was tracked yet."""
+        first = self._first_tracked
+        if frames.stop <= first:
+            raise TrackingError(
+                f"frames {frames.start}..{frames.stop - 1} belong to the initialization "
+                f"window (tracking starts at frame {first}); occlude frames from {first} on")
+        start = max(frames.start, first)
+        if start > self.frame:
+            return None
+        self.rewind(start)
+        return start
 
     def clear_occlusions(self) -> None:
         """Use every measurement again from the next frame on (tracked frames stay)."""

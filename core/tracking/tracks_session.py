@@ -258,19 +258,10 @@ class PointTrackSession(TrackingSession):
                                        what=f"the point occlusion {occlusion}")
             self._require_tracking()
             frames = occlusion.frames
-            first = self._first_tracked
-            if frames.stop <= first:
-                raise TrackingError(
-                    f"frames {frames.start}..{frames.stop - 1} belong to the initialization "
-                    f"window (tracking starts at frame {first}); occlude frames from {first} "
-                    "on")
-            start = max(frames.start, first)
-            rewound = start <= self.frame
-            if rewound:
-                self.rewind(start)
+            again = self._go_back_for(frames)
             for pid in occlusion.point_ids:
                 self.occlusions.add_landmark(self.tracks.column_of(pid), frames)
-            return start if rewound else None
+            return again
 
     # ------------------------------------------------------------------ no images
 
