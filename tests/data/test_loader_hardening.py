@@ -301,7 +301,10 @@ def test_a_recording_without_pressure(how: str, rec_dir: Path) -> None:
     rec.close()
     info = _run_cli("info", str(rec_dir))
     assert info.returncode == 0 and NO_PRESSURE in info.stdout, info.stderr
-    track = _run_cli("track", str(rec_dir), "--out", str(rec_dir.parent / "out"))
+    # the pressure-driven tracker says the same; without --load it tracks with the latent
+    # load (tests/tracking/test_session_latent.py)
+    track = _run_cli("track", str(rec_dir), "--out", str(rec_dir.parent / "out"),
+                     "--load", "pressure")
     assert track.returncode == 2 and "Traceback" not in track.stderr
     last = track.stderr.strip().splitlines()[-1]
     assert last.startswith("heart-tracker: error: ") and NO_PRESSURE in last, track.stderr
@@ -415,11 +418,12 @@ def test_loader_warnings_reach_info(rec_dir: Path) -> None:
 
 
 def test_loader_warnings_reach_track_before_it_works(rec_dir: Path) -> None:
-    lines = _signals_lines(rec_dir)  # no pressure (track refuses at once) and a stray column
-    lines = [",".join(x.split(",")[:2]) + (",note" if i == 0 else ",x")
+    lines = _signals_lines(rec_dir)  # no pressure (refused at once with --load pressure)
+    lines = [",".join(x.split(",")[:2]) + (",note" if i == 0 else ",x")  # and a stray column
              for i, x in enumerate(lines)]
     (rec_dir / "signals.csv").write_text("\n".join(lines) + "\n")
-    r = _run_cli("track", str(rec_dir), "--out", str(rec_dir.parent / "out"))
+    r = _run_cli("track", str(rec_dir), "--out", str(rec_dir.parent / "out"),
+                 "--load", "pressure")
     assert r.returncode == 2
     assert any(x.startswith("warning: ") and "['note']" in x for x in r.stderr.splitlines())
 
