@@ -15,6 +15,8 @@ refuse all of these.
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 import unicodedata
@@ -170,6 +172,26 @@ def one_line(text: str) -> str:
     """``text`` on one line (line breaks and other control characters become spaces)."""
     return " ".join("".join(" " if unicodedata.category(c)[0] == "C" else c
                             for c in text).split())
+
+
+def csv_rows(text: str, path: Path) -> list[tuple[int, list[str]]]:
+    """The non-blank rows of CSV ``text`` with their line numbers (for messages).
+
+    Raises
+    ------
+    RecordingError
+        For text that is not valid CSV, naming ``path`` and the line.
+    """
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows: list[tuple[int, list[str]]] = []
+    try:
+        for r in reader:
+            if r and any(x.strip() for x in r):
+                rows.append((reader.line_num, r))
+    except csv.Error as e:
+        raise RecordingError(path, f"line {reader.line_num}: not valid CSV "
+                                   f"({one_line(str(e))})") from None
+    return rows
 
 
 def plain_text(value: Any, what: str, where: Path, *, max_length: int = 255) -> str:

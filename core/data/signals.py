@@ -13,8 +13,6 @@ separators. A missing sample is an empty field.
 from __future__ import annotations
 
 import codecs
-import csv
-import io
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +24,7 @@ from core.data.checks import (
     FPS_TIME_TOLERANCE,
     PRESSURE_RANGE_KPA,
     TIME_MAX_S,
-    one_line,
+    csv_rows,
     os_reason,
 )
 from core.errors import RecordingError
@@ -152,20 +150,6 @@ def _decode(raw: bytes, path: Path) -> str:
                                    "CSV") from None
 
 
-def _rows(text: str, path: Path) -> list[tuple[int, list[str]]]:
-    """The non-blank rows with their line numbers."""
-    reader = csv.reader(io.StringIO(text, newline=""))
-    rows: list[tuple[int, list[str]]] = []
-    try:
-        for r in reader:
-            if r and any(x.strip() for x in r):
-                rows.append((reader.line_num, r))
-    except csv.Error as e:
-        raise RecordingError(path, f"line {reader.line_num}: not valid CSV "
-                                   f"({one_line(str(e))})") from None
-    return rows
-
-
 def _number(txt: str, column: str, line: int, path: Path, lo: float, hi: float,
             unit: str) -> float:
     if not _NUMBER.fullmatch(txt):
@@ -203,7 +187,7 @@ def read_signals_and_warnings(path: Path, frame_count: int) -> tuple[Signals, li
         raw = path.read_bytes()
     except OSError as e:
         raise RecordingError(path, f"cannot be read ({os_reason(e)})") from None
-    rows = _rows(_decode(raw, path), path)
+    rows = csv_rows(_decode(raw, path), path)
     if not rows:
         raise RecordingError(path, "empty; expected a header frame,time_s,pressure_kpa")
     header = [x.strip() for x in rows[0][1]]

@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from core.data.checks import csv_rows
 from core.errors import RecordingError
 
 TRACKS_HEADER = ("frame", "point", "x_mm", "y_mm", "z_mm")
@@ -251,51 +252,44 @@ def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         text = path.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
         raise RecordingError(path, "not UTF-8 text") from None
-    reader = csv.reader(io.StringIO(text, newline=""))
     header: tuple[str, ...] | None = None
     rows: list[tuple[int, int, int, float, float, float, float | None]] = []
     has_time = False
     idx: list[int] = []
     seen: dict[tuple[int, int], int] = {}
-    try:
-        for r in reader:
-            line = reader.line_num
-            if not r or not any(x.strip() for x in r):
-                continue
-            if header is None:
-                header = tuple(x.strip() for x in r)
-                missing = [h for h in TRACKS_HEADER if h not in header]
-                if missing:
-                    raise RecordingError(path, f"line {line}: header lacks column(s) "
-                                               f"{', '.join(missing)}; expected "
-                                               f"{','.join(TRACKS_HEADER)}[,time_s]")
-                dup = sorted({h for h in header if header.count(h) > 1 and h})
-                if dup:
-                    raise RecordingError(path, f"line {line}: column(s) {', '.join(dup)} "
-                                               "appear more than once in the header")
-                has_time = "time_s" in header
-                idx = [header.index(h) for h in TRACKS_HEADER]
-                if has_time:
-                    idx.append(header.index("time_s"))
-                continue
-            if len(r) != len(header):
-                raise RecordingError(path, f"line {line}: {len(r)} fields, the header has "
-                                           f"{len(header)}")
-            f_txt, p_txt, x_txt, y_txt, z_txt, *t_txt = (r[i].strip() for i in idx)
-            frame = _parse_index(path, line, "frame", f_txt)
-            point = _parse_index(path, line, "point", p_txt)
-            key = (frame, point)
-            if key in seen:
-                raise RecordingError(path, f"line {line}: frame {frame}, point {point} appears "
-                                           f"twice (first on line {seen[key]}); one row per "
-                                           "point per frame")
-            seen[key] = line
-            x, y, z = (_parse_number(path, line, n, s) for n, s in
-                       zip(("x_mm", "y_mm", "z_mm"), (x_txt, y_txt, z_txt), strict=True))
-            t = _parse_number(path, line, "time_s", t_txt[0]) if has_time else None
-            rows.append((line, frame, point, x, y, z, t))
-    except csv.Error as e:
-        raise RecordingError(path, f"line {reader.line_num}: not valid CSV ({e})") from None
+    for line, r in csv_rows(text, path):
+        if header is None:
+            header = tuple(x.strip() for x in r)
+            missing = [h for h in TRACKS_HEADER if h not in header]
+            if missing:
+                raise RecordingError(path, f"line {line}: header lacks column(s) "
+                                           f"{', '.join(missing)}; expected "
+                                           f"{','.join(TRACKS_HEADER)}[,time_s]")
+            dup = sorted({h for h in header if header.count(h) > 1 and h})
+            if dup:
+                raise RecordingError(path, f"line {line}: column(s) {', '.join(dup)} "
+                                           "appear more than once in the header")
+            has_time = "time_s" in header
+            idx = [header.index(h) for h in TRACKS_HEADER]
+            if has_time:
+                idx.append(header.index("time_s"))
+            continue
+        if len(r) != len(header):
+            raise RecordingError(path, f"line {line}: {len(r)} fields, the header has "
+                                       f"{len(header)}")
+        f_txt, p_txt, x_txt, y_txt, z_txt, *t_txt = (r[i].strip() for i in idx)
+        frame = _parse_index(path, line, "frame", f_txt)
+        point = _parse_index(path, line, "point", p_txt)
+        key = (frame, point)
+        if key in seen:
+            raise RecordingError(path, f"line {line}: frame {frame}, point {point} appears "
+                                       f"twice (first on line {seen[key]}); one row per "
+                                       "point per frame")
+        seen[key] = line
+        x, y, z = (_parse_number(path, line, n, s) for n, s in
+                   zip(("x_mm", "y_mm", "z_mm"), (x_txt, y_txt, z_txt), strict=True))
+        t = _parse_number(path, line, "time_s", t_txt[0]) if has_time else None
+        rows.append((line, frame, point, x, y, z, t))
     if header is None:
         raise RecordingError(path, f"empty; expected a header {','.join(TRACKS_HEADER)}")
     if not rows:

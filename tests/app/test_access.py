@@ -22,17 +22,9 @@ from app.viewer import access
 from app.viewer.access import AccessError, AccessPolicy, normalize_origin, split_host
 from app.viewer.paths import resolve_recording_folder, resolve_sample
 from core.errors import RecordingError
+from tests.app.browser_kit import wait_until
 
 SUBPROTOCOL = f"viser-v{VISER_VERSION}"
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float = 10.0) -> None:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if pred():
-            return
-        time.sleep(0.01)
-    raise AssertionError("timed out")
 
 
 def handshake(port: int, *, origin: str | None, host: str | None = None,
