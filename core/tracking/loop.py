@@ -372,10 +372,7 @@ def _measure(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray, pred: np.
     assert kf is not None
     if ctx.point_positions is not None:  # 3D point tracks: measured already, per landmark
         meas = np.where(total, np.nan, ctx.point_positions[k, ids])
-        for j, lid in enumerate(ids):
-            if ctx.occlusions.landmark_blocked(int(lid), k):
-                meas[j] = np.nan
-        return _given_outcome(kf, meas, ids.size)
+        return _withhold_landmarks(ctx, k, ids, _given_outcome(kf, meas, ids.size))
     assert ctx.rig is not None and ctx.recording is not None
     assert ctx.detector is not None and ctx.corr_config is not None
     blocked = [ctx.occlusions.camera_blocked(c, k) for c in range(ctx.rig.size)]
@@ -385,7 +382,13 @@ def _measure(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray, pred: np.
     outcome = measure_frame(images, ctx.rig, ctx.detector, ctx.corr_config, pred,
                             pred_cov, kf.R, blocked, ctx.measure_config)
     timings.update(outcome.timings_ms)
-    if ctx.occlusions.landmarks:  # per-landmark simulated occlusions
+    return _withhold_landmarks(ctx, k, ids, outcome)
+
+
+def _withhold_landmarks(ctx: LoopContext, k: int, ids: np.ndarray, outcome: StepOutcome
+                        ) -> StepOutcome:
+    """The per-landmark simulated occlusions of frame ``k``, applied to ``outcome``."""
+    if ctx.occlusions.landmarks:
         for j, lid in enumerate(ids):
             if ctx.occlusions.landmark_blocked(int(lid), k):
                 outcome.measurement[j] = np.nan
