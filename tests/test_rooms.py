@@ -2,7 +2,8 @@
 
 DESIGN.md draws the rooms in the order the data flows: data -> vision -> model ->
 estimation -> tracking -> experiments (the paper's experiments, which drive the tracking
-session). A module of a room may import any module of its own room, the public modules of
+session) -> live (tracking from cameras as their frames arrive, and its sinks). A module of
+a room may import any module of its own room, the public modules of
 the rooms to its left, and the shared modules at the top of ``core`` (``core/errors.py``,
 ``core/blas.py``); never a room to its right, never the app, and never another room's private
 module (a name starting with ``_``). Every import counts, also one inside a function or
@@ -17,7 +18,7 @@ from pathlib import Path
 import pytest
 
 CORE = Path(__file__).resolve().parents[1] / "core"
-ROOMS = ("data", "vision", "model", "estimation", "tracking", "experiments")
+ROOMS = ("data", "vision", "model", "estimation", "tracking", "experiments", "live")
 ABOVE_CORE = ("app", "benchmarks", "tests", "examples")
 
 
