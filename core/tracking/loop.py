@@ -48,6 +48,7 @@ from core.tracking.latent import LatentLoadTracker, LatentSystem
 from core.tracking.latent_session import ECG_WEIGHT, LatentRun
 from core.tracking.occlusion import OcclusionSchedule
 from core.tracking.residuals import ResidualStates
+from core.tracking.spatial import SpatialResidual
 from core.tracking.system import TrackingSystem
 from core.vision.correspondence import CorrespondenceConfig
 from core.vision.detection import MarkerDetector
@@ -325,6 +326,9 @@ def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon:
             _follow_load(st, lat, k)
         est = kf.landmark_means() + rest
         est_cov = kf.landmark_covs() + model_err + lms.rest_covs()
+        if lat is not None and lat.spatial is not None:
+            est, est_cov = _neighbours_share(lat.spatial, ids, outcome.measurement, pred,
+                                             est, est_cov)
         if res is not None:
             est_cov = est_cov + res.cov
             # after the update: a refit takes effect from the next prediction on
@@ -400,6 +404,29 @@ def _given_outcome(kf: KalmanFilter, meas: np.ndarray, n: int) -> StepOutcome:
     n_views = np.where(np.isfinite(meas[:, 0]), 3, 0).astype(np.int64)
     return StepOutcome(meas, np.broadcast_to(kf.R, (n, 3, 3)).copy(), n_views,
                        np.full(n, np.nan), [], None, {})
+
+
+def _neighbours_share(spatial: SpatialResidual, ids: np.ndarray, measurement: np.ndarray,
+                      pred: np.ndarray, est: np.ndarray, est_cov: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The unseen landmarks' share of the measured ones' innovations
+    (:mod:`core.tracking.spatial`): added to their estimates; their covariance shrinks where
+    it stays positive definite."""
+    ok = np.isfinite(measurement[:, 0])
+    if ok.all() or not ok.any():
+        return est, est_cov
+    import os
+    v = os.environ.get("SPV", "post")
+    base = pred if v == "prior" else est
+    nu = measurement - (est if v == "resid" else pred)
+    delta, drop = spatial.condition(ids, ok, np.where(ok[:, None], nu, 0.0))
+    est = np.where(ok[:, None], est, base + delta)
+    est_cov = est_cov.copy()
+    for j in np.flatnonzero(~ok):
+        shrunk = est_cov[j] - drop[j]
+        if np.all(np.linalg.eigvalsh(0.5 * (shrunk + shrunk.T)) > 0):
+            est_cov[j] = shrunk
+    return est, est_cov
 
 
 def _follow_load(st: LoopState, lat: LatentRun, k: int) -> None:
