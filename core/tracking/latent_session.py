@@ -52,7 +52,7 @@ from core.tracking.latent_identify import (
     LatentLoadIdentification,
     identify_latent_load,
 )
-from core.tracking.spatial import SpatialResidual, fit_spatial_residual
+from core.tracking.spatial import SpatialResidual
 from core.tracking.system import step_inputs
 
 __all__ = ["ECG_DELAY_S", "ECG_WEIGHT", "MIN_BEATS", "LatentRun", "build_latent_run",
@@ -88,9 +88,9 @@ class LatentRun:
     ecg_offset_rad : float: the heartbeat's phase minus the ECG's, over the window
     readout_mm : (L, 3, n_load) float64 or None: each initial landmark's motion that the
         model leaves unexplained, read off the load's oscillators (mm per state unit)
-    spatial : SpatialResidual or None: the initial landmarks' joint model error left after
-        the read-out (:mod:`core.tracking.spatial`): an unseen landmark's share of its
-        measured neighbours' innovations
+    spatial : SpatialResidual or None: the landmarks' joint innovations over the replayed
+        window (:mod:`core.tracking.spatial`): an unseen landmark's share of its measured
+        neighbours' innovations (point tracks, :mod:`core.tracking.tracks_session`)
     """
 
     system: LatentSystem
@@ -232,9 +232,7 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
     readout : bool
         Read each landmark's motion that the model leaves unexplained off the load's
         oscillators (:func:`~core.tracking.latent_fit.fit_state_readout` on the window's
-        residual): the periodic part of the model error, with the load's phase and rate;
-        and what is left after it, as the landmarks' joint covariance (``spatial``; the
-        landmarks' ids are their indices in ``Y``).
+        residual): the periodic part of the model error, with the load's phase and rate.
     """
     load = ident_load.load
     system = ident.system
@@ -250,16 +248,13 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
         gains = fit_mode_gains(resid, Z, basis)
     latent = augment_system(system, load, hold=hold, respiration_gains=gains)
     readout_mm = None
-    spatial = None
     if readout:
         u = step_inputs(ident_load.pseudo_load_kpa, hold)
         refs = np.nanmean(Y, axis=0)
         resid = Y - positions_over_window(model, carrier, u, refs) - ident.rest_mm[None]
         W, L, _ = resid.shape
-        G, const, _ = fit_state_readout(resid.reshape(W, 3 * L), ident_load.states)
+        G, _, _ = fit_state_readout(resid.reshape(W, 3 * L), ident_load.states)
         readout_mm = G.reshape(L, 3, -1)
-        left = resid - (ident_load.states @ G.T + const).reshape(W, L, 3)
-        spatial = fit_spatial_residual(np.arange(L), left)
     peaks = None if signals is None else ecg_peak_times(signals)
     ecg = None
     offset = 0.0
@@ -272,4 +267,4 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
             ecg = causal_ecg_phase(t, peaks)
     return LatentRun(latent, ident_load, latent.inputs(), latent.known_lag_outputs(),
                      None if ecg is None else ecg[0], None if ecg is None else ecg[1],
-                     float(offset), readout_mm, spatial)
+                     float(offset), readout_mm)

@@ -328,7 +328,7 @@ def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon:
         est_cov = kf.landmark_covs() + model_err + lms.rest_covs()
         if lat is not None and lat.spatial is not None:
             est, est_cov = _neighbours_share(lat.spatial, ids, outcome.measurement, pred,
-                                             est, est_cov)
+                                             pred_cov, est, est_cov)
         if res is not None:
             est_cov = est_cov + res.cov
             # after the update: a refit takes effect from the next prediction on
@@ -407,23 +407,21 @@ def _given_outcome(kf: KalmanFilter, meas: np.ndarray, n: int) -> StepOutcome:
 
 
 def _neighbours_share(spatial: SpatialResidual, ids: np.ndarray, measurement: np.ndarray,
-                      pred: np.ndarray, est: np.ndarray, est_cov: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """The unseen landmarks' share of the measured ones' innovations
-    (:mod:`core.tracking.spatial`): added to their estimates; their covariance shrinks where
-    it stays positive definite."""
+                      pred: np.ndarray, pred_cov: np.ndarray, est: np.ndarray,
+                      est_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An unseen landmark's estimate: its prediction plus its share of the measured ones'
+    innovations (:mod:`core.tracking.spatial`); its covariance, the prediction's less what
+    they tell, where that stays positive definite (else the filter's)."""
     ok = np.isfinite(measurement[:, 0])
     if ok.all() or not ok.any():
         return est, est_cov
-    import os
-    v = os.environ.get("SPV", "post")
-    base = pred if v == "prior" else est
-    nu = measurement - (est if v == "resid" else pred)
-    delta, drop = spatial.condition(ids, ok, np.where(ok[:, None], nu, 0.0))
-    est = np.where(ok[:, None], est, base + delta)
-    est_cov = est_cov.copy()
+    delta, drop = spatial.condition(ids, ok, np.where(ok[:, None], measurement - pred, 0.0))
+    est, est_cov = est.copy(), est_cov.copy()
     for j in np.flatnonzero(~ok):
-        shrunk = est_cov[j] - drop[j]
+        if not np.any(delta[j]):  # an id the fit does not know
+            continue
+        est[j] = pred[j] + delta[j]
+        shrunk = pred_cov[j] - drop[j]
         if np.all(np.linalg.eigvalsh(0.5 * (shrunk + shrunk.T)) > 0):
             est_cov[j] = shrunk
     return est, est_cov

@@ -26,6 +26,11 @@ occlusion). There is no pressure, so the model is driven by the latent load
   fewer it is left out. The outward normal, which a rig takes from where its cameras are,
   is the points' plane normal turned towards the origin of the coordinates (where a camera
   frame has its camera); a point set centred on the origin takes +z.
+- **Neighbours**: what the model and the oscillators leave unexplained is shared between
+  the points (on the phantom their z innovations correlate with 0.7-0.8), so a point that is
+  not measured takes its share of the measured ones' innovations on the same frame, learnt
+  as the points' joint innovation covariance over the replayed window
+  (:mod:`core.tracking.spatial`).
 - **The measurement noise** (no images, so no reprojection residuals) is each coordinate's
   variance around its smoothed course over the window, the rig's noise floor
   (:func:`core.tracking.identify.pressure_noise_variance`, the same estimator), unless
@@ -64,6 +69,7 @@ from core.tracking.latent_session import (
 from core.tracking.loop import LoopContext
 from core.tracking.occlusion import FrameRange, PointOcclusion
 from core.tracking.session import TrackingSession
+from core.tracking.spatial import fit_spatial_residual
 from core.tracking.system import step_inputs
 
 __all__ = ["HULL_GROWTH", "MIN_CARRIER_POINTS", "PointTrackSession", "grown_hull",
@@ -228,9 +234,22 @@ class PointTrackSession(TrackingSession):
         )
         assert report.references_mm.shape == (L, 3)
         self._begin_tracking(report, t0, None)
+        self._learn_neighbours(a, b)
         if progress is not None:
             progress(1.0, "tracking")
         return report
+
+    def _learn_neighbours(self, a: int, b: int) -> None:
+        """The points' joint innovations over the replayed window (after its first tenth,
+        the filter settling): what a measured point's innovation tells of an unseen one's
+        (:mod:`core.tracking.spatial`), from the next frame on."""
+        assert self.latent is not None and self._context is not None
+        est = self.history.to_estimates(frame_count=self.frame_count, times_s=self.time_s)
+        innovations = self._positions[a:b] - est.prediction[a:b]
+        spatial = fit_spatial_residual(np.arange(self._positions.shape[1]),
+                                       innovations[(b - a) // 10:])
+        self.latent = dataclasses.replace(self.latent, spatial=spatial)
+        self._context = dataclasses.replace(self._context, latent=self.latent)
 
     # ------------------------------------------------------------------ the input online
 

@@ -49,7 +49,9 @@ def test_the_measurement_noise_is_the_coordinates_white_part() -> None:
 @pytest.mark.slow
 def test_point_3_is_bridged_from_its_neighbours(phantom: PointTracks) -> None:
     """Point 3 withheld on frames 600-699, points 0-2 measured: its estimate follows it far
-    better than holding it, within twice the rig's noise floor (about 0.1 mm)."""
+    better than holding it, and at least as well as a same-time affine map from points 0-2
+    to point 3 fitted on the training frames (the neighbours' share, core/tracking/spatial:
+    without it 0.111 mm, the map 0.055 mm)."""
     tracks = _renumbered(phantom, [10, 11, 12, 13])
     est, report, m = run_tracks(tracks, TrackingConfig(init_frames=(0, 600)),
                                 point_occlusions=[PointOcclusion.parse("13@600:700")])
@@ -57,7 +59,15 @@ def test_point_3_is_bridged_from_its_neighbours(phantom: PointTracks) -> None:
     assert report.window == (0, 600)
     b = m["bridging_error_mm"]
     assert b["n"] == 100
-    assert b["mean"] < 0.2 and b["mean"] < 0.1 * m["bridging_hold_last_mm"]["mean"]
+    assert b["mean"] < 0.1 * m["bridging_hold_last_mm"]["mean"]
+    Y = phantom.positions
+    X = np.column_stack([Y[:600, :3].reshape(600, 9), np.ones(600)])
+    W, *_ = np.linalg.lstsq(X, Y[:600, 3], rcond=None)
+    mapped = np.column_stack([Y[600:700, :3].reshape(100, 9), np.ones(100)]) @ W
+    map_mean = float(np.linalg.norm(mapped - Y[600:700, 3], axis=1).mean())
+    assert 0.04 < map_mean < 0.07
+    assert b["mean"] <= map_mean
+    assert b["per_point_mean"]["13"] == b["mean"]
     one = m["one_step_prediction_error_mm"]
     assert one["physics_based"]["mean"] < 0.5 * one["hold_last"]["mean"]
 
