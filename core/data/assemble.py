@@ -1,0 +1,536 @@
+"""A recording folder made from a lab's own files: a rig, one video per camera, a DAQ's CSV.
+
+The DAQ (the acquisition that samples heart pressure and ECG) runs on its own clock and at
+its own rate. Frame ``k`` of the videos was taken at DAQ time ``offset_s + k / fps``
+(``offset_s``: the DAQ's clock reading at frame 0); each signal is linearly interpolated
+from the DAQ's samples onto those times, and ``signals.csv`` gets the frame times on the DAQ
+clock. A frame whose two neighbouring samples lie more than ``max_gap_s`` apart gets an
+empty field (a missing sample); frames outside the DAQ's time span are refused.
+
+Everything is written into a staging folder, then validated as ``heart-tracker info`` does
+(:func:`core.data.recording.load_recording`), and only then moved into place, so a refused
+input leaves nothing behind. The format is described in ``docs/recording-format.md``; the
+command in ``docs/rig-format.md``.
+"""
+
+from __future__ import annotations
+
+import errno
+import math
+import os
+import re
+import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from core.data.calibration import CameraCalibration
+from core.data.checks import FPS_RANGE, TIME_MAX_S, csv_rows, one_line, os_reason
+from core.data.frames import IMAGE_SUFFIXES, ImageFolderFrames, VideoFrames
+from core.data.output import StagedOutput, json_safe, write_json
+from core.data.recording import (
+    DEFAULT_SIGNALS,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    RECORDING_JSON,
+    MarkerSpec,
+    Recording,
+    load_recording,
+)
+from core.data.rig import Rig
+from core.data.signals import ECG_COLUMN, PRESSURE_COLUMN, Signals, write_signals
+from core.errors import OutputError, RecordingError
+
+#: the recording's signals that a DAQ column may fill
+SIGNAL_TARGETS = (PRESSURE_COLUMN, ECG_COLUMN)
+#: names a DAQ file's time column usually has (first found wins, case-insensitive)
+TIME_COLUMN_NAMES = ("time_s", "time", "t", "timestamp", "seconds", "time [s]", "time (s)")
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9, "min": 60.0}
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+_SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+_MAX_DAQ_BYTES = 2**31
+
+
+@dataclass(frozen=True)
+class DaqSpec:
+    """How to read the DAQ's CSV.
+
+    Attributes
+    ----------
+    columns : mapping of str to str
+        Recording signal (``pressure_kpa``, ``ecg_mv``) -> the DAQ column that holds it.
+        Empty: the DAQ's columns named ``pressure_kpa`` / ``ecg_mv``, if any.
+    scales : mapping of str to float
+        Recording signal -> factor from the DAQ column's unit (``pressure_kpa``: 0.133322 for
+        mmHg); default 1.
+    time_column : str or None
+        The DAQ's time column; None: the first of :data:`TIME_COLUMN_NAMES` present.
+    time_unit : {"s", "ms", "us", "ns", "min"}
+        The unit of the time column.
+    offset_s : float
+        The DAQ clock's reading at frame 0, s.
+    max_gap_s : float or None
+        Longest stretch between two samples bridged by interpolation, s; None: ten times
+        the median sampling interval.
+    """
+
+    columns: Mapping[str, str] = field(default_factory=dict)
+    scales: Mapping[str, float] = field(default_factory=dict)
+    time_column: str | None = None
+    time_unit: str = "s"
+    offset_s: float = 0.0
+    max_gap_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for target in (*self.columns, *self.scales):
+            if target not in SIGNAL_TARGETS:
+                raise ValueError(f"unknown signal {target!r}; the recording holds "
+                                 f"{', '.join(SIGNAL_TARGETS)}")
+        for target, s in self.scales.items():
+            if not (math.isfinite(s) and s != 0):
+                raise ValueError(f"the scale of {target} must be a finite non-zero number")
+        if self.time_unit not in TIME_UNITS:
+            raise ValueError(f"time unit must be one of {', '.join(TIME_UNITS)}")
+        if not (math.isfinite(self.offset_s) and abs(self.offset_s) <= TIME_MAX_S):
+            raise ValueError(f"offset_s must be a finite number of seconds, got {self.offset_s}")
+
+
+@dataclass(frozen=True, eq=False)
+class DaqSignals:
+    """A DAQ's samples, read.
+
+    Attributes
+    ----------
+    time_s : (N,) float64
+        Sample times on the DAQ clock, s, strictly increasing.
+    values : dict of str to (N,) float64
+        Recording signal -> its samples in the recording's unit (kPa, mV); NaN where empty.
+    sources : dict of str to str
+        Recording signal -> the DAQ column it came from.
+    """
+
+    time_s: np.ndarray
+    values: dict[str, np.ndarray]
+    sources: dict[str, str]
+
+
+def read_daq(path: Path | str, spec: DaqSpec) -> DaqSignals:
+    """Read the DAQ's CSV (a header row, then one row per sample).
+
+    Raises
+    ------
+    RecordingError
+        Naming the file (and line) at fault: no such column, a field that is not a number,
+        times that do not increase.
+    """
+    path = Path(path)
+    try:
+        if not path.is_file():
+            raise RecordingError(path, "no such signals file (a CSV with a time column and "
+                                       "value columns)")
+        size = path.stat().st_size
+        if size > _MAX_DAQ_BYTES:
+            raise RecordingError(path, f"is {size} bytes; at most {_MAX_DAQ_BYTES} are read")
+        raw = path.read_bytes()
+    except OSError as e:
+        raise RecordingError(path, f"cannot be read ({os_reason(e)})") from None
+    try:
+        text = raw.decode("utf-16") if raw[:2] in (b"\xff\xfe", b"\xfe\xff") \
+            else raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise RecordingError(path, f"not UTF-8 text (byte {e.start}); save it as UTF-8 "
+                                   "CSV") from None
+    rows = csv_rows(text, path)
+    if len(rows) < 3:
+        raise RecordingError(path, "needs a header row and at least two samples")
+    header = [h.strip() for h in rows[0][1]]
+    dup = sorted({h for h in header if h and header.count(h) > 1})
+    if dup:
+        raise RecordingError(path, f"header names column(s) {dup} more than once")
+    shown = ", ".join(repr(h) for h in header[:12]) + (", ..." if len(header) > 12 else "")
+
+    def index(name: str, option: str) -> int:
+        if name not in header:
+            raise RecordingError(path, f"has no column {name!r} ({option}); its columns are "
+                                       f"{shown}")
+        return header.index(name)
+
+    if spec.time_column is not None:
+        i_time = index(spec.time_column, "--time-column")
+    else:
+        lower = [h.lower() for h in header]
+        found = [lower.index(n) for n in TIME_COLUMN_NAMES if n in lower]
+        if not found:
+            raise RecordingError(path, f"has no time column ({', '.join(TIME_COLUMN_NAMES)}); "
+                                       f"name it with --time-column (its columns are {shown})")
+        i_time = found[0]
+    sources = dict(spec.columns)
+    if not sources:
+        sources = {t: t for t in SIGNAL_TARGETS if t in header}
+    cols = {t: index(name, f"--column {t}={name}") for t, name in sources.items()}
+    body = rows[1:]
+    n = len(body)
+    time = np.empty(n)
+    values = {t: np.full(n, np.nan) for t in cols}
+    for k, (line, r) in enumerate(body):
+        if len(r) != len(header):
+            raise RecordingError(path, f"line {line}: {len(r)} fields, the header has "
+                                       f"{len(header)}")
+        t_txt = r[i_time].strip()
+        if not _NUMBER.fullmatch(t_txt):
+            raise RecordingError(path, f"line {line}: time {t_txt[:40]!r} is not a number "
+                                       f"(column {header[i_time]!r})")
+        time[k] = float(t_txt) * TIME_UNITS[spec.time_unit]
+        for target, i in cols.items():
+            v = r[i].strip()
+            if not v:
+                continue
+            if not _NUMBER.fullmatch(v):
+                raise RecordingError(path, f"line {line}: {header[i]} {v[:40]!r} is not a "
+                                           "number (leave the field empty for a missing "
+                                           "sample)")
+            values[target][k] = float(v) * spec.scales.get(target, 1.0)
+    if not np.all(np.isfinite(time)) or np.abs(time).max() > TIME_MAX_S:
+        raise RecordingError(path, f"times must be finite and within {TIME_MAX_S:g} s")
+    step = np.diff(time)
+    if np.any(step <= 0):
+        bad = int(np.flatnonzero(step <= 0)[0]) + 1
+        raise RecordingError(path, f"line {body[bad][0]}: time {header[i_time]} must increase "
+                                   "from sample to sample")
+    for target, v in values.items():
+        if not np.isfinite(v).any():
+            raise RecordingError(path, f"column {sources[target]!r} ({target}) holds no "
+                                       "sample")
+    return DaqSignals(time_s=time, values=values, sources=sources)
+
+
+def resample(daq: DaqSignals, frame_time_s: np.ndarray, *, max_gap_s: float | None = None,
+             where: Path | None = None) -> dict[str, np.ndarray]:
+    """Each DAQ signal linearly interpolated at ``frame_time_s`` (DAQ clock, s).
+
+    A frame between two samples more than ``max_gap_s`` apart (default ten median sampling
+    intervals) gets NaN.
+
+    Raises
+    ------
+    RecordingError
+        When the frame times reach outside the DAQ's samples (naming ``where``).
+    """
+    t = daq.time_s
+    lo, hi = float(frame_time_s[0]), float(frame_time_s[-1])
+    tol = 1e-9 * max(1.0, abs(t[0]), abs(t[-1]))
+    if lo < t[0] - tol or hi > t[-1] + tol:
+        raise RecordingError(where, f"its samples span {t[0]:.6g}..{t[-1]:.6g} s, but the "
+                                    f"frames lie at {lo:.6g}..{hi:.6g} s on its clock; the "
+                                    "signals must cover every frame (check --offset-s, --fps "
+                                    "and --time-unit)")
+    gap = 10.0 * float(np.median(np.diff(t))) if max_gap_s is None else float(max_gap_s)
+    out = {}
+    ft = np.clip(frame_time_s, t[0], t[-1])
+    for target, v in daq.values.items():
+        ok = np.isfinite(v)
+        tv, vv = t[ok], v[ok]
+        r = np.interp(ft, tv, vv)
+        j = np.searchsorted(tv, ft, side="right")
+        before = tv[np.clip(j - 1, 0, tv.size - 1)]
+        after = tv[np.clip(j, 0, tv.size - 1)]
+        exact = np.isin(ft, tv)
+        bad = ((j == 0) | (j == tv.size) | (after - before > gap)) & ~exact
+        r[bad] = np.nan
+        out[target] = r
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class FrameInput:
+    """One camera's frames as the user gave them: a video file or a folder of images."""
+
+    name: str
+    path: Path
+    frame_count: int
+    fps: float | None
+    width: int
+    height: int
+
+
+def probe_frames(name: str, path: Path | str) -> FrameInput:
+    """Open ``path`` (a video or an image folder) and read its length, rate and frame size.
+
+    Raises
+    ------
+    RecordingError
+        An unreadable video or image, naming the file.
+    """
+    import cv2
+
+    path = Path(path)
+    if path.is_dir():
+        src = ImageFolderFrames(path)
+        img = src.read(0)
+        fps = None
+    elif not path.exists():
+        raise RecordingError(path, f"camera {name!r}: no such video file or image folder")
+    else:
+        src = VideoFrames(path)
+        img = src.read(0)
+        cap = cv2.VideoCapture(str(path))
+        try:
+            f = float(cap.get(cv2.CAP_PROP_FPS))
+        finally:
+            cap.release()
+        fps = f if math.isfinite(f) and FPS_RANGE[0] <= f <= FPS_RANGE[1] else None
+        src.read(src.frame_count - 1)  # a truncated video fails here, naming the file
+    count = src.frame_count
+    src.close()
+    return FrameInput(name, path, count, fps, int(img.shape[1]), int(img.shape[0]))
+
+
+def check_names(rig: Rig, given: Sequence[str], rig_path: Path | str) -> None:
+    """Refuse camera names (of ``--video``) that are not the rig's, or too many or few.
+
+    Raises
+    ------
+    RecordingError
+        Naming the rig file.
+    """
+    given = list(given)
+    if len(set(given)) != len(given):
+        raise RecordingError(None, f"--video names a camera twice: {given}")
+    if set(given) != set(rig.names):
+        raise RecordingError(rig_path, f"its cameras are {', '.join(rig.names)} but --video "
+                                       f"names {', '.join(given)}; give one --video NAME=PATH "
+                                       "per camera of the rig (rig import --cameras keeps a "
+                                       "subset of a rig)")
+    if not 2 <= len(given) <= 3:
+        raise RecordingError(rig_path, f"a recording has 2 or 3 cameras, this rig has "
+                                       f"{len(given)}; keep 2 or 3 of them with rig import "
+                                       "--cameras")
+
+
+def check_frames(rig: Rig, frames: Sequence[FrameInput]) -> None:
+    """Refuse videos that do not fit the rig: frame sizes, numbers of frames.
+
+    Raises
+    ------
+    RecordingError
+        Naming the video at fault.
+    """
+    for f in frames:
+        cam = rig.camera(f.name)
+        if (f.width, f.height) != (cam.width, cam.height):
+            raise RecordingError(f.path, f"camera {f.name!r}: frames are {f.width}x{f.height}, "
+                                         f"but the rig calibrates {cam.width}x{cam.height} "
+                                         "images")
+    counts = {f.name: f.frame_count for f in frames}
+    if len(set(counts.values())) > 1:
+        shown = ", ".join(f"{n}: {c}" for n, c in counts.items())
+        odd = next(f for f in frames if f.frame_count != frames[0].frame_count)
+        raise RecordingError(odd.path, f"the videos hold different numbers of frames "
+                                       f"({shown}); frame i of every camera must be taken at "
+                                       "the same instant, so trim them to the same frames")
+
+
+def check_output(out: Path | str, overwrite: bool) -> None:
+    """Refuse an ``out`` that exists (a file, or a folder with anything in it) unless
+    ``overwrite``, and any other problem of the output place (:class:`StagedOutput`).
+
+    Raises
+    ------
+    core.errors.OutputError
+    """
+    out = Path(out)
+    StagedOutput(out, option="--out folder", overwrite=overwrite, files_only=False).check()
+    if not overwrite and os.path.lexists(out):
+        try:
+            used = any(out.iterdir())
+        except OSError as e:
+            raise OutputError(out, f"cannot be read ({os_reason(e)})") from None
+        if used:
+            raise OutputError(out, "already exists; choose another --out folder or pass "
+                                   "--overwrite")
+
+
+def _frames_name(name: str, index: int, path: Path) -> str:
+    stem = name if _SAFE_NAME.fullmatch(name) else f"cam{index}"
+    return stem if path.is_dir() else stem + path.suffix.lower()
+
+
+def assemble_recording(
+    out: Path | str,
+    rig: Rig,
+    videos: Mapping[str, Path | str],
+    signals_path: Path | str,
+    *,
+    rig_path: Path | str = "rig.json",
+    daq: DaqSpec | None = None,
+    fps: float | None = None,
+    link: bool = False,
+    markers: MarkerSpec | None = None,
+    overwrite: bool = False,
+) -> Recording:
+    """Make a recording folder from a rig, one video per camera and a DAQ's CSV.
+
+    Parameters
+    ----------
+    out : Path or str
+        The recording folder to write.
+    rig : Rig
+        The calibration; its camera names are the keys of ``videos``.
+    videos : mapping of str to Path
+        Camera name -> its video file or image folder.
+    signals_path : Path or str
+        The DAQ's CSV (see :func:`read_daq`).
+    rig_path : Path or str
+        Where ``rig`` came from, for messages.
+    daq : DaqSpec, optional
+        Columns, units and clock offset of the DAQ file.
+    fps : float, optional
+        Frame rate, frames/s; default: the videos' own (needed for image folders).
+    link : bool
+        Hard-link the videos into the folder instead of copying them (same file system only).
+    markers : MarkerSpec, optional
+        The markers' appearance (default: green 5 mm disks, as ``synth`` writes).
+    overwrite : bool
+        Replace an earlier recording's files in ``out``.
+
+    Returns
+    -------
+    Recording
+        The written recording, loaded and validated as ``heart-tracker info`` loads it (the
+        caller closes it).
+
+    Raises
+    ------
+    RecordingError
+        An input at fault, naming its file; nothing is written.
+    core.errors.OutputError
+        ``out`` cannot be written (exists without ``overwrite``, ...); nothing is written.
+    """
+    out = Path(out)
+    daq = daq or DaqSpec()
+    markers = markers or MarkerSpec()
+    check_output(out, overwrite)
+    check_names(rig, list(videos), rig_path)
+    probes = [probe_frames(n, p) for n, p in videos.items()]
+    order = {n: i for i, n in enumerate(rig.names)}
+    check_frames(rig, probes)
+    probes.sort(key=lambda f: order[f.name])
+    frame_count = probes[0].frame_count
+    rate = _frame_rate(probes, fps)
+    names = [_frames_name(f.name, i, f.path) for i, f in enumerate(probes)]
+    if len(set(names)) != len(names):
+        names = [f"cam{i}" + ("" if f.path.is_dir() else f.path.suffix.lower())
+                 for i, f in enumerate(probes)]
+    owned = (RECORDING_JSON, DEFAULT_SIGNALS, *names)
+    need = 0 if link else sum(_size(f.path) for f in probes)
+    staged = StagedOutput(out, option="--out folder", owned=owned, overwrite=overwrite,
+                          need_bytes=int(need * 1.05), files_only=False)
+    staged.check()
+    signals_path = Path(signals_path)
+    samples = read_daq(signals_path, daq)
+    frame_time = daq.offset_s + np.arange(frame_count) / rate
+    resampled = resample(samples, frame_time, max_gap_s=daq.max_gap_s, where=signals_path)
+    signals = Signals(frame=np.arange(frame_count, dtype=np.int64), time_s=frame_time,
+                      pressure_kpa=resampled.get(PRESSURE_COLUMN,
+                                                 np.full(frame_count, np.nan)),
+                      ecg_mv=resampled.get(ECG_COLUMN))
+    cameras = [_with_frames(rig.camera(f.name), n) for f, n in zip(probes, names, strict=True)]
+    meta = {
+        "format": FORMAT_NAME, "version": FORMAT_VERSION, "units": "mm",
+        "fps": rate, "frame_count": frame_count,
+        "cameras": [c.to_json() for c in cameras],
+        "signals": DEFAULT_SIGNALS,
+        "markers": {"diameter_mm": markers.diameter_mm, "hsv_min": list(markers.hsv_min),
+                    "hsv_max": list(markers.hsv_max)},
+        "assembled": json_safe({
+            "rig": Path(rig_path).name,
+            "world_frame": rig.world_frame,
+            "videos": {f.name: f.path.name for f in probes},
+            "signals": signals_path.name,
+            "columns": samples.sources,
+            "scales": dict(daq.scales),
+            "offset_s": daq.offset_s,
+            "time_unit": daq.time_unit,
+        }),
+    }
+    with staged:
+        for f, n in zip(probes, names, strict=True):
+            _place(f.path, staged.path(n), link)
+        write_signals(staged.path(DEFAULT_SIGNALS), signals)
+        write_json(staged.path(RECORDING_JSON), meta)
+        try:
+            load_recording(staged.path()).close()  # validated as info does, before the move
+        except RecordingError as e:
+            raise RecordingError(_public(e.path, staged.path(), out), e.problem) from None
+        staged.commit()
+    return load_recording(out)
+
+
+def _public(path: Path | None, stage: Path, out: Path) -> Path | None:
+    if path is None:
+        return None
+    try:
+        return out / Path(path).relative_to(stage.resolve())
+    except ValueError:
+        return path
+
+
+def _frame_rate(probes: Sequence[FrameInput], fps: float | None) -> float:
+    if fps is not None:
+        if not FPS_RANGE[0] <= fps <= FPS_RANGE[1]:
+            raise RecordingError(None, f"--fps must lie in {FPS_RANGE[0]:g}..{FPS_RANGE[1]:g} "
+                                       f"frames/s, got {fps:g}")
+        return float(fps)
+    rates = {f.name: f.fps for f in probes}
+    lacking = [f for f in probes if f.fps is None]
+    if lacking:
+        raise RecordingError(lacking[0].path, f"camera {lacking[0].name!r}: gives no frame "
+                                              "rate (an image folder, or a video without "
+                                              "one); give it with --fps")
+    values = [float(v) for v in rates.values() if v is not None]
+    if max(values) - min(values) > 1e-3 * max(values):
+        shown = ", ".join(f"{n}: {v:g}" for n, v in rates.items())
+        raise RecordingError(probes[0].path, f"the videos have different frame rates "
+                                             f"({shown}); give the true one with --fps")
+    return values[0]
+
+
+def _with_frames(cam: CameraCalibration, frames: str) -> CameraCalibration:
+    import dataclasses
+
+    return dataclasses.replace(cam, frames=frames)
+
+
+def _size(path: Path) -> int:
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.iterdir() if p.is_file())
+    return path.stat().st_size
+
+
+def _place(src: Path, dst: Path, link: bool) -> None:
+    """Copy (or hard-link) a video file or an image folder's images to ``dst``."""
+    files = [src] if not src.is_dir() else sorted(
+        p for p in src.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    if src.is_dir():
+        dst.mkdir()
+    for f in files:
+        target = dst if not src.is_dir() else dst / f.name
+        if link:
+            try:
+                os.link(f, target)
+            except OSError as e:
+                if e.errno in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP):
+                    raise OutputError(target, f"cannot hard-link {f} here "
+                                              f"({one_line(e.strerror or str(e))}): --link "
+                                              "needs the videos and --out on one file system; "
+                                              "leave out --link to copy them") from None
+                raise
+        else:
+            shutil.copyfile(f, target)
+
+
+__all__ = ["SIGNAL_TARGETS", "TIME_COLUMN_NAMES", "TIME_UNITS", "DaqSignals", "DaqSpec",
+           "FrameInput", "assemble_recording", "check_frames", "check_names", "check_output",
+           "probe_frames", "read_daq", "resample"]
