@@ -404,6 +404,8 @@ class _Storage:
 def _read_opencv(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any], str]:
     fs = _Storage(path)
     names = fs.values.get("camera_names")
+    if isinstance(names, str):  # a sequence of one string reads back as the string (XML)
+        names = [names]
     calibration: dict[str, Any] = {"imported_from": "OpenCV FileStorage", "file": path.name}
     for key in ("rms", "avg_reprojection_error", "reprojection_error"):
         if isinstance(fs.values.get(key), float):
