@@ -87,7 +87,7 @@ def _cmd_rig_import(args: argparse.Namespace) -> int:
     import dataclasses
 
     from core.data.output import StagedOutput
-    from core.data.rig import Rig, save_rig
+    from core.data.rig import Rig, check_rig_cameras, save_rig
     from core.data.rig_formats import ImportOptions, read_rig_file
 
     StagedOutput(args.out, option="--out file", kind="file", overwrite=args.overwrite).check()
@@ -96,7 +96,10 @@ def _cmd_rig_import(args: argparse.Namespace) -> int:
                                 "rename them in a second rig import")
     opts = ImportOptions(size=args.size, units_mm=args.units_mm, names=args.names)
     rigs = [read_rig_file(Path(f), args.fmt, opts) for f in args.files]
-    cameras = [c for r in rigs for c in r.cameras]
+    cameras = []
+    for f, r in zip(args.files, rigs, strict=True):
+        cameras += r.cameras
+        check_rig_cameras(cameras, f)  # names the file whose camera clashes with the others'
     rig = rigs[0] if len(rigs) == 1 else Rig(
         tuple(cameras), {"imported_from": [r.calibration for r in rigs]},
         "the world frames of the files, taken to be one")

@@ -156,3 +156,27 @@ def test_assemble_bad_input_is_one_line(synthetic: Path, tmp_path: Path,
     assert sorted(p.name for p in tmp_path.rglob("*")) == before
     meta = json.loads((synthetic / "recording.json").read_text())
     assert meta["format"] == "heart-recording"  # the source is untouched
+
+
+def test_single_camera_files_with_poses_make_one_rig(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]
+                                                    ) -> None:
+    from core.data.rig import Rig
+    from core.data.rig_formats import export_rig
+    from tests.data.test_rig import make_rig
+
+    cams = make_rig(3, seed=21)
+    files = [str(export_rig(Rig((c,)), tmp_path / f"{c.name}.yml", "opencv")) for c in cams]
+    assert main(["rig", "import", *files, "--out", str(tmp_path / "rig.json")]) == 0
+    capsys.readouterr()
+    assert_same_cameras(load_rig(tmp_path / "rig.json").cameras, cams, tol=1e-9)
+    # without their poses, three single-camera files are three cameras at one place
+    (tmp_path / "a.yml").write_text(
+        (tmp_path / "cam0.yml").read_text().split("R: !!opencv-matrix")[0])
+    (tmp_path / "b.yml").write_text(
+        (tmp_path / "cam1.yml").read_text().split("R: !!opencv-matrix")[0].replace(
+            "cam1", "b"))
+    assert main(["rig", "import", str(tmp_path / "a.yml"), str(tmp_path / "b.yml"), "--out",
+                 str(tmp_path / "rig2.json")]) == 2
+    error_line(capsys, "b.yml", "'cam0' and 'b' sit at the same place")
+    assert not (tmp_path / "rig2.json").exists()
