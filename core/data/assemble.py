@@ -27,7 +27,15 @@ from pathlib import Path
 import numpy as np
 
 from core.data.calibration import CameraCalibration
-from core.data.checks import FPS_RANGE, TIME_MAX_S, csv_rows, one_line, os_reason
+from core.data.checks import (
+    ECG_RANGE_MV,
+    FPS_RANGE,
+    PRESSURE_RANGE_KPA,
+    TIME_MAX_S,
+    csv_rows,
+    one_line,
+    os_reason,
+)
 from core.data.frames import IMAGE_SUFFIXES, ImageFolderFrames, VideoFrames
 from core.data.output import StagedOutput, json_safe, write_json
 from core.data.recording import (
@@ -432,6 +440,7 @@ def assemble_recording(
     samples = read_daq(signals_path, daq)
     frame_time = daq.offset_s + np.arange(frame_count) / rate
     resampled = resample(samples, frame_time, max_gap_s=daq.max_gap_s, where=signals_path)
+    _check_ranges(resampled, samples.sources, signals_path)
     signals = Signals(frame=np.arange(frame_count, dtype=np.int64), time_s=frame_time,
                       pressure_kpa=resampled.get(PRESSURE_COLUMN,
                                                  np.full(frame_count, np.nan)),
@@ -466,6 +475,22 @@ def assemble_recording(
             raise RecordingError(_public(e.path, staged.path(), out), e.problem) from None
         staged.commit()
     return load_recording(out)
+
+
+def _check_ranges(values: Mapping[str, np.ndarray], sources: Mapping[str, str],
+                  where: Path) -> None:
+    """Refuse signals outside the recording's plausible ranges, naming the DAQ column."""
+    ranges = {PRESSURE_COLUMN: (PRESSURE_RANGE_KPA, "kPa", "0.133322 for mmHg"),
+              ECG_COLUMN: (ECG_RANGE_MV, "mV", "1000 for V")}
+    for target, v in values.items():
+        (lo, hi), unit, example = ranges[target]
+        ok = v[np.isfinite(v)]
+        bad = ok[(ok < lo) | (ok > hi)]
+        if bad.size:
+            raise RecordingError(where, f"column {sources[target]!r} as {target}: {bad[0]:g} "
+                                        f"lies outside the plausible range {lo:g}..{hi:g} "
+                                        f"{unit}; check its unit (--scale {target}=F, e.g. "
+                                        f"{example})")
 
 
 def _public(path: Path | None, stage: Path, out: Path) -> Path | None:

@@ -250,8 +250,9 @@ def _read_anipose(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any], str
         if np.any(size != np.round(size)):
             raise RecordingError(path, f"{where} size must be two integers [width, height]")
         rvec = _numbers(t["rotation"], (3,), f"{where} rotation", path)
+        name = t.get("name", key)
         cams.append({
-            "name": t.get("name", key),
+            "name": str(name) if isinstance(name, int) and not isinstance(name, bool) else name,
             "width": int(size[0]), "height": int(size[1]),
             "K": _numbers(t["matrix"], (3, 3), f"{where} matrix", path).tolist(),
             "dist": _numbers(t.get("distortions", []), None, f"{where} distortions",

@@ -142,6 +142,7 @@ def test_resample_refuses_frames_outside_the_samples() -> None:
     ("column", "has no column 'Pressure'", "daq.csv"),
     ("cover", "signals must cover every frame", "daq.csv"),
     ("missing video", "no such video file", "nope.mp4"),
+    ("unit", "'P_mmHg' as pressure_kpa: 90000 lies outside the plausible range", "daq.csv"),
     ("two cameras only", "a recording has 2 or 3 cameras", "rig4.json"),
 ])
 def test_bad_input_is_named_and_nothing_is_written(lab: dict[str, Path], tmp_path: Path,
@@ -161,6 +162,8 @@ def test_bad_input_is_named_and_nothing_is_written(lab: dict[str, Path], tmp_pat
         spec = DaqSpec(columns={"pressure_kpa": "Pressure"})
     elif case == "cover":
         spec = _spec(offset_s=0.8)
+    elif case == "unit":
+        spec = DaqSpec(columns={"pressure_kpa": "P_mmHg"}, scales={"pressure_kpa": 1000.0})
     elif case == "missing video":
         videos["cam0"] = tmp_path / "nope.mp4"
     elif case == "two cameras only":
