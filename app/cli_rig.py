@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import math
 import re
-from pathlib import Path
 from typing import Any
 
 from core.errors import HeartTrackerError
@@ -87,22 +86,12 @@ def _cmd_rig_import(args: argparse.Namespace) -> int:
     import dataclasses
 
     from core.data.output import StagedOutput
-    from core.data.rig import Rig, check_rig_cameras, save_rig
-    from core.data.rig_formats import ImportOptions, read_rig_file
+    from core.data.rig import save_rig
+    from core.data.rig_formats import ImportOptions, read_rig_files
 
     StagedOutput(args.out, option="--out file", kind="file", overwrite=args.overwrite).check()
-    if args.names and len(args.files) > 1:
-        raise HeartTrackerError("--names renames the cameras of one file; with several files, "
-                                "rename them in a second rig import")
     opts = ImportOptions(size=args.size, units_mm=args.units_mm, names=args.names)
-    rigs = [read_rig_file(Path(f), args.fmt, opts) for f in args.files]
-    cameras = []
-    for f, r in zip(args.files, rigs, strict=True):
-        cameras += r.cameras
-        check_rig_cameras(cameras, f)  # names the file whose camera clashes with the others'
-    rig = rigs[0] if len(rigs) == 1 else Rig(
-        tuple(cameras), {"imported_from": [r.calibration for r in rigs]},
-        "the world frames of the files, taken to be one")
+    rig = read_rig_files(args.files, args.fmt, opts)
     if args.cameras:
         missing = [n for n in args.cameras if n not in rig.names]
         if missing:

@@ -124,6 +124,71 @@ def read_rig_file(path: Path | str, fmt: str | None = None,
     fmt = fmt or guess_format(path)
     if fmt not in IMPORT_FORMATS:
         raise RecordingError(path, f"unknown format {fmt!r}; choose {', '.join(IMPORT_FORMATS)}")
+    _check_file(path)
+    if fmt == "rig":
+        rig = _read_json_rig(path)
+        if opts.units_mm != 1.0:
+            raise RecordingError(path, "is in mm already; --units-mm is for other tools' files")
+        return _finish([_camera_dict(c) for c in rig.cameras], rig.calibration,
+                       rig.world_frame, dataclasses.replace(opts, units_mm=1.0), path)
+    reader: Callable[[Path], tuple[list[dict[str, Any]], dict[str, Any], str]] = {
+        "anipose": _read_anipose, "opencv": _read_opencv, "p-matrices": _read_p_matrices,
+    }[fmt]
+    return _finish(*reader(path), opts, path)
+
+
+def read_rig_files(paths: Sequence[Path | str], fmt: str | None = None,
+                   options: ImportOptions | None = None) -> Rig:
+    """Several calibration files as one rig.
+
+    OpenCV files whose keys do not overlap are one calibration split in two (``intrinsics.yml``
+    with ``M1``/``D1``/``M2``/``D2`` and ``extrinsics.yml`` with ``R``/``T``, as OpenCV's
+    stereo sample writes them) and are read as one file. Otherwise each file gives its own
+    cameras (single-camera files with their poses, say), all in one world frame.
+
+    Raises
+    ------
+    RecordingError
+        Naming the file at fault (for cameras that clash, the file that brought the second).
+    """
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError("read_rig_files needs at least one file")
+    if len(paths) == 1:
+        return read_rig_file(paths[0], fmt, options)
+    opts = options or ImportOptions()
+    formats = [fmt or guess_format(p) for p in paths]
+    if all(f == "opencv" for f in formats):
+        for p in paths:
+            _check_file(p)
+        storages = [_Storage(p) for p in paths]
+        keys = [set(st.values) - _SHARED_KEYS for st in storages]
+        if all(not (keys[i] & keys[j]) for i in range(len(keys))
+               for j in range(i + 1, len(keys))):
+            merged = storages[0]
+            for st in storages[1:]:
+                merged.values.update(st.values)
+            return _finish(*_opencv_cameras(merged), opts, paths[-1])
+    if opts.names is not None:
+        raise RecordingError(paths[0], "--names renames the cameras of one file; with several "
+                                       "files, rename them in a second import")
+    cameras: list[CameraCalibration] = []
+    reports = []
+    for p, f in zip(paths, formats, strict=True):
+        rig = read_rig_file(p, f, opts)
+        cameras += rig.cameras
+        reports.append(rig.calibration)
+        check_rig_cameras(cameras, p)  # names the file whose camera clashes with the others'
+    return Rig(tuple(cameras), {"imported_from": reports},
+               "the world frames of the files, taken to be one")
+
+
+#: keys that two parts of one OpenCV calibration may both hold
+_SHARED_KEYS = frozenset({"calibration_time", "image_width", "image_height", "camera_names",
+                          "nframes", "nr_of_frames", "rms"})
+
+
+def _check_file(path: Path) -> None:
     if path.is_dir():
         raise RecordingError(path, "is a folder; give a calibration file")
     if not path.is_file():
@@ -135,24 +200,18 @@ def read_rig_file(path: Path | str, fmt: str | None = None,
     if size > MAX_FILE_BYTES:
         raise RecordingError(path, f"is {size} bytes; a calibration file is a few kilobytes "
                                    f"(at most {MAX_FILE_BYTES} are read)")
-    if fmt == "rig":
-        rig = _read_json_rig(path)
-        cams: list[dict[str, Any]] = [_camera_dict(c) for c in rig.cameras]
-        calibration, world = rig.calibration, rig.world_frame
-        if opts.units_mm != 1.0:
-            raise RecordingError(path, "is in mm already; --units-mm is for other tools' files")
-    else:
-        reader: Callable[[Path], tuple[list[dict[str, Any]], dict[str, Any], str]] = {
-            "anipose": _read_anipose, "opencv": _read_opencv, "p-matrices": _read_p_matrices,
-        }[fmt]
-        cams, calibration, world = reader(path)
-        for c in cams:
-            if "t" in c:
-                c["t"] = [float(x) * opts.units_mm for x in c["t"]]
-            elif "P" in c:
-                P = np.array(c["P"], dtype=float)
-                P[:, 3] *= opts.units_mm
-                c["P"] = P.tolist()
+
+
+def _finish(cams: list[dict[str, Any]], calibration: dict[str, Any] | None, world: str | None,
+            opts: ImportOptions, path: Path) -> Rig:
+    """Units, size and names applied to the cameras read, then the rig checked."""
+    for c in cams:
+        if "t" in c:
+            c["t"] = [float(x) * opts.units_mm for x in c["t"]]
+        elif "P" in c:
+            P = np.array(c["P"], dtype=float)
+            P[:, 3] *= opts.units_mm
+            c["P"] = P.tolist()
     _apply_size(cams, opts.size, path)
     if opts.names is not None:
         if len(opts.names) != len(cams):
@@ -403,7 +462,11 @@ class _Storage:
 
 
 def _read_opencv(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any], str]:
-    fs = _Storage(path)
+    return _opencv_cameras(_Storage(path))
+
+
+def _opencv_cameras(fs: _Storage) -> tuple[list[dict[str, Any]], dict[str, Any], str]:
+    path = fs.path
     names = fs.values.get("camera_names")
     if isinstance(names, str):  # a sequence of one string reads back as the string (XML)
         names = [names]
@@ -642,4 +705,5 @@ def _write_opencv(rig: Rig, target: Path) -> None:
 
 
 __all__ = ["EXPORT_FORMATS", "IMPORT_FORMATS", "OPENCV_SUFFIXES", "ImportOptions",
-           "anipose_text", "export_rig", "guess_format", "p_matrices_text", "read_rig_file"]
+           "anipose_text", "export_rig", "guess_format", "p_matrices_text", "read_rig_file",
+           "read_rig_files"]

@@ -338,3 +338,29 @@ def test_malformed_files_are_named(tmp_path: Path, name: str, text: str, message
     with pytest.raises(RecordingError, match=message) as e:
         read_rig_file(p)
     assert str(e.value).startswith(str(p)) and "\n" not in str(e.value)
+
+
+def test_opencv_stereo_sample_split_in_intrinsics_and_extrinsics(tmp_path: Path) -> None:
+    """OpenCV's stereo sample writes M1/D1/M2/D2 and R/T (with the rectification's R1, R2,
+    P1, P2) into two files; given together they are one calibration."""
+    import cv2
+
+    from core.data.rig_formats import ImportOptions, read_rig_file, read_rig_files
+
+    R, _ = cv2.Rodrigues(np.array([0.0, 0.3, 0.0]))
+    text = _STEREO_YML.format(r=", ".join(repr(float(x)) for x in R.ravel()))
+    head, rest = text.split("R: !!opencv-matrix")
+    intr = tmp_path / "intrinsics.yml"
+    intr.write_text(head)
+    extr = tmp_path / "extrinsics.yml"
+    rect = "R1: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 1, 0, 0, 0, 1, " \
+           "0, 0, 0, 1 ]\n"
+    extr.write_text("%YAML:1.0\n---\nR: !!opencv-matrix" + rest + rect)
+    opts = ImportOptions(size=(640, 480))
+    with pytest.raises(RecordingError, match="not R and T"):
+        read_rig_file(intr, options=opts)
+    rig = read_rig_files([intr, extr], options=opts)
+    assert rig.names == ("cam0", "cam1")
+    np.testing.assert_allclose(rig.cameras[1].R, R, atol=1e-15)
+    np.testing.assert_allclose(rig.cameras[1].t, [-6.0, 0.1, 0.2])
+    np.testing.assert_allclose(rig.cameras[0].K[0], [800.0, 0.0, 319.5])
