@@ -146,7 +146,9 @@ def _cmd_assemble(args: argparse.Namespace) -> int:
     _check_markers(markers)
     rig = load_rig(args.rig)
     rec = assemble_recording(args.out, rig, videos, args.signals, rig_path=args.rig, daq=daq,
-                             fps=args.fps, link=args.link, markers=markers,
+                             fps=args.fps, frame_times=args.frame_times,
+                             frame_times_unit=args.frame_times_unit, link=args.link,
+                             markers=markers,
                              overwrite=args.overwrite)
     try:
         print(rec.summary())
@@ -240,7 +242,8 @@ def add_parser(sub: Any) -> None:
                                    "per camera and the DAQ's CSV, whose signals are "
                                    "interpolated onto the frame times; then validate it as "
                                    "'info' does and print its summary. Frame k was taken at "
-                                   "DAQ time OFFSET + k / FPS.")
+                                   "DAQ time OFFSET + k / FPS, or OFFSET + its timestamp in "
+                                   "--frame-times.")
     s.add_argument("--rig", required=True, help="the rig file (rig.json)")
     s.add_argument("--video", action="append", type=_pair, default=[], metavar="NAME=PATH",
                    required=True,
@@ -260,12 +263,18 @@ def add_parser(sub: Any) -> None:
                         f"{', '.join(TIME_COLUMN_NAMES)})")
     s.add_argument("--time-unit", choices=tuple(TIME_UNITS), default="s",
                    help="unit of the time column (default s)")
+    s.add_argument("--frame-times", default=None, metavar="FILE",
+                   help="the frames' own timestamps: a CSV with a time column and one row "
+                        "per frame, on the cameras' clock (default: evenly spaced, k / FPS)")
+    s.add_argument("--frame-times-unit", choices=tuple(TIME_UNITS), default="s",
+                   help="unit of the frame times (default s)")
     s.add_argument("--offset-s", type=_number, default=0.0, metavar="S",
-                   help="the DAQ clock's reading at frame 0, s (default 0: both clocks start "
-                        "together)")
+                   help="the DAQ's clock minus the cameras' clock, s; without --frame-times "
+                        "the DAQ clock's reading at the first frame (default 0: both clocks "
+                        "start together)")
     s.add_argument("--fps", type=_positive, default=None, metavar="F",
-                   help="frame rate, frames/s (default: the videos'; needed for image "
-                        "folders)")
+                   help="frame rate, frames/s (default: from --frame-times, else the "
+                        "videos'; needed for image folders)")
     s.add_argument("--max-gap-s", type=_positive, default=None, metavar="S",
                    help="longest gap between DAQ samples bridged by interpolation; frames in "
                         "a longer one get no sample (default: ten sampling intervals)")

@@ -1,11 +1,13 @@
 """A recording folder made from a lab's own files: a rig, one video per camera, a DAQ's CSV.
 
 The DAQ (the acquisition that samples heart pressure and ECG) runs on its own clock and at
-its own rate. Frame ``k`` of the videos was taken at DAQ time ``offset_s + k / fps``
-(``offset_s``: the DAQ's clock reading at frame 0); each signal is linearly interpolated
-from the DAQ's samples onto those times, and ``signals.csv`` gets the frame times on the DAQ
-clock. A frame whose two neighbouring samples lie more than ``max_gap_s`` apart gets an
-empty field (a missing sample); frames outside the DAQ's time span are refused.
+its own rate. Frame ``k`` of the videos was taken at DAQ time ``offset_s + c_k``, where
+``c_k`` is the frame's time on the cameras' clock: its timestamp from a frame times file, or
+``k / fps`` (0 at the first frame; ``offset_s`` is then the DAQ clock's reading at frame 0).
+Each signal is linearly interpolated from the DAQ's samples onto those times, and
+``signals.csv`` gets the frame times on the DAQ clock. A frame whose two neighbouring samples
+lie more than ``max_gap_s`` apart gets an empty field (a missing sample); frames outside the
+DAQ's time span are refused.
 
 Everything is written into a staging folder, then validated as ``heart-tracker info`` does
 (:func:`core.data.recording.load_recording`), and only then moved into place, so a refused
@@ -78,7 +80,8 @@ class DaqSpec:
     time_unit : {"s", "ms", "us", "ns", "min"}
         The unit of the time column.
     offset_s : float
-        The DAQ clock's reading at frame 0, s.
+        The DAQ's clock minus the cameras', s: without frame timestamps, the DAQ clock's
+        reading at frame 0.
     max_gap_s : float or None
         Longest stretch between two samples bridged by interpolation, s; None: ten times
         the median sampling interval.
@@ -124,20 +127,13 @@ class DaqSignals:
     sources: dict[str, str]
 
 
-def read_daq(path: Path | str, spec: DaqSpec) -> DaqSignals:
-    """Read the DAQ's CSV (a header row, then one row per sample).
-
-    Raises
-    ------
-    RecordingError
-        Naming the file (and line) at fault: no such column, a field that is not a number,
-        times that do not increase.
-    """
-    path = Path(path)
+def _read_table(path: Path, time_column: str | None, time_unit: str, what: str
+                ) -> tuple[list[str], list[tuple[int, list[str]]], np.ndarray]:
+    """A CSV's header, its data rows (with line numbers) and its time column in s, checked:
+    every time a number, increasing."""
     try:
         if not path.is_file():
-            raise RecordingError(path, "no such signals file (a CSV with a time column and "
-                                       "value columns)")
+            raise RecordingError(path, f"no such {what}")
         size = path.stat().st_size
         if size > _MAX_DAQ_BYTES:
             raise RecordingError(path, f"is {size} bytes; at most {_MAX_DAQ_BYTES} are read")
@@ -152,36 +148,23 @@ def read_daq(path: Path | str, spec: DaqSpec) -> DaqSignals:
                                    "CSV") from None
     rows = csv_rows(text, path)
     if len(rows) < 3:
-        raise RecordingError(path, "needs a header row and at least two samples")
+        raise RecordingError(path, "needs a header row and at least two rows of numbers")
     header = [h.strip() for h in rows[0][1]]
     dup = sorted({h for h in header if h and header.count(h) > 1})
     if dup:
         raise RecordingError(path, f"header names column(s) {dup} more than once")
-    shown = ", ".join(repr(h) for h in header[:12]) + (", ..." if len(header) > 12 else "")
-
-    def index(name: str, option: str) -> int:
-        if name not in header:
-            raise RecordingError(path, f"has no column {name!r} ({option}); its columns are "
-                                       f"{shown}")
-        return header.index(name)
-
-    if spec.time_column is not None:
-        i_time = index(spec.time_column, "--time-column")
+    if time_column is not None:
+        i_time = column_index(header, time_column, "--time-column", path)
     else:
         lower = [h.lower() for h in header]
         found = [lower.index(n) for n in TIME_COLUMN_NAMES if n in lower]
         if not found:
             raise RecordingError(path, f"has no time column ({', '.join(TIME_COLUMN_NAMES)}); "
-                                       f"name it with --time-column (its columns are {shown})")
+                                       f"name it with --time-column (its columns are "
+                                       f"{_columns(header)})")
         i_time = found[0]
-    sources = dict(spec.columns)
-    if not sources:
-        sources = {t: t for t in SIGNAL_TARGETS if t in header}
-    cols = {t: index(name, f"--column {t}={name}") for t, name in sources.items()}
     body = rows[1:]
-    n = len(body)
-    time = np.empty(n)
-    values = {t: np.full(n, np.nan) for t in cols}
+    time = np.empty(len(body))
     for k, (line, r) in enumerate(body):
         if len(r) != len(header):
             raise RecordingError(path, f"line {line}: {len(r)} fields, the header has "
@@ -190,7 +173,49 @@ def read_daq(path: Path | str, spec: DaqSpec) -> DaqSignals:
         if not _NUMBER.fullmatch(t_txt):
             raise RecordingError(path, f"line {line}: time {t_txt[:40]!r} is not a number "
                                        f"(column {header[i_time]!r})")
-        time[k] = float(t_txt) * TIME_UNITS[spec.time_unit]
+        time[k] = float(t_txt) * TIME_UNITS[time_unit]
+    if not np.all(np.isfinite(time)) or np.abs(time).max() > TIME_MAX_S:
+        raise RecordingError(path, f"times must be finite and within {TIME_MAX_S:g} s")
+    step = np.diff(time)
+    if np.any(step <= 0):
+        bad = int(np.flatnonzero(step <= 0)[0]) + 1
+        raise RecordingError(path, f"line {body[bad][0]}: time {header[i_time]} must increase "
+                                   "from row to row")
+    return header, body, time
+
+
+def _columns(header: Sequence[str]) -> str:
+    return ", ".join(repr(h) for h in header[:12]) + (", ..." if len(header) > 12 else "")
+
+
+def column_index(header: Sequence[str], name: str, option: str, path: Path) -> int:
+    """The index of column ``name`` (RecordingError naming ``option`` and the columns)."""
+    if name not in header:
+        raise RecordingError(path, f"has no column {name!r} ({option}); its columns are "
+                                   f"{_columns(header)}")
+    return list(header).index(name)
+
+
+def read_daq(path: Path | str, spec: DaqSpec) -> DaqSignals:
+    """Read the DAQ's CSV (a header row, then one row per sample).
+
+    Raises
+    ------
+    RecordingError
+        Naming the file (and line) at fault: no such column, a field that is not a number,
+        times that do not increase.
+    """
+    path = Path(path)
+    header, body, time = _read_table(path, spec.time_column, spec.time_unit,
+                                     "signals file (a CSV with a time column and value "
+                                     "columns)")
+    sources = dict(spec.columns)
+    if not sources:
+        sources = {t: t for t in SIGNAL_TARGETS if t in header}
+    cols = {t: column_index(header, name, f"--column {t}={name}", path)
+            for t, name in sources.items()}
+    values = {t: np.full(len(body), np.nan) for t in cols}
+    for k, (line, r) in enumerate(body):
         for target, i in cols.items():
             v = r[i].strip()
             if not v:
@@ -200,18 +225,32 @@ def read_daq(path: Path | str, spec: DaqSpec) -> DaqSignals:
                                            "number (leave the field empty for a missing "
                                            "sample)")
             values[target][k] = float(v) * spec.scales.get(target, 1.0)
-    if not np.all(np.isfinite(time)) or np.abs(time).max() > TIME_MAX_S:
-        raise RecordingError(path, f"times must be finite and within {TIME_MAX_S:g} s")
-    step = np.diff(time)
-    if np.any(step <= 0):
-        bad = int(np.flatnonzero(step <= 0)[0]) + 1
-        raise RecordingError(path, f"line {body[bad][0]}: time {header[i_time]} must increase "
-                                   "from sample to sample")
     for target, v in values.items():
         if not np.isfinite(v).any():
             raise RecordingError(path, f"column {sources[target]!r} ({target}) holds no "
                                        "sample")
     return DaqSignals(time_s=time, values=values, sources=sources)
+
+
+def read_frame_times(path: Path | str, *, time_column: str | None = None,
+                     time_unit: str = "s") -> np.ndarray:
+    """The frames' own timestamps: a CSV with a header and one row per frame.
+
+    Returns
+    -------
+    (T,) float64
+        Frame times, s, increasing (on the cameras' clock; ``offset_s`` maps it to the
+        DAQ's).
+
+    Raises
+    ------
+    RecordingError
+        Naming the file and line at fault.
+    """
+    if time_unit not in TIME_UNITS:
+        raise ValueError(f"time unit must be one of {', '.join(TIME_UNITS)}")
+    return _read_table(Path(path), time_column, time_unit,
+                       "frame times file (a CSV with a time column, one row per frame)")[2]
 
 
 def resample(daq: DaqSignals, frame_time_s: np.ndarray, *, max_gap_s: float | None = None,
@@ -374,6 +413,8 @@ def assemble_recording(
     rig_path: Path | str = "rig.json",
     daq: DaqSpec | None = None,
     fps: float | None = None,
+    frame_times: Path | str | None = None,
+    frame_times_unit: str = "s",
     link: bool = False,
     markers: MarkerSpec | None = None,
     overwrite: bool = False,
@@ -395,7 +436,14 @@ def assemble_recording(
     daq : DaqSpec, optional
         Columns, units and clock offset of the DAQ file.
     fps : float, optional
-        Frame rate, frames/s; default: the videos' own (needed for image folders).
+        Frame rate, frames/s; default: from ``frame_times``, else the videos' own (needed
+        for image folders).
+    frame_times : Path or str, optional
+        The frames' own timestamps (see :func:`read_frame_times`), one per frame, on the
+        cameras' clock: frame ``k`` was taken at DAQ time ``offset_s + frame_times[k]``.
+        Default: evenly spaced, ``k / fps``.
+    frame_times_unit : {"s", "ms", "us", "ns", "min"}
+        Unit of the frame times.
     link : bool
         Hard-link the videos into the folder instead of copying them (same file system only).
     markers : MarkerSpec, optional
@@ -426,7 +474,15 @@ def assemble_recording(
     check_frames(rig, probes)
     probes.sort(key=lambda f: order[f.name])
     frame_count = probes[0].frame_count
-    rate = _frame_rate(probes, fps)
+    stamps = None
+    if frame_times is not None:
+        stamps = read_frame_times(frame_times, time_unit=frame_times_unit)
+        if stamps.size != frame_count:
+            raise RecordingError(frame_times, f"holds {stamps.size} frame times, the videos "
+                                              f"{frame_count} frames; give one time per frame")
+        rate = _stamped_rate(stamps, fps, Path(frame_times))
+    else:
+        rate = _frame_rate(probes, fps)
     names = [_frames_name(f.name, i, f.path) for i, f in enumerate(probes)]
     if len(set(names)) != len(names):
         names = [f"cam{i}" + ("" if f.path.is_dir() else f.path.suffix.lower())
@@ -438,7 +494,7 @@ def assemble_recording(
     staged.check()
     signals_path = Path(signals_path)
     samples = read_daq(signals_path, daq)
-    frame_time = daq.offset_s + np.arange(frame_count) / rate
+    frame_time = daq.offset_s + (np.arange(frame_count) / rate if stamps is None else stamps)
     resampled = resample(samples, frame_time, max_gap_s=daq.max_gap_s, where=signals_path)
     _check_ranges(resampled, samples.sources, signals_path)
     signals = Signals(frame=np.arange(frame_count, dtype=np.int64), time_s=frame_time,
@@ -462,6 +518,7 @@ def assemble_recording(
             "scales": dict(daq.scales),
             "offset_s": daq.offset_s,
             "time_unit": daq.time_unit,
+            "frame_times": None if frame_times is None else Path(frame_times).name,
         }),
     }
     with staged:
@@ -522,6 +579,29 @@ def _frame_rate(probes: Sequence[FrameInput], fps: float | None) -> float:
     return values[0]
 
 
+def _stamped_rate(stamps: np.ndarray, fps: float | None, where: Path) -> float:
+    """The frame rate of timestamped frames: their mean rate, or ``fps`` if they agree."""
+    from core.data.checks import FPS_TIME_TOLERANCE
+
+    if stamps.size < 2:
+        if fps is None:
+            raise RecordingError(where, "one frame has no frame rate; give it with --fps")
+        return _frame_rate([], fps)
+    span = float(stamps[-1] - stamps[0])
+    measured = (stamps.size - 1) / span
+    if fps is None:
+        if not FPS_RANGE[0] <= measured <= FPS_RANGE[1]:
+            raise RecordingError(where, f"the frame times give {measured:g} frames/s; check "
+                                        "their unit (--frame-times-unit)")
+        return measured
+    expected = (stamps.size - 1) / fps
+    if abs(span - expected) > FPS_TIME_TOLERANCE * expected + 1.0 / fps:
+        raise RecordingError(where, f"the frame times span {span:.6g} s over {stamps.size} "
+                                    f"frames ({measured:.6g} fps), but --fps says {fps:g}; "
+                                    "correct the one that is wrong")
+    return _frame_rate([], fps)
+
+
 def _with_frames(cam: CameraCalibration, frames: str) -> CameraCalibration:
     import dataclasses
 
@@ -558,4 +638,4 @@ def _place(src: Path, dst: Path, link: bool) -> None:
 
 __all__ = ["SIGNAL_TARGETS", "TIME_COLUMN_NAMES", "TIME_UNITS", "DaqSignals", "DaqSpec",
            "FrameInput", "assemble_recording", "check_frames", "check_names", "check_output",
-           "probe_frames", "read_daq", "resample"]
+           "probe_frames", "read_daq", "read_frame_times", "resample"]

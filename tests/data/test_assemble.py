@@ -206,3 +206,31 @@ def test_read_daq_refuses_bad_rows(tmp_path: Path) -> None:
         read_daq(p, DaqSpec())
     d = read_daq(p, DaqSpec(time_column="clock", time_unit="ms"))
     np.testing.assert_allclose(d.time_s, [0.0, 0.001])
+
+
+def test_frame_timestamps_place_the_frames_on_the_daq_clock(lab: dict[str, Path],
+                                                            tmp_path: Path) -> None:
+    # a camera clock in ms with jitter (about 25 fps), 200 ms behind the DAQ's
+    rng = np.random.default_rng(11)
+    stamps_ms = 100.0 + 40.0 * np.arange(8) + rng.uniform(-3, 3, size=8)
+    (tmp_path / "frames.csv").write_text(
+        "frame,timestamp\n" + "".join(f"{k},{t:.3f}\n" for k, t in enumerate(stamps_ms)))
+    rig = load_rig(lab["rig"])
+    rec = assemble_recording(tmp_path / "rec", rig, _videos(lab), lab["daq"], daq=_spec(
+        offset_s=0.2), frame_times=tmp_path / "frames.csv", frame_times_unit="ms")
+    rec.close()
+    t = 0.2 + np.round(stamps_ms, 3) / 1000.0
+    np.testing.assert_allclose(rec.signals.time_s, t, atol=1e-6)
+    np.testing.assert_allclose(rec.signals.pressure_kpa, 0.133322 * (90 + 20 * t), atol=1e-6)
+    assert rec.fps == pytest.approx(7 / (t[-1] - t[0]))
+    assert rec.metadata["assembled"]["frame_times"] == "frames.csv"
+    # one time too few, or an --fps the timestamps contradict: refused, naming the file
+    (tmp_path / "seven.csv").write_text("t\n" + "".join(f"{x}\n" for x in stamps_ms[:7]))
+    with pytest.raises(RecordingError, match="seven.csv: holds 7 frame times"):
+        assemble_recording(tmp_path / "rec2", rig, _videos(lab), lab["daq"], daq=_spec(),
+                           frame_times=tmp_path / "seven.csv", frame_times_unit="ms")
+    with pytest.raises(RecordingError, match="frames.csv: the frame times span .* --fps says 50"):
+        assemble_recording(tmp_path / "rec2", rig, _videos(lab), lab["daq"], daq=_spec(),
+                           fps=50.0, frame_times=tmp_path / "frames.csv",
+                           frame_times_unit="ms")
+    assert not (tmp_path / "rec2").exists()
