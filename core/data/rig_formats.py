@@ -388,11 +388,8 @@ class _Storage:
             fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_FORMAT_AUTO)
             opened = fs.isOpened()
         except (cv2.error, SystemError) as e:
-            msg = str(e.__cause__ or e)
-            m = re.search(r"\(-\d+:[^)]*\)\s*(.*)", msg)
-            detail = one_line(m.group(1) if m else msg).replace(str(path), path.name)
-            raise RecordingError(path, f"not a valid OpenCV FileStorage file ({detail[:160]})") \
-                from None
+            raise RecordingError(path, f"not a valid OpenCV FileStorage file "
+                                       f"({_cv_message(e, path)})") from None
         if not opened:
             raise RecordingError(path, "OpenCV cannot read it as a FileStorage file (YAML or "
                                        "XML as cv2.FileStorage writes it)")
@@ -400,10 +397,16 @@ class _Storage:
         self.values: dict[str, Any] = {}
         try:
             root = fs.root()
+            if not root.isMap():
+                raise RecordingError(path, "its top level must map names to values (K1: ..., "
+                                           "D1: ..., or camera_matrix: ...)")
             for key in root.keys():
                 node = root.getNode(key)
                 if node.isMap() and node.getNode("data").isSeq():
-                    self.values[key] = np.asarray(node.mat(), dtype=np.float64)
+                    m = node.mat()
+                    if m is None:
+                        raise ValueError(f"{key} is not a readable matrix")
+                    self.values[key] = np.asarray(m, dtype=np.float64)
                 elif node.isReal() or node.isInt():
                     self.values[key] = float(node.real())
                 elif node.isString():
@@ -414,9 +417,9 @@ class _Storage:
                         self.values[key] = [x.string() for x in items]
                     elif all(x.isReal() or x.isInt() for x in items):
                         self.values[key] = np.array([x.real() for x in items])
-        except (cv2.error, SystemError) as e:
+        except (cv2.error, SystemError, TypeError, ValueError) as e:
             raise RecordingError(path, f"not a valid OpenCV FileStorage file "
-                                       f"({one_line(str(e))[:160]})") from None
+                                       f"({_cv_message(e, path)})") from None
         finally:
             fs.release()
 
@@ -430,6 +433,8 @@ class _Storage:
         if not isinstance(value, np.ndarray):
             raise RecordingError(self.path, f"{key} must be a matrix (!!opencv-matrix)")
         arr = value.reshape(-1) if shape is None or len(shape) == 1 else value
+        if not np.all(np.isfinite(arr)):
+            raise RecordingError(self.path, f"{key} holds a non-finite number")
         if shape is not None and len(shape) == 1:
             if arr.size != shape[0]:
                 raise RecordingError(self.path, f"{key} must hold {shape[0]} numbers, found "
@@ -438,8 +443,6 @@ class _Storage:
         if shape is not None and arr.shape != shape:
             raise RecordingError(self.path, f"{key} must be {'x'.join(map(str, shape))}, found "
                                             f"{'x'.join(map(str, arr.shape))}")
-        if not np.all(np.isfinite(arr)):
-            raise RecordingError(self.path, f"{key} holds a non-finite number")
         return arr
 
     def size(self, suffix: str) -> tuple[int, int] | None:
@@ -459,6 +462,15 @@ class _Storage:
         if w != round(w) or h != round(h):
             raise RecordingError(self.path, f"{key}: the image size must be whole pixels")
         return int(w), int(h)
+
+
+def _cv_message(e: BaseException, path: Path) -> str:
+    """OpenCV's error in words, without its source file and line: ``Missing , between ...``."""
+    msg = str(e.__cause__ or e)
+    m = re.search(r"\(-\d+:([^)]*)\)\s*(.*)", msg)
+    detail = (f"{m.group(2)} ({m.group(1).strip()})" if m and "Assertion" in m.group(1)
+              else m.group(2) if m else msg)
+    return one_line(detail).replace(str(path), path.name)[:160]
 
 
 def _read_opencv(path: Path) -> tuple[list[dict[str, Any]], dict[str, Any], str]:
