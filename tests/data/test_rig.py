@@ -326,6 +326,11 @@ def test_opencv_single_camera_file(tmp_path: Path) -> None:
     ("c.toml", '[cam_0]\nfisheye = true\nsize = [64, 48]\n', "fisheye"),
     ("c.yml", "%YAML:1.0\n---\nK1: [1, 2\n  bad: :", "not a valid OpenCV FileStorage"),
     ("c.yml", "%YAML:1.0\n---\nrms: 0.3\n", "no camera matrix"),
+    ("c.yml", "%YAML:1.0\n---\n- a\n- b\n", "top level must map names"),
+    ("c.yml", "%YAML:1.0\n---\nK1: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+              "   data: [ 1, 2 ]\n", "not a valid OpenCV FileStorage"),
+    ("c.yml", "%YAML:1.0\n---\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n"
+              "   dt: d\n   data: [ .nan, 0, 1, 0, 1, 1, 0, 0, 1 ]\n", "non-finite"),
     ("c.txt", "1 0 0 0\n0 1 0 0\n", "3 rows per camera"),
     ("c.txt", "1 0 0 x\n", "line 1"),
     ("c.cfg", "", "--from"),
