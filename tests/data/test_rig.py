@@ -369,3 +369,18 @@ def test_opencv_stereo_sample_split_in_intrinsics_and_extrinsics(tmp_path: Path)
     np.testing.assert_allclose(rig.cameras[1].R, R, atol=1e-15)
     np.testing.assert_allclose(rig.cameras[1].t, [-6.0, 0.1, 0.2])
     np.testing.assert_allclose(rig.cameras[0].K[0], [800.0, 0.0, 319.5])
+
+
+@pytest.mark.parametrize(("fmt", "name"), [("anipose", "c.toml"), ("opencv", "c.yml"),
+                                           ("opencv", "c.xml")])
+def test_odd_camera_names_survive_the_round_trip(tmp_path: Path, fmt: str, name: str) -> None:
+    import dataclasses
+
+    from core.data.rig import Rig
+    from core.data.rig_formats import export_rig, read_rig_file
+
+    odd = ['left "A"', "back\\slash", "Kamera ü 3"]
+    cams = [dataclasses.replace(c, name=n) for c, n in zip(make_rig(3, seed=9), odd,
+                                                             strict=True)]
+    back = read_rig_file(export_rig(Rig(tuple(cams)), tmp_path / name, fmt))
+    assert list(back.names) == odd
