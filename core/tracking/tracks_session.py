@@ -263,6 +263,43 @@ class PointTrackSession(TrackingSession):
                 self.occlusions.add_landmark(self.tracks.column_of(pid), frames)
             return again
 
+    def withheld(self) -> np.ndarray:
+        """(T, L) bool: the (frame, point) measurements the occlusions set now withhold
+        (every point on a total occlusion's frames, some on a point occlusion's)."""
+        with self._lock:
+            T, L = self.frame_count, self.tracks.point_count
+            out = np.zeros((T, L), bool)
+            for r in self.occlusions.total:
+                out[r.start:min(r.stop, T)] = True
+            for j, ranges in self.occlusions.landmarks.items():
+                if 0 <= j < L:
+                    for r in ranges:
+                        out[r.start:min(r.stop, T), j] = True
+            return out
+
+    def describe_occlusions(self) -> str:
+        """The occlusions set now, in the input's point ids: ``"all 100:180, point 3
+        600:700"`` (``"none"``)."""
+        with self._lock:
+            parts = [f"all {r}" for r in self.occlusions.total]
+            parts += [f"point {int(self.tracks.point_id[j])} {r}"
+                      for j, rs in sorted(self.occlusions.landmarks.items()) for r in rs]
+            return ", ".join(parts) if parts else "none"
+
+    def input_positions(self, k: int) -> np.ndarray:
+        """(L, 3) float64, mm: the input's positions of frame ``k`` (withheld ones too; NaN
+        where the input has none), in landmark order."""
+        with self._lock:
+            return self._positions[int(k)].copy()
+
+    def metrics(self) -> dict[str, object]:
+        """:func:`tracks_metrics` of the frames tracked so far, against the input's own
+        measurements, with the occlusions set now (the bridging error is the estimate's on
+        the withheld measurements)."""
+        with self._lock:
+            tracks = dataclasses.replace(self.tracks, positions=self._positions)
+            return tracks_metrics(self.estimates(), tracks, self.withheld())
+
     # ------------------------------------------------------------------ no images
 
     def add_landmark_from_pixel(self, camera: int, pixel_xy: object, *,
