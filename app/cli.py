@@ -69,7 +69,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
     recording = Path(args.recording) if args.recording else None
     serve(recording, host=args.host, port=args.port, roots=[Path(r) for r in args.root],
-          allow_origins=args.allow_origin, token=args.token)
+          allow_origins=args.allow_origin, token=args.token, tracks_fps=args.fps)
     return 0
 
 
@@ -406,7 +406,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     s = sub.add_parser("serve", help="serve the browser app (default command)")
-    s.add_argument("recording", nargs="?", help="recording folder (default: the bundled sample)")
+    s.add_argument("recording", nargs="?", help="recording folder, or a 3D point tracks file "
+                                                "(.csv, .npz) (default: the bundled sample)")
+    s.add_argument("--fps", type=_positive_float, default=None, metavar="F",
+                   help="frame rate of a tracks file without a time_s column, frames/s "
+                        "(default 25)")
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1, this machine only; any "
                         "other needs the access token, generated and printed at start)")

@@ -9,6 +9,15 @@ there. Errors reach the person who caused them as a notification, never as a tra
 What is drawn on the images and in 3D comes from *annotators* (:mod:`app.viewer.overlay`):
 today the ground truth; a tracking session plugs in through :meth:`App.set_annotator`.
 
+The app also opens a 3D point tracks file (:mod:`core.data.tracks`; a ``.csv`` or ``.npz``,
+or a sample folder holding one, :func:`app.viewer.paths.tracks_file`): then there are no
+cameras, images or pressure; the 3D view shows the input's points
+(:class:`app.viewer.tracks_scene.TracksScene`), the Cameras panel says in one line that
+the input has no images, and the tracking panel drives a
+:class:`core.tracking.tracks_session.PointTrackSession` with the same controls. A file
+without ``time_s`` is shown at the frame rate the app was given (``--fps``), else at
+:data:`DEFAULT_TRACKS_FPS`, said in the page.
+
 (viser's type stubs declare ``handle.value`` read-only; its assignments carry
 ``type: ignore[misc]``.)
 """
@@ -46,6 +55,7 @@ from app.viewer.paths import (
     list_samples,
     resolve_recording_folder,
     resolve_sample,
+    tracks_file,
 )
 from app.viewer.playback import SPEEDS, PlaybackState, PlaybackWorker
 from app.viewer.scene import (
@@ -57,7 +67,9 @@ from app.viewer.scene import (
     stop_quietly,
 )
 from app.viewer.tracking_panel import TrackingPanel
+from app.viewer.tracks_scene import NO_IMAGES_TEXT, TracksScene, tracks_summary_md
 from core.data import Recording, load_recording
+from core.data.tracks import PointTracks, load_tracks
 from core.errors import HeartTrackerError, RecordingError
 from core.tracking import TrackingConfig, warm_up
 
@@ -65,6 +77,9 @@ STATIC_DIR = REPO_ROOT / "static"
 DEFAULT_EXPORT_DIR = STATIC_DIR / "exports"
 NO_SAMPLE = "(choose a sample)"
 PLOT_REFRESH_S = 0.2  # the pressure plot's cursor follows playback at 5 Hz
+DEFAULT_TRACKS_FPS = 25.0
+"""Frame rate of a tracks file without ``time_s`` when the app was given none (the video
+rate of such rigs; the bundled phantom's source states none)."""
 
 
 def _warm_up_quietly(n_cameras: int) -> None:
@@ -94,7 +109,8 @@ class App:
     Parameters
     ----------
     recording : Path, optional
-        Recording folder opened first; default: the bundled ``sample_data/standard``.
+        Recording folder (or 3D point tracks file) opened first; default: the bundled
+        ``sample_data/standard``.
     host : str
         Interface to listen on; the default serves this machine only.
     port : int
@@ -116,6 +132,9 @@ class App:
     token : str, optional
         Access token every browser must bring (in the URL, then a cookie). Default: none on
         loopback; generated at start when ``host`` reaches beyond this machine.
+    tracks_fps : float, optional
+        Frame rate of tracks files without a ``time_s`` column, frames/s; default
+        :data:`DEFAULT_TRACKS_FPS` (the page says so).
     """
 
     def __init__(
@@ -130,6 +149,7 @@ class App:
         tracking_config: TrackingConfig | None = None,
         allow_origins: Sequence[str] = (),
         token: str | None = None,
+        tracks_fps: float | None = None,
     ) -> None:
         self.sample_root = Path(sample_root)
         self._default = self.sample_root / DEFAULT_SAMPLE.name
@@ -145,6 +165,11 @@ class App:
         self.server: viser.ViserServer | None = None
         self.recording: Recording | None = None
         self.view: RecordingScene | None = None
+        self.tracks_fps = tracks_fps
+        self.tracks: PointTracks | None = None  # shown instead of a recording
+        self.tracks_view: TracksScene | None = None
+        self._no_images: viser.GuiMarkdownHandle | None = None
+        self._fps_note = ""
         self._lock = threading.Lock()
         self._annotators: dict[str, FrameAnnotator] = {"truth": GroundTruthAnnotator()}
         self._click: tuple[int, np.ndarray] | None = None
@@ -174,15 +199,19 @@ class App:
         self._policy = access.AccessPolicy.build(port, listen_host=self.host,
                                                  allowed_origins=self._allow_origins,
                                                  token=self.token)
-        rec = load_recording(self._first)
-        self.roots = (*self.roots, rec.path)  # the first recording may be opened again
+        first_tracks = tracks_file(self._first)
+        src: Recording | PointTracks = (self._load_tracks(first_tracks)
+                                        if first_tracks is not None
+                                        else load_recording(self._first))
+        # the first recording (or tracks file) may be opened again
+        self.roots = (*self.roots, src.path if isinstance(src, Recording) else first_tracks)
         # the checks are in place before the server accepts its first connection
         access.register(self._policy)
         try:
             server = quiet_server(self.host, port, label="Heart surface tracker")
         except BaseException:
             access.unregister(port)
-            rec.close()
+            _close(src)
             raise
         self.server = server
         self._guard_actual_port(server)
@@ -193,16 +222,20 @@ class App:
             server.gui.configure_theme(control_width="medium", show_logo=False,
                                        show_share_button=False, brand_color=(178, 34, 52))
             self._build_gui()
-            self._adopt(rec)
+            if isinstance(src, Recording):
+                self._adopt(src)
+            else:
+                self._adopt_tracks(src)
         except BaseException:
             self._stop_server()
-            rec.close()
+            _close(src)
             raise
         self.worker.start()
         self.worker.seek(0)
         # the tracker's compiled kernels: loaded from numba's cache, or compiled on a
         # machine's first run (about half a minute) while the user looks at the recording
-        threading.Thread(target=_warm_up_quietly, args=(len(rec.cameras),), daemon=True,
+        n_cameras = len(src.cameras) if isinstance(src, Recording) else 3
+        threading.Thread(target=_warm_up_quietly, args=(n_cameras,), daemon=True,
                          name="compile-kernels").start()
 
     @property
@@ -242,7 +275,8 @@ class App:
             access.unregister(self._policy.port)
 
     def stop(self) -> None:
-        """Stop the worker and the server, close the recording."""
+        """Stop the worker and the server, close the recording (a tracks input holds no
+        file open)."""
         self.worker.stop()
         self._stop_server()
         if self.recording is not None:
@@ -317,7 +351,9 @@ class App:
         self.tracking.build(gui)
         with gui.add_folder("Recording"):
             self._samples = gui.add_dropdown("Sample", (NO_SAMPLE,), initial_value=NO_SAMPLE)
-            self._folder = gui.add_text("Folder", "", hint="Path of a recording folder")
+            self._folder = gui.add_text("Folder", "", hint="Path of a recording folder, or "
+                                                           "of a 3D point tracks file (.csv, "
+                                                           ".npz)")
             self._open = gui.add_button("Open folder", icon=viser.Icon.FOLDER_OPEN)
             self._info = gui.add_markdown("")
         with gui.add_folder("View"):
@@ -438,6 +474,10 @@ class App:
         self.worker.submit(lambda: self._open_recording(path, event.client))
 
     def _on_export(self, event: viser.GuiEvent) -> None:
+        if self.tracks is not None:
+            self._notify(event.client, "Cannot export", "the static export shows camera "
+                         "images; a tracks file has none", error=True)
+            return
         first = self._browser_int(self._exp_first.value, "First frame", event.client)
         last = self._browser_int(self._exp_last.value, "Last frame", event.client)
         if first is None or last is None:
@@ -495,7 +535,48 @@ class App:
         traceback.print_exception(e, file=sys.stderr)
         self._notify(None, "Something went wrong", _message(e), error=True)
 
+    def _load_tracks(self, path: Path) -> PointTracks:
+        """Read a tracks file at the app's frame rate (:data:`DEFAULT_TRACKS_FPS` for a file
+        without ``time_s`` when none was given; :attr:`_fps_note` says so in the page).
+
+        Raises
+        ------
+        RecordingError
+            As :func:`core.data.tracks.load_tracks`.
+        """
+        self._fps_note = ""
+        if self.tracks_fps is not None:
+            return load_tracks(path, fps=self.tracks_fps)
+        try:
+            return load_tracks(path)
+        except RecordingError as e:
+            if "no time_s" not in str(e):
+                raise
+        self._fps_note = (" (assumed: the file has no time_s; serve it with --fps F for "
+                          "another)")
+        return load_tracks(path, fps=DEFAULT_TRACKS_FPS)
+
+    def _open_tracks(self, path: Path, client: viser.ClientHandle | None) -> None:
+        try:
+            tracks = self._load_tracks(path)
+        except RecordingError as e:
+            self._notify(client, "Cannot open tracks", str(e), error=True)
+            self._sync_sample_dropdown()
+            return
+        old = self.recording
+        self._adopt_tracks(tracks)
+        if old is not None:
+            old.close()
+        self.worker.seek(0)
+        self._notify(client, "Tracks opened",
+                     f"{path.name}: {tracks.point_count} points, {tracks.frame_count} frames "
+                     f"at {tracks.fps:g} fps{' (assumed)' if self._fps_note else ''}")
+
     def _open_recording(self, path: Path, client: viser.ClientHandle | None) -> None:
+        tf = tracks_file(path)
+        if tf is not None:
+            self._open_tracks(tf, client)
+            return
         try:
             rec = load_recording(path)
         except RecordingError as e:
@@ -512,16 +593,27 @@ class App:
         if rec.warnings:
             self._notify(client, "Recording warnings", "\n".join(rec.warnings), seconds=20.0)
 
-    def _adopt(self, rec: Recording) -> None:
-        """Make ``rec`` the shown recording: scene, images, plot, slider, info."""
-        assert self.server is not None
-        self.worker.pause()
+    def _forget_shown(self) -> None:
+        """Take the shown input's scene nodes, images and its tracks-only widgets away."""
         if self.view is not None:
             self.view.remove()
-        self.recording = rec
-        self.view = RecordingScene(self.server.scene, rec,
-                                   on_frustum_click=self._on_frustum_click)
-        ov = self.view.view
+            self.view = None
+        if self.tracks_view is not None:
+            self.tracks_view.remove()
+            self.tracks_view = None
+        if self._no_images is not None:
+            self._no_images.remove()
+            self._no_images = None
+        for h in self._images:
+            h.remove()
+        self._images = []
+        self.tracks = None
+        with self._lock:
+            self._click = None
+
+    def _show_view(self, ov: geometry.Overview) -> None:
+        """Make ``ov`` the initial camera and move every browser's camera there."""
+        assert self.server is not None
         set_initial_camera(self.server, ov)
         for client in self.server.get_clients().values():
             try:
@@ -530,24 +622,59 @@ class App:
                 client.camera.fov = VIEW_FOV_RAD
             except Exception:
                 pass
-        with self._lock:
-            self._click = None
+
+    def _set_frames(self, n: int, fps: float) -> None:
+        self._slider.max = max(n - 1, 1)
+        self._slider.value = 0  # type: ignore[misc]
+        self._exp_first.max = n - 1
+        self._exp_last.max = n - 1
+        self._exp_first.value = 0  # type: ignore[misc]
+        self._exp_last.value = min(n - 1, int(round(2 * fps)) - 1)  # type: ignore[misc]
+
+    def _adopt_tracks(self, tracks: PointTracks) -> None:
+        """Make ``tracks`` the shown input: its points in 3D, no images, no pressure."""
+        assert self.server is not None
+        self.worker.pause()
+        self._forget_shown()
+        self.recording = None
+        self.tracks = tracks
+        self.tracks_view = TracksScene(self.server.scene, tracks)
+        self._show_view(self.tracks_view.view)
+        name = tracks.source.name if tracks.source is not None else "point tracks"
+        with self._images_tab:
+            self._no_images = self.server.gui.add_markdown(
+                NO_IMAGES_TEXT.format(name=name, points=tracks.point_count))
+        self._click_info.content = "A tracks file has no camera images to click."
+        self._set_frames(tracks.frame_count, tracks.fps)
+        for h in (self._gt_images, self._gt_scene, self._frusta_images, self._export):
+            h.disabled = True
+        self._plot.visible = False  # no pressure
+        self._info.content = tracks_summary_md(tracks, self._fps_note)
+        self._sync_sample_dropdown()
+        self.tracking.on_tracks(tracks)
+        self.worker.set_recording(tracks.frame_count, tracks.fps)
+
+    def _adopt(self, rec: Recording) -> None:
+        """Make ``rec`` the shown recording: scene, images, plot, slider, info."""
+        assert self.server is not None
+        self.worker.pause()
+        self._forget_shown()
+        for h in (self._frusta_images, self._export):
+            h.disabled = False
+        self._plot.visible = True
+        self.recording = rec
+        self.view = RecordingScene(self.server.scene, rec,
+                                   on_frustum_click=self._on_frustum_click)
+        self._show_view(self.view.view)
         self._click_info.content = "Click a camera image in the 3D view to read its pixel."
 
-        for h in self._images:
-            h.remove()
         blank = [np.zeros((c.height, c.width, 3), np.uint8) for c in rec.cameras]
         with self._images_tab:
             self._images = [self.server.gui.add_image(b, label=c.name, format="jpeg",
                                                       jpeg_quality=85)
                             for b, c in zip(blank, rec.cameras, strict=True)]
         n = rec.frame_count
-        self._slider.max = max(n - 1, 1)
-        self._slider.value = 0  # type: ignore[misc]
-        self._exp_first.max = n - 1
-        self._exp_last.max = n - 1
-        self._exp_first.value = 0  # type: ignore[misc]
-        self._exp_last.value = min(n - 1, int(round(2 * rec.fps)) - 1)  # type: ignore[misc]
+        self._set_frames(n, rec.fps)
         self._gt_images.disabled = rec.ground_truth is None
         self._gt_scene.disabled = rec.ground_truth is None
         self._info.content = self._summary_md(rec)
@@ -569,9 +696,12 @@ class App:
         samples = list_samples(self.sample_root)
         names = tuple(p.name for p in samples)
         self._samples.options = (NO_SAMPLE, *names)
-        rec = self.recording
-        in_samples = rec is not None and rec.path.parent == self.sample_root.resolve()
-        current = rec.path.name if rec is not None and in_samples else NO_SAMPLE
+        rec, tracks = self.recording, self.tracks
+        shown = (rec.path if rec is not None
+                 else tracks.source.resolve().parent if tracks is not None
+                 and tracks.source is not None else None)
+        in_samples = shown is not None and shown.parent == self.sample_root.resolve()
+        current = shown.name if shown is not None and in_samples else NO_SAMPLE
         self._samples.value = current if current in names else NO_SAMPLE  # type: ignore[misc]
 
     @staticmethod
@@ -616,10 +746,11 @@ class App:
 
     def _on_view(self, event: viser.GuiEvent) -> None:
         """Move the clicking browser's camera (each browser keeps its own view)."""
-        client, view = event.client, self.view
-        if client is None or view is None:
+        client = event.client
+        ov = (self.view.view if self.view is not None
+              else self.tracks_view.view if self.tracks_view is not None else None)
+        if client is None or ov is None:
             return
-        ov = view.view
         if event.target.value == "Patch":
             position, look_at = geometry.close_view(ov, self._patch_points(),
                                                     fov_rad=VIEW_FOV_RAD)
@@ -637,8 +768,10 @@ class App:
         rec = s.history.last() if s is not None and s.state == "tracking" else None
         if rec is not None and rec.estimate.size:
             return np.asarray(rec.estimate)
-        gt = self.recording.ground_truth if self.recording is not None else None
         k = max(self.current_frame, 0)
+        if self.tracks is not None:
+            return np.asarray(self.tracks.positions[min(k, self.tracks.frame_count - 1)])
+        gt = self.recording.ground_truth if self.recording is not None else None
         if gt is not None and k < gt.positions.shape[0]:
             return np.asarray(gt.positions[k])
         return np.zeros((0, 3))
@@ -656,7 +789,29 @@ class App:
         if k >= 0:
             self._render(k)
 
+    def _render_tracks(self, k: int) -> None:
+        """Frame ``k`` of a tracks input: its points, the status line, the tracking panel."""
+        tracks, tv = self.tracks, self.tracks_view
+        if tracks is None or tv is None or self.server is None:
+            return
+        state = self.worker.state()
+        positions = tracks.positions[k]
+        measured = int(np.all(np.isfinite(positions), axis=1).sum())
+        with self.server.atomic():
+            tv.update(positions, self.tracking.withheld_points(k))
+            self._slider.value = k  # type: ignore[misc]
+            self._status.content = (
+                f"**Frame {k}** / {tracks.frame_count - 1} &nbsp;·&nbsp; "
+                f"{tracks.time_s[k]:.3f} s &nbsp;·&nbsp; {measured} of {tracks.point_count} "
+                "points measured")
+            self.tracking.render(None, k, FrameAnnotations.empty(0), state.playing)
+        if state.playing and self.pacer is not None:
+            self.pacer.frame_sent()
+
     def _render(self, k: int) -> None:
+        if self.tracks is not None:
+            self._render_tracks(k)
+            return
         rec, view = self.recording, self.view
         if rec is None or view is None or self.server is None:
             return
@@ -714,6 +869,11 @@ class App:
         self._notify(client, "Exported", f"Saved {out}", seconds=10.0)
 
 
+def _close(src: Recording | PointTracks) -> None:
+    if isinstance(src, Recording):
+        src.close()
+
+
 def serve(
     recording: Path | None,
     *,
@@ -722,8 +882,11 @@ def serve(
     roots: Sequence[Path] = (),
     allow_origins: Sequence[str] = (),
     token: str | None = None,
+    tracks_fps: float | None = None,
 ) -> None:
-    """Serve ``recording`` (default: the bundled sample) until Ctrl-C.
+    """Serve ``recording`` (a recording folder or a tracks file; default: the bundled
+    sample) until Ctrl-C. ``tracks_fps``: the frame rate of a tracks file without
+    ``time_s`` (default :data:`DEFAULT_TRACKS_FPS`).
 
     Prints the URL actually served (a busy port moves to the next free one), with its
     access token where there is one.
@@ -736,7 +899,7 @@ def serve(
         For an address or port the server cannot listen on, or a malformed origin or token.
     """
     app = App(recording, host=host, port=port, roots=roots, allow_origins=allow_origins,
-              token=token)
+              token=token, tracks_fps=tracks_fps)
     app.start()
     try:
         print(f"Heart surface tracker: open {app.url} in a browser (Ctrl-C to stop)", flush=True)

@@ -19,6 +19,7 @@ import viser
 
 from app.viewer.overlay import FrameAnnotator
 from core.data import Recording
+from core.data.tracks import PointTracks
 
 PixelClickHandler = Callable[[int, np.ndarray, "viser.ClientHandle | None"], None]
 """``handler(camera index, (2,) float64 pixel, clicking browser or None)``."""
@@ -52,6 +53,11 @@ class PanelHost(Protocol):
     @property
     def recording(self) -> Recording | None:
         """The recording shown."""
+        ...
+
+    @property
+    def tracks(self) -> PointTracks | None:
+        """The 3D point tracks shown instead of a recording (then ``recording`` is None)."""
         ...
 
     @property

@@ -1,9 +1,11 @@
-"""Which recording folders the app may open.
+"""Which recording folders (and tracks files) the app may open.
 
 A browser can ask the server to open any folder path typed into a text field, so the server
 only opens folders inside the *roots* it was started with (the bundled ``sample_data`` is
 always allowed). Paths are resolved (symbolic links and ``..`` included) before the check,
-so ``root/../elsewhere`` and a link pointing out of a root are refused.
+so ``root/../elsewhere`` and a link pointing out of a root are refused. A 3D point tracks
+file (``.csv`` or ``.npz``, :mod:`core.data.tracks`) passes the same check; a bundled sample
+may be a folder holding one (:func:`tracks_file`).
 """
 
 from __future__ import annotations
@@ -16,16 +18,37 @@ from core.errors import RecordingError
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SAMPLE_ROOT = REPO_ROOT / "sample_data"
 DEFAULT_SAMPLE = SAMPLE_ROOT / "standard"
+TRACKS_SUFFIXES = (".csv", ".npz")
+TRACKS_NAMES = ("tracks.csv", "tracks.npz")
+"""A folder without a ``recording.json`` that holds one of these is a tracks sample."""
+
+
+def tracks_file(path: Path) -> Path | None:
+    """The tracks file that ``path`` stands for, or None for a recording folder.
+
+    ``path`` itself when it is a ``.csv`` or ``.npz`` file (any case); a folder's
+    ``tracks.csv`` (or ``tracks.npz``) when it has no ``recording.json``; else None.
+    """
+    if path.suffix.lower() in TRACKS_SUFFIXES and not path.is_dir():
+        return path
+    if path.is_dir() and not (path / "recording.json").is_file():
+        for name in TRACKS_NAMES:
+            if (path / name).is_file():
+                return path / name
+    return None
 
 
 def list_samples(sample_root: Path = SAMPLE_ROOT) -> list[Path]:
-    """The bundled recordings: sub-folders of ``sample_root`` holding a ``recording.json``.
+    """The bundled samples: sub-folders of ``sample_root`` holding a ``recording.json``, or
+    a tracks file (:data:`TRACKS_NAMES`).
 
     Returned sorted by name (natural order of digits is not needed: names are words).
     """
     if not sample_root.is_dir():
         return []
-    return sorted(p for p in sample_root.iterdir() if (p / "recording.json").is_file())
+    return sorted(p for p in sample_root.iterdir()
+                  if p.is_dir() and ((p / "recording.json").is_file()
+                                     or tracks_file(p) is not None))
 
 
 def resolve_sample(name: str, sample_root: Path = SAMPLE_ROOT) -> Path:

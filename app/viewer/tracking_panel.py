@@ -8,6 +8,13 @@ tracking steps the session up to ``k`` (in the app's worker thread, never in a v
 callback); frames already processed come from what was kept. The initialization runs in a
 thread of its own, so playback and the page stay live meanwhile.
 
+On a 3D point tracks input (``PanelHost.tracks``) the session is a
+:class:`core.tracking.tracks_session.PointTrackSession`: the same tabs, with what images
+would give left out (adding landmarks by a click, per-camera occlusions), a per-point
+occlusion (``IDS@A:B``) added, and the input's own measurements in the place of the truth
+(:mod:`app.viewer.tracks_view`). The app shows no frame annotations then; the panel steps
+the session in :meth:`TrackingPanel.render`.
+
 Every action of a browser is queued on the worker (:meth:`PlaybackWorker.submit`), so that
 the session sees one thing at a time in a defined order; a ``TrackingError`` becomes a
 notification to the browser that asked.
@@ -42,14 +49,24 @@ from app.viewer.tracking_view import (
     summary_markdown,
     tracking_metrics,
 )
+from app.viewer.tracks_scene import point_spacing_mm
+from app.viewer.tracks_view import (
+    LANDMARKS_NOTE,
+    PLOTS_NOTE,
+    point_occluded,
+    tracks_landmarks_markdown,
+    tracks_metrics_markdown,
+)
 from core.data import Recording
 from core.data.estimates import write_estimates
 from core.data.evaluation import landmark_markers
-from core.errors import HeartTrackerError, TrackingError
+from core.data.tracks import PointTracks
+from core.errors import HeartTrackerError, RecordingError, TrackingError
 from core.tracking.config import TrackingConfig
 from core.tracking.live import LIVE_BOUNDS, check_live
-from core.tracking.occlusion import FrameRange
+from core.tracking.occlusion import FrameRange, PointOcclusion
 from core.tracking.session import TrackingSession
+from core.tracking.tracks_session import PointTrackSession
 
 CLICK_READ = "reads the pixel"
 CLICK_ADD = "adds a landmark"
@@ -121,6 +138,7 @@ class TrackingPanel:
                     "Camera click", (CLICK_READ, CLICK_ADD, CLICK_REPLACE),
                     initial_value=CLICK_READ,
                     hint="What a click on a camera image in the 3D view does")
+                self.lm_note = gui.add_markdown(LANDMARKS_NOTE, visible=False)
                 self.table_md = gui.add_markdown("No landmarks yet.")
             with tabs.add_tab("Occlusion", viser.Icon.EYE_OFF):
                 occ = LIVE_BOUNDS["occlusion_frames"]
@@ -133,6 +151,12 @@ class TrackingPanel:
                 self.occ_cams: list[viser.GuiCheckboxHandle] = []
                 self.occ_cams_md = gui.add_markdown("Only these cameras (none: all):")
                 self.occ_cam_folder = gui.add_folder("Cameras", expand_by_default=True)
+                self.occ_points = gui.add_text(
+                    "Points IDS@A:B", "", visible=False,
+                    hint="Withhold only these points (the input's ids) on frames A to B-1, "
+                         "e.g. 3@600:700 or 0,2@100:180")
+                self.occ_points_btn = gui.add_button("Occlude points", visible=False,
+                                                     icon=viser.Icon.EYE_OFF)
                 self.occ_clear = gui.add_button("Clear occlusions", color="gray")
                 self.occ_md = gui.add_markdown("Occlusions: none")
             with tabs.add_tab("Noise", viser.Icon.ADJUSTMENTS):
@@ -184,6 +208,7 @@ class TrackingPanel:
         self.landmark.on_update(lambda _: self.app.worker.submit(self._refresh_plots_now))
         self.occ_next.on_click(self._on_occlude_next)
         self.occ_range_btn.on_click(self._on_occlude_range)
+        self.occ_points_btn.on_click(self._on_occlude_points)
         self.occ_clear.on_click(lambda ev: self._submit(self._clear_occlusions, ev.client))
         self.noise_process.on_update(lambda ev: self._on_noise(ev, "process_kpa2"))
         self.noise_meas.on_update(lambda ev: self._on_noise(ev, "measurement_scale"))
@@ -252,6 +277,36 @@ class TrackingPanel:
         self._generation += 1
         self._drop_session()
         self.set_cameras([c.name for c in recording.cameras])
+        self._show_for_tracks(False)
+
+    def on_tracks(self, tracks: PointTracks) -> None:
+        """A tracks input is shown: forget the session; the controls images would need
+        give way to the per-point ones (worker thread)."""
+        self._generation += 1
+        self._drop_session()
+        self.set_cameras([])
+        self._show_for_tracks(True)
+
+    def _show_for_tracks(self, tracks: bool) -> None:
+        self.lm_note.visible = tracks
+        self.occ_cams_md.visible = not tracks
+        self.occ_points.visible = tracks
+        self.occ_points_btn.visible = tracks
+        self.click_mode.disabled = tracks
+        self.start_btn.hint = (
+            "The model, its latent load and the noise are identified on the first "
+            "heartbeats of the points' motion" if tracks else
+            "Measurement-based tracking over the first heartbeats, then the model, its "
+            "parameters and the noise are identified")
+
+    def withheld_points(self, k: int) -> np.ndarray | None:
+        """(L,) bool: the points of a tracks session whose measurement of frame ``k`` is
+        withheld (None without one)."""
+        s = self.session
+        if not isinstance(s, PointTrackSession) or s.state != "tracking" \
+                or not 0 <= k < s.frame_count:
+            return None
+        return s.withheld()[k]
 
     def _drop_session(self) -> None:
         self.app.set_annotator("tracking", None)
@@ -289,7 +344,7 @@ class TrackingPanel:
     # ------------------------------------------------------------------ initialization
 
     def _on_start(self, event: viser.GuiEvent) -> None:
-        rec = self.app.recording
+        rec: Recording | PointTracks | None = self.app.recording or self.app.tracks
         if rec is None:
             return
         with self._start_lock:
@@ -303,7 +358,9 @@ class TrackingPanel:
         self.start_btn.disabled = True
         self.progress.value = 0.0  # type: ignore[misc]
         self.progress.visible = True
-        self.progress_md.content = "preparing the cameras and the detector"
+        self.progress_md.content = ("identifying the points' motion"
+                                    if isinstance(rec, PointTracks)
+                                    else "preparing the cameras and the detector")
         self.state_md.content = "State: **initializing**"
         threading.Thread(target=self._initialize, args=(rec, gen, event.client),
                          name="initialization", daemon=True).start()
@@ -314,13 +371,14 @@ class TrackingPanel:
         self.progress.value = float(np.clip(100.0 * fraction, 0.0, 100.0))  # type: ignore[misc]
         self.progress_md.content = message
 
-    def _initialize(self, rec: Recording, gen: int,
+    def _initialize(self, rec: Recording | PointTracks, gen: int,
                     client: viser.ClientHandle | None) -> None:
         """The initialization thread: a new session for ``rec``, initialized."""
         t0 = time.perf_counter()
         try:
             try:
-                session = TrackingSession(rec, self.config)
+                session = (PointTrackSession(rec, self.config) if isinstance(rec, PointTracks)
+                           else TrackingSession(rec, self.config))
             finally:
                 with self._start_lock:
                     self._starting = False
@@ -354,10 +412,12 @@ class TrackingPanel:
     def _adopt_session(self, session: TrackingSession, summary: dict[str, Any]) -> None:
         """The initialization is done (worker thread): show its values, start drawing."""
         assert self.app.server is not None and session.system is not None
-        rec = session.recording
         geom = session.system.model.geometry
-        self.scene = TrackingScene(self.app.server.scene, geom.mesh, geom.nodes_mm,
-                                   0.45 * rec.markers.diameter_mm,
+        # a tracks input has no marker size: the estimates a fifth of the points' spacing
+        radius = (0.2 * point_spacing_mm(np.array(list(session.history.references.values())))
+                  if isinstance(session, PointTrackSession)
+                  else 0.45 * session.recording.markers.diameter_mm)
+        self.scene = TrackingScene(self.app.server.scene, geom.mesh, geom.nodes_mm, radius,
                                    on_click=self._on_estimate_click)
         self.annotator = SessionAnnotator(session, self.show_windows, self.show_detections)
         self.annotator.progress = lambda j, k: setattr(
@@ -451,7 +511,8 @@ class TrackingPanel:
         if s is None or s.state != "tracking":
             return
         rows = s.landmark_table()
-        md = landmarks_markdown(rows)
+        md = (tracks_landmarks_markdown(rows, s.point_ids.tolist())
+              if isinstance(s, PointTrackSession) else landmarks_markdown(rows))
         if force or md != self._table_md:
             self.table_md.content = md
             self._table_md = md
@@ -475,7 +536,7 @@ class TrackingPanel:
         if again is not None and self.annotator is not None:
             self.annotator.forget_from(again)  # the results drawn of them are gone
         start = max(r.start, s.first_tracked_frame)
-        self.occ_md.content = f"Occlusions: {s.occlusions.describe()}"
+        self.occ_md.content = f"Occlusions: {self._occlusions_text(s)}"
         who = ("cameras " + ", ".join(s.recording.cameras[c].name for c in cams)) if cams \
             else "all cameras"
         note = (f"; tracking went back to frame {again} to track them again (landmark "
@@ -502,6 +563,39 @@ class TrackingPanel:
                                     "occlude; press Reset tracking and Start initialization "
                                     "to track it again with an occlusion")
             self._occlude(FrameRange(a, min(a + max(n, 1), s.frame_count)), client)
+        self._submit(task, event.client)
+
+    @staticmethod
+    def _occlusions_text(s: TrackingSession) -> str:
+        return (s.describe_occlusions() if isinstance(s, PointTrackSession)
+                else s.occlusions.describe())
+
+    def _on_occlude_points(self, event: viser.GuiEvent) -> None:
+        text = self.occ_points.value
+
+        def task(client: viser.ClientHandle | None) -> None:
+            s = self._tracking_session()
+            if not isinstance(s, PointTrackSession):
+                raise TrackingError("per-point occlusions are for a tracks file")
+            occ = PointOcclusion.parse(str(text)[:200])
+            if occ.frames.stop > s.frame_count:
+                raise TrackingError(f"point occlusion {occ}: the tracks have "
+                                    f"{s.frame_count} frames (0..{s.frame_count - 1})")
+            try:
+                again = s.occlude_points(occ)
+            except RecordingError as e:  # an id the file does not have
+                raise TrackingError(str(e)) from None
+            if again is not None and self.annotator is not None:
+                self.annotator.forget_from(again)
+            self.occ_md.content = f"Occlusions: {s.describe_occlusions()}"
+            start = max(occ.frames.start, s.first_tracked_frame)
+            names = ", ".join(str(i) for i in occ.point_ids)
+            note = (f"; tracking went back to frame {again} to track them again"
+                    if again is not None else "")
+            self._notify(client, "Occlusion added",
+                         f"point {names}, frames {start}..{occ.frames.stop - 1}{note}")
+            if again is not None:
+                self.app.worker.seek(again)
         self._submit(task, event.client)
 
     def _on_occlude_range(self, event: viser.GuiEvent) -> None:
@@ -566,7 +660,7 @@ class TrackingPanel:
         folder.mkdir(parents=True, exist_ok=True)
         est = s.estimates()
         while True:
-            out = fresh_path(folder, f"{s.recording.path.name}-estimates", ".npz")
+            out = fresh_path(folder, f"{self._input_name(s)}-estimates", ".npz")
             try:
                 out.open("x").close()  # take the name: never replace a file
             except FileExistsError:
@@ -578,17 +672,30 @@ class TrackingPanel:
         self._notify(client, "Results saved", f"Saved {out}")
         return out
 
+    @staticmethod
+    def _input_name(s: TrackingSession) -> str:
+        if isinstance(s, PointTrackSession):
+            src = s.tracks.source
+            return src.parent.name if src is not None and src.stem == "tracks" else (
+                src.stem if src is not None else "tracks")
+        return s.recording.path.name
+
     # ------------------------------------------------------------------ drawing (worker)
 
-    def render(self, recording: Recording, k: int, annotations: FrameAnnotations,
+    def render(self, recording: Recording | None, k: int, annotations: FrameAnnotations,
                playing: bool) -> None:
-        """Draw the session's part of frame ``k`` (after the annotators ran)."""
+        """Draw the session's part of frame ``k`` (after the annotators ran; on a tracks
+        input, ``recording`` None, the session is stepped up to ``k`` here)."""
         s, a = self.session, self.annotator
         if s is None:
             return
         if s.state != "tracking" or a is None:
             self.state_md.content = f"State: **{s.state}**"
             return
+        withheld = None
+        if isinstance(s, PointTrackSession):
+            a.advance_to(k)
+            withheld = self.withheld_points(k)
         res = a.result(k)
         record = res.record if res is not None else s.history.at(k)
         states = res.states if res is not None else (record_states(record) if record
@@ -604,6 +711,9 @@ class TrackingPanel:
                 line += " · **OCCLUDED - prediction only**"
             elif occluded:
                 line += " · some cameras **OCCLUDED**"
+            elif withheld is not None and withheld.any():
+                ids = ", ".join(str(int(i)) for i in s.point_ids[withheld])  # type: ignore[attr-defined]
+                line += f" · point {ids} **OCCLUDED** (bridged by the model)"
         self.state_md.content = line
         if self.scene is not None:
             refs = (np.array([s.history.references[int(i)] for i in record.landmark_id])
@@ -621,7 +731,8 @@ class TrackingPanel:
 
     def _refresh_plots_now(self) -> None:
         s, rec = self.session, self.app.recording
-        if s is None or rec is None or s.state != "tracking":
+        tracks = isinstance(s, PointTrackSession)
+        if s is None or (rec is None and not tracks) or s.state != "tracking":
             return
         v = self.landmark.value
         if v == NO_LANDMARK or v not in self.landmark.options:
@@ -629,14 +740,25 @@ class TrackingPanel:
         lid = int(v)
         truth = None
         j = self._matched.get(lid)
-        if j is not None and rec.ground_truth is not None:
+        series = s.history.landmark_series(lid)
+        if isinstance(s, PointTrackSession):
+            truth = s.tracks.positions[:, lid]  # the input's measurement, withheld ones too
+            series["occluded"] = series["occluded"] | point_occluded(
+                series["frame"], s.withheld(), lid)
+        elif j is not None and rec is not None and rec.ground_truth is not None:
             truth = rec.ground_truth.positions[:, j]
-        lp = landmark_plot(s.history.landmark_series(lid), truth)
+        lp = landmark_plot(series, truth)
         t = lp.time_s
         if t.size < 2:
             return
-        self.plot_md.content = (f"Landmark **{lid}**" + (f" (true marker m{j})" if j is not None
-                                                        else " (no true marker)"))
+        if isinstance(s, PointTrackSession):
+            self.plot_md.content = (f"Landmark **{lid}** = point **{int(s.point_ids[lid])}** "
+                                    f"of the input; error: estimate vs the input's "
+                                    f"measurement\n\n{PLOTS_NOTE}")
+        else:
+            self.plot_md.content = (f"Landmark **{lid}**" + (f" (true marker m{j})"
+                                                            if j is not None
+                                                            else " (no true marker)"))
         for a, plot in enumerate(self.plots):
             cols = [lp.measurement[:, a], lp.estimate[:, a], lp.lower[:, a], lp.upper[:, a],
                     lp.truth[:, a] if lp.truth is not None else np.full(t.size, np.nan)]
@@ -664,6 +786,13 @@ class TrackingPanel:
 
     def _refresh_metrics(self) -> None:
         s, a, rec = self.session, self.annotator, self.app.recording
+        if isinstance(s, PointTrackSession) and a is not None:
+            frames = int((s.estimates().phase == 1).sum())
+            timings = a.timings_ms
+            self.metrics_md.content = tracks_metrics_markdown(
+                s.metrics(), frames, float(np.median(timings)) if timings else float("nan"),
+                self.init_seconds)
+            return
         if s is None or a is None or rec is None:
             return
         est = s.estimates()
