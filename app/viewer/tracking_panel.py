@@ -74,6 +74,9 @@ CLICK_REPLACE = "replaces the selected"
 NO_LANDMARK = "(none)"
 PLOT_REFRESH_S = 0.3
 AXES = ("x", "y", "z")
+PLOT_SPANS_S: dict[str, float | None] = {"all": None, "last 20 s": 20.0, "last 10 s": 10.0,
+                                         "last 5 s": 5.0}
+"""The plots' time spans: every processed frame, or the last seconds of them."""
 
 
 class TrackingPanel:
@@ -183,6 +186,9 @@ class TrackingPanel:
                     initial_value=int(min(self.config.horizon, hor.high)))
             with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
                 self.plot_md = gui.add_markdown("Select a landmark (Landmarks tab).")
+                self.plot_span = gui.add_dropdown(
+                    "Span", tuple(PLOT_SPANS_S), initial_value="all",
+                    hint="The plots show every processed frame, or the last seconds of them")
                 self.plots = [self._new_plot(f"{a} (mm) over time (s)") for a in AXES]
                 self.err_plot = gui.add_uplot(
                     (np.zeros(2), np.full(2, np.nan), np.full(2, np.nan)),
@@ -206,6 +212,7 @@ class TrackingPanel:
         self.show_ellipsoids.on_update(lambda _: self.app.worker.submit(self.app.redraw))
         self.lm_buttons.on_click(self._on_landmark_button)
         self.landmark.on_update(lambda _: self.app.worker.submit(self._refresh_plots_now))
+        self.plot_span.on_update(lambda _: self.app.worker.submit(self._refresh_plots_now))
         self.occ_next.on_click(self._on_occlude_next)
         self.occ_range_btn.on_click(self._on_occlude_range)
         self.occ_points_btn.on_click(self._on_occlude_points)
@@ -747,6 +754,10 @@ class TrackingPanel:
                 series["frame"], s.withheld(), lid)
         elif j is not None and rec is not None and rec.ground_truth is not None:
             truth = rec.ground_truth.positions[:, j]
+        span = PLOT_SPANS_S.get(str(self.plot_span.value))  # a browser may send any value
+        if span is not None and series["time_s"].size:
+            keep = series["time_s"] >= series["time_s"][-1] - span
+            series = {k: v[keep] for k, v in series.items()}
         lp = landmark_plot(series, truth)
         t = lp.time_s
         if t.size < 2:

@@ -221,6 +221,12 @@ def test_tracking_a_point_occlusion_bridges_and_shows_it(tracking_app: App) -> N
     assert (np.asarray(lo) <= np.asarray(est) + 1e-12)[np.isfinite(lo)].all()
     err = np.asarray(panel.err_plot.data[1])[hidden]
     assert np.isfinite(err).all() and err.mean() < 0.5  # bridged, not held
+    panel.plot_span.value = "last 5 s"  # 125 frames at 25 fps
+    a.worker.submit(panel._refresh_plots_now)
+    _flush(a)
+    t5 = np.asarray(panel.plots[0].data[0])
+    assert t5[-1] == pytest.approx(s.frame / 25.0) and t5[-1] - t5[0] == pytest.approx(5.0)
+    panel.plot_span.value = "all"
     # metrics: the bridge against the withheld measurements, beside holding
     panel._refresh_metrics()
     md = panel.metrics_md.content
