@@ -77,6 +77,8 @@ STATIC_DIR = REPO_ROOT / "static"
 DEFAULT_EXPORT_DIR = STATIC_DIR / "exports"
 NO_SAMPLE = "(choose a sample)"
 PLOT_REFRESH_S = 0.2  # the pressure plot's cursor follows playback at 5 Hz
+IMAGES_PANEL_PX = 330  # the Cameras panel: three images
+NO_IMAGES_PANEL_PX = 200  # the Cameras panel of a tracks input: one line
 DEFAULT_TRACKS_FPS = 25.0
 """Frame rate of a tracks file without ``time_s`` when the app was given none (the video
 rate of such rigs; the bundled phantom's source states none)."""
@@ -380,9 +382,10 @@ class App:
                              else "See the project README.")
 
         panel = gui.add_panel()
+        self._images_panel = panel
         self._images_tab = panel.add_tab("Cameras", viser.Icon.CAMERA)
         panel.dock_left()
-        panel.set_width(330)
+        panel.set_width(IMAGES_PANEL_PX)
         gui.main_panel.dock_right()
 
         self._play.on_click(lambda _: self.worker.toggle())
@@ -643,7 +646,8 @@ class App:
         name = tracks.source.name if tracks.source is not None else "point tracks"
         with self._images_tab:
             self._no_images = self.server.gui.add_markdown(
-                NO_IMAGES_TEXT.format(name=name, points=tracks.point_count))
+                NO_IMAGES_TEXT.format(name=name))
+        self._images_panel.set_width(NO_IMAGES_PANEL_PX)
         self._click_info.content = "A tracks file has no camera images to click."
         self._set_frames(tracks.frame_count, tracks.fps)
         for h in (self._gt_images, self._gt_scene, self._frusta_images, self._export):
@@ -662,6 +666,7 @@ class App:
         for h in (self._frusta_images, self._export):
             h.disabled = False
         self._plot.visible = True
+        self._images_panel.set_width(IMAGES_PANEL_PX)
         self.recording = rec
         self.view = RecordingScene(self.server.scene, rec,
                                    on_frustum_click=self._on_frustum_click)

@@ -49,7 +49,7 @@ from app.viewer.tracking_view import (
     summary_markdown,
     tracking_metrics,
 )
-from app.viewer.tracks_scene import point_spacing_mm
+from app.viewer.tracks_scene import ESTIMATE_RADIUS, point_spacing_mm
 from app.viewer.tracks_view import (
     LANDMARKS_NOTE,
     PLOTS_NOTE,
@@ -106,6 +106,7 @@ class TrackingPanel:
         self._table_md = ""
         self._ids: tuple[int, ...] = ()
         self._ranges: dict[int, tuple[float, float]] = {}
+        self._x_ranges: dict[int, tuple[float, float] | None] = {}
         self._occ_n_good = 80  # the last accepted "occlude next N frames"
 
     # ------------------------------------------------------------------ GUI
@@ -300,6 +301,8 @@ class TrackingPanel:
         self.occ_points.visible = tracks
         self.occ_points_btn.visible = tracks
         self.click_mode.disabled = tracks
+        self.err_plot.title = ("error vs the input's measurement (mm)" if tracks
+                               else "error vs truth (mm)")
         self.start_btn.hint = (
             "The model, its latent load and the noise are identified on the first "
             "heartbeats of the points' motion" if tracks else
@@ -420,8 +423,9 @@ class TrackingPanel:
         """The initialization is done (worker thread): show its values, start drawing."""
         assert self.app.server is not None and session.system is not None
         geom = session.system.model.geometry
-        # a tracks input has no marker size: the estimates a fifth of the points' spacing
-        radius = (0.2 * point_spacing_mm(np.array(list(session.history.references.values())))
+        # a tracks input has no marker size: a share of the points' spacing
+        refs = np.array(list(session.history.references.values()))
+        radius = (ESTIMATE_RADIUS * point_spacing_mm(refs)
                   if isinstance(session, PointTrackSession)
                   else 0.45 * session.recording.markers.diameter_mm)
         self.scene = TrackingScene(self.app.server.scene, geom.mesh, geom.nodes_mm, radius,
@@ -755,17 +759,24 @@ class TrackingPanel:
         elif j is not None and rec is not None and rec.ground_truth is not None:
             truth = rec.ground_truth.positions[:, j]
         span = PLOT_SPANS_S.get(str(self.plot_span.value))  # a browser may send any value
+        x_range = None
         if span is not None and series["time_s"].size:
-            keep = series["time_s"] >= series["time_s"][-1] - span
+            # the last seconds up to the frame shown (or the last processed), on an x axis
+            # that moves in steps of a fifth of the span (each move rebuilds the chart)
+            shown = np.flatnonzero(series["frame"] <= max(self.app.current_frame, 0))
+            end = float(series["time_s"][shown[-1] if shown.size else -1])
+            step = span / 5.0
+            x1 = float(np.ceil(end / step) * step)
+            x_range = (x1 - span, x1)
+            keep = (series["time_s"] >= x1 - span) & (series["time_s"] <= end)
             series = {k: v[keep] for k, v in series.items()}
         lp = landmark_plot(series, truth)
         t = lp.time_s
         if t.size < 2:
             return
         if isinstance(s, PointTrackSession):
-            self.plot_md.content = (f"Landmark **{lid}** = point **{int(s.point_ids[lid])}** "
-                                    f"of the input; error: estimate vs the input's "
-                                    f"measurement\n\n{PLOTS_NOTE}")
+            self.plot_md.content = (f"Landmark **{lid}** = point **{int(s.point_ids[lid])}**"
+                                    f" of the input. {PLOTS_NOTE}")
         else:
             self.plot_md.content = (f"Landmark **{lid}**" + (f" (true marker m{j})"
                                                             if j is not None
@@ -775,25 +786,32 @@ class TrackingPanel:
                     lp.truth[:, a] if lp.truth is not None else np.full(t.size, np.nan)]
             lo, hi = padded_range(*cols, pad=0.12)
             shade = np.where(lp.occluded, lo + 0.02 * (hi - lo), np.nan)
-            self._set_range(plot, lo, hi)
+            self._set_range(plot, lo, hi, x_range)
             plot.data = (t, *cols, shade)
         err = lp.error_mm if lp.error_mm is not None else np.full(t.size, np.nan)
         _, hi = padded_range(err, np.zeros(1))
-        self._set_range(self.err_plot, -0.04 * hi, hi)
+        self._set_range(self.err_plot, -0.04 * hi, hi, x_range)
         self.err_plot.data = (t, err, np.where(lp.occluded, -0.02 * hi, np.nan))
 
-    def _set_range(self, plot: viser.GuiUplotHandle, lo: float, hi: float) -> None:
-        """Give ``plot`` the y range ``lo..hi`` unless its range is close to it already.
+    def _set_range(self, plot: viser.GuiUplotHandle, lo: float, hi: float,
+                   x_range: tuple[float, float] | None = None) -> None:
+        """Give ``plot`` the y range ``lo..hi`` unless its range is close to it already (and
+        the x range ``x_range``, s, where given; else the browser fits x to the data).
 
         A new range rebuilds the chart in the browser, so it is sent only when the data
-        leave the current range or fill less than 60 % of it.
+        leave the current range or fill less than 60 % of it, or the x range moved.
         """
         old = self._ranges.get(id(plot))
         if old is not None and old[0] <= lo and hi <= old[1] \
-                and hi - lo >= 0.6 * (old[1] - old[0]):
+                and hi - lo >= 0.6 * (old[1] - old[0]) \
+                and self._x_ranges.get(id(plot)) == x_range:
             return
         self._ranges[id(plot)] = (lo, hi)
-        plot.scales = {"x": {"time": False}, "y": {"range": (lo, hi)}}
+        self._x_ranges[id(plot)] = x_range
+        x: dict[str, Any] = {"time": False}
+        if x_range is not None:
+            x["range"] = x_range
+        plot.scales = {"x": x, "y": {"range": (lo, hi)}}
 
     def _refresh_metrics(self) -> None:
         s, a, rec = self.session, self.annotator, self.app.recording

@@ -35,10 +35,11 @@ ROOT = "/input"
 MEASURED_RGB = (28, 79, 160)
 WITHHELD_RGB = (200, 40, 40)
 PATH_RGB = (120, 140, 180)
-NO_IMAGES_TEXT = ("**No camera images**: this input is 3D point tracks "
-                  "(`{name}`), measured positions of {points} points, so there is nothing "
-                  "to show here. The 3D view shows the points, the tracker's estimates and "
-                  "the patch.")
+MEASURED_RADIUS = 0.07
+"""Radius of a measured point's sphere, a share of the points' smallest spacing (the
+tracker's estimates are drawn at :data:`ESTIMATE_RADIUS`, translucent around them)."""
+ESTIMATE_RADIUS = 0.12
+NO_IMAGES_TEXT = "**No camera images**: the input is 3D point tracks (`{name}`)."
 
 
 def rest_points(tracks: PointTracks) -> np.ndarray:
@@ -121,7 +122,7 @@ class TracksScene:
         self.view = tracks_overview(tracks)
         rest = rest_points(tracks)
         M = tracks.point_count
-        self.radius_mm = 0.12 * point_spacing_mm(rest)
+        self.radius_mm = MEASURED_RADIUS * point_spacing_mm(rest)
         self._offset = 1.6 * self.radius_mm * np.asarray(self.view.image_up)
         scene.set_up_direction(np.asarray(self.view.up, np.float64))
         P = np.asarray(tracks.positions, np.float64)

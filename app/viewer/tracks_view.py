@@ -20,9 +20,9 @@ LANDMARKS_NOTE = ("The landmarks are the input's points (landmark *j* is the fil
                   "click needs camera images, which a tracks file has not; a point can be "
                   "dropped, or withheld over frames (Occlusion tab).")
 
-PLOTS_NOTE = ("blue dots: measurements the tracker used · green: estimate and its 3σ "
-              "band · black: the input's measurement (withheld ones too) · red bar: "
-              "frames withheld from this point")
+PLOTS_NOTE = ("Blue dots: measurements used · green: estimate, 3σ dashed · black: the "
+              "input's measurement, withheld too · red bar: withheld · last plot: "
+              "|estimate - input|")
 
 
 def point_occluded(series_frames: np.ndarray, withheld: np.ndarray, column: int

@@ -225,7 +225,10 @@ def test_tracking_a_point_occlusion_bridges_and_shows_it(tracking_app: App) -> N
     a.worker.submit(panel._refresh_plots_now)
     _flush(a)
     t5 = np.asarray(panel.plots[0].data[0])
-    assert t5[-1] == pytest.approx(s.frame / 25.0) and t5[-1] - t5[0] == pytest.approx(5.0)
+    assert t5[-1] == pytest.approx(140 / 25.0)  # up to the frame shown
+    x0, x1 = panel.plots[0].scales["x"]["range"]  # type: ignore[index]
+    assert x1 - x0 == pytest.approx(5.0) and x1 >= t5[-1] and t5[0] >= x0 - 1e-9
+    assert t5[0] < x0 + 1.0 / 25.0 + 1e-9
     panel.plot_span.value = "all"
     # metrics: the bridge against the withheld measurements, beside holding
     panel._refresh_metrics()
