@@ -775,8 +775,8 @@ class TrackingPanel:
         if t.size < 2:
             return
         if isinstance(s, PointTrackSession):
-            self.plot_md.content = (f"Landmark **{lid}** = point **{int(s.point_ids[lid])}**"
-                                    f" of the input. {PLOTS_NOTE}")
+            self.plot_md.content = (f"Landmark **{lid}** = point **{int(s.point_ids[lid])}**."
+                                    f" {PLOTS_NOTE}")
         else:
             self.plot_md.content = (f"Landmark **{lid}**" + (f" (true marker m{j})"
                                                             if j is not None

@@ -21,8 +21,7 @@ LANDMARKS_NOTE = ("The landmarks are the input's points (landmark *j* is the fil
                   "dropped, or withheld over frames (Occlusion tab).")
 
 PLOTS_NOTE = ("Blue dots: measurements used · green: estimate, 3σ dashed · black: the "
-              "input's measurement, withheld too · red bar: withheld · last plot: "
-              "|estimate - input|")
+              "input, withheld ones too · red bar: withheld")
 
 
 def point_occluded(series_frames: np.ndarray, withheld: np.ndarray, column: int
