@@ -298,6 +298,7 @@ class TrackingPanel:
     def _show_for_tracks(self, tracks: bool) -> None:
         self.lm_note.visible = tracks
         self.occ_cams_md.visible = not tracks
+        self.occ_cam_folder.visible = not tracks
         self.occ_points.visible = tracks
         self.occ_points_btn.visible = tracks
         self.click_mode.disabled = tracks

@@ -150,6 +150,7 @@ def test_samples_and_the_folder_field_switch_between_tracks_and_recordings(
         assert a.tracks is None and a.tracks_view is None and a._no_images is None
         assert len(a._images) == 3 and a._plot.visible and not a._export.disabled
         assert not a.tracking.occ_points.visible and len(a.tracking.occ_cams) == 3
+        assert a.tracking.occ_cam_folder.visible
     finally:
         a.stop()
 
@@ -180,6 +181,7 @@ def test_tracking_a_point_occlusion_bridges_and_shows_it(tracking_app: App) -> N
     a = tracking_app
     panel = a.tracking
     assert panel.lm_note.visible and panel.click_mode.disabled
+    assert not panel.occ_cam_folder.visible and not panel.occ_cams
     s = _start(a)
     assert s.first_tracked_frame == 100
     a.worker.seek(150)
