@@ -245,3 +245,18 @@ def test_tracking_a_point_occlusion_bridges_and_shows_it(tracking_app: App) -> N
     assert "camera images" in panel.lm_note.content
     out = panel._save(None)
     assert out.name.startswith("short-estimates") and out.is_file()
+
+
+def test_serve_takes_a_tracks_file_and_its_frame_rate(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from app.cli import build_parser, main
+
+    args = build_parser().parse_args(["serve", str(PHANTOM), "--fps", "25"])
+    assert args.fps == 25.0 and args.recording == str(PHANTOM)
+    assert main(["serve", str(PHANTOM), "--fps", "-3"]) == 2
+    bad = tmp_path / "dup.csv"
+    bad.write_text("frame,point,x_mm,y_mm,z_mm\n" + "0,0,1,2,3\n" * 2)
+    capsys.readouterr()
+    assert main(["serve", str(bad), "--port", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("heart-tracker: error:") and "dup.csv" in err[0]
