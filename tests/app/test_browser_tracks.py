@@ -37,7 +37,8 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[App]:
     t = load_tracks(SAMPLE_ROOT / "phantom" / "tracks.csv", fps=25.0).window(0, 200)
     path = write_tracks_csv(tmp_path_factory.mktemp("phantom") / "phantom200.csv", t)
     a = App(path, port=0, export_dir=tmp_path_factory.mktemp("exports"),
-            tracking_config=TrackingConfig(init_frames=(0, 100)))
+            # the prior parameters: the controls are under test here, not the identification
+            tracking_config=TrackingConfig(init_frames=(0, 100), identify_parameters=False))
     a.start()
     yield a
     a.stop()
