@@ -37,9 +37,12 @@ __all__ = ["MIN_FRAMES_PER_COORDINATE", "SpatialResidual", "fit_spatial_residual
 
 FloatArray = NDArray[np.float64]
 
-MIN_FRAMES_PER_COORDINATE = 4
-"""The joint covariance of L landmarks is fitted only on at least ``4 * 3L`` complete
-frames (fewer give a covariance that is mostly noise)."""
+MIN_FRAMES_PER_COORDINATE = 2
+"""The joint covariance of L landmarks is fitted only on at least ``2 * 3L`` complete
+frames. (On the phantom's default window, 45 frames for 12 coordinates, point 3 withheld on
+frames 600-699: 0.117 mm with it, 0.167 mm without; shrinking the covariance towards its
+diagonal by the share its sampling noise asks for gave 0.131 mm there, and 0.056 against
+0.052 mm on the 600-frame window, so it is not shrunk.)"""
 
 
 @dataclass(frozen=True, eq=False)

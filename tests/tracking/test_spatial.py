@@ -29,7 +29,7 @@ def test_the_fit_is_the_joint_covariance_of_complete_frames() -> None:
 
 def test_too_few_frames_or_a_single_point_give_none() -> None:
     rng = np.random.default_rng(1)
-    assert fit_spatial_residual([0, 1, 2], _correlated(rng, 30, 3)) is None  # < 36 frames
+    assert fit_spatial_residual([0, 1, 2], _correlated(rng, 17, 3)) is None  # < 18 frames
     assert fit_spatial_residual([0], _correlated(rng, 500, 1)) is None
     with pytest.raises(ValueError, match="shape"):
         fit_spatial_residual([0, 1], np.zeros((50, 3, 3)))
