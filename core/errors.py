@@ -87,3 +87,8 @@ class OutputError(HeartTrackerError):
         self.path = Path(path)
         self.problem = problem
         super().__init__(f"{path}: {problem}")
+
+
+class LiveError(HeartTrackerError):
+    """A live source cannot be used: a camera that does not open, a URL that fails, frames
+    of the wrong size for the rig, a pressure stream that cannot be read."""
