@@ -473,6 +473,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing plot")
     s.set_defaults(func=_cmd_paper_sim)
+    from app import cli_live
+
+    cli_live.add_parser(sub)
     return p
 
 

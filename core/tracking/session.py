@@ -706,6 +706,29 @@ class TrackingSession:
             except EstimationError as e:
                 raise TrackingError(f"{e}; the previous noise stays") from None
 
+    def set_pressure(self, k: int, pressure_kpa: float) -> None:
+        """A live run's pressure sample of frame ``k`` arrived (kPa; NaN: none, the previous
+        frame's is held): the model's input of frame ``k`` follows
+        (:func:`core.tracking.system.step_inputs`), before ``k`` is tracked.
+
+        For a recording whose frames (and samples) arrive while it is tracked
+        (:class:`core.data.live_recording.LiveRecording`); the loop and the pressure
+        forecast read only frames up to the one they track, so frame ``k``'s sample is all
+        frame ``k`` needs. With every sample present, the inputs equal those of the finished
+        recording tracked offline. Nothing changes on the latent load.
+        """
+        with self._lock:
+            if self.load != "pressure" or not 0 <= k < self.frame_count:
+                return
+            p = float(pressure_kpa)
+            if not np.isfinite(p):
+                p = float(self.pressure_kpa[k - 1]) if k > 0 else 0.0
+            self.pressure_kpa[k] = p
+            if self.config.pressure_hold == "mean" and k > 0:
+                self.input_kpa[k] = 0.5 * (self.pressure_kpa[k - 1] + p)
+            else:
+                self.input_kpa[k] = p
+
     def set_horizon(self, frames: int) -> None:
         """Predict this many frames ahead from the next frame on (0: off)."""
         with self._lock:

@@ -1,0 +1,276 @@
+"""Live pressure sources: a serial line or a UDP stream of ``time_s,value`` lines, or a
+replayed recording's signal.
+
+Each line of a stream is ``time_s,value``: the sample's time in seconds and the pressure in
+kPa (decimal numbers; ``\\r\\n`` or ``\\n``). ``time_s`` is the sender's clock: a value
+above 1e9 is taken as wall-clock time (``time.time()``, the frames' clock); a smaller one as
+seconds of the sender's own clock, put on the wall clock by the arrival time of the first
+sample (the stream's latency is then taken as constant). A line that is not of that form,
+or whose numbers are not finite, is garbage: it is counted (:attr:`garbage_lines`, with the
+last one kept for the message) and skipped; tracking carries on.
+
+A frame's pressure (:meth:`PressureSource.value_for`) is the samples' linear interpolation at
+the frame's capture time, the last sample held after it (a sample that has not arrived yet
+is not waited for), rounded to 6 decimals as ``signals.csv`` keeps it (so that a recorded
+run tracks offline to the same numbers).
+
+``pyserial`` is needed for a serial line only, and imported only then.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import socket
+import threading
+from collections import deque
+from collections.abc import Iterator
+
+import numpy as np
+
+from core.data.recording import Recording
+from core.errors import LiveError
+
+WALL_CLOCK_AFTER_S = 1e9
+"""A sample time above this is wall-clock time (s since the epoch), else the sender's own."""
+SAMPLES_KEPT = 4096
+"""Samples kept for interpolation (over two minutes at 30 samples/s)."""
+_LINE = re.compile(r"\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*,\s*"
+                   r"([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*")
+
+
+def parse_sample(line: str) -> tuple[float, float] | None:
+    """``(time_s, value)`` of one ``time_s,value`` line, or None for garbage."""
+    m = _LINE.fullmatch(line)
+    if m is None:
+        return None
+    t, v = float(m.group(1)), float(m.group(2))
+    if not (math.isfinite(t) and math.isfinite(v)):
+        return None
+    return t, v
+
+
+class PressureSource:
+    """Base class: no pressure (the tracker then runs on the latent load)."""
+
+    kind = "none"
+    has_pressure = False
+
+    def __init__(self) -> None:
+        self.garbage_lines = 0
+        self.last_garbage = ""
+        self.samples = 0
+
+    def start(self) -> None:
+        pass
+
+    def stop(self) -> None:
+        pass
+
+    def value_for(self, frame: int, capture_time_s: float) -> float:
+        """The pressure of one frame, kPa (NaN: none)."""
+        return math.nan
+
+    def describe(self) -> str:
+        return "no pressure (the latent load)"
+
+
+class ReplayPressure(PressureSource):
+    """A replayed recording's own pressure samples, by frame index."""
+
+    kind = "replay"
+
+    def __init__(self, recording: Recording) -> None:
+        super().__init__()
+        self._p = np.asarray(recording.signals.pressure_kpa, np.float64)
+        self.has_pressure = recording.signals.has_pressure
+
+    def value_for(self, frame: int, capture_time_s: float) -> float:
+        if not 0 <= frame < self._p.size:
+            return math.nan
+        return float(self._p[frame])
+
+    def describe(self) -> str:
+        return "the recording's pressure" if self.has_pressure else "no pressure (the latent load)"
+
+
+class StreamPressure(PressureSource):
+    """``time_s,value`` lines read in a thread (see the module docstring); a subclass opens
+    the stream (:meth:`_lines`)."""
+
+    kind = "stream"
+    has_pressure = True
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._t: deque[float] = deque(maxlen=SAMPLES_KEPT)
+        self._v: deque[float] = deque(maxlen=SAMPLES_KEPT)
+        self._offset_s = math.nan
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="live-pressure", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._close()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def feed(self, line: str, arrival_s: float) -> None:
+        """One line of the stream, arrived at ``arrival_s`` (wall clock)."""
+        got = parse_sample(line)
+        if got is None:
+            if line.strip():
+                self.garbage_lines += 1
+                self.last_garbage = line.strip()[:60]
+            return
+        t, v = got
+        with self._lock:
+            if math.isnan(self._offset_s):
+                self._offset_s = 0.0 if t > WALL_CLOCK_AFTER_S else arrival_s - t
+            tw = t + self._offset_s
+            if self._t and tw <= self._t[-1]:
+                self.garbage_lines += 1  # out of order: not a usable sample
+                self.last_garbage = line.strip()[:60]
+                return
+            self._t.append(tw)
+            self._v.append(v)
+            self.samples += 1
+
+    def value_for(self, frame: int, capture_time_s: float) -> float:
+        with self._lock:
+            if not self._t:
+                return math.nan
+            t = np.fromiter(self._t, np.float64)
+            v = np.fromiter(self._v, np.float64)
+        return round(float(np.interp(capture_time_s, t, v)), 6)
+
+    def _run(self) -> None:
+        import time
+
+        try:
+            for line in self._lines():
+                if self._stop.is_set():
+                    break
+                self.feed(line, time.time())
+        except OSError:
+            pass  # the stream closed: the last sample is held
+
+    def _lines(self) -> Iterator[str]:
+        raise NotImplementedError
+
+    def _close(self) -> None:
+        pass
+
+
+class UdpPressure(StreamPressure):
+    """``time_s,value`` lines in UDP datagrams (one or more lines each) on ``host:port``.
+
+    Raises
+    ------
+    LiveError
+        The address cannot be bound (in use, not this machine's, out of range).
+    """
+
+    kind = "udp"
+
+    def __init__(self, host: str, port: int) -> None:
+        super().__init__()
+        if not 0 <= port <= 65535:
+            raise LiveError(f"--pressure udp:{host}:{port}: a port lies in 0..65535")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError as e:
+            self.sock.close()
+            raise LiveError(f"--pressure udp:{host}:{port}: cannot listen there "
+                            f"({e.strerror})") from None
+        self.sock.settimeout(0.2)
+        self.address = self.sock.getsockname()
+
+    def _lines(self) -> Iterator[str]:
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            yield from data.decode("utf-8", "replace").splitlines()
+
+    def _close(self) -> None:
+        self.sock.close()
+
+    def describe(self) -> str:
+        return f"pressure from UDP {self.address[0]}:{self.address[1]}"
+
+
+class SerialPressure(StreamPressure):
+    """``time_s,value`` lines on a serial line (``pyserial``).
+
+    Raises
+    ------
+    LiveError
+        pyserial is not installed, or the port does not open.
+    """
+
+    kind = "serial"
+
+    def __init__(self, device: str, baud: int = 115200) -> None:
+        super().__init__()
+        try:
+            import serial  # type: ignore[import-not-found,import-untyped]
+        except ImportError:
+            raise LiveError(f"--pressure serial:{device}: reading a serial line needs the "
+                            "pyserial package (pip install pyserial)") from None
+        try:
+            self.port = serial.Serial(device, baud, timeout=0.2)
+        except (serial.SerialException, ValueError, OSError) as e:
+            raise LiveError(f"--pressure serial:{device}: does not open ({e})") from None
+        self.device = device
+
+    def _lines(self) -> Iterator[str]:
+        buf = b""
+        while not self._stop.is_set():
+            buf += self.port.read(256)
+            *lines, buf = buf.split(b"\n")
+            for raw in lines:
+                yield raw.decode("utf-8", "replace")
+
+    def _close(self) -> None:
+        self.port.close()
+
+    def describe(self) -> str:
+        return f"pressure from serial line {self.device}"
+
+
+def open_pressure(spec: str | None) -> PressureSource:
+    """The source ``--pressure`` names: ``udp:PORT``, ``udp:HOST:PORT``,
+    ``serial:DEVICE[@BAUD]``, ``none`` (or None).
+
+    Raises
+    ------
+    LiveError
+        An unknown form, or a source that cannot be opened.
+    """
+    if spec is None or spec == "none":
+        return PressureSource()
+    kind, _, rest = spec.partition(":")
+    if kind == "udp":
+        host, _, port = rest.rpartition(":")
+        try:
+            p = int(port)
+        except ValueError:
+            raise LiveError(f"--pressure {spec!r}: write udp:PORT or udp:HOST:PORT") from None
+        return UdpPressure(host or "127.0.0.1", p)
+    if kind == "serial" and rest:
+        dev, _, baud = rest.partition("@")
+        try:
+            b = int(baud) if baud else 115200
+        except ValueError:
+            raise LiveError(f"--pressure {spec!r}: the baud rate must be an integer") from None
+        return SerialPressure(dev, b)
+    raise LiveError(f"--pressure {spec!r}: write udp:PORT, udp:HOST:PORT, serial:DEVICE[@BAUD] "
+                    "or none")
