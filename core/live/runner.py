@@ -113,6 +113,19 @@ class LiveStats:
                 "late_frames": self.late_frames}
 
 
+def frame_to_track(k: int, newest: int, max_queue: int | None, *, backlog: int = 0) -> int:
+    """The frame to track next: ``k`` (the one after the last tracked), or ``newest`` when
+    more than ``max_queue`` frames wait (``k..newest``), so that latency stays bounded.
+
+    ``backlog`` frames more are allowed while the initialization's backlog is caught up
+    (tracking skips then only when it falls further behind than it was at the start).
+    None for ``max_queue`` never skips.
+    """
+    if max_queue is None or newest <= k:
+        return k
+    return newest if newest - k + 1 > max_queue + backlog else k
+
+
 class LiveRunner:
     """Tracks a live run and hands every tracked frame to its sinks (module docstring).
 
@@ -351,12 +364,11 @@ class LiveRunner:
             newest = rec.arrived - 1
             lag = newest - k + 1
             self.stats.queue_depth = lag - 1
-            limit = cfg.max_queue
-            if limit is not None and catching_up:
-                limit = max(limit, backlog + limit)
-            if limit is not None and lag > limit:
-                self._skip(k, newest)
-                k = newest
+            target = frame_to_track(k, newest, cfg.max_queue,
+                                    backlog=backlog if catching_up else 0)
+            if target > k:
+                self._skip(k, target)
+                k = target
             t0 = time.perf_counter()
             session.set_pressure(k, float(rec.signals.pressure_kpa[k]))
             result = session.step()

@@ -1,0 +1,360 @@
+"""Live sources: the replay, OpenCV cameras' refusals, fault injection, grouping by time,
+the growing recording and the pressure streams."""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from core.data import load_recording
+from core.data.live_groups import FrameGroup, FrameGrouper
+from core.data.live_pressure import (
+    PressureSource,
+    ReplayPressure,
+    StreamPressure,
+    UdpPressure,
+    open_pressure,
+    parse_sample,
+)
+from core.data.live_recording import LiveRecording
+from core.data.live_sources import (
+    CameraDrop,
+    OpenCVCameras,
+    ReplaySource,
+    SourceFrame,
+    parse_camera_specs,
+)
+from core.errors import LiveError
+
+SAMPLE = Path(__file__).resolve().parents[2] / "sample_data" / "standard"
+
+
+@pytest.fixture(scope="module")
+def sample():
+    rec = load_recording(SAMPLE)
+    yield rec
+    rec.close()
+
+
+# ---------------------------------------------------------------------------- drops, specs
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("1@10:13", CameraDrop(1, 10.0, 13.0)),
+    ("all@0:0.5", CameraDrop(None, 0.0, 0.5)),
+    (" 2 @ 1.5 : 2 ", CameraDrop(2, 1.5, 2.0)),
+])
+def test_drop_parses(text: str, expected: CameraDrop) -> None:
+    assert CameraDrop.parse(text, 3) == expected
+
+
+@pytest.mark.parametrize("text, match", [
+    ("1:10:13", "CAMERA@A:B"), ("x@1:2", "CAMERA@A:B"), ("1@3:2", "0 <= A < B"),
+    ("1@2:2", "0 <= A < B"), ("3@1:2", "no camera 3"), ("1@nan:2", "CAMERA@A:B|0 <= A"),
+])
+def test_drop_refuses(text: str, match: str) -> None:
+    with pytest.raises(LiveError, match=match):
+        CameraDrop.parse(text, 3)
+
+
+def test_drop_covers_its_span_only() -> None:
+    d = CameraDrop(1, 10.0, 13.0)
+    assert d.covers(1, 10.0) and d.covers(1, 12.99)
+    assert not d.covers(1, 13.0) and not d.covers(1, 9.99) and not d.covers(0, 11.0)
+    assert CameraDrop(None, 1, 2).covers(2, 1.5)
+
+
+def test_camera_specs() -> None:
+    assert parse_camera_specs(["0,1,2"]) == [0, 1, 2]
+    assert parse_camera_specs(["0", "1,2"]) == [0, 1, 2]
+    pipe = "v4l2src ! video/x-raw,width=640,height=480 ! videoconvert ! appsink"
+    assert parse_camera_specs([pipe, "rtsp://cam/1", "2"]) == [pipe, "rtsp://cam/1", 2]
+    with pytest.raises(LiveError, match="0 or more"):
+        parse_camera_specs(["0,-1"])
+    with pytest.raises(LiveError, match="name the cameras"):
+        parse_camera_specs([""])
+
+
+# ---------------------------------------------------------------------------- OpenCV cameras
+
+
+def test_camera_that_does_not_open(tmp_path: Path) -> None:
+    with pytest.raises(LiveError, match="camera URL .* does not open"):
+        OpenCVCameras([str(tmp_path / "none.mp4")], [(640, 480)], 30.0)
+    with pytest.raises(LiveError, match="2 camera\\(s\\) given, but the rig has 3"):
+        OpenCVCameras([0, 1], [(640, 480)] * 3, 30.0)
+
+
+def test_camera_of_the_wrong_size() -> None:
+    with pytest.raises(LiveError, match="delivers 640x480 frames, but the rig calibrates it "
+                                        "at 320x240"):
+        OpenCVCameras([str(SAMPLE / "cam0.mp4")], [(320, 240)], 30.0)
+
+
+def test_cameras_deliver_stamped_frames_in_their_threads() -> None:
+    src = OpenCVCameras([str(SAMPLE / f"cam{c}.mp4") for c in range(3)], [(640, 480)] * 3,
+                        30.0)
+    got: list[SourceFrame] = []
+    lock = threading.Lock()
+
+    def deliver(f: SourceFrame) -> None:
+        with lock:
+            got.append(f)
+            if len(got) >= 30:
+                src._stop.set()
+
+    t0 = time.time()
+    src.start(deliver)
+    deadline = time.monotonic() + 20
+    while len(got) < 30 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    src.stop()
+    assert len(got) >= 30
+    assert {f.camera for f in got} == {0, 1, 2}
+    assert all(f.index is None and f.image.shape == (480, 640, 3) for f in got)
+    assert all(f.capture_time_s >= t0 for f in got)
+    for c in range(3):  # each camera's frames in order, the video's frames one by one
+        mine = [f for f in got if f.camera == c]
+        assert all(a.capture_time_s <= b.capture_time_s for a, b in zip(mine, mine[1:]))
+
+
+# ---------------------------------------------------------------------------- replay
+
+
+def _collect(src: ReplaySource, timeout_s: float = 20.0) -> list[SourceFrame]:
+    got: list[SourceFrame] = []
+    lock = threading.Lock()
+    ended = threading.Event()
+
+    def deliver(f: SourceFrame) -> None:
+        with lock:
+            got.append(f)
+
+    src.start(deliver, ended.set)
+    assert ended.wait(timeout_s)
+    src.stop()
+    return got
+
+
+def test_replay_releases_every_frame_with_its_index(sample) -> None:
+    src = ReplaySource(sample, speed=30.0, stop=20)
+    assert src.fps == pytest.approx(sample.fps * 30.0)
+    got = _collect(src)
+    assert src.finished
+    for c in range(3):
+        mine = [f for f in got if f.camera == c]
+        assert [f.index for f in mine] == list(range(20))
+        assert all(a.capture_time_s <= b.capture_time_s for a, b in zip(mine, mine[1:]))
+        np.testing.assert_array_equal(mine[7].image, sample.image(c, 7))
+
+
+def test_replay_drops_a_camera_over_a_span(sample) -> None:
+    # camera 1 off for frames 6..11 (0.2 s .. 0.4 s at 30 fps), every camera for 15..16
+    drops = [CameraDrop(1, 0.2, 0.4), CameraDrop(None, 15 / 30, 17 / 30)]
+    src = ReplaySource(sample, speed=30.0, drops=drops, stop=20)
+    got = _collect(src)
+    idx = {c: [f.index for f in got if f.camera == c] for c in range(3)}
+    both = [k for k in range(20) if k not in (15, 16)]
+    assert idx[0] == idx[2] == both
+    assert idx[1] == [k for k in both if not 6 <= k < 12]
+    assert src.dropped_frames == 6 + 3 * 2
+
+
+def test_replay_refuses_a_bad_speed(sample) -> None:
+    with pytest.raises(LiveError, match="speed"):
+        ReplaySource(sample, speed=0.0)
+
+
+# ---------------------------------------------------------------------------- grouping
+
+
+class _Groups:
+    def __init__(self) -> None:
+        self.groups: list[FrameGroup] = []
+
+    def __call__(self, g: FrameGroup) -> None:
+        self.groups.append(g)
+
+
+def _img(v: int) -> np.ndarray:
+    return np.full((2, 2, 3), v, np.uint8)
+
+
+def test_grouping_by_index_in_slot_order() -> None:
+    out = _Groups()
+    g = FrameGrouper(3, 30.0, out, wait_s=0.05)
+    t0 = 1000.0
+    g._started_s = t0
+    # camera 2 is late for frame 0; frame 1 arrives complete first
+    for c in (0, 1):
+        g.add(SourceFrame(c, t0 + 0.001 * c, _img(c), 0), t0)
+    for c in range(3):
+        g.add(SourceFrame(c, t0 + 0.034, _img(10 + c), 1), t0 + 0.034)
+    g.emit_ready(t0 + 0.035)
+    # camera 2 moved past frame 0: frame 0 goes out without it, then frame 1
+    assert [x.frame for x in out.groups] == [0, 1]
+    assert out.groups[0].cameras_live == (True, True, False)
+    assert out.groups[0].capture_time_s == t0
+    assert out.groups[1].cameras_live == (True, True, True)
+    assert int(out.groups[1].images[2][0, 0, 0]) == 12
+    g.add(SourceFrame(2, t0 + 0.036, _img(2), 0), t0 + 0.036)
+    assert g.late == 1
+
+
+def test_grouping_waits_for_a_silent_camera_then_goes_on() -> None:
+    out = _Groups()
+    g = FrameGrouper(3, 30.0, out, wait_s=0.05)
+    t0 = 1000.0
+    g._started_s = t0
+    for c in (0, 2):
+        g.add(SourceFrame(c, t0, _img(c), 0), t0)
+    g.add(SourceFrame(1, t0 - 0.001, _img(1), 0), t0)
+    g.emit_ready(t0)
+    assert len(out.groups) == 1  # complete: out at once
+    for c in (0, 2):
+        g.add(SourceFrame(c, t0 + 0.033, _img(c), 1), t0 + 0.033)
+    g.emit_ready(t0 + 0.04)
+    assert len(out.groups) == 1  # camera 1 heard from 40 ms ago: still waited for
+    g.emit_ready(t0 + 0.06)
+    assert len(out.groups) == 2 and out.groups[1].cameras_live == (True, False, True)
+
+
+def test_grouping_emits_empty_groups_when_every_camera_stopped() -> None:
+    out = _Groups()
+    g = FrameGrouper(2, 10.0, out, wait_s=0.05)
+    t0 = 1000.0
+    g._started_s = t0
+    for c in range(2):
+        g.add(SourceFrame(c, t0, _img(c), 0), t0)
+    g.emit_ready(t0)
+    g.emit_ready(t0 + 0.1 + 0.04)  # frame 1 due at +0.1: not yet overdue
+    assert [x.frame for x in out.groups] == [0]
+    g.emit_ready(t0 + 0.34)  # frames 1 and 2 overdue by more than 50 ms, 3 not yet
+    assert [x.frame for x in out.groups] == [0, 1, 2]
+    assert all(x.cameras_live == (False, False) for x in out.groups[1:])
+    assert out.groups[2].capture_time_s == pytest.approx(t0 + 0.2)  # the due time
+    for c in range(2):  # a camera back: its frame joins the next slot
+        g.add(SourceFrame(c, t0 + 0.5, _img(c), 5), t0 + 0.5)
+    g.emit_ready(t0 + 0.5)
+    assert [x.frame for x in out.groups] == [0, 1, 2, 3, 4, 5]
+    assert out.groups[-1].cameras_live == (True, True)
+
+
+def test_grouping_by_capture_time_for_cameras() -> None:
+    out = _Groups()
+    g = FrameGrouper(2, 30.0, out, wait_s=0.05)
+    t0 = 500.0
+    g._started_s = t0
+    rng = np.random.default_rng(3)
+    for k in range(10):
+        for c in range(2):
+            t = t0 + k / 30.0 + rng.uniform(-0.008, 0.008) * (k > 0)
+            g.add(SourceFrame(c, t, _img(k), None), t)
+        g.emit_ready(t0 + k / 30.0 + 0.009)
+    assert [x.frame for x in out.groups] == list(range(10))
+    assert all(x.cameras_live == (True, True) for x in out.groups)
+    assert [int(x.images[1][0, 0, 0]) for x in out.groups] == list(range(10))
+
+
+def test_grouper_thread_and_end() -> None:
+    out = _Groups()
+    g = FrameGrouper(2, 100.0, out, wait_s=0.2)
+    g.start()
+    t = time.time()
+    for k in range(5):
+        for c in range(2):
+            g.deliver(SourceFrame(c, t + k / 100, _img(k), k))
+    g.deliver(SourceFrame(0, t + 0.05, _img(5), 5))  # camera 1 never sends frame 5
+    g.end()
+    assert g.done.wait(5.0)
+    assert [x.frame for x in out.groups] == [0, 1, 2, 3, 4, 5]
+    assert out.groups[5].cameras_live == (True, False)
+
+
+# ---------------------------------------------------------------------------- the recording
+
+
+def test_live_recording_grows(sample) -> None:
+    rec = LiveRecording(sample.cameras, sample.fps, 10, markers=sample.markers)
+    img = sample.images(0)
+    assert rec.arrived == 0 and rec.frame_count == 10
+    with pytest.raises(IndexError, match="has not arrived"):
+        rec.image(0, 0)
+    with pytest.raises(ValueError, match="frame 1 arrived, frame 0 was due"):
+        rec.append(FrameGroup(1, 1.0, tuple(img)))
+    assert rec.append(FrameGroup(0, 5.0, tuple(img)), 12.3456789)
+    assert rec.append(FrameGroup(1, 5.04, (img[0], None, img[2])))
+    np.testing.assert_array_equal(rec.image(2, 0), img[2])
+    black = rec.image(1, 1)
+    assert black.shape == (480, 640, 3) and not black.any() and not black.flags.writeable
+    assert rec.cameras_live[1].tolist() == [True, False, True]
+    assert rec.signals.pressure_kpa[0] == 12.345679 and math.isnan(rec.signals.pressure_kpa[1])
+    assert rec.signals.time_s[3] == round(3 / sample.fps, 6)
+    assert rec.signals_until(1).has_pressure and rec.signals_until(1).frame.size == 1
+    rec.release_before(1)
+    with pytest.raises(IndexError, match="no longer kept"):
+        rec.image(0, 0)
+    assert rec.wait_for(2, 0.0) and not rec.wait_for(3, 0.01)
+
+
+# ---------------------------------------------------------------------------- pressure
+
+
+def test_parse_sample() -> None:
+    assert parse_sample("1.5,12.25") == (1.5, 12.25)
+    assert parse_sample(" 3 , -4e-1 \r") == (3.0, -0.4)
+    for bad in ("", "1.5", "a,b", "1,2,3", "nan,1", "1,inf", "1;2"):
+        assert parse_sample(bad) is None
+
+
+def test_stream_counts_garbage_and_interpolates() -> None:
+    s = StreamPressure()
+    s.feed("10.0,1.0", 5000.0)  # sender's clock: +4990 s to the wall clock
+    s.feed("garbage!", 5000.1)
+    s.feed("10.5,2.0", 5000.5)
+    s.feed("10.2,9.0", 5000.6)  # out of order
+    s.feed("", 5000.7)  # an empty line is no garbage
+    assert s.samples == 2 and s.garbage_lines == 2 and s.last_garbage == "10.2,9.0"
+    assert s.value_for(0, 5000.25) == pytest.approx(1.5)
+    assert s.value_for(0, 5009.0) == 2.0  # the last sample held
+    assert s.value_for(0, 4000.0) == 1.0
+    wall = StreamPressure()
+    wall.feed(f"{1.7e9:.3f},3.0", 1.7e9 + 10)  # wall-clock times are taken as they are
+    assert wall.value_for(0, 1.7e9) == 3.0
+    assert math.isnan(StreamPressure().value_for(0, 1.0))
+
+
+def test_udp_pressure_stream() -> None:
+    src = UdpPressure("127.0.0.1", 0)
+    src.start()
+    try:
+        host, port = src.address
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(b"0.0,10.0\n0.1,11.0\n", (host, port))
+            s.sendto(b"\xff\xfe not a sample\n", (host, port))
+        deadline = time.monotonic() + 5
+        while (src.samples < 2 or src.garbage_lines < 1) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert src.samples == 2 and src.garbage_lines == 1
+        with pytest.raises(LiveError, match="cannot listen there"):
+            UdpPressure("127.0.0.1", port)
+    finally:
+        src.stop()
+
+
+def test_open_pressure_forms(sample) -> None:
+    assert type(open_pressure(None)) is PressureSource
+    assert not open_pressure("none").has_pressure
+    for bad, match in (("tcp:1", "write udp:PORT"), ("udp:x", "write udp:PORT"),
+                       ("udp:70000", "0..65535"), ("serial:/dev/x@fast", "baud")):
+        with pytest.raises(LiveError, match=match):
+            open_pressure(bad)
+    rp = ReplayPressure(sample)
+    assert rp.has_pressure and rp.value_for(3, 0.0) == sample.signals.pressure_kpa[3]
+    assert math.isnan(rp.value_for(10_000, 0.0))

@@ -1,0 +1,183 @@
+"""The live runner on a replay of the sample: initialization on the first beats, camera
+faults (one camera, every camera), what the sinks get, and the recorded run tracked offline
+to the same estimates."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from core.data import load_recording
+from core.data.live_pressure import ReplayPressure
+from core.data.live_recording import LiveRecording
+from core.data.live_sources import CameraDrop, ReplaySource
+from core.data.recording import RecordingWriter
+from core.live import LiveFrame
+from core.live.runner import LiveRunner, RunnerConfig, frame_to_track
+from core.tracking import TrackingConfig, TrackingSession
+
+SAMPLE = Path(__file__).resolve().parents[2] / "sample_data" / "standard"
+FRAMES = 120
+# camera 1 off for frames 90..98, every camera for frames 105..110 (30 fps)
+DROPS = (CameraDrop(1, 3.0, 3.3), CameraDrop(None, 3.5, 3.7))
+CAM1_OFF = range(90, 99)
+ALL_OFF = range(105, 111)
+CONFIG = TrackingConfig(identify_parameters=False, horizon=5)
+
+
+class Sink:
+    """Every call, in order."""
+
+    def __init__(self) -> None:
+        self.log: list[tuple[str, Any]] = []
+        self.frames: list[LiveFrame] = []
+        self.patches = 0
+        self.closed = False
+
+    def publish(self, frame: LiveFrame) -> None:
+        self.frames.append(frame)
+        self.log.append(("frame", frame.frame))
+
+    def publish_status(self, status: str, detail: str = "") -> None:
+        self.log.append(("status", (status, detail)))
+
+    def publish_patch(self, vertices_mm: np.ndarray, faces: np.ndarray) -> None:
+        assert vertices_mm.ndim == 2 and vertices_mm.shape[1] == 3
+        assert faces.max() < vertices_mm.shape[0]
+        self.patches += 1
+
+    def close(self) -> None:
+        self.closed = True
+
+
+class FailingSink(Sink):
+    def publish(self, frame: LiveFrame) -> None:
+        raise RuntimeError("a broken client")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    rec = load_recording(SAMPLE)
+    folder = tmp_path_factory.mktemp("live") / "recorded"
+    rig = [dataclasses.replace(c, frames=f"camera{i}") for i, c in enumerate(rec.cameras)]
+    writer = RecordingWriter(folder, fps=rec.fps, cameras=rig, markers=rec.markers)
+    live = LiveRecording(rec.cameras, rec.fps, FRAMES, markers=rec.markers)
+    source = ReplaySource(rec, speed=4.0, drops=DROPS, stop=FRAMES)
+    sink, failing = Sink(), FailingSink()
+    notices: list[str] = []
+    runner = LiveRunner(live, source, ReplayPressure(rec), [failing, sink], tracking=CONFIG,
+                        config=RunnerConfig(max_queue=None), recorder=writer,
+                        on_notice=notices.append)
+    runner.start()
+    assert runner.wait(240.0)
+    runner.finish()
+    rec.close()
+    assert runner.error is None, runner.error
+    return {"runner": runner, "sink": sink, "folder": folder, "notices": notices,
+            "failing": failing}
+
+
+@pytest.mark.slow
+def test_initializes_on_the_first_beats_then_tracks_every_frame(run) -> None:
+    runner, sink = run["runner"], run["sink"]
+    a, b = runner.init_window
+    assert 0 <= a < b < FRAMES
+    assert [f.frame for f in sink.frames] == list(range(b, FRAMES))  # caught up, none skipped
+    assert runner.stats.frames_skipped == 0 and runner.stats.frames_tracked == FRAMES - b
+    assert sink.log[0] == ("status", ("initializing",
+                                      "waiting for 2 heartbeats to initialize on"))
+    assert sink.log[-1][0] == "status" and sink.log[-1][1][0] == "stopped"
+    assert sink.closed and sink.patches >= 1
+    est = runner.estimates()
+    for f in sink.frames:
+        row = est.estimate[f.frame][np.isin(est.landmark_id, f.landmark_ids)]
+        np.testing.assert_array_equal(f.positions_mm, row)
+        np.testing.assert_array_equal(f.valid, np.isfinite(
+            est.measurement[f.frame][np.isin(est.landmark_id, f.landmark_ids)][:, 0]))
+        assert f.horizon_frames == 5 and f.ahead_mm is not None
+        assert f.ahead_mm.shape == f.positions_mm.shape
+        assert np.all(f.sigma3_mm > 0)
+
+
+@pytest.mark.slow
+def test_a_broken_sink_does_not_stop_tracking(run) -> None:
+    assert any("sink FailingSink failed (a broken client)" in n for n in run["notices"])
+    assert len(run["sink"].frames) == run["runner"].stats.frames_tracked
+
+
+@pytest.mark.slow
+def test_one_camera_stopped_tracking_goes_on_with_two(run) -> None:
+    frames = {f.frame: f for f in run["sink"].frames}
+    for k in CAM1_OFF:
+        f = frames[k]
+        assert f.cameras_live == (True, False, True)
+        assert f.status == "tracking" and f.valid.mean() > 0.5
+    i = run["sink"].log.index(("frame", CAM1_OFF.start))
+    assert run["sink"].log[i - 1] == ("status", (
+        "tracking", "camera 1 (cam1) stopped delivering; tracking with cameras 0, 2"))
+    back = [frames[k] for k in range(CAM1_OFF.stop, ALL_OFF.start)]
+    assert all(f.cameras_live == (True, True, True) for f in back[1:])
+
+
+@pytest.mark.slow
+def test_every_camera_stopped_predicts_with_growing_covariance(run) -> None:
+    frames = {f.frame: f for f in run["sink"].frames}
+    log = run["sink"].log
+    i = log.index(("frame", ALL_OFF.start))
+    assert log[i - 1][1][0] == "predicting only"
+    sig = []
+    for k in ALL_OFF:
+        f = frames[k]
+        assert f.status == "predicting only" and f.cameras_live == (False,) * 3
+        assert not f.valid.any()
+        sig.append(f.sigma3_mm)
+    sig = np.array(sig)
+    assert np.all(np.diff(sig, axis=0) > 0)  # every landmark's uncertainty grows
+    # never a stale position: the prediction moves with the heart
+    pos = np.array([frames[k].positions_mm for k in ALL_OFF])
+    assert np.all(np.linalg.norm(np.diff(pos, axis=0), axis=2).max(axis=1) > 1e-3)
+    after = frames[ALL_OFF.stop]
+    assert after.status == "tracking" and after.valid.mean() > 0.5
+    assert after.cameras_live == (True, True, True)
+    assert log[log.index(("frame", ALL_OFF.stop)) - 1] == ("status", ("tracking", ""))
+
+
+@pytest.mark.slow
+def test_recorded_run_tracks_offline_to_the_same_estimates(run) -> None:
+    runner = run["runner"]
+    rec = load_recording(run["folder"])
+    try:
+        assert rec.frame_count == FRAMES
+        assert rec.metadata["live"]["init_frames"] == list(runner.init_window)
+        session = TrackingSession(rec, dataclasses.replace(CONFIG,
+                                                           init_frames=runner.init_window))
+        session.start_initialization()
+        session.run()
+        offline = session.estimates()
+    finally:
+        rec.close()
+    live = runner.estimates()
+    np.testing.assert_array_equal(live.landmark_id, offline.landmark_id)
+    np.testing.assert_allclose(live.estimate, offline.estimate, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(live.ahead_prediction, offline.ahead_prediction, rtol=0,
+                               atol=1e-9)
+    np.testing.assert_allclose(live.estimate_cov, offline.estimate_cov, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.isfinite(live.measurement),
+                                  np.isfinite(offline.measurement))
+
+
+@pytest.mark.parametrize("k, newest, max_queue, backlog, expected", [
+    (10, 10, 3, 0, 10),     # nothing waits behind
+    (10, 12, 3, 0, 10),     # three wait: within the queue
+    (10, 13, 3, 0, 13),     # four wait: skip to the newest
+    (10, 40, None, 0, 10),  # never skip
+    (10, 40, 3, 30, 10),    # catching up the initialization's backlog
+    (10, 45, 3, 30, 45),    # fell further behind than the backlog
+])
+def test_skips_to_the_newest_when_behind(k: int, newest: int, max_queue: int | None,
+                                         backlog: int, expected: int) -> None:
+    assert frame_to_track(k, newest, max_queue, backlog=backlog) == expected
