@@ -73,8 +73,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
                    help="serve OpenIGTLink on this port (18944 is the usual one)")
     s.add_argument("--igtl-host", default="127.0.0.1", metavar="H",
                    help="address of the OpenIGTLink server (default 127.0.0.1)")
-    s.add_argument("--record", metavar="DIR", help="write what the run saw as a recording "
-                                                   "folder (images, lossless)")
+    s.add_argument("--record", metavar="DIR",
+                   help="write what the run saw as a recording folder (lossless HuffYUV "
+                        "videos, black frames where a camera delivered none)")
     s.add_argument("--out", metavar="DIR", help="write estimates.npz (as track does), "
                                                 "initialization.json and live.json here")
     s.add_argument("--no-app", action="store_true", help="do not serve the browser app")
@@ -188,9 +189,10 @@ def _cmd_live(args: argparse.Namespace) -> int:
             from core.data.recording import RecordingWriter
 
             stack.enter_context(staged_rec)
-            rig = [dataclasses.replace(c, frames=f"camera{i}") for i, c in enumerate(cameras)]
+            rig = [dataclasses.replace(c, frames=f"camera{i}.avi")
+                   for i, c in enumerate(cameras)]
             recorder = RecordingWriter(staged_rec.path(), fps=fps, cameras=rig,
-                                       markers=markers)
+                                       markers=markers, fourcc="HFYU")
 
         def notice(text: str) -> None:
             print(f"live: {text}", file=sys.stderr, flush=True)

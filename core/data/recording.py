@@ -393,6 +393,10 @@ class RecordingWriter:
         Replace an existing recording in ``folder``.
     video_quality : float
         OpenCV ``VIDEOWRITER_PROP_QUALITY`` (0..100) for mp4 output.
+    fourcc : str
+        The codec of video output: ``"mp4v"`` (lossy, small), or ``"HFYU"`` (HuffYUV in an
+        ``.avi``: lossless, about 2 ms a 640x480 frame, a third of a megabyte each) for a
+        recording that must decode to exactly the frames written (a live run's).
     """
 
     def __init__(
@@ -405,6 +409,7 @@ class RecordingWriter:
         overwrite: bool = False,
         video_quality: float = 95.0,
         extra_metadata: dict[str, Any] | None = None,
+        fourcc: str = "mp4v",
     ) -> None:
         import cv2
 
@@ -433,7 +438,7 @@ class RecordingWriter:
                 if target.is_dir():
                     shutil.rmtree(target)
                 target.unlink(missing_ok=True)
-                w = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*"mp4v"), self.fps,
+                w = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*fourcc), self.fps,
                                     (cam.width, cam.height))
                 if not w.isOpened():
                     raise RecordingError(target, "OpenCV cannot open a video writer here")

@@ -121,7 +121,7 @@ def test_cameras_deliver_stamped_frames_in_their_threads() -> None:
     assert all(f.capture_time_s >= t0 for f in got)
     for c in range(3):  # each camera's frames in order, the video's frames one by one
         mine = [f for f in got if f.camera == c]
-        assert all(a.capture_time_s <= b.capture_time_s for a, b in zip(mine, mine[1:]))
+        assert np.all(np.diff([f.capture_time_s for f in mine]) >= 0)
 
 
 # ---------------------------------------------------------------------------- replay
@@ -150,7 +150,7 @@ def test_replay_releases_every_frame_with_its_index(sample) -> None:
     for c in range(3):
         mine = [f for f in got if f.camera == c]
         assert [f.index for f in mine] == list(range(20))
-        assert all(a.capture_time_s <= b.capture_time_s for a, b in zip(mine, mine[1:]))
+        assert np.all(np.diff([f.capture_time_s for f in mine]) >= 0)
         np.testing.assert_array_equal(mine[7].image, sample.image(c, 7))
 
 

@@ -26,7 +26,7 @@ FRAMES = 120
 DROPS = (CameraDrop(1, 3.0, 3.3), CameraDrop(None, 3.5, 3.7))
 CAM1_OFF = range(90, 99)
 ALL_OFF = range(105, 111)
-CONFIG = TrackingConfig(identify_parameters=False, horizon=5)
+CONFIG = TrackingConfig(identify_parameters=False, carrier_motion=False, horizon=5)
 
 
 class Sink:
@@ -63,8 +63,9 @@ class FailingSink(Sink):
 def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     rec = load_recording(SAMPLE)
     folder = tmp_path_factory.mktemp("live") / "recorded"
-    rig = [dataclasses.replace(c, frames=f"camera{i}") for i, c in enumerate(rec.cameras)]
-    writer = RecordingWriter(folder, fps=rec.fps, cameras=rig, markers=rec.markers)
+    rig = [dataclasses.replace(c, frames=f"camera{i}.avi") for i, c in enumerate(rec.cameras)]
+    writer = RecordingWriter(folder, fps=rec.fps, cameras=rig, markers=rec.markers,
+                             fourcc="HFYU")
     live = LiveRecording(rec.cameras, rec.fps, FRAMES, markers=rec.markers)
     source = ReplaySource(rec, speed=4.0, drops=DROPS, stop=FRAMES)
     sink, failing = Sink(), FailingSink()

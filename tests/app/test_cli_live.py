@@ -1,0 +1,149 @@
+"""``heart-tracker live``: bad input is one line and exit 2 before anything runs; a run
+stopped by SIGTERM still writes its estimates and its recording."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from core.data import load_recording
+from core.data.estimates import read_estimates
+from core.data.rig import save_rig
+
+ROOT = Path(__file__).resolve().parents[2]
+SAMPLE = ROOT / "sample_data" / "standard"
+
+
+def run_cli(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, list[str]]:
+    code = main(["live", *args])
+    return code, capsys.readouterr().err.strip().splitlines()
+
+
+def one_error(capsys: pytest.CaptureFixture[str], args: list[str], match: str) -> None:
+    code, err = run_cli(args, capsys)
+    assert code == 2
+    errors = [e for e in err if e.startswith("heart-tracker: error:")]
+    assert len(errors) == 1, err
+    assert match in errors[0], errors[0]
+    assert not any("Traceback" in e for e in err)
+
+
+@pytest.fixture(scope="module")
+def rig_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    rec = load_recording(SAMPLE, check_frames=False)
+    try:
+        return save_rig(tmp_path_factory.mktemp("rig") / "rig.json", rec.cameras)
+    finally:
+        rec.close()
+
+
+@pytest.fixture
+def busy_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen()
+    yield s.getsockname()[1]
+    s.close()
+
+
+def test_a_port_out_of_range_fails_at_once(capsys: pytest.CaptureFixture[str]) -> None:
+    code, err = run_cli(["--replay", str(SAMPLE), "--port", "70000"], capsys)
+    assert code == 2 and "70000 is not a port" in err[-1] and len(err) <= 2
+
+
+def test_a_port_in_use_fails_at_once(capsys: pytest.CaptureFixture[str], busy_port: int
+                                     ) -> None:
+    one_error(capsys, ["--replay", str(SAMPLE), "--port", str(busy_port)],
+              f"--port {busy_port} on 127.0.0.1 is in use by another program")
+    one_error(capsys, ["--replay", str(SAMPLE), "--no-app", "--igtl-port", str(busy_port)],
+              f"--igtl-port {busy_port} on 127.0.0.1 is in use")
+
+
+def test_the_igtl_server_lazily(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    if importlib.util.find_spec("core.live.igtl") is None:
+        one_error(capsys, ["--replay", str(SAMPLE), "--no-app", "--igtl-port", "0",
+                           "--duration", "0.1"],
+                  "the OpenIGTLink server (core.live.igtl) is not part of this build yet")
+    else:  # with the server: a run too short to initialize, still one line
+        one_error(capsys, ["--replay", str(SAMPLE), "--no-app", "--igtl-port", "0",
+                           "--duration", "0.5", "--speed", "10"], "before the 2 heartbeats")
+
+
+def test_a_camera_that_does_not_open(capsys: pytest.CaptureFixture[str], rig_file: Path,
+                                     tmp_path: Path) -> None:
+    missing = str(tmp_path / "no-such-camera.mp4")
+    one_error(capsys, ["--rig", str(rig_file), "--cameras", missing, missing, missing,
+                       "--no-app"], f"camera URL {missing!r} does not open")
+    one_error(capsys, ["--rig", str(rig_file), "--cameras", "0,1", "--no-app"],
+              "2 camera(s) given, but the rig has 3")
+    one_error(capsys, ["--cameras", "0,1,2", "--no-app"], "--cameras needs the calibrated rig")
+
+
+def test_bad_fault_pressure_and_output_options(capsys: pytest.CaptureFixture[str],
+                                               tmp_path: Path) -> None:
+    base = ["--replay", str(SAMPLE), "--no-app"]
+    one_error(capsys, [*base, "--drop-camera", "5@1:2"], "there is no camera 5")
+    one_error(capsys, [*base, "--drop-camera", "1@x"], "write it as CAMERA@A:B")
+    one_error(capsys, [*base, "--pressure", "tcp:9"], "write udp:PORT")
+    one_error(capsys, [*base, "--max-queue", "-1"], "--max-queue -1")
+    (tmp_path / "rec").mkdir()
+    (tmp_path / "rec" / "keep.txt").write_text("mine")
+    one_error(capsys, [*base, "--record", str(tmp_path / "rec")], "the folder is not empty")
+    assert (tmp_path / "rec" / "keep.txt").read_text() == "mine"
+    one_error(capsys, [*base, "--host", "0.0.0.0", "--no-app", "--rig", "x"],
+              "--rig is for --cameras")
+
+
+def test_a_run_that_ends_before_the_initialization(capsys: pytest.CaptureFixture[str],
+                                                   tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    one_error(capsys, ["--replay", str(SAMPLE), "--no-app", "--duration", "1", "--speed",
+                       "10", "--out", str(out), "--record", str(tmp_path / "rec")],
+              "the run ended after 30 frames, before the 2 heartbeats")
+    assert not out.exists() and not (tmp_path / "rec").exists()  # nothing written
+
+
+@pytest.mark.slow
+def test_sigterm_ends_the_run_and_writes_its_outputs(capsys: pytest.CaptureFixture[str],
+                                                     tmp_path: Path) -> None:
+    out, rec = tmp_path / "out", tmp_path / "rec"
+    told = sys.stderr  # captured: its text so far is readable
+
+    def terminate_once_tracking() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if "live: tracking" in told.getvalue():  # type: ignore[attr-defined]
+                break
+            time.sleep(0.05)
+        time.sleep(0.3)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=terminate_once_tracking, daemon=True).start()
+    code = main(["live", "--replay", str(SAMPLE), "--no-app", "--speed", "0.5",
+                 "--init-frames", "0:30", "--no-carrier-motion", "--no-identify-parameters",
+                 "--out", str(out), "--record", str(rec)])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "live: interrupted; finishing the outputs" in captured.err
+    summary = json.loads(captured.out.strip().splitlines()[-1])
+    assert summary["interrupted"] and summary["frames_tracked"] > 0
+    est = read_estimates(out / "estimates.npz")
+    recorded = load_recording(rec)
+    try:
+        assert est.estimate.shape[0] == recorded.frame_count == summary["frames_arrived"]
+    finally:
+        recorded.close()
+    tracked = np.isfinite(est.estimate[:, 0, 0])
+    assert tracked[30:30 + summary["frames_tracked"]].all()
+    assert json.loads((out / "live.json").read_text())["init_frames"] == [0, 30]
