@@ -115,7 +115,7 @@ def check_port_free(host: str, port: int, option: str) -> None:
 
 def _cmd_live(args: argparse.Namespace) -> int:
     from app.cli import config_from_args
-    from core.data.live_pressure import ReplayPressure, open_pressure
+    from core.data.live_pressure import ReplayPressure, StreamPressure, open_pressure
     from core.data.live_recording import DEFAULT_CAPACITY_S, LiveRecording
     from core.data.live_sources import CameraDrop, OpenCVCameras, ReplaySource
     from core.data.output import StagedOutput
@@ -174,6 +174,9 @@ def _cmd_live(args: argparse.Namespace) -> int:
             pressure = open_pressure(args.pressure)
             what = f"{len(specs)} cameras at {fps:g} fps"
         stack.callback(pressure.stop)
+        if isinstance(pressure, StreamPressure):
+            pressure.start()
+            pressure.check_start()
         recording = LiveRecording(cameras, fps, max(2, capacity), markers=markers)
         sinks: list[Any] = []
         if args.igtl_port is not None:

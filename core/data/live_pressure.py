@@ -60,9 +60,10 @@ class PressureSource:
         self.garbage_lines = 0
         self.last_garbage = ""
         self.samples = 0
+        self.started = False
 
     def start(self) -> None:
-        pass
+        self.started = True
 
     def stop(self) -> None:
         pass
@@ -111,6 +112,7 @@ class StreamPressure(PressureSource):
         self._thread: threading.Thread | None = None
 
     def start(self) -> None:
+        self.started = True
         self._thread = threading.Thread(target=self._run, name="live-pressure", daemon=True)
         self._thread.start()
 
@@ -119,6 +121,29 @@ class StreamPressure(PressureSource):
         self._close()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+
+    def check_start(self, timeout_s: float = 2.0, garbage_limit: int = 3) -> None:
+        """Wait up to ``timeout_s`` for the stream's first lines (after :meth:`start`):
+        refuse a stream that sends only garbage. A silent stream passes (the runner says so
+        later: a sender may start after the tracker).
+
+        Raises
+        ------
+        LiveError
+            ``garbage_limit`` lines arrived and none was a ``time_s,value`` sample.
+        """
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.samples:
+                return
+            if self.garbage_lines >= garbage_limit:
+                raise LiveError(f"{self.describe()}: the stream sends lines that are not "
+                                f"'time_s,value' (e.g. {self.last_garbage!r}); send the "
+                                "sample time in seconds and the pressure in kPa, one pair a "
+                                "line")
+            time.sleep(0.02)
 
     def feed(self, line: str, arrival_s: float) -> None:
         """One line of the stream, arrived at ``arrival_s`` (wall clock)."""
@@ -162,6 +187,9 @@ class StreamPressure(PressureSource):
 
     def _lines(self) -> Iterator[str]:
         raise NotImplementedError
+
+    def describe(self) -> str:
+        return "the pressure stream"
 
     def _close(self) -> None:
         pass

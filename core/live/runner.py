@@ -186,7 +186,8 @@ class LiveRunner:
     def start(self) -> None:
         """Start the sources, the grouper, the recorder and the runner's thread."""
         self.grouper.start()
-        self.pressure.start()
+        if not self.pressure.started:
+            self.pressure.start()
         self.source.start(self.grouper.deliver, self._on_source_end)
         if self.recorder is not None:
             self._writer_thread = threading.Thread(target=self._write_loop,
@@ -300,6 +301,7 @@ class LiveRunner:
         need = (probe_frames(cfg.init_beats, 1.0 / rec.fps, rec.frame_count) if use_latent
                 else margin)
         last_try = -1
+        silent_told = False
         while True:
             n = rec.arrived
             if self._stop.is_set():
@@ -313,6 +315,13 @@ class LiveRunner:
                 raise TrackingError(
                     f"the run ended after {n} frames, before the {cfg.init_beats} heartbeats "
                     "the initialization needs had arrived; run longer")
+            self._tell_garbage()
+            if (not use_latent and not silent_told and self.pressure.kind != "replay"
+                    and n > 5 * rec.fps and not np.isfinite(rec.signals.pressure_kpa[:n]).any()):
+                silent_told = True
+                self._notice(f"no pressure sample has arrived from {self.pressure.describe()} "
+                             f"in {n} frames; the initialization waits for the pressure's "
+                             "beats (check the stream, or track with --pressure none)")
             rec.wait_for(max(n + max(1, int(rec.fps // 4)), need), 0.25)
         config = cfg if use_latent else dataclasses.replace(cfg, init_frames=window)
         session = TrackingSession(rec, config, history_frames=None)

@@ -147,3 +147,24 @@ def test_sigterm_ends_the_run_and_writes_its_outputs(capsys: pytest.CaptureFixtu
     tracked = np.isfinite(est.estimate[:, 0, 0])
     assert tracked[30:30 + summary["frames_tracked"]].all()
     assert json.loads((out / "live.json").read_text())["init_frames"] == [0, 30]
+
+
+def test_a_pressure_stream_of_garbage(capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    stop = threading.Event()
+
+    def send_garbage() -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not stop.wait(0.05):
+                s.sendto(b"PRESSURE=12.5 kPa\n", ("127.0.0.1", port))
+
+    threading.Thread(target=send_garbage, daemon=True).start()
+    try:
+        one_error(capsys, ["--replay", str(SAMPLE), "--no-app", "--pressure",
+                           f"udp:127.0.0.1:{port}"],
+                  "the stream sends lines that are not 'time_s,value' (e.g. "
+                  "'PRESSURE=12.5 kPa')")
+    finally:
+        stop.set()

@@ -358,3 +358,16 @@ def test_open_pressure_forms(sample) -> None:
     rp = ReplayPressure(sample)
     assert rp.has_pressure and rp.value_for(3, 0.0) == sample.signals.pressure_kpa[3]
     assert math.isnan(rp.value_for(10_000, 0.0))
+
+
+def test_stream_check_start() -> None:
+    s = StreamPressure()
+    for _ in range(3):
+        s.feed("$GPGGA,garbage", 1.0)
+    with pytest.raises(LiveError, match="not 'time_s,value'"):
+        s.check_start(timeout_s=0.1)
+    ok = StreamPressure()
+    ok.feed("junk", 1.0)
+    ok.feed("0.0,1.0", 1.0)
+    ok.check_start(timeout_s=0.1)  # one sample is enough
+    StreamPressure().check_start(timeout_s=0.05)  # a silent stream passes
