@@ -12,7 +12,9 @@ own thread:
 - a slot for which nothing arrives at all (every camera stopped) is emitted empty
   ``wait_s`` after its due time, so that the tracker keeps going on predictions;
 - a frame for a slot already emitted (later than ``wait_s``) is counted in ``late`` and
-  dropped; a second frame of one camera in one slot replaces the first (``doubled``).
+  dropped; a second frame of one camera in one slot replaces the first (``doubled``);
+- a frame without an image says that its camera has none for that slot (a replay's dropped
+  camera): the slot then waits for it no more.
 
 Each camera delivers its frames in order, so the content of a group never depends on thread
 timing unless a camera is silent for longer than ``wait_s``.
@@ -88,6 +90,8 @@ class FrameGrouper:
         self._t0 = math.nan
         self._next = 0
         self._open: dict[int, list[np.ndarray | None]] = {}
+        self._said: dict[int, list[bool]] = {}  # per slot, the cameras that delivered or
+        # said they have nothing
         self._stamp: dict[int, float] = {}
         self._last_seen = [math.nan] * self.camera_count
         self._last_slot = [-1] * self.camera_count
@@ -161,9 +165,12 @@ class FrameGrouper:
             return
         self._last_slot[c] = max(self._last_slot[c], s)
         imgs = self._open.setdefault(s, [None] * self.camera_count)
+        said = self._said.setdefault(s, [False] * self.camera_count)
         if imgs[c] is not None:
             self.doubled += 1
-        imgs[c] = f.image
+        if f.image is not None:
+            imgs[c] = f.image
+        said[c] = True
         self._stamp[s] = min(self._stamp.get(s, math.inf), f.capture_time_s)
 
     def _silent(self, c: int, now: float) -> bool:
@@ -178,7 +185,8 @@ class FrameGrouper:
         while True:
             s = self._next
             imgs = self._open.get(s)
-            ready = all((imgs is not None and imgs[c] is not None) or self._last_slot[c] > s
+            said = self._said.get(s)
+            ready = all((said is not None and said[c]) or self._last_slot[c] > s
                         or self._silent(c, now) for c in range(self.camera_count))
             due = self._t0 + s / self.rate_hz
             if imgs is None and not any(self._last_slot[c] > s
@@ -191,6 +199,7 @@ class FrameGrouper:
 
     def _emit(self, s: int, due: float) -> None:
         imgs = self._open.pop(s, None) or [None] * self.camera_count
+        self._said.pop(s, None)
         stamp = self._stamp.pop(s, due)
         self._next = s + 1
         self.emitted += 1

@@ -45,7 +45,9 @@ class SourceFrame:
         The camera's index in the rig.
     capture_time_s : float, s since the epoch
         Wall-clock time at which the frame was read (``time.time()``).
-    image : (H, W, 3) uint8, BGR
+    image : (H, W, 3) uint8, BGR, or None
+        None: the camera has no frame for ``index`` (a replay's dropped camera says so, so
+        that grouping it never waits on a clock).
     index : int or None
         The source's own frame index (a replay's recording frame); None for cameras, whose
         frames are grouped by their capture times.
@@ -53,7 +55,7 @@ class SourceFrame:
 
     camera: int
     capture_time_s: float
-    image: np.ndarray
+    image: np.ndarray | None
     index: int | None = None
 
 
@@ -114,9 +116,12 @@ class CameraThreads:
     dropped_frames : int: frames withheld by :attr:`drops`
     group_wait_s : float or None: how long the grouper waits for a silent camera (None:
         its default, 1.5 frame periods)
+    announces_drops : bool: a frame withheld by :attr:`drops` is delivered as a frame
+        without an image (a replay), instead of not at all (cameras)
     """
 
     group_wait_s: float | None = None
+    announces_drops = False
 
     def __init__(self, camera_count: int, fps: float, drops: Sequence[CameraDrop] = ()
                  ) -> None:
@@ -169,6 +174,8 @@ class CameraThreads:
                 if any(d.covers(camera, self._drop_time(index, t)) for d in self.drops):
                     with self._count_lock:
                         self.dropped_frames += 1
+                    if self.announces_drops:
+                        self._deliver(SourceFrame(camera, t, None, index))
                     continue
                 self._deliver(SourceFrame(camera, t, image, index))
         finally:
@@ -203,13 +210,14 @@ class ReplaySource(CameraThreads):
     first, stop : int
         Replay frames ``first <= k < stop`` (default: all).
 
-    A replay's frames carry their index, so a late one is still grouped right: the grouper
-    waits ``group_wait_s`` (0.3 s) for a camera that is silent (a dropped camera's frames
-    then go out as soon as the other cameras have moved on; only a slot that no camera
-    delivers waits that long).
+    A replay's frames carry their index and a dropped camera says which frames it has not
+    (:attr:`announces_drops`), so its grouping never waits on a clock
+    (``group_wait_s`` is infinite): a frame that comes late because the machine is busy is
+    still grouped with its own frame, and a replay groups the same on any machine.
     """
 
-    group_wait_s = 0.3
+    group_wait_s = math.inf
+    announces_drops = True
 
     def __init__(self, recording: Recording, *, speed: float = 1.0,
                  drops: Sequence[CameraDrop] = (), first: int = 0, stop: int | None = None

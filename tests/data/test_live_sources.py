@@ -159,11 +159,32 @@ def test_replay_drops_a_camera_over_a_span(sample) -> None:
     drops = [CameraDrop(1, 0.2, 0.4), CameraDrop(None, 15 / 30, 17 / 30)]
     src = ReplaySource(sample, speed=30.0, drops=drops, stop=20)
     got = _collect(src)
-    idx = {c: [f.index for f in got if f.camera == c] for c in range(3)}
+    idx = {c: [f.index for f in got if f.camera == c and f.image is not None]
+           for c in range(3)}
     both = [k for k in range(20) if k not in (15, 16)]
     assert idx[0] == idx[2] == both
     assert idx[1] == [k for k in both if not 6 <= k < 12]
     assert src.dropped_frames == 6 + 3 * 2
+    # a replay says which frames a camera has not, so grouping never waits on a clock
+    said = {c: [f.index for f in got if f.camera == c] for c in range(3)}
+    assert all(said[c] == list(range(20)) for c in range(3))
+
+
+def test_grouping_a_replay_never_waits_on_a_clock() -> None:
+    out = _Groups()
+    g = FrameGrouper(2, 30.0, out, wait_s=math.inf)
+    g._started_s = 0.0
+    g.add(SourceFrame(0, 1.0, _img(0), 0), 1.0)
+    g.emit_ready(1e9)  # camera 1 is late, however long: frame 0 waits for it
+    assert out.groups == []
+    g.add(SourceFrame(1, 1.0, None, 0), 1e9)  # camera 1 has no frame 0
+    g.add(SourceFrame(0, 1.1, None, 1), 1e9)
+    g.add(SourceFrame(1, 1.2, None, 1), 1e9)  # neither camera has frame 1
+    g.emit_ready(1e9)
+    assert [x.frame for x in out.groups] == [0, 1]
+    assert out.groups[0].cameras_live == (True, False)
+    assert out.groups[1].cameras_live == (False, False)
+    assert out.groups[1].capture_time_s == 1.1
 
 
 def test_replay_refuses_a_bad_speed(sample) -> None:
