@@ -3,9 +3,12 @@
 What it shows, refreshed a few times a second from its own thread (the runner's calls only
 store the newest frame and return at once):
 
-- the 3D scene: every landmark's estimate (green where measured this frame, orange where
-  the model predicts it) and the patch as the runner sends it (about once a second);
-- the cameras' newest images, black where a camera stopped delivering;
+- the 3D scene of the recording app (:class:`app.viewer.tracking_scene.TrackingScene`):
+  every landmark's estimate coloured by its state (measured this frame, or predicted by the
+  model), its 3-sigma ellipsoid (a toggle), and the patch moved and coloured by the
+  displacement;
+- the cameras' newest images with the landmarks projected into them (the recording app's
+  overlay colours), black with a banner where a camera stopped delivering;
 - the status (initializing / tracking / occluded / predicting only / stopped) with its
   detail, and the live figures: latency from capture to publication (median and 99th
   percentile of the recent frames), frames tracked and skipped, the queue of frames waiting
@@ -13,8 +16,10 @@ store the newest frame and return at once):
   the latency over the recent frames;
 - the runner's notices.
 
-The recording app's controls (occlusions, noise, landmark editing) are not offered on a
-live run yet. The live app listens on this machine only (127.0.0.1 or ::1).
+Controls: the ellipsoids on or off, and a button that ends the run (as Ctrl-C does: the
+outputs are written). The recording app's other controls (occlusions, noise, landmark
+editing) are not offered on a live run yet. The live app listens on this machine only
+(127.0.0.1 or ::1).
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +36,7 @@ from core.errors import HeartTrackerError
 from core.live.messages import LiveFrame, LiveStatus
 
 if TYPE_CHECKING:
+    from app.viewer.tracking_scene import TrackingScene
     from core.data.calibration import CameraCalibration
     from core.live.runner import LiveRunner
 
@@ -38,6 +44,8 @@ REFRESH_S = 0.2
 """Seconds between two refreshes of the page."""
 PLOT_FRAMES = 300
 """Frames in the latency plot."""
+IMAGE_SHRINK = 2
+"""The camera images are shown at 1 / IMAGE_SHRINK of their size (the page's bandwidth)."""
 _LOCAL = ("127.0.0.1", "localhost", "::1")
 
 
@@ -74,11 +82,12 @@ class LiveApp:
         self.runner: LiveRunner | None = None
         self._frame: LiveFrame | None = None
         self._patch: tuple[np.ndarray, np.ndarray] | None = None
-        self._patch_shown: tuple[np.ndarray, np.ndarray] | None = None
         self._status: tuple[LiveStatus, str] = ("initializing", "")
         self._latency: deque[tuple[int, float]] = deque(maxlen=PLOT_FRAMES)
         self._lock = threading.Lock()
+        self._drawing = threading.Lock()
         self._stop = threading.Event()
+        self.refresh_error: str | None = None
         gui = self.server.gui
         self.status_md = gui.add_markdown("**initializing**")
         self.figures_md = gui.add_markdown("")
@@ -90,10 +99,13 @@ class LiveApp:
                     "y": viser.uplot.Scale(auto=True)},
             title="latency, capture to publication", aspect=2.0)
         self.notices_md = gui.add_markdown("")
-        self.images = [gui.add_image(np.zeros((c.height // 4, c.width // 4, 3), np.uint8),
+        self.ellipsoids = gui.add_checkbox("3-sigma ellipsoids", initial_value=True)
+        self.stop_button = gui.add_button("End the run")
+        self.stop_button.on_click(lambda _: self._end_run())
+        self.images = [gui.add_image(np.zeros((c.height // IMAGE_SHRINK,
+                                               c.width // IMAGE_SHRINK, 3), np.uint8),
                                      label=c.name, format="jpeg") for c in self.cameras]
-        self._points: Any = None
-        self._mesh: Any = None
+        self.scene: TrackingScene | None = None
         self._thread = threading.Thread(target=self._refresh_loop, name="live-app",
                                         daemon=True)
         self._thread.start()
@@ -114,6 +126,7 @@ class LiveApp:
             self._status = (status, detail)
 
     def publish_patch(self, vertices_mm: np.ndarray, faces: np.ndarray) -> None:
+        # the scene moves the patch itself, every refresh, from the session's record
         with self._lock:
             self._patch = (vertices_mm, faces)
 
@@ -129,12 +142,17 @@ class LiveApp:
         while not self._stop.wait(REFRESH_S):
             try:
                 self._refresh()
-            except Exception:  # a browser that went away mid-update: the next one comes
-                continue
+            except Exception as e:  # a browser gone mid-update: the next refresh redraws
+                self.refresh_error = f"{type(e).__name__}: {e}"
 
     def _refresh(self) -> None:
+        """Redraw the page from the newest frame (the app's thread, or the end of the run)."""
+        with self._drawing:
+            self._draw()
+
+    def _draw(self) -> None:
         with self._lock:
-            frame, status, patch = self._frame, self._status, self._patch
+            frame, status = self._frame, self._status
             lat = np.array(self._latency, np.float64).reshape(-1, 2)
         self.status_md.content = f"**{status[0]}**" + (f" · {status[1]}" if status[1] else "")
         self.figures_md.content = self.figures_text(frame)
@@ -143,27 +161,41 @@ class LiveApp:
         r = self.runner
         if r is not None and r.notices:
             self.notices_md.content = "  \n".join(f"· {n}" for n in list(r.notices)[-5:])
-        if frame is not None and frame.positions_mm.size:
-            colors = np.where(frame.valid[:, None], np.array([[40, 180, 60]], np.uint8),
-                              np.array([[240, 140, 20]], np.uint8)).astype(np.uint8)
-            pts = frame.positions_mm.astype(np.float32)
-            if self._points is None:
-                self._points = self.server.scene.add_point_cloud(
-                    "/live/estimates", pts, colors=colors, point_size=2.0,
-                    point_shape="circle", precision="float32")
-            else:
-                self._points.points = pts
-                self._points.colors = colors
-        if patch is not None and patch is not self._patch_shown:
-            self._patch_shown = patch
-            v, f = patch
-            self._mesh = self.server.scene.add_mesh_simple(
-                "/live/patch", v.astype(np.float32), f.astype(np.uint32), color=(200, 90, 90),
-                opacity=0.5)
+        self._show_scene(frame)
         self._show_images(frame)
+
+    def _end_run(self) -> None:
+        if self.runner is not None:
+            self.runner.stop()
+
+    @staticmethod
+    def states_of(frame: LiveFrame) -> list[str]:
+        """Each landmark's state for the overlay colours: measured this frame or not."""
+        return ["tracked" if v else "predicted" for v in frame.valid]
+
+    def _show_scene(self, frame: LiveFrame | None) -> None:
+        r = self.runner
+        session = None if r is None else r.session
+        if frame is None or session is None or session.system is None:
+            return
+        if self.scene is None:
+            from app.viewer.tracking_scene import TrackingScene
+
+            geom = session.system.model.geometry
+            self.scene = TrackingScene(self.server.scene, geom.mesh, geom.nodes_mm,
+                                       0.45 * session.recording.markers.diameter_mm)
+        record = session.history.at(frame.frame)
+        if record is None:
+            return
+        refs = np.array([session.history.references[int(j)] for j in record.landmark_id]
+                        ).reshape(-1, 3)
+        self.scene.update(record, self.states_of(frame), refs, show_nodes=False,
+                          show_ellipsoids=bool(self.ellipsoids.value))
 
     def _show_images(self, frame: LiveFrame | None) -> None:
         import cv2
+
+        from app.viewer.overlay import draw_banner, draw_overlay, landmark_layers, project_points
 
         r = self.runner
         if r is None or frame is None:
@@ -172,10 +204,18 @@ class LiveApp:
             imgs = r.recording.group_images(frame.frame)
         except IndexError:
             return
+        states = self.states_of(frame)
         for handle, img, cam in zip(self.images, imgs, self.cameras, strict=True):
-            small = (np.zeros((cam.height // 4, cam.width // 4, 3), np.uint8) if img is None
-                     else cv2.resize(img, (cam.width // 4, cam.height // 4)))
-            handle.image = small[:, :, ::-1]  # BGR -> RGB
+            if img is None:
+                shown = draw_banner(np.zeros((cam.height, cam.width, 3), np.uint8),
+                                    f"{cam.name}: no frames")
+            else:
+                px = project_points(cam, frame.positions_mm)
+                shown = draw_overlay(img, landmark_layers(px, None, frame.landmark_ids.tolist(),
+                                                          states))
+            small = cv2.resize(shown, (cam.width // IMAGE_SHRINK, cam.height // IMAGE_SHRINK),
+                               interpolation=cv2.INTER_AREA)
+            handle.image = np.ascontiguousarray(small[:, :, ::-1])  # BGR -> RGB
 
     def figures_text(self, frame: LiveFrame | None) -> str:
         """The live figures as a markdown table."""

@@ -1,0 +1,74 @@
+"""The app on a live run: the status, the live figures, the cameras with the landmarks
+projected into them (a banner where a camera stopped), and the end-of-run button."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.live_view import IMAGE_SHRINK, LiveApp
+from core.data import load_recording
+from core.data.live_groups import FrameGroup
+from core.data.live_pressure import PressureSource
+from core.data.live_recording import LiveRecording
+from core.data.live_sources import ReplaySource
+from core.errors import HeartTrackerError
+from core.live import LiveFrame
+from core.live.runner import LiveRunner
+
+SAMPLE = Path(__file__).resolve().parents[2] / "sample_data" / "standard"
+
+
+def test_the_live_app_listens_on_this_machine_only() -> None:
+    rec = load_recording(SAMPLE, check_frames=False)
+    try:
+        with pytest.raises(HeartTrackerError, match="listens on this machine only"):
+            LiveApp("0.0.0.0", 0, rec.cameras)
+    finally:
+        rec.close()
+
+
+def test_the_page_shows_the_run() -> None:
+    rec = load_recording(SAMPLE)
+    app = LiveApp("127.0.0.1", 0, rec.cameras)
+    try:
+        live = LiveRecording(rec.cameras, rec.fps, 10, markers=rec.markers)
+        images = rec.images(0)
+        live.append(FrameGroup(0, time.time() - 0.05, (images[0], None, images[2])))
+        runner = LiveRunner(live, ReplaySource(rec, stop=10), PressureSource(), [app])
+        app.attach(runner)
+        truth = rec.ground_truth.positions[0]
+        n = truth.shape[0]
+        valid = np.arange(n) % 2 == 0
+        runner.stats.latencies_ms.extend([4.0, 6.0])
+        runner.stats.frames_tracked, runner.stats.frames_skipped = 2, 1
+        runner.stats.cameras_live = (True, False, True)
+        app.publish_status("tracking", "camera 1 (cam1) stopped delivering")
+        app.publish(LiveFrame(0, time.time() - 0.05, np.arange(n), truth, np.ones(n), valid,
+                              None, 0, "tracking", (True, False, True)))
+        app._refresh()
+        assert app.refresh_error is None
+        assert app.status_md.content == "**tracking** · camera 1 (cam1) stopped delivering"
+        table = app.figures_md.content
+        assert "| latency median / p99 | 5.0 ms / 6.0 ms |" in table
+        assert "| frames tracked / skipped | 2 / 1 |" in table
+        assert "cam0: live, cam1: stopped, cam2: live" in table
+        h, w = rec.cameras[0].height // IMAGE_SHRINK, rec.cameras[0].width // IMAGE_SHRINK
+        shown = [np.asarray(im.image) for im in app.images]
+        assert all(s.shape == (h, w, 3) for s in shown)
+        assert shown[1].any()  # the stopped camera's banner on black
+        plain = images[0][::IMAGE_SHRINK, ::IMAGE_SHRINK, ::-1].astype(int)
+        # the landmarks drawn: measured ones yellow, predicted ones orange (RGB)
+        diff = np.abs(shown[0].astype(int) - plain).sum(axis=2) > 120
+        assert diff.mean() > 0.001
+        yellow = (shown[0][:, :, 0] > 200) & (shown[0][:, :, 1] > 200) & (shown[0][:, :, 2] < 80)
+        orange = (shown[0][:, :, 0] > 200) & (shown[0][:, :, 1] < 160) & (shown[0][:, :, 2] < 60)
+        assert yellow.sum() > 20 and orange.sum() > 20
+        app._end_run()
+        assert runner._stop.is_set()
+    finally:
+        app.close()
+        rec.close()
