@@ -267,11 +267,16 @@ def _rig_cameras(args: argparse.Namespace) -> tuple[Any, float, Any]:
 
 
 def _igtl_server(host: str, port: int) -> Any:
+    import importlib.util
+
+    if importlib.util.find_spec("core.live.igtl") is None:
+        raise HeartTrackerError("--igtl-port: the OpenIGTLink server (core.live.igtl) is not "
+                                "part of this build yet")
     try:
         from core.live.igtl import IgtlServer  # type: ignore[import-not-found]
-    except ImportError:
-        raise HeartTrackerError("--igtl-port: the OpenIGTLink server (core.live.igtl) is not "
-                                "part of this build yet") from None
+    except ImportError as e:  # a dependency of the server (pyigtl) is missing
+        raise HeartTrackerError(f"--igtl-port: the OpenIGTLink server cannot be loaded "
+                                f"({e}); install the project's dependencies") from None
     try:
         return IgtlServer(host, port)
     except OSError as e:

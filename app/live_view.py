@@ -205,17 +205,18 @@ class LiveApp:
         except IndexError:
             return
         states = self.states_of(frame)
+        f = float(IMAGE_SHRINK)
         for handle, img, cam in zip(self.images, imgs, self.cameras, strict=True):
+            size = (cam.width // IMAGE_SHRINK, cam.height // IMAGE_SHRINK)
             if img is None:
-                shown = draw_banner(np.zeros((cam.height, cam.width, 3), np.uint8),
+                shown = draw_banner(np.zeros((size[1], size[0], 3), np.uint8),
                                     f"{cam.name}: no frames")
-            else:
-                px = project_points(cam, frame.positions_mm)
-                shown = draw_overlay(img, landmark_layers(px, None, frame.landmark_ids.tolist(),
-                                                          states))
-            small = cv2.resize(shown, (cam.width // IMAGE_SHRINK, cam.height // IMAGE_SHRINK),
-                               interpolation=cv2.INTER_AREA)
-            handle.image = np.ascontiguousarray(small[:, :, ::-1])  # BGR -> RGB
+            else:  # drawn on the shrunk image (a quarter of the pixels to draw and send)
+                small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+                px = (project_points(cam, frame.positions_mm) + 0.5) / f - 0.5
+                shown = draw_overlay(small, landmark_layers(
+                    px, None, frame.landmark_ids.tolist(), states))
+            handle.image = np.ascontiguousarray(shown[:, :, ::-1])  # BGR -> RGB
 
     def figures_text(self, frame: LiveFrame | None) -> str:
         """The live figures as a markdown table."""
