@@ -326,8 +326,9 @@ class LiveRunner:
         config = cfg if use_latent else dataclasses.replace(cfg, init_frames=window)
         session = TrackingSession(rec, config, history_frames=None)
         n = rec.arrived
-        self._set_status("initializing", f"initializing on frames {window[0]}..{window[1] - 1} "
-                         f"({n} frames arrived)")
+        where = (f"the first {n} frames (the latent load: the beats are found in the motion)"
+                 if use_latent else f"frames {window[0]}..{window[1] - 1} ({n} frames arrived)")
+        self._set_status("initializing", f"initializing on {where}")
         report = session.start_initialization()
         self.init_window = report.window
         self.session = session

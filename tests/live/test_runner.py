@@ -5,6 +5,7 @@ to the same estimates."""
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +15,7 @@ import pytest
 from core.data import load_recording
 from core.data.live_pressure import ReplayPressure
 from core.data.live_recording import LiveRecording
-from core.data.live_sources import CameraDrop, ReplaySource
+from core.data.live_sources import CameraDrop, CameraThreads, ReplaySource
 from core.data.recording import RecordingWriter
 from core.live import LiveFrame
 from core.live.runner import LiveRunner, RunnerConfig, frame_to_track
@@ -182,3 +183,65 @@ def test_recorded_run_tracks_offline_to_the_same_estimates(run) -> None:
 def test_skips_to_the_newest_when_behind(k: int, newest: int, max_queue: int | None,
                                          backlog: int, expected: int) -> None:
     assert frame_to_track(k, newest, max_queue, backlog=backlog) == expected
+
+
+class BurstSource(CameraThreads):
+    """The sample's frames: the first ``steady`` at 120 fps, then (once the runner has
+    tracked them all) the next ``burst`` at once, as a rig does after a stall. Its frames
+    carry their index, so grouping them waits on no clock (as a replay's)."""
+
+    group_wait_s = math.inf
+
+    def __init__(self, rec: Any, steady: int, burst: int) -> None:
+        super().__init__(rec.camera_count, rec.fps * 4)
+        self.rec, self.steady, self.burst = rec, steady, burst
+        self.runner: LiveRunner | None = None
+        self._next = [0] * rec.camera_count
+
+    def _read(self, camera: int) -> tuple[np.ndarray, int | None] | None:
+        k = self._next[camera]
+        if k >= self.steady + self.burst:
+            return None
+        self._next[camera] = k + 1
+        if k < self.steady:
+            self._stop.wait(1.0 / self.fps)
+        elif k == self.steady:  # wait until every steady frame is tracked
+            while not self._stop.is_set():
+                s = None if self.runner is None else self.runner.session
+                if s is not None and s.frame >= self.steady - 1:
+                    break
+                self._stop.wait(0.01)
+        return self.rec.image(camera, k), k
+
+
+@pytest.mark.slow
+def test_falling_behind_skips_to_the_newest_frame() -> None:
+    rec = load_recording(SAMPLE)
+    steady, burst = 50, 30
+    source = BurstSource(rec, steady, burst)
+    live = LiveRecording(rec.cameras, rec.fps, steady + burst, markers=rec.markers)
+    sink = Sink()
+    runner = LiveRunner(live, source, ReplayPressure(rec), [sink],
+                        tracking=TrackingConfig(identify_parameters=False,
+                                                carrier_motion=False, init_frames=(0, 30)),
+                        config=RunnerConfig(max_queue=3))
+    source.runner = runner
+    try:
+        runner.start()
+        assert runner.wait(240.0)
+        runner.finish()
+    finally:
+        rec.close()
+    assert runner.error is None, runner.error
+    published = [f.frame for f in sink.frames]
+    assert published[0] == 30 and published[-1] == steady + burst - 1
+    assert list(range(30, steady)) == published[:steady - 30]  # steady: every frame
+    skipped = sorted(set(range(steady, steady + burst)) - set(published))
+    assert runner.stats.frames_skipped == len(skipped) > 0
+    assert runner.stats.frames_tracked == len(published)
+    est = runner.estimates()
+    assert est.occluded[skipped].all() and not est.occluded[published].any()
+    assert np.isfinite(est.estimate[skipped]).all()  # predicted, never left empty
+    # after a skip the newest frame is tracked: never more than max_queue frames behind it
+    gaps = np.diff(published)
+    assert gaps.max() > 3
