@@ -30,6 +30,9 @@ from core.errors import HeartTrackerError
 
 LIVE_FILES = ("estimates.npz", "initialization.json", "live.json")
 """The files ``live`` writes into ``--out``."""
+EXIT_RUN_FAILED = 1
+"""Exit status of a run that stopped on an error after tracking began (its outputs are
+written)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -227,6 +230,8 @@ def _cmd_live(args: argparse.Namespace) -> int:
                 raise runner.error
             raise HeartTrackerError("the run ended before the initialization finished; "
                                     "nothing was written")
+        if runner.error is not None:  # the outputs of what was tracked are still written
+            print(f"heart-tracker: error: {runner.error}", file=sys.stderr)
         summary = {"interrupted": interrupted, "init_frames": list(runner.init_window or ()),
                    **runner.stats.summary(), "notices": list(runner.notices)[-20:]}
         if staged_rec is not None:
@@ -235,7 +240,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
         if staged_out is not None:
             _write_out(staged_out, est, runner, summary)
         print(json.dumps({k: v for k, v in summary.items() if k != "notices"}))
-    return 0
+    return 0 if runner.error is None else EXIT_RUN_FAILED
 
 
 def _write_out(staged: Any, est: Any, runner: Any, summary: dict[str, Any]) -> None:
