@@ -26,6 +26,7 @@ import math
 import re
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -129,6 +130,8 @@ class CameraThreads:
         self.fps = float(fps)
         self.drops = tuple(drops)
         self.dropped_frames = 0
+        self.notices: deque[str] = deque(maxlen=50)  # sentences for a person, taken by
+        # the runner (a camera that fails, frames of a wrong size)
         self.start_time_s = math.nan
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -308,6 +311,9 @@ class OpenCVCameras(CameraThreads):
     drops : sequence of CameraDrop
     retry_s : float
         Pause before a failed read is tried again, s.
+    reopen_after : int
+        Failed reads in a row after which the camera is closed and opened again (a device
+        unplugged and plugged back in, a stream that dropped).
 
     Raises
     ------
@@ -316,8 +322,8 @@ class OpenCVCameras(CameraThreads):
     """
 
     def __init__(self, specs: Sequence[int | str], sizes: Sequence[tuple[int, int]],
-                 fps: float, *, drops: Sequence[CameraDrop] = (), retry_s: float = 0.2
-                 ) -> None:
+                 fps: float, *, drops: Sequence[CameraDrop] = (), retry_s: float = 0.2,
+                 reopen_after: int = 10) -> None:
         import cv2
 
         if len(specs) != len(sizes):
@@ -327,6 +333,7 @@ class OpenCVCameras(CameraThreads):
         self.specs = tuple(specs)
         self.sizes = tuple((int(w), int(h)) for w, h in sizes)
         self.retry_s = float(retry_s)
+        self.reopen_after = int(reopen_after)
         self.read_failures = [0] * len(specs)
         self.wrong_size = [0] * len(specs)
         self._caps: list[cv2.VideoCapture] = []
@@ -373,18 +380,41 @@ class OpenCVCameras(CameraThreads):
         if first is not None:
             self._first[camera] = None
             return first, None
-        cap = self._caps[camera]
+        failed = 0
         while not self._stop.is_set():
+            cap = self._caps[camera]
             ok, img = cap.read()  # type: ignore[attr-defined]
             if ok and img is not None:
                 h, w = img.shape[:2]
                 if (w, h) == self.sizes[camera] and img.ndim == 3:
+                    if failed >= self.reopen_after:
+                        self.notices.append(f"{describe_spec(self.specs[camera])} delivers "
+                                            "frames again")
                     return img, None
+                if self.wrong_size[camera] == 0:
+                    self.notices.append(
+                        f"{describe_spec(self.specs[camera])} sent a {w}x{h} frame, the rig "
+                        f"calibrates it at {self.sizes[camera][0]}x{self.sizes[camera][1]}: "
+                        "such frames are dropped")
                 self.wrong_size[camera] += 1
             else:
                 self.read_failures[camera] += 1
+                failed += 1
+                if failed == self.reopen_after:
+                    self.notices.append(f"{describe_spec(self.specs[camera])} fails to deliver;"
+                                        " it is opened again until it does")
+                if failed >= self.reopen_after:
+                    self._reopen(camera)
             self._stop.wait(self.retry_s)
         return None
+
+    def _reopen(self, camera: int) -> None:
+        try:
+            cap = self._open(self.specs[camera])
+        except LiveError:
+            return
+        old, self._caps[camera] = self._caps[camera], cap
+        old.release()  # type: ignore[attr-defined]
 
     def _release(self) -> None:
         for cap in self._caps:

@@ -495,6 +495,8 @@ class LiveRunner:
             self.on_notice(text)
 
     def _tell_garbage(self) -> None:
+        while self.source.notices:  # the cameras' own troubles, said as they come
+            self._notice(self.source.notices.popleft())
         g = self.pressure.garbage_lines
         self.stats.pressure_garbage = g
         if g > self._garbage_told and (self._garbage_told == 0 or g >= 2 * self._garbage_told):

@@ -392,3 +392,45 @@ def test_stream_check_start() -> None:
     ok.feed("0.0,1.0", 1.0)
     ok.check_start(timeout_s=0.1)  # one sample is enough
     StreamPressure().check_start(timeout_s=0.05)  # a silent stream passes
+
+
+def test_a_camera_that_fails_is_opened_again(tmp_path: Path) -> None:
+    import cv2
+
+    for k in range(3):  # an image-sequence "camera" of 3 frames, then it fails
+        cv2.imwrite(str(tmp_path / f"f{k:03d}.png"), np.full((48, 64, 3), 40 * k, np.uint8))
+    src = OpenCVCameras([str(tmp_path / "f%03d.png")], [(64, 48)], 30.0, retry_s=0.001,
+                        reopen_after=3)
+    got: list[SourceFrame] = []
+    src.start(got.append)
+    deadline = time.monotonic() + 10
+    while len(got) < 6 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    src.stop()
+    # the sequence ended, the camera was opened again and delivered from its start again
+    assert [int(f.image[0, 0, 0]) for f in got[:6]] == [0, 40, 80, 0, 40, 80]
+    assert src.read_failures[0] >= 3
+    said = list(src.notices)
+    assert any("fails to deliver; it is opened again until it does" in n for n in said)
+    assert any("delivers frames again" in n for n in said)
+
+
+def test_frames_of_a_wrong_size_while_running_are_dropped_and_said(tmp_path: Path) -> None:
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "f000.png"), np.zeros((48, 64, 3), np.uint8))
+    src = OpenCVCameras([str(tmp_path / "f%03d.png")], [(64, 48)], 30.0, retry_s=0.001,
+                        reopen_after=1000)
+    src._caps[0].release()  # the camera's mode changes to 640x480 after its first frame
+    src._caps[0] = cv2.VideoCapture(str(SAMPLE / "cam0.mp4"))
+    got: list[SourceFrame] = []
+    src.start(got.append)
+    deadline = time.monotonic() + 10
+    while src.wrong_size[0] < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    src.stop()
+    assert len(got) == 1 and got[0].image.shape == (48, 64, 3)  # only the right-size one
+    assert src.wrong_size[0] >= 3
+    assert [n for n in src.notices if "sent a 640x480 frame" in n] == [
+        "camera URL " + repr(str(tmp_path / "f%03d.png")) + " sent a 640x480 frame, the rig "
+        "calibrates it at 64x48: such frames are dropped"]
