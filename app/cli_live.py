@@ -58,6 +58,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
                    help="the cameras' frame rate, frames/s (with --cameras; default 30)")
     s.add_argument("--speed", type=_positive_float, default=1.0,
                    help="replay speed (with --replay; default 1: real time)")
+    s.add_argument("--loop", type=int, default=1, metavar="N",
+                   help="replay the recording N times back to back (with --replay; a long "
+                        "run from a short recording; default 1)")
     s.add_argument("--pressure", default=None, metavar="SOURCE",
                    help="the pressure: udp:PORT, udp:HOST:PORT or serial:DEVICE[@BAUD] "
                         "streaming 'time_s,value' lines (kPa), or none (the latent load). "
@@ -155,6 +158,12 @@ def _cmd_live(args: argparse.Namespace) -> int:
                                         "recording.json")
             rec = load_recording(args.replay)
             stack.callback(rec.close)
+            if not 1 <= args.loop <= 10_000:
+                raise HeartTrackerError(f"--loop {args.loop}: 1 to 10000 times")
+            if args.loop > 1:
+                from core.data.looped import LoopedRecording
+
+                rec = LoopedRecording(rec, args.loop)  # type: ignore[assignment]
             drops = [CameraDrop.parse(d, rec.camera_count) for d in args.drop_camera]
             stop = rec.frame_count
             if args.duration is not None:
@@ -163,7 +172,8 @@ def _cmd_live(args: argparse.Namespace) -> int:
             cameras, fps, markers, capacity = rec.cameras, rec.fps, rec.markers, stop
             pressure = (ReplayPressure(rec) if args.pressure is None
                         else open_pressure(args.pressure))
-            what = f"replay of {rec.path} ({stop} frames at {rec.fps:g} fps x {args.speed:g})"
+            what = (f"replay of {rec.path} ({stop} frames at {rec.fps:g} fps x {args.speed:g}"
+                    + (f", looped {args.loop} times)" if args.loop > 1 else ")"))
         else:
             cameras, fps, markers = _rig_cameras(args)
             drops = [CameraDrop.parse(d, len(cameras)) for d in args.drop_camera]

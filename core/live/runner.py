@@ -85,11 +85,16 @@ class RunnerConfig:
 
 @dataclass
 class LiveStats:
-    """The live figures (what the app and the end of the run show)."""
+    """The live figures (what the app and the end of the run show).
+
+    The latencies (capture to publication, ms) are those of the recent frames tracked once
+    the initialization's backlog was caught up (``frames_caught_up`` counts those before).
+    """
 
     frames_arrived: int = 0
     frames_tracked: int = 0
     frames_skipped: int = 0
+    frames_caught_up: int = 0
     queue_depth: int = 0
     latencies_ms: deque[float] = dataclasses.field(default_factory=lambda: deque(maxlen=2000))
     track_ms: deque[float] = dataclasses.field(default_factory=lambda: deque(maxlen=2000))
@@ -105,7 +110,8 @@ class LiveStats:
             return round(float(np.percentile(a, p)), 2) if a.size else None
 
         return {"frames_arrived": self.frames_arrived, "frames_tracked": self.frames_tracked,
-                "frames_skipped": self.frames_skipped, "queue_depth": self.queue_depth,
+                "frames_skipped": self.frames_skipped,
+                "frames_caught_up": self.frames_caught_up, "queue_depth": self.queue_depth,
                 "latency_ms_median": q(lat, 50), "latency_ms_p99": q(lat, 99),
                 "track_ms_median": q(trk, 50),
                 "cameras_live": list(self.cameras_live),
@@ -388,8 +394,8 @@ class LiveRunner:
             session.set_pressure(k, float(rec.signals.pressure_kpa[k]))
             result = session.step()
             self.stats.track_ms.append(1e3 * (time.perf_counter() - t0))
-            self._publish(result)
-            if catching_up and cfg.max_queue is not None and lag <= cfg.max_queue:
+            self._publish(result, catching_up)
+            if catching_up and lag <= (cfg.max_queue or 1):
                 catching_up = False
             keep_from = session.frame - cfg.keep_frames
             if self.recorder is not None:
@@ -409,7 +415,7 @@ class LiveRunner:
 
     # ------------------------------------------------------------------ publishing
 
-    def _publish(self, result: FrameResult) -> None:
+    def _publish(self, result: FrameResult, catching_up: bool = False) -> None:
         rec = result.record
         k = rec.frame
         live = tuple(bool(x) for x in self.recording.cameras_live[k])
@@ -432,7 +438,10 @@ class LiveRunner:
                           cameras_live=live)
         for i, s in enumerate(self.sinks):
             self._call(i, s.publish, frame)
-        self.stats.latencies_ms.append(1e3 * (time.time() - frame.capture_time_s))
+        if catching_up:  # the initialization's backlog: its latency is the initialization's
+            self.stats.frames_caught_up += 1
+        else:
+            self.stats.latencies_ms.append(1e3 * (time.time() - frame.capture_time_s))
         self.stats.frames_tracked += 1
         now = time.monotonic()
         if now - self._last_patch >= self.config.patch_every_s:
