@@ -13,12 +13,15 @@ store the newest frame and return at once):
   detail, and the live figures: latency from capture to publication (median and 99th
   percentile of the recent frames), frames tracked and skipped, the queue of frames waiting
   to be tracked, each camera's state, garbage lines on the pressure stream, and a plot of
-  the latency over the recent frames;
-- the runner's notices.
+  the latency over the recent frames; the runner's notices;
+- the plots of the recording app for one landmark (a dropdown): its recent estimate per
+  axis with the 3-sigma band, and its measurements.
 
-Controls: the ellipsoids on or off, and a button that ends the run (as Ctrl-C does: the
-outputs are written). The recording app's other controls (occlusions, noise, landmark
-editing) are not offered on a live run yet. The live app listens on this machine only
+Controls: the ellipsoids on or off, the prediction horizon and the measurement noise (the
+session's live settings, within :data:`core.tracking.live.LIVE_BOUNDS`), and a button that
+ends the run (as Ctrl-C does: the outputs are written). The recording app's other controls
+(occlusions, landmark editing, seeking back) are not offered on a live run: a live run
+keeps only its recent frames. The live app listens on this machine only
 (127.0.0.1 or ::1).
 """
 
@@ -28,7 +31,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -88,23 +91,41 @@ class LiveApp:
         self._drawing = threading.Lock()
         self._stop = threading.Event()
         self.refresh_error: str | None = None
+        self._recent: deque[LiveFrame] = deque(maxlen=PLOT_FRAMES)
         gui = self.server.gui
         self.status_md = gui.add_markdown("**initializing**")
-        self.figures_md = gui.add_markdown("")
-        self.plot = gui.add_uplot(
-            (np.zeros(1), np.zeros(1)),
-            (viser.uplot.Series(label="frame"),
-             viser.uplot.Series(label="latency (ms)", stroke="#1f77b4", width=1.5)),
-            scales={"x": viser.uplot.Scale(time=False, auto=True),
-                    "y": viser.uplot.Scale(auto=True)},
-            title="latency, capture to publication", aspect=2.0)
-        self.notices_md = gui.add_markdown("")
-        self.ellipsoids = gui.add_checkbox("3-sigma ellipsoids", initial_value=True)
-        self.stop_button = gui.add_button("End the run")
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Live", viser.Icon.ACTIVITY):
+            self.figures_md = gui.add_markdown("")
+            self.plot = gui.add_uplot(
+                (np.zeros(1), np.zeros(1)),
+                (viser.uplot.Series(label="frame"),
+                 viser.uplot.Series(label="latency (ms)", stroke="#1f77b4", width=1.5)),
+                scales={"x": viser.uplot.Scale(time=False, auto=True),
+                        "y": viser.uplot.Scale(auto=True)},
+                title="latency, capture to publication", aspect=2.0)
+            self.notices_md = gui.add_markdown("")
+        with tabs.add_tab("Cameras", viser.Icon.CAMERA):
+            self.images = [gui.add_image(np.zeros((c.height // IMAGE_SHRINK,
+                                                   c.width // IMAGE_SHRINK, 3), np.uint8),
+                                         label=c.name, format="jpeg") for c in self.cameras]
+        with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
+            self.landmark = gui.add_dropdown("Landmark", ("-",), initial_value="-")
+            self.plots = [self._axis_plot(viser, a) for a in "xyz"]
+        with tabs.add_tab("Controls", viser.Icon.ADJUSTMENTS):
+            from core.tracking.live import LIVE_BOUNDS
+
+            hor, scale = LIVE_BOUNDS["horizon_frames"], LIVE_BOUNDS["measurement_scale"]
+            self.ellipsoids = gui.add_checkbox("3-sigma ellipsoids", initial_value=True)
+            self.horizon = gui.add_slider("Horizon (frames)", min=int(hor.low),
+                                          max=int(hor.high), step=1, initial_value=0)
+            self.meas_scale = gui.add_number("Measurement (× R)", 1.0, min=scale.low,
+                                             max=scale.high, step=1e-3)
+            self.controls_md = gui.add_markdown("")
+            self.stop_button = gui.add_button("End the run")
         self.stop_button.on_click(lambda _: self._end_run())
-        self.images = [gui.add_image(np.zeros((c.height // IMAGE_SHRINK,
-                                               c.width // IMAGE_SHRINK, 3), np.uint8),
-                                     label=c.name, format="jpeg") for c in self.cameras]
+        self.horizon.on_update(lambda _: self._set(horizon=int(self.horizon.value)))
+        self.meas_scale.on_update(lambda _: self._set(scale=float(self.meas_scale.value)))
         self.scene: TrackingScene | None = None
         self._thread = threading.Thread(target=self._refresh_loop, name="live-app",
                                         daemon=True)
@@ -119,6 +140,7 @@ class LiveApp:
     def publish(self, frame: LiveFrame) -> None:
         with self._lock:
             self._frame = frame
+            self._recent.append(frame)
             self._latency.append((frame.frame, 1e3 * (time.time() - frame.capture_time_s)))
 
     def publish_status(self, status: LiveStatus, detail: str = "") -> None:
@@ -163,10 +185,76 @@ class LiveApp:
             self.notices_md.content = "  \n".join(f"· {n}" for n in list(r.notices)[-5:])
         self._show_scene(frame)
         self._show_images(frame)
+        self._show_plots()
 
     def _end_run(self) -> None:
         if self.runner is not None:
             self.runner.stop()
+
+    def _axis_plot(self, viser: Any, axis: str) -> Any:
+        """An empty plot of one axis of a landmark over the frame index: measured (points),
+        estimate, and the estimate ±3σ."""
+        n = np.full(2, np.nan)
+        green = "#2a9d3a"
+        return self.server.gui.add_uplot(
+            (np.zeros(2), n, n, n, n),
+            (viser.uplot.Series(label="frame"),
+             viser.uplot.Series(label="measured", stroke="#1c4fa0", width=0,
+                                points={"show": True, "size": 4, "fill": "#1c4fa0"}),
+             viser.uplot.Series(label="estimate", stroke=green, width=1.5,
+                                points={"show": False}),
+             viser.uplot.Series(label="-3σ", stroke=green, width=0.8, dash=(4, 3),
+                                points={"show": False}),
+             viser.uplot.Series(label="+3σ", stroke=green, width=0.8, dash=(4, 3),
+                                points={"show": False})),
+            scales={"x": {"time": False}}, title=f"{axis} (mm)", legend={"show": False},
+            aspect=2.2)
+
+    def _set(self, *, horizon: int | None = None, scale: float | None = None) -> None:
+        """A control changed: the session takes it from its next frame (or refuses it in
+        one line, shown beside the controls)."""
+        session = None if self.runner is None else self.runner.session
+        if session is None or session.state != "tracking":
+            self.controls_md.content = "The controls act once the initialization is done."
+            return
+        try:
+            if horizon is not None:
+                session.set_horizon(horizon)
+            if scale is not None:
+                session.set_noise(measurement_scale=scale)
+        except HeartTrackerError as e:
+            self.controls_md.content = str(e)
+            return
+        self.controls_md.content = (f"horizon {session.horizon} frames, measurement noise "
+                                    f"{session.measurement_scale:.3g} × R")
+
+    def _show_plots(self) -> None:
+        """The selected landmark's recent estimate (±3σ) and measurements, per axis."""
+        with self._lock:
+            recent = list(self._recent)
+        if not recent:
+            return
+        ids = [str(int(i)) for i in recent[-1].landmark_ids]
+        if tuple(ids) != tuple(self.landmark.options) and ids:
+            self.landmark.options = ids
+        if self.landmark.value not in ids:
+            return
+        lid = int(self.landmark.value)
+        t, est, sig, meas = [], [], [], []
+        for f in recent:
+            j = np.flatnonzero(f.landmark_ids == lid)
+            if not j.size:
+                continue
+            t.append(float(f.frame))
+            p = f.positions_mm[j[0]]
+            est.append(p)
+            sig.append(float(f.sigma3_mm[j[0]]))
+            meas.append(p if f.valid[j[0]] else np.full(3, np.nan))
+        if len(t) < 2:
+            return
+        tt, e, sg, m = np.array(t), np.array(est), np.array(sig), np.array(meas)
+        for a, plot in enumerate(self.plots):
+            plot.data = (tt, m[:, a], e[:, a], e[:, a] - sg, e[:, a] + sg)
 
     @staticmethod
     def states_of(frame: LiveFrame) -> list[str]:
@@ -239,3 +327,4 @@ class LiveApp:
                 ("cameras", cams),
                 ("pressure garbage lines", str(s["pressure_garbage_lines"]))]
         return "| live | |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
+

@@ -67,6 +67,22 @@ def test_the_page_shows_the_run() -> None:
         yellow = (shown[0][:, :, 0] > 200) & (shown[0][:, :, 1] > 200) & (shown[0][:, :, 2] < 80)
         orange = (shown[0][:, :, 0] > 200) & (shown[0][:, :, 1] < 160) & (shown[0][:, :, 2] < 60)
         assert yellow.sum() > 20 and orange.sum() > 20
+        # the plots: the selected landmark's recent frames, measured where valid
+        for k in (1, 2):
+            live.append(FrameGroup(k, time.time(), tuple(images)))
+            app.publish(LiveFrame(k, time.time(), np.arange(n), truth + k, np.ones(n),
+                                  np.arange(n) % 2 == (k % 2), None, 0, "tracking",
+                                  (True, True, True)))
+        app._refresh()
+        assert app.refresh_error is None
+        assert app.landmark.options[:2] == ("0", "1") and app.landmark.value == "0"
+        frames, measured, estimate, low, high = (np.asarray(a) for a in app.plots[0].data)
+        assert frames.tolist() == [0.0, 1.0, 2.0]
+        np.testing.assert_allclose(estimate, truth[0, 0] + np.arange(3))
+        assert np.isnan(measured[1]) and measured[0] == estimate[0]  # landmark 0 at frame 1
+        np.testing.assert_allclose(high - estimate, 1.0)
+        app._set(horizon=5)  # no session yet: said, nothing changes
+        assert "once the initialization is done" in app.controls_md.content
         app._end_run()
         assert runner._stop.is_set()
     finally:
