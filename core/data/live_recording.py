@@ -13,6 +13,7 @@ instead of copying it.
 - A camera that delivered no image for a frame reads as a black image (no marker is found
   in it), so the tracker goes on with the other cameras; a recorded run writes that black
   image too, and tracks offline to the same estimates.
+- Every image is kept read-only and C-contiguous, as a recording's frames are.
 - Memory is bounded: frames before :meth:`release_before` are dropped (the runner keeps
   the recent ones that joining a marker and the views need).
 """
@@ -33,6 +34,15 @@ from core.data.signals import Signals
 
 DEFAULT_CAPACITY_S = 4 * 3600.0
 """The longest live run held without ``--duration``, s (a few MB of signals)."""
+
+
+def _read_only(image: np.ndarray) -> np.ndarray:
+    """The image as the recordings hand frames out: C-contiguous and read-only (the
+    tracker's compiled kernels take the cameras' images as one tuple of one array type, so a
+    writeable camera frame beside a read-only black one would not do)."""
+    img = np.ascontiguousarray(image)
+    img.setflags(write=False)
+    return img
 
 
 class LiveRecording(Recording):
@@ -103,7 +113,8 @@ class LiveRecording(Recording):
                 raise ValueError(f"frame {group.frame} arrived, frame {k} was due")
             if k >= self.frame_count:
                 return False
-            self._frames[k] = group.images
+            self._frames[k] = tuple(None if im is None else _read_only(im)
+                                    for im in group.images)
             self.capture_time_s[k] = group.capture_time_s
             self.cameras_live[k] = group.cameras_live
             if math.isfinite(pressure_kpa):

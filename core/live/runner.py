@@ -291,9 +291,10 @@ class LiveRunner:
             self.error = e
             self._notice(str(e))
         except Exception as e:  # a failure of the tracker itself: said, never a traceback
+            first = (str(e).strip().splitlines() or [""])[0]
             self.error = HeartTrackerError(f"the live run stopped on an internal error "
-                                           f"({type(e).__name__}: {e}); the frames tracked "
-                                           "so far are kept")
+                                           f"({type(e).__name__}: {first}); the frames "
+                                           "tracked so far are kept")
             self._notice(str(self.error))
         finally:
             self._set_status("stopped", self.detail if self.error is None else str(self.error))

@@ -312,6 +312,10 @@ def test_live_recording_grows(sample) -> None:
     assert rec.append(FrameGroup(0, 5.0, tuple(img)), 12.3456789)
     assert rec.append(FrameGroup(1, 5.04, (img[0], None, img[2])))
     np.testing.assert_array_equal(rec.image(2, 0), img[2])
+    writeable = np.ascontiguousarray(img[0]).copy()  # a camera's frame is writeable
+    assert rec.append(FrameGroup(2, 5.08, (writeable, None, img[2])))
+    assert not any(im.flags.writeable for im in rec.images(2))  # one array type for the
+    # tracker's compiled kernels, as a recording's frames
     black = rec.image(1, 1)
     assert black.shape == (480, 640, 3) and not black.any() and not black.flags.writeable
     assert rec.cameras_live[1].tolist() == [True, False, True]
@@ -321,7 +325,7 @@ def test_live_recording_grows(sample) -> None:
     rec.release_before(1)
     with pytest.raises(IndexError, match="no longer kept"):
         rec.image(0, 0)
-    assert rec.wait_for(2, 0.0) and not rec.wait_for(3, 0.01)
+    assert rec.wait_for(3, 0.0) and not rec.wait_for(4, 0.01)
 
 
 # ---------------------------------------------------------------------------- pressure
