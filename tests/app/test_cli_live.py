@@ -130,7 +130,7 @@ def test_sigterm_ends_the_run_and_writes_its_outputs(capsys: pytest.CaptureFixtu
         os.kill(os.getpid(), signal.SIGTERM)
 
     threading.Thread(target=terminate_once_tracking, daemon=True).start()
-    code = main(["live", "--replay", str(SAMPLE), "--no-app", "--speed", "0.5",
+    code = main(["live", "--replay", str(SAMPLE), "--no-app", "--loop", "3",
                  "--init-frames", "0:30", "--no-carrier-motion", "--no-identify-parameters",
                  "--out", str(out), "--record", str(rec)])
     captured = capsys.readouterr()
