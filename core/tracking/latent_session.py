@@ -52,6 +52,7 @@ from core.tracking.latent_identify import (
     LatentLoadIdentification,
     identify_latent_load,
 )
+from core.tracking.spatial import SpatialResidual
 from core.tracking.system import step_inputs
 
 __all__ = ["ECG_DELAY_S", "ECG_WEIGHT", "MIN_BEATS", "LatentRun", "build_latent_run",
@@ -87,6 +88,9 @@ class LatentRun:
     ecg_offset_rad : float: the heartbeat's phase minus the ECG's, over the window
     readout_mm : (L, 3, n_load) float64 or None: each initial landmark's motion that the
         model leaves unexplained, read off the load's oscillators (mm per state unit)
+    spatial : SpatialResidual or None: the landmarks' joint innovations over the replayed
+        window (:mod:`core.tracking.spatial`): an unseen landmark's share of its measured
+        neighbours' innovations (point tracks, :mod:`core.tracking.tracks_session`)
     """
 
     system: LatentSystem
@@ -97,6 +101,7 @@ class LatentRun:
     ecg_rate_hz: np.ndarray | None
     ecg_offset_rad: float
     readout_mm: np.ndarray | None = None
+    spatial: SpatialResidual | None = None
 
     def landmark_rows(self, j: int, reference_mm: np.ndarray) -> np.ndarray:
         """(3, n) rows of H of initial landmark ``j``: the system's, plus its read-out."""

@@ -48,6 +48,7 @@ from core.tracking.latent import LatentLoadTracker, LatentSystem
 from core.tracking.latent_session import ECG_WEIGHT, LatentRun
 from core.tracking.occlusion import OcclusionSchedule
 from core.tracking.residuals import ResidualStates
+from core.tracking.spatial import SpatialResidual
 from core.tracking.system import TrackingSystem
 from core.vision.correspondence import CorrespondenceConfig
 from core.vision.detection import MarkerDetector
@@ -325,6 +326,9 @@ def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon:
             _follow_load(st, lat, k)
         est = kf.landmark_means() + rest
         est_cov = kf.landmark_covs() + model_err + lms.rest_covs()
+        if lat is not None and lat.spatial is not None:
+            est, est_cov = _neighbours_share(lat.spatial, ids, outcome.measurement, pred,
+                                             pred_cov, est, est_cov)
         if res is not None:
             est_cov = est_cov + res.cov
             # after the update: a refit takes effect from the next prediction on
@@ -400,6 +404,27 @@ def _given_outcome(kf: KalmanFilter, meas: np.ndarray, n: int) -> StepOutcome:
     n_views = np.where(np.isfinite(meas[:, 0]), 3, 0).astype(np.int64)
     return StepOutcome(meas, np.broadcast_to(kf.R, (n, 3, 3)).copy(), n_views,
                        np.full(n, np.nan), [], None, {})
+
+
+def _neighbours_share(spatial: SpatialResidual, ids: np.ndarray, measurement: np.ndarray,
+                      pred: np.ndarray, pred_cov: np.ndarray, est: np.ndarray,
+                      est_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An unseen landmark's estimate: its prediction plus its share of the measured ones'
+    innovations (:mod:`core.tracking.spatial`); its covariance, the prediction's less what
+    they tell, where that stays positive definite (else the filter's)."""
+    ok = np.isfinite(measurement[:, 0])
+    if ok.all() or not ok.any():
+        return est, est_cov
+    delta, drop = spatial.condition(ids, ok, np.where(ok[:, None], measurement - pred, 0.0))
+    est, est_cov = est.copy(), est_cov.copy()
+    for j in np.flatnonzero(~ok):
+        if not np.any(delta[j]):  # an id the fit does not know
+            continue
+        est[j] = pred[j] + delta[j]
+        shrunk = pred_cov[j] - drop[j]
+        if np.all(np.linalg.eigvalsh(0.5 * (shrunk + shrunk.T)) > 0):
+            est_cov[j] = shrunk
+    return est, est_cov
 
 
 def _follow_load(st: LoopState, lat: LatentRun, k: int) -> None:
