@@ -80,6 +80,11 @@ class LiveApp:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         disable_share_url(self.server)
         self.server.scene.configure_environment_map(hdri=None)
+        from app.viewer.geometry import overview
+        from app.viewer.scene import VIEW_FOV_RAD, set_initial_camera
+
+        self.view = overview(tuple(cameras), fov_rad=VIEW_FOV_RAD)
+        set_initial_camera(self.server, self.view)
         self.url = f"the app at http://{host}:{self.server.get_port()}"
         self.cameras = tuple(cameras)
         self.runner: LiveRunner | None = None
@@ -272,6 +277,7 @@ class LiveApp:
             geom = session.system.model.geometry
             self.scene = TrackingScene(self.server.scene, geom.mesh, geom.nodes_mm,
                                        0.45 * session.recording.markers.diameter_mm)
+            self._look_at_patch(frame.positions_mm)
         record = session.history.at(frame.frame)
         if record is None:
             return
@@ -279,6 +285,21 @@ class LiveApp:
                         ).reshape(-1, 3)
         self.scene.update(record, self.states_of(frame), refs, show_nodes=False,
                           show_ellipsoids=bool(self.ellipsoids.value))
+
+    def _look_at_patch(self, points_mm: np.ndarray) -> None:
+        """Every browser (and every one that comes later) looks at the patch, as the
+        recording app's "Patch" view does."""
+        from app.viewer.geometry import close_view
+        from app.viewer.scene import VIEW_FOV_RAD
+
+        position, look_at = close_view(self.view, points_mm, fov_rad=VIEW_FOV_RAD)
+        ic = self.server.initial_camera
+        ic.position, ic.look_at = position, look_at
+        for client in self.server.get_clients().values():
+            with client.atomic():
+                client.camera.up_direction = self.view.up
+                client.camera.position = position
+                client.camera.look_at = look_at
 
     def _show_images(self, frame: LiveFrame | None) -> None:
         import cv2
@@ -320,7 +341,7 @@ class LiveApp:
         cams = ", ".join(f"{n}: {'live' if ok else 'stopped'}"
                          for n, ok in zip(names, s["cameras_live"], strict=False))
         rows = [("frame", "-" if frame is None else str(frame.frame)),
-                ("latency median / p99", f"{ms(s['latency_ms_median'])} / "
+                ("latency median / p99 (caught up)", f"{ms(s['latency_ms_median'])} / "
                                          f"{ms(s['latency_ms_p99'])}"),
                 ("frames tracked / skipped", f"{s['frames_tracked']} / {s['frames_skipped']}"),
                 ("queue depth", str(s["queue_depth"])),

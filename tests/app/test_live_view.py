@@ -53,7 +53,7 @@ def test_the_page_shows_the_run() -> None:
         assert app.refresh_error is None
         assert app.status_md.content == "**tracking** · camera 1 (cam1) stopped delivering"
         table = app.figures_md.content
-        assert "| latency median / p99 | 5.0 ms / 6.0 ms |" in table
+        assert "| latency median / p99 (caught up) | 5.0 ms / 6.0 ms |" in table
         assert "| frames tracked / skipped | 2 / 1 |" in table
         assert "cam0: live, cam1: stopped, cam2: live" in table
         h, w = rec.cameras[0].height // IMAGE_SHRINK, rec.cameras[0].width // IMAGE_SHRINK
