@@ -480,6 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
     from app.cli_rig import add_parser as add_rig_parsers  # rig import/export, assemble
 
     add_rig_parsers(sub)
+    from app import cli_live
+
+    cli_live.add_parser(sub)
     return p
 
 

@@ -1,0 +1,351 @@
+"""The browser app on a live run: a :class:`~core.live.messages.FrameSink` with a viser server.
+
+What it shows, refreshed a few times a second from its own thread (the runner's calls only
+store the newest frame and return at once):
+
+- the 3D scene of the recording app (:class:`app.viewer.tracking_scene.TrackingScene`):
+  every landmark's estimate coloured by its state (measured this frame, or predicted by the
+  model), its 3-sigma ellipsoid (a toggle), and the patch moved and coloured by the
+  displacement;
+- the cameras' newest images with the landmarks projected into them (the recording app's
+  overlay colours), black with a banner where a camera stopped delivering;
+- the status (initializing / tracking / occluded / predicting only / stopped) with its
+  detail, and the live figures: latency from capture to publication (median and 99th
+  percentile of the recent frames), frames tracked and skipped, the queue of frames waiting
+  to be tracked, each camera's state, garbage lines on the pressure stream, and a plot of
+  the latency over the recent frames; the runner's notices;
+- the plots of the recording app for one landmark (a dropdown): its recent estimate per
+  axis with the 3-sigma band, and its measurements.
+
+Controls: the ellipsoids on or off, the prediction horizon and the measurement noise (the
+session's live settings, within :data:`core.tracking.live.LIVE_BOUNDS`), and a button that
+ends the run (as Ctrl-C does: the outputs are written). The recording app's other controls
+(occlusions, landmark editing, seeking back) are not offered on a live run: a live run
+keeps only its recent frames. The live app listens on this machine only
+(127.0.0.1 or ::1).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from core.errors import HeartTrackerError
+from core.live.messages import LiveFrame, LiveStatus
+
+if TYPE_CHECKING:
+    from app.viewer.tracking_scene import TrackingScene
+    from core.data.calibration import CameraCalibration
+    from core.live.runner import LiveRunner
+
+REFRESH_S = 0.2
+"""Seconds between two refreshes of the page."""
+PLOT_FRAMES = 300
+"""Frames in the latency plot."""
+IMAGE_SHRINK = 2
+"""The camera images are shown at 1 / IMAGE_SHRINK of their size (the page's bandwidth)."""
+_LOCAL = ("127.0.0.1", "localhost", "::1")
+
+
+class LiveApp:
+    """A viser server showing a live run (see the module docstring).
+
+    Parameters
+    ----------
+    host, port : str, int
+        Where to listen (this machine only); port 0 takes a free one.
+    cameras : sequence of CameraCalibration
+        The rig (the cameras' names and image sizes).
+
+    Raises
+    ------
+    HeartTrackerError
+        A host that is not this machine's loopback address.
+    """
+
+    def __init__(self, host: str, port: int, cameras: Sequence[CameraCalibration]) -> None:
+        import viser
+
+        from app.viewer.access import disable_share_url
+
+        if host not in _LOCAL:
+            raise HeartTrackerError(f"--host {host}: the live app listens on this machine only "
+                                    "(127.0.0.1); use --no-app and --igtl-host to stream to "
+                                    "other machines")
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        disable_share_url(self.server)
+        self.server.scene.configure_environment_map(hdri=None)
+        from app.viewer.geometry import overview
+        from app.viewer.scene import VIEW_FOV_RAD, set_initial_camera
+
+        self.view = overview(tuple(cameras), fov_rad=VIEW_FOV_RAD)
+        set_initial_camera(self.server, self.view)
+        self.url = f"the app at http://{host}:{self.server.get_port()}"
+        self.cameras = tuple(cameras)
+        self.runner: LiveRunner | None = None
+        self._frame: LiveFrame | None = None
+        self._patch: tuple[np.ndarray, np.ndarray] | None = None
+        self._status: tuple[LiveStatus, str] = ("initializing", "")
+        self._latency: deque[tuple[int, float]] = deque(maxlen=PLOT_FRAMES)
+        self._lock = threading.Lock()
+        self._drawing = threading.Lock()
+        self._stop = threading.Event()
+        self.refresh_error: str | None = None
+        self._recent: deque[LiveFrame] = deque(maxlen=PLOT_FRAMES)
+        gui = self.server.gui
+        self.status_md = gui.add_markdown("**initializing**")
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Live", viser.Icon.ACTIVITY):
+            self.figures_md = gui.add_markdown("")
+            self.plot = gui.add_uplot(
+                (np.zeros(1), np.zeros(1)),
+                (viser.uplot.Series(label="frame"),
+                 viser.uplot.Series(label="latency (ms)", stroke="#1f77b4", width=1.5)),
+                scales={"x": viser.uplot.Scale(time=False, auto=True),
+                        "y": viser.uplot.Scale(auto=True)},
+                title="latency, capture to publication", aspect=2.0)
+            self.notices_md = gui.add_markdown("")
+        with tabs.add_tab("Cameras", viser.Icon.CAMERA):
+            self.images = [gui.add_image(np.zeros((c.height // IMAGE_SHRINK,
+                                                   c.width // IMAGE_SHRINK, 3), np.uint8),
+                                         label=c.name, format="jpeg") for c in self.cameras]
+        with tabs.add_tab("Plots", viser.Icon.CHART_LINE):
+            self.landmark = gui.add_dropdown("Landmark", ("-",), initial_value="-")
+            self.plots = [self._axis_plot(viser, a) for a in "xyz"]
+        with tabs.add_tab("Controls", viser.Icon.ADJUSTMENTS):
+            from core.tracking.live import LIVE_BOUNDS
+
+            hor, scale = LIVE_BOUNDS["horizon_frames"], LIVE_BOUNDS["measurement_scale"]
+            self.ellipsoids = gui.add_checkbox("3-sigma ellipsoids", initial_value=True)
+            self.horizon = gui.add_slider("Horizon (frames)", min=int(hor.low),
+                                          max=int(hor.high), step=1, initial_value=0)
+            self.meas_scale = gui.add_number("Measurement (× R)", 1.0, min=scale.low,
+                                             max=scale.high, step=1e-3)
+            self.controls_md = gui.add_markdown("")
+            self.stop_button = gui.add_button("End the run")
+        self.stop_button.on_click(lambda _: self._end_run())
+        self.horizon.on_update(lambda _: self._set(horizon=int(self.horizon.value)))
+        self.meas_scale.on_update(lambda _: self._set(scale=float(self.meas_scale.value)))
+        self.scene: TrackingScene | None = None
+        self._thread = threading.Thread(target=self._refresh_loop, name="live-app",
+                                        daemon=True)
+        self._thread.start()
+
+    def attach(self, runner: LiveRunner) -> None:
+        """The runner whose figures and camera images the page shows."""
+        self.runner = runner
+
+    # ------------------------------------------------------------------ FrameSink
+
+    def publish(self, frame: LiveFrame) -> None:
+        with self._lock:
+            self._frame = frame
+            self._recent.append(frame)
+            self._latency.append((frame.frame, 1e3 * (time.time() - frame.capture_time_s)))
+
+    def publish_status(self, status: LiveStatus, detail: str = "") -> None:
+        with self._lock:
+            self._status = (status, detail)
+
+    def publish_patch(self, vertices_mm: np.ndarray, faces: np.ndarray) -> None:
+        # the scene moves the patch itself, every refresh, from the session's record
+        with self._lock:
+            self._patch = (vertices_mm, faces)
+
+    def close(self) -> None:
+        self._refresh()  # the final state stays on the page until the server stops
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.server.stop()
+
+    # ------------------------------------------------------------------ the page
+
+    def _refresh_loop(self) -> None:
+        while not self._stop.wait(REFRESH_S):
+            try:
+                self._refresh()
+            except Exception as e:  # a browser gone mid-update: the next refresh redraws
+                self.refresh_error = f"{type(e).__name__}: {e}"
+
+    def _refresh(self) -> None:
+        """Redraw the page from the newest frame (the app's thread, or the end of the run)."""
+        with self._drawing:
+            self._draw()
+
+    def _draw(self) -> None:
+        with self._lock:
+            frame, status = self._frame, self._status
+            lat = np.array(self._latency, np.float64).reshape(-1, 2)
+        self.status_md.content = f"**{status[0]}**" + (f" · {status[1]}" if status[1] else "")
+        self.figures_md.content = self.figures_text(frame)
+        if lat.shape[0] >= 2:
+            self.plot.data = (lat[:, 0], lat[:, 1])
+        r = self.runner
+        if r is not None and r.notices:
+            self.notices_md.content = "  \n".join(f"· {n}" for n in list(r.notices)[-5:])
+        self._show_scene(frame)
+        self._show_images(frame)
+        self._show_plots()
+
+    def _end_run(self) -> None:
+        if self.runner is not None:
+            self.runner.stop()
+
+    def _axis_plot(self, viser: Any, axis: str) -> Any:
+        """An empty plot of one axis of a landmark over the frame index: measured (points),
+        estimate, and the estimate ±3σ."""
+        n = np.full(2, np.nan)
+        green = "#2a9d3a"
+        return self.server.gui.add_uplot(
+            (np.zeros(2), n, n, n, n),
+            (viser.uplot.Series(label="frame"),
+             viser.uplot.Series(label="measured", stroke="#1c4fa0", width=0,
+                                points={"show": True, "size": 4, "fill": "#1c4fa0"}),
+             viser.uplot.Series(label="estimate", stroke=green, width=1.5,
+                                points={"show": False}),
+             viser.uplot.Series(label="-3σ", stroke=green, width=0.8, dash=(4, 3),
+                                points={"show": False}),
+             viser.uplot.Series(label="+3σ", stroke=green, width=0.8, dash=(4, 3),
+                                points={"show": False})),
+            scales={"x": {"time": False}}, title=f"{axis} (mm)", legend={"show": False},
+            aspect=2.2)
+
+    def _set(self, *, horizon: int | None = None, scale: float | None = None) -> None:
+        """A control changed: the session takes it from its next frame (or refuses it in
+        one line, shown beside the controls)."""
+        session = None if self.runner is None else self.runner.session
+        if session is None or session.state != "tracking":
+            self.controls_md.content = "The controls act once the initialization is done."
+            return
+        try:
+            if horizon is not None:
+                session.set_horizon(horizon)
+            if scale is not None:
+                session.set_noise(measurement_scale=scale)
+        except HeartTrackerError as e:
+            self.controls_md.content = str(e)
+            return
+        self.controls_md.content = (f"horizon {session.horizon} frames, measurement noise "
+                                    f"{session.measurement_scale:.3g} × R")
+
+    def _show_plots(self) -> None:
+        """The selected landmark's recent estimate (±3σ) and measurements, per axis."""
+        with self._lock:
+            recent = list(self._recent)
+        if not recent:
+            return
+        ids = [str(int(i)) for i in recent[-1].landmark_ids]
+        if tuple(ids) != tuple(self.landmark.options) and ids:
+            self.landmark.options = ids
+        if self.landmark.value not in ids:
+            return
+        lid = int(self.landmark.value)
+        t, est, sig, meas = [], [], [], []
+        for f in recent:
+            j = np.flatnonzero(f.landmark_ids == lid)
+            if not j.size:
+                continue
+            t.append(float(f.frame))
+            p = f.positions_mm[j[0]]
+            est.append(p)
+            sig.append(float(f.sigma3_mm[j[0]]))
+            meas.append(p if f.valid[j[0]] else np.full(3, np.nan))
+        if len(t) < 2:
+            return
+        tt, e, sg, m = np.array(t), np.array(est), np.array(sig), np.array(meas)
+        for a, plot in enumerate(self.plots):
+            plot.data = (tt, m[:, a], e[:, a], e[:, a] - sg, e[:, a] + sg)
+
+    @staticmethod
+    def states_of(frame: LiveFrame) -> list[str]:
+        """Each landmark's state for the overlay colours: measured this frame or not."""
+        return ["tracked" if v else "predicted" for v in frame.valid]
+
+    def _show_scene(self, frame: LiveFrame | None) -> None:
+        r = self.runner
+        session = None if r is None else r.session
+        if frame is None or session is None or session.system is None:
+            return
+        if self.scene is None:
+            from app.viewer.tracking_scene import TrackingScene
+
+            geom = session.system.model.geometry
+            self.scene = TrackingScene(self.server.scene, geom.mesh, geom.nodes_mm,
+                                       0.45 * session.recording.markers.diameter_mm)
+            self._look_at_patch(frame.positions_mm)
+        record = session.history.at(frame.frame)
+        if record is None:
+            return
+        refs = np.array([session.history.references[int(j)] for j in record.landmark_id]
+                        ).reshape(-1, 3)
+        self.scene.update(record, self.states_of(frame), refs, show_nodes=False,
+                          show_ellipsoids=bool(self.ellipsoids.value))
+
+    def _look_at_patch(self, points_mm: np.ndarray) -> None:
+        """Every browser (and every one that comes later) looks at the patch, as the
+        recording app's "Patch" view does."""
+        from app.viewer.geometry import close_view
+        from app.viewer.scene import VIEW_FOV_RAD
+
+        position, look_at = close_view(self.view, points_mm, fov_rad=VIEW_FOV_RAD)
+        ic = self.server.initial_camera
+        ic.position, ic.look_at = position, look_at
+        for client in self.server.get_clients().values():
+            with client.atomic():
+                client.camera.up_direction = self.view.up
+                client.camera.position = position
+                client.camera.look_at = look_at
+
+    def _show_images(self, frame: LiveFrame | None) -> None:
+        import cv2
+
+        from app.viewer.overlay import draw_banner, draw_overlay, landmark_layers, project_points
+
+        r = self.runner
+        if r is None or frame is None:
+            return
+        try:
+            imgs = r.recording.group_images(frame.frame)
+        except IndexError:
+            return
+        states = self.states_of(frame)
+        f = float(IMAGE_SHRINK)
+        for handle, img, cam in zip(self.images, imgs, self.cameras, strict=True):
+            size = (cam.width // IMAGE_SHRINK, cam.height // IMAGE_SHRINK)
+            if img is None:
+                shown = draw_banner(np.zeros((size[1], size[0], 3), np.uint8),
+                                    f"{cam.name}: no frames")
+            else:  # drawn on the shrunk image (a quarter of the pixels to draw and send)
+                small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+                px = (project_points(cam, frame.positions_mm) + 0.5) / f - 0.5
+                shown = draw_overlay(small, landmark_layers(
+                    px, None, frame.landmark_ids.tolist(), states))
+            handle.image = np.ascontiguousarray(shown[:, :, ::-1])  # BGR -> RGB
+
+    def figures_text(self, frame: LiveFrame | None) -> str:
+        """The live figures as a markdown table."""
+        r = self.runner
+        if r is None:
+            return ""
+        s = r.stats.summary()
+
+        def ms(v: float | None) -> str:
+            return "-" if v is None else f"{v:.1f} ms"
+
+        names = [c.name for c in self.cameras]
+        cams = ", ".join(f"{n}: {'live' if ok else 'stopped'}"
+                         for n, ok in zip(names, s["cameras_live"], strict=False))
+        rows = [("frame", "-" if frame is None else str(frame.frame)),
+                ("latency median / p99 (caught up)", f"{ms(s['latency_ms_median'])} / "
+                                         f"{ms(s['latency_ms_p99'])}"),
+                ("frames tracked / skipped", f"{s['frames_tracked']} / {s['frames_skipped']}"),
+                ("queue depth", str(s["queue_depth"])),
+                ("cameras", cams),
+                ("pressure garbage lines", str(s["pressure_garbage_lines"]))]
+        return "| live | |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
+
