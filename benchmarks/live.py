@@ -1,0 +1,324 @@
+"""Streaming to a robot: latency and delivery of the OpenIGTLink stream, seen by client
+processes that read the socket themselves (benchmarks/igtl_client.py).
+
+Two sources of frames:
+
+- ``--estimates FILE`` (the streaming path alone): this process releases the tracked frames
+  of an ``estimates.npz`` (``heart-tracker track REC --horizon 3 --out DIR``) at the
+  recording's frame rate as :class:`LiveFrame` s, stamped with their release time as the
+  capture time, into an :class:`IgtlServer`; the patch once a second; ``stopped`` at the
+  end. The latency is capture (release) -> receipt by the client process: the server's
+  encoding, its sends and the client's reading, with the machine as loaded as it is.
+- ``--runner REC`` (the whole path): ``heart-tracker live --replay REC --igtl-port P --out
+  DIR`` runs the tracker live; the latency is the frame's capture time (the header's
+  timestamp) -> receipt, so it includes the tracking of the frame; the positions are
+  compared with the ``estimates.npz`` that same run writes.
+
+Each is measured with 1 and 10 clients, without and with the app served and one headless
+Chromium (Playwright, /usr/bin/chromium) connected and playing the recording beside it
+(``--estimates``: ``heart-tracker serve REC``; ``--runner``: the live run's own app).
+Figures per configuration: the fraction of the tracked frames each client received (the
+worst client), the latency median / p99 / max pooled over the clients' messages, and the
+largest difference between the streamed positions and the estimates (the exact
+``positions_mm`` metadata, and the POINT fields, float32 by the protocol)::
+
+    python benchmarks/live.py --estimates DIR/estimates.npz [--recording REC] [--out F.json]
+    python benchmarks/live.py --runner sample_data/standard [--out F.json]
+
+Prints one JSON document.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from core.data.estimates import TrackerEstimates, read_estimates  # noqa: E402
+from core.live.igtl import IgtlServer  # noqa: E402
+from core.live.messages import LiveFrame  # noqa: E402
+
+CLIENT = Path(__file__).resolve().parent / "igtl_client.py"
+CHROMIUM = "/usr/bin/chromium"
+Client = tuple["subprocess.Popen[bytes]", Path]
+"""A client process and the file it writes."""
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync"]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_clients(port: int, n: int, folder: Path, seconds: float) -> list[Client]:
+    procs = []
+    for i in range(n):
+        out = folder / f"client{i}.npz"
+        p = subprocess.Popen([sys.executable, str(CLIENT), "--port", str(port), "--out",
+                              str(out), "--seconds", str(seconds)], env=_env())
+        procs.append((p, out))
+    return procs
+
+
+def collect(procs: list[Client], timeout_s: float) -> list[dict[str, np.ndarray]]:
+    results = []
+    for p, out in procs:
+        p.wait(timeout=timeout_s)
+        with np.load(out) as z:
+            results.append({k: z[k] for k in z.files})
+    return results
+
+
+@contextlib.contextmanager
+def app_with_browser(recording: Path | None, url: str | None) -> Iterator[None]:
+    """Serve the app on ``recording`` (or use the one at ``url``) with one headless Chromium
+    connected, playing."""
+    from playwright.sync_api import sync_playwright
+
+    proc = None
+    if url is None:
+        assert recording is not None
+        port = _free_port()
+        proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", str(recording),
+                                 "--port", str(port)], env=_env(), cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        url = f"http://127.0.0.1:{port}/"
+    try:
+        _wait_http(url, 120.0)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(url)
+            play = page.get_by_role("button", name="Play")
+            with contextlib.suppress(Exception):
+                play.wait_for(timeout=30_000)
+                play.click()
+            yield
+            browser.close()
+    finally:
+        if proc is not None:
+            proc.terminate()
+            proc.wait(timeout=30)
+
+
+def _wait_http(url: str, timeout_s: float) -> None:
+    t_end = time.monotonic() + timeout_s
+    while True:
+        try:
+            with urllib.request.urlopen(url, timeout=2):
+                return
+        except OSError:
+            if time.monotonic() > t_end:
+                raise
+            time.sleep(0.2)
+
+
+# -- the streaming path alone: frames released from an estimates.npz -----------------------
+
+def _patch_faces(reference: np.ndarray) -> np.ndarray:
+    """Triangles over the landmarks' references (Delaunay in their best-fit plane): a
+    stand-in patch of the size the runner sends."""
+    from scipy.spatial import Delaunay
+
+    centred = reference - reference.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    return Delaunay(centred @ vt[:2].T).simplices.astype(np.int64)
+
+
+def live_frames(est: TrackerEstimates) -> list[tuple[int, dict]]:
+    """The tracked frames of a run, as the fields of LiveFrames (without the capture time)."""
+    out = []
+    for k in np.flatnonzero(est.phase == 1):
+        cov = est.estimate_cov[k]
+        finite = np.isfinite(cov).all(axis=(1, 2))
+        sig = np.full(len(cov), np.nan)
+        if finite.any():
+            sig[finite] = 3.0 * np.sqrt(np.linalg.eigvalsh(cov[finite])[:, -1].clip(min=0))
+        valid = np.isfinite(est.measurement[k]).all(axis=1)
+        ahead = None if est.ahead_prediction is None else est.ahead_prediction[k, -1]
+        out.append((int(k), dict(
+            landmark_ids=est.landmark_id, positions_mm=est.estimate[k], sigma3_mm=sig,
+            valid=valid, ahead_mm=ahead, horizon_frames=est.horizon,
+            status="tracking" if valid.any() else "occluded", cameras_live=(True, True, True))))
+    return out
+
+
+def feed(server: IgtlServer, est: TrackerEstimates, fps: float, publish_s: list[float]
+         ) -> dict[int, float]:
+    """Release the tracked frames at ``fps``; the capture (release) time of each frame
+    (``publish_s`` gets how long each ``publish()`` held the caller)."""
+    frames = live_frames(est)
+    faces = _patch_faces(np.nan_to_num(est.reference))
+    server.publish_status("tracking")
+    capture: dict[int, float] = {}
+    status = "tracking"
+    t0 = time.time() + 0.1
+    for i, (k, fields) in enumerate(frames):
+        t_k = t0 + i / fps
+        delay = t_k - time.time()
+        if delay > 0:
+            time.sleep(delay)
+        now = time.time()
+        if fields["status"] != status:
+            status = fields["status"]
+            server.publish_status(status, "" if status == "tracking" else "no landmark measured")
+        server.publish(LiveFrame(frame=k, capture_time_s=now, **fields))
+        publish_s.append(time.time() - now)
+        capture[k] = now
+        if i % round(fps) == 0:
+            pos = est.estimate[k]
+            if np.isfinite(pos).all():
+                server.publish_patch(pos, faces)
+    server.publish_status("stopped")
+    return capture
+
+
+def measure_feeder(est: TrackerEstimates, n_clients: int, fps: float, app: bool,
+                   recording: Path | None) -> dict:
+    frames_s = (est.phase == 1).sum() / fps
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+        if app:
+            stack.enter_context(app_with_browser(recording, None))
+            time.sleep(3.0)  # the page loaded and playing
+        server = stack.enter_context(IgtlServer(port=0))
+        procs = start_clients(server.port, n_clients, Path(tmp), frames_s + 60)
+        t_end = time.monotonic() + 60
+        while server.client_count < n_clients and time.monotonic() < t_end:
+            time.sleep(0.02)
+        load = os.getloadavg()[0]
+        publish_s: list[float] = []
+        capture = feed(server, est, fps, publish_s)
+        results = collect(procs, 60)
+        stats = server.stats()
+    figures = evaluate(results, capture, est)
+    pub_ms = np.array(publish_s) * 1e3
+    figures.update(clients=n_clients, app=app, dropped_messages=stats.dropped_messages,
+                   publish_ms={"median": round(float(np.median(pub_ms)), 3),
+                               "p99": round(float(np.percentile(pub_ms, 99)), 3),
+                               "max": round(float(pub_ms.max()), 3)},
+                   load_average_1min=round(load, 2))
+    return figures
+
+
+def evaluate(results: list[dict[str, np.ndarray]], capture: dict[int, float] | None,
+             est: TrackerEstimates) -> dict:
+    """Delivery, latency and position figures over every client's record."""
+    tracked = set(np.flatnonzero(est.phase == 1).tolist()) if capture is None else set(capture)
+    delivered, lat, err64, err32, crc = [], [], 0.0, 0.0, 0
+    for r in results:
+        frames = r["frame"]
+        delivered.append(len(set(frames.tolist()) & tracked) / max(len(tracked), 1))
+        sent = (r["timestamp_s"] if capture is None
+                else np.array([capture.get(int(k), np.nan) for k in frames]))
+        lat.append(r["received_s"] - sent)
+        crc += int(r["crc_failures"])
+        ids = est.landmark_id
+        for i, k in enumerate(frames):
+            truth = est.estimate[int(k)]
+            truth = truth[np.isfinite(truth).all(axis=1)]
+            got64 = r["positions_mm"][i][: len(truth)]
+            got32 = r["positions_f32"][i][: len(truth)]
+            if len(truth) and len(ids):
+                err64 = max(err64, float(np.abs(got64 - truth).max()))
+                err32 = max(err32, float(np.abs(got32 - truth).max()))
+    lat_ms = np.concatenate(lat) * 1e3 if lat else np.zeros(0)
+    lat_ms = lat_ms[np.isfinite(lat_ms)]
+    return {
+        "frames_tracked": len(tracked),
+        "delivered_fraction_worst_client": round(min(delivered), 4) if delivered else 0.0,
+        "latency_ms": {"median": round(float(np.median(lat_ms)), 3),
+                       "p99": round(float(np.percentile(lat_ms, 99)), 3),
+                       "max": round(float(lat_ms.max()), 3), "messages": int(lat_ms.size)}
+        if lat_ms.size else None,
+        "positions_max_abs_diff_mm": {"metadata_positions_mm": err64, "point_fields": err32},
+        "crc_failures": crc,
+    }
+
+
+# -- the whole path: heart-tracker live --------------------------------------------------
+
+def measure_runner(recording: Path, n_clients: int, app: bool, extra: list[str]) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        igtl_port = _free_port()
+        app_port = _free_port()
+        cmd = [sys.executable, "-m", "app.cli", "live", "--replay", str(recording),
+               "--igtl-port", str(igtl_port), "--out", str(out), *extra]
+        cmd += ["--port", str(app_port)] if app else ["--no-app"]
+        procs = start_clients(igtl_port, n_clients, Path(tmp), 1800)
+        load = os.getloadavg()[0]
+        runner = subprocess.Popen(cmd, env=_env(), cwd=ROOT, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True)
+        with contextlib.ExitStack() as stack:
+            if app:
+                stack.enter_context(app_with_browser(None, f"http://127.0.0.1:{app_port}/"))
+            _, err = runner.communicate(timeout=1800)
+        if runner.returncode != 0:
+            raise SystemExit(f"heart-tracker live failed ({runner.returncode}): "
+                             f"{err.strip()[-500:]}")
+        results = collect(procs, 120)
+        est = read_estimates(out / "estimates.npz")
+    figures = evaluate(results, None, est)
+    figures.update(clients=n_clients, app=app, load_average_1min=round(load, 2))
+    return figures
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--estimates", type=Path, help="estimates.npz to release at --fps")
+    src.add_argument("--runner", type=Path, metavar="REC",
+                     help="recording to run heart-tracker live --replay on")
+    ap.add_argument("--recording", type=Path, default=ROOT / "sample_data" / "standard",
+                    help="recording the app serves beside the feeder (default: the sample)")
+    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--clients", default="1,10", help="client counts (comma-separated)")
+    ap.add_argument("--app", default="off,on", help="without/with the app (off,on)")
+    ap.add_argument("--live-args", default="", help="further options for heart-tracker live")
+    ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    args = ap.parse_args(argv)
+    counts = [int(c) for c in args.clients.split(",")]
+    apps = [a.strip() == "on" for a in args.app.split(",")]
+    runs = []
+    for app in apps:
+        for n in counts:
+            if args.estimates is not None:
+                est = read_estimates(args.estimates)
+                runs.append(measure_feeder(est, n, args.fps, app, args.recording))
+            else:
+                runs.append(measure_runner(args.runner, n, app, args.live_args.split()))
+            print(json.dumps(runs[-1]), file=sys.stderr)
+    doc = {"benchmark": "live", "source": "estimates" if args.estimates else "runner",
+           "fps": args.fps, "cpus": os.cpu_count(), "runs": runs}
+    text = json.dumps(doc, indent=2)
+    print(text)
+    if args.out is not None:
+        args.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
