@@ -213,7 +213,7 @@ def measure_feeder(est: TrackerEstimates, n_clients: int, fps: float, app: bool,
         capture = feed(server, est, fps, publish_s)
         results = collect(procs, 60)
         stats = server.stats()
-    figures = evaluate(results, capture, est)
+    figures = evaluate(results, capture, est, set(capture), fps)
     pub_ms = np.array(publish_s) * 1e3
     figures.update(clients=n_clients, app=app, dropped_messages=stats.dropped_messages,
                    publish_ms={"median": round(float(np.median(pub_ms)), 3),
@@ -223,17 +223,36 @@ def measure_feeder(est: TrackerEstimates, n_clients: int, fps: float, app: bool,
     return figures
 
 
+def _quantiles(lat_s: list[np.ndarray]) -> dict | None:
+    lat_ms = np.concatenate(lat_s) * 1e3 if lat_s else np.zeros(0)
+    lat_ms = lat_ms[np.isfinite(lat_ms)]
+    if not lat_ms.size:
+        return None
+    return {"median": round(float(np.median(lat_ms)), 3),
+            "p99": round(float(np.percentile(lat_ms, 99)), 3),
+            "max": round(float(lat_ms.max()), 3), "messages": int(lat_ms.size)}
+
+
 def evaluate(results: list[dict[str, np.ndarray]], capture: dict[int, float] | None,
-             est: TrackerEstimates) -> dict:
-    """Delivery, latency and position figures over every client's record."""
-    tracked = set(np.flatnonzero(est.phase == 1).tolist()) if capture is None else set(capture)
-    delivered, lat, err64, err32, crc = [], [], 0.0, 0.0, 0
+             est: TrackerEstimates, tracked: set[int], fps: float) -> dict:
+    """Delivery, latency and position figures over every client's record.
+
+    ``capture``: the capture time of each frame (None: the header's timestamp, which the
+    runner sets to it). ``tracked``: the frames published. Besides the latency over every
+    message, the latency once the runner caught up: from the first frame a client received
+    less than one frame period after its capture on (before, the frames of the
+    initialization's backlog are caught up, seconds old by design).
+    """
+    delivered, lat, live_lat, err64, err32, crc = [], [], [], 0.0, 0.0, 0
     for r in results:
         frames = r["frame"]
         delivered.append(len(set(frames.tolist()) & tracked) / max(len(tracked), 1))
         sent = (r["timestamp_s"] if capture is None
                 else np.array([capture.get(int(k), np.nan) for k in frames]))
-        lat.append(r["received_s"] - sent)
+        lag = r["received_s"] - sent
+        lat.append(lag)
+        first = np.flatnonzero(lag < 1.0 / fps)
+        live_lat.append(lag[first[0]:] if first.size else np.zeros(0))
         crc += int(r["crc_failures"])
         ids = est.landmark_id
         for i, k in enumerate(frames):
@@ -244,15 +263,11 @@ def evaluate(results: list[dict[str, np.ndarray]], capture: dict[int, float] | N
             if len(truth) and len(ids):
                 err64 = max(err64, float(np.abs(got64 - truth).max()))
                 err32 = max(err32, float(np.abs(got32 - truth).max()))
-    lat_ms = np.concatenate(lat) * 1e3 if lat else np.zeros(0)
-    lat_ms = lat_ms[np.isfinite(lat_ms)]
     return {
         "frames_tracked": len(tracked),
         "delivered_fraction_worst_client": round(min(delivered), 4) if delivered else 0.0,
-        "latency_ms": {"median": round(float(np.median(lat_ms)), 3),
-                       "p99": round(float(np.percentile(lat_ms, 99)), 3),
-                       "max": round(float(lat_ms.max()), 3), "messages": int(lat_ms.size)}
-        if lat_ms.size else None,
+        "latency_ms": _quantiles(lat),
+        "latency_ms_caught_up": _quantiles(live_lat),
         "positions_max_abs_diff_mm": {"metadata_positions_mm": err64, "point_fields": err32},
         "crc_failures": crc,
     }
@@ -260,7 +275,8 @@ def evaluate(results: list[dict[str, np.ndarray]], capture: dict[int, float] | N
 
 # -- the whole path: heart-tracker live --------------------------------------------------
 
-def measure_runner(recording: Path, n_clients: int, app: bool, extra: list[str]) -> dict:
+def measure_runner(recording: Path, n_clients: int, app: bool, extra: list[str], fps: float
+                   ) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         igtl_port = _free_port()
@@ -281,8 +297,15 @@ def measure_runner(recording: Path, n_clients: int, app: bool, extra: list[str])
                              f"{err.strip()[-500:]}")
         results = collect(procs, 120)
         est = read_estimates(out / "estimates.npz")
-    figures = evaluate(results, None, est)
-    figures.update(clients=n_clients, app=app, load_average_1min=round(load, 2))
+        summary = json.loads((out / "live.json").read_text())
+    # the frames the runner published: tracked ones; the skipped ones (stepped as total
+    # occlusions, never published) are phase 1 too, marked occluded
+    tracked = set(np.flatnonzero((est.phase == 1) & ~est.occluded).tolist())
+    figures = evaluate(results, None, est, tracked, fps)
+    figures.update(clients=n_clients, app=app, load_average_1min=round(load, 2),
+                   runner={k: summary.get(k) for k in (
+                       "frames_arrived", "frames_tracked", "frames_skipped",
+                       "latency_ms_median", "latency_ms_p99", "track_ms_median")})
     return figures
 
 
@@ -297,7 +320,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fps", type=float, default=30.0)
     ap.add_argument("--clients", default="1,10", help="client counts (comma-separated)")
     ap.add_argument("--app", default="off,on", help="without/with the app (off,on)")
-    ap.add_argument("--live-args", default="", help="further options for heart-tracker live")
+    ap.add_argument("--live-args", default="--horizon 3",
+                    help="further options for heart-tracker live (default: --horizon 3)")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = ap.parse_args(argv)
     counts = [int(c) for c in args.clients.split(",")]
@@ -309,7 +333,8 @@ def main(argv: list[str] | None = None) -> int:
                 est = read_estimates(args.estimates)
                 runs.append(measure_feeder(est, n, args.fps, app, args.recording))
             else:
-                runs.append(measure_runner(args.runner, n, app, args.live_args.split()))
+                runs.append(measure_runner(args.runner, n, app, args.live_args.split(),
+                                           args.fps))
             print(json.dumps(runs[-1]), file=sys.stderr)
     doc = {"benchmark": "live", "source": "estimates" if args.estimates else "runner",
            "fps": args.fps, "cpus": os.cpu_count(), "runs": runs}
