@@ -9,13 +9,15 @@ controller).
 Why a server of its own, and not pyigtl's ``OpenIGTLinkServer`` (pyigtl 0.3.4): that one
 serves one client at a time, shares a single outgoing queue between its connections, sends
 with a blocking ``sendall`` (a client that stops reading stalls it), and replaces the
-process's SIGINT and SIGTERM handlers. The messages themselves are pyigtl's.
+process's SIGINT and SIGTERM handlers. The messages are pyigtl's (see
+:mod:`core.live.igtl_messages`).
 
 How it never stalls tracking:
 
 - Each call encodes its message once, in the caller's thread, and offers the bytes to every
-  client with a non-blocking ``send``: no thread hand-over (and its wait for the GIL) between
-  the tracker and the socket, and nothing that can block.
+  client with a non-blocking ``send`` (``landmarks`` before ``landmarks_ahead`` is encoded):
+  no thread hand-over (and its wait for the GIL) between the tracker and the socket, and
+  nothing that can block.
 - What a client's socket does not take at once waits in that client's own backlog, which the
   server's thread sends as the socket drains. A backlog longer than ``max_backlog_messages``
   is dropped whole (the message already half-sent is finished, so the stream stays framed)
@@ -200,15 +202,17 @@ class IgtlServer:
         """Send one tracked frame: ``landmarks``, and ``landmarks_ahead`` with a horizon.
 
         Raises ValueError for a frame whose arrays disagree in shape."""
-        messages = [landmarks_message(frame)]
-        ahead = ahead_message(frame)
-        if ahead is not None:
-            messages.append(ahead)
+        points = memoryview(landmarks_message(frame))
         with self._lock:
             if self._closed:
                 return
             self._frames += 1
-            self._broadcast([memoryview(m) for m in messages])
+            self._broadcast([points])
+        ahead = ahead_message(frame)  # encoded once ``landmarks`` is on its way
+        if ahead is not None:
+            with self._lock:
+                if not self._closed:
+                    self._broadcast([memoryview(ahead)])
 
     def publish_status(self, status: LiveStatus, detail: str = "") -> None:
         """Send the ``status`` STRING (an exact repeat of the last one is not sent again)."""

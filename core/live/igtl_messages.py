@@ -2,9 +2,11 @@
 
 Every message is an OpenIGTLink version 3 message (header version 2: the 58-byte header, the
 12-byte extended header, the content, then the metadata), encoded with pyigtl's message
-classes, which write the header, the extended header, the metadata and the CRC-64
-(ECMA-182) the protocol asks for. The messages, as docs/openigtlink.md describes them for
-users:
+classes, which write the header, the extended header, the metadata and the CRC-64 (ECMA-182)
+the protocol asks for, and the STRING and POLYDATA contents; the POINT elements are packed
+here with numpy, byte for byte as pyigtl's ``PointMessage`` packs them but without its loop
+over the points (it is on the tracker's thread at every frame). The messages, as
+docs/openigtlink.md describes them for users:
 
 - ``landmarks`` (POINT), one per tracked frame: one point per landmark with a finite
   estimate, in landmark-id order, named ``L<id>``; its position is the filtered estimate in
@@ -77,13 +79,38 @@ def _finalize(message: pyigtl.MessageBase, metadata: dict[str, str]) -> bytes:
     return bytes(message.pack())
 
 
+_POINT_ELEMENT = np.dtype([("name", "S64"), ("group", "S32"), ("rgba", "u1", (4,)),
+                           ("xyz", ">f4", (3,)), ("diameter", ">f4"), ("owner", "S20")])
+"""One POINT element as the protocol lays it out (136 bytes, big-endian)."""
+
+
+class _PointMessage(pyigtl.MessageBase):
+    """A POINT message whose elements are packed with numpy: the same bytes as pyigtl's
+    ``PointMessage`` (a test checks it), which packs them point by point in Python, about
+    ten times slower (0.25 ms for 26 points, on the tracker's thread at every frame). pyigtl
+    writes the rest: header, extended header, metadata, CRC. Also a POINT without points,
+    which pyigtl's class refuses (an empty content is a valid POINT message)."""
+
+    def __init__(self, content: bytes, timestamp: float, device_name: str) -> None:
+        super().__init__(timestamp=timestamp, device_name=device_name)
+        self._message_type = "POINT"
+        self._content = content
+        self._valid_message = True
+
+    def _pack_content(self) -> bytes:
+        return self._content
+
+
 def _points(device: str, timestamp_s: float, ids: np.ndarray, positions_mm: np.ndarray,
-            groups: list[str], rgba: list[tuple[int, int, int, int]], diameters_mm: list[float],
+            groups: list[str], rgba: np.ndarray, diameters_mm: np.ndarray,
             metadata: dict[str, str]) -> bytes:
-    message = pyigtl.PointMessage(
-        positions=positions_mm, names=[f"L{int(i)}" for i in ids], groups=groups,
-        rgba_colors=rgba, diameters=diameters_mm, timestamp=timestamp_s, device_name=device)
-    return _finalize(message, metadata)
+    elements = np.zeros(len(ids), dtype=_POINT_ELEMENT)
+    elements["name"] = [f"L{int(i)}".encode("ascii") for i in ids]
+    elements["group"] = [g.encode("ascii") for g in groups]
+    elements["rgba"] = rgba
+    elements["xyz"] = positions_mm
+    elements["diameter"] = diameters_mm
+    return _finalize(_PointMessage(elements.tobytes(), timestamp_s, device), metadata)
 
 
 def check_frame(frame: LiveFrame) -> None:
@@ -120,12 +147,9 @@ def landmarks_message(frame: LiveFrame) -> bytes:
         "cameras_live": ",".join("1" if c else "0" for c in frame.cameras_live),
         "positions_mm": _exact_text(pos),
     }
-    if not len(ids):
-        return _empty_points(LANDMARKS_DEVICE, frame.capture_time_s, metadata)
     return _points(LANDMARKS_DEVICE, frame.capture_time_s, ids, pos,
                    [GROUP_MEASURED if v else GROUP_PREDICTED for v in valid],
-                   [RGBA_MEASURED if v else RGBA_PREDICTED for v in valid],
-                   diam.tolist(), metadata)
+                   np.where(valid[:, None], RGBA_MEASURED, RGBA_PREDICTED), diam, metadata)
 
 
 def ahead_message(frame: LiveFrame) -> bytes | None:
@@ -139,25 +163,10 @@ def ahead_message(frame: LiveFrame) -> bytes | None:
     ahead = ahead[keep]
     metadata = {"frame": str(int(frame.frame)), "horizon_frames": str(int(frame.horizon_frames)),
                 "positions_mm": _exact_text(ahead)}
-    if not len(ids):
-        return _empty_points(AHEAD_DEVICE, frame.capture_time_s, metadata)
     n = len(ids)
     return _points(AHEAD_DEVICE, frame.capture_time_s, ids, ahead, [GROUP_AHEAD] * n,
-                   [RGBA_AHEAD] * n, [0.0] * n, metadata)
-
-
-class _EmptyPointMessage(pyigtl.MessageBase):
-    """A POINT message without points (an empty content, valid by the protocol), which
-    pyigtl's PointMessage cannot write."""
-
-    def __init__(self, timestamp: float, device_name: str) -> None:
-        super().__init__(timestamp=timestamp, device_name=device_name)
-        self._message_type = "POINT"
-        self._valid_message = True
-
-
-def _empty_points(device: str, timestamp_s: float, metadata: dict[str, str]) -> bytes:
-    return _finalize(_EmptyPointMessage(timestamp_s, device), metadata)
+                   np.array([RGBA_AHEAD] * n, dtype=np.uint8).reshape(n, 4), np.zeros(n),
+                   metadata)
 
 
 def status_text(status: LiveStatus, detail: str = "") -> str:

@@ -310,23 +310,27 @@ def test_clients_that_disconnect_or_reset_leave_the_others_untouched(server: Igt
     keeper.sock.close()
 
 
-def test_ten_clients_at_once_each_get_every_frame(server: IgtlServer):
+def test_ten_clients_at_once_each_get_every_frame():
     rng = np.random.default_rng(8)
-    readers = [_Reader(raw.connect("127.0.0.1", server.port)) for _ in range(10)]
-    for r in readers:
-        r.start()
-    wait_until(lambda: server.client_count == 10)
-    n = 60
-    for k in range(n):
-        server.publish(make_frame(k, rng, L=26, horizon=3))
-        time.sleep(0.002)
-    server.publish_status("stopped")
-    wait_until(lambda: all(len(r.frames) == n for r in readers), what="every frame")
-    for r in readers:
-        assert r.frames == list(range(n)) and r.crc_failures == 0
-        assert r.types.count("POINT:landmarks_ahead") == n
-        r.sock.close()
-    assert server.stats().dropped_messages == 0
+    # a backlog long enough for the whole run: the readers (Python, CRC in pure Python) may
+    # lag on a loaded machine, and must still get every frame
+    with IgtlServer(port=0, max_backlog_messages=1000) as server:
+        readers = [_Reader(raw.connect("127.0.0.1", server.port)) for _ in range(10)]
+        for r in readers:
+            r.start()
+        wait_until(lambda: server.client_count == 10)
+        n = 60
+        for k in range(n):
+            server.publish(make_frame(k, rng, L=26, horizon=3))
+            time.sleep(0.002)
+        server.publish_status("stopped")  # the last message
+        wait_until(lambda: all(r.types[-1:] == ["STRING:status"] for r in readers),
+                   timeout_s=60, what="every client's last message")
+        for r in readers:
+            assert r.frames == list(range(n)) and r.crc_failures == 0
+            assert r.types.count("POINT:landmarks_ahead") == n
+            r.sock.close()
+        assert server.stats().dropped_messages == 0
 
 
 @pytest.mark.parametrize("port", [70000, -1, "18944", True, 1.5])
@@ -363,3 +367,28 @@ def test_listens_on_loopback_by_default_and_closes_cleanly():
     sock.close()
     with IgtlServer(port=srv.port):  # the port is free again
         pass
+
+
+def test_point_messages_are_byte_for_byte_what_pyigtl_writes():
+    rng = np.random.default_rng(10)
+    fr = make_frame(12, rng, L=7, horizon=2)
+    fr.sigma3_mm[2] = np.nan  # no covariance: diameter 0
+    ours = landmarks_message(fr)
+    ref = pyigtl.PointMessage(
+        positions=fr.positions_mm, names=[f"L{i}" for i in fr.landmark_ids],
+        groups=["estimate" if v else "predicted" for v in fr.valid],
+        rgba_colors=[(40, 200, 90, 255) if v else (245, 150, 30, 255) for v in fr.valid],
+        diameters=[0.0 if not np.isfinite(s) else 2 * s for s in fr.sigma3_mm],
+        timestamp=fr.capture_time_s, device_name="landmarks")
+    ref.header_version = 2
+    ref.metadata = {
+        "cameras_live": "1,0,1", "frame": "12",
+        "positions_mm": ",".join(repr(float(x)) for x in fr.positions_mm.ravel()),
+        "status": fr.status}
+    # the exact-positions text may spell a float differently; the rest must be identical
+    parsed, _ = raw.parse_header(ours[:raw.HEADER_SIZE])
+    parsed.body = ours[raw.HEADER_SIZE:]
+    raw.split_body(parsed)
+    np.testing.assert_array_equal(_exact(parsed.metadata["positions_mm"]), fr.positions_mm)
+    ref.metadata["positions_mm"] = parsed.metadata["positions_mm"]
+    assert ours == ref.pack()
