@@ -151,7 +151,7 @@ class IgtlServer:
         Connections beyond this many are closed at once.
     max_backlog_messages : int, keyword-only
         A client whose unsent backlog would exceed this many messages has it dropped (30:
-        a second of frames at 30 fps).
+        a second of frames at 30 fps, half a second with ``landmarks_ahead``).
 
     Raises
     ------
