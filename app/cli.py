@@ -94,10 +94,15 @@ def _cmd_info(args: argparse.Namespace) -> int:
 def _cmd_synth(args: argparse.Namespace) -> int:
     from app.progress import ProgressBar
     from core.data.synth import SCENARIOS, write_scenario
+    from core.data.synth.calibration import CALIBRATION_SCENARIOS
 
+    if args.scenario in CALIBRATION_SCENARIOS:  # board videos, not a recording
+        from app.cli_calibrate import cmd_synth_calibration
+
+        return cmd_synth_calibration(args)
     if args.scenario not in SCENARIOS:
         raise HeartTrackerError(f"unknown scenario {args.scenario!r}; choose one of "
-                                f"{', '.join(sorted(SCENARIOS))}")
+                                f"{', '.join(sorted([*SCENARIOS, *CALIBRATION_SCENARIOS]))}")
     bar = ProgressBar(f"synth {args.scenario}")
     try:
         out = write_scenario(Path(args.out), args.scenario, args.seed, overwrite=args.overwrite,
@@ -429,7 +434,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("synth", help="write a synthetic recording")
     s.add_argument("out", help="output folder")
     s.add_argument("--scenario", default="standard",
-                   help="standard, breathing, hard, stereo or fast (default standard)")
+                   help="standard, breathing, hard, stereo or fast (default standard); "
+                        "calibration: board videos of the standard rig, for calibrate")
     s.add_argument("--seed", type=int, default=0,
                    help="random seed, 0 <= seed < 2**64 (default 0)")
     s.add_argument("--frames", type=int, default=None,
@@ -476,6 +482,9 @@ def build_parser() -> argparse.ArgumentParser:
     from app.cli_rig import add_parser as add_rig_parsers  # rig import/export, assemble
 
     add_rig_parsers(sub)
+    from app.cli_calibrate import add_parser as add_calibrate_parser  # calibrate
+
+    add_calibrate_parser(sub)
     return p
 
 

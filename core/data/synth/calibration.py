@@ -39,6 +39,7 @@ import numpy as np
 from core.data.board import BoardSpec
 from core.data.calibration import CameraCalibration
 from core.data.output import StagedOutput, write_json
+from core.data.rig import rig_json
 from core.data.synth.config import RigConfig
 from core.data.synth.rig import make_rig, undistort_normalized
 from core.data.synth.world import _STREAMS
@@ -46,8 +47,6 @@ from core.errors import ConfigError, OutputError
 
 TRUE_RIG = "true_rig.json"
 BOARD_JSON = "board.json"
-RIG_FORMAT = "heart-rig"
-RIG_VERSION = 1
 _SUPERSAMPLE = 2
 _TEXELS_PER_SQUARE = 256  # of the printed sheet (0.03 mm for 8 mm squares; a pixel ~0.12 mm)
 
@@ -193,21 +192,6 @@ class BoardRenderer:
         return cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
 
 
-def rig_document(cameras: Sequence[CameraCalibration],
-                 calibration: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The ``rig.json`` document of ``cameras``: each camera's ``recording.json`` entry
-    without ``frames``, plus the optional calibration report."""
-    doc: dict[str, Any] = {"format": RIG_FORMAT, "version": RIG_VERSION, "units": "mm",
-                           "cameras": []}
-    for cam in cameras:
-        entry = cam.to_json()
-        entry.pop("frames", None)
-        doc["cameras"].append(entry)
-    if calibration is not None:
-        doc["calibration"] = calibration
-    return doc
-
-
 def write_calibration_scenario(out: Path | str, scenario: str | CalibrationScenarioConfig,
                                seed: int, *, overwrite: bool = False,
                                progress: Callable[[int, int], None] | None = None,
@@ -289,10 +273,10 @@ def write_calibration_scenario(out: Path | str, scenario: str | CalibrationScena
             for sink in sinks:
                 if not isinstance(sink, Path):
                     sink.release()
-        truth = {"method": "synthetic ground truth", "scenario": cfg.name, "seed": int(seed),
-                 "world_frame": "the synthetic world's frame (the standard scenario's of the "
-                                "same seed)"}
-        write_json(staged.path(TRUE_RIG), rig_document(cams, truth))
+        truth = {"method": "synthetic ground truth", "scenario": cfg.name, "seed": int(seed)}
+        write_json(staged.path(TRUE_RIG), rig_json(
+            cams, calibration=truth, world_frame="the synthetic world's frame (the standard "
+                                                 "scenario's of the same seed), mm"))
         write_json(staged.path(BOARD_JSON), {
             "board": cfg.board.to_json(), "frame_count": n, "fps": cfg.fps,
             "videos": [c.frames for c in cams],
@@ -303,5 +287,5 @@ def write_calibration_scenario(out: Path | str, scenario: str | CalibrationScena
 
 
 __all__ = ["BOARD_JSON", "CALIBRATION_SCENARIOS", "TRUE_RIG", "BoardRenderer",
-           "CalibrationScenarioConfig", "board_poses", "rig_document", "rig_focus",
+           "CalibrationScenarioConfig", "board_poses", "rig_focus",
            "rig_for_seed", "write_calibration_scenario"]
