@@ -2,7 +2,7 @@
 
 ``calibrate VIDEO VIDEO [VIDEO] --board charuco --squares 7x5 --square-mm 8 --marker-mm 6
 --dictionary DICT_5X5_100 --out rig.json [--names A,B,C] [--plot PNG]
-[--fix-principal-point] [--radial-terms N] [--tangential] [--overwrite]``: every VIDEO is a
+[--free-principal-point] [--radial-terms N] [--tangential] [--overwrite]``: every VIDEO is a
 video file or a folder of images, one per camera, frame i of each taken at the same
 instant. The work is in :mod:`core.vision.rig_calibration`; this module parses options,
 shows progress and prints the report. Also ``synth OUT --scenario calibration`` (the
@@ -46,9 +46,10 @@ def add_parser(sub: Any) -> None:
                    help="camera names (default: the file or folder stems)")
     s.add_argument("--plot", metavar="PNG", help="write the reprojection residuals per camera "
                                                  "as a PNG")
-    s.add_argument("--fix-principal-point", action="store_true",
-                   help="keep the principal point at the image centre (a rotation absorbs "
-                        "it; for long focal lengths)")
+    s.add_argument("--free-principal-point", action="store_true",
+                   help="estimate the principal point (default: fixed at the image centre, "
+                        "where a rotation absorbs it; it is barely determined at long focal "
+                        "lengths)")
     s.add_argument("--radial-terms", type=int, choices=[0, 1, 2, 3], default=1,
                    help="radial distortion terms estimated (default 1: k1; more only for "
                         "short focal lengths)")
@@ -101,7 +102,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         staged_plot.check()
     names = [n.strip() for n in args.names.split(",")] if args.names else None
     config = RigCalibrationConfig(
-        lens=LensModel(fix_principal_point=args.fix_principal_point,
+        lens=LensModel(fix_principal_point=not args.free_principal_point,
                        radial_terms=args.radial_terms, tangential=args.tangential),
         min_frames=args.min_frames)
     frames = CalibrationFrames(args.videos, names)

@@ -14,7 +14,7 @@ measures:
 - the same figures for plain OpenCV on the same detections: ``cv2.calibrateCamera`` per
   camera, then ``cv2.stereoCalibrate`` of each camera to camera 0 (intrinsics fixed).
 
-Run: ``python benchmarks/calibration.py [--frames 120] [--seed 0] [--fix-principal-point]``;
+Run: ``python benchmarks/calibration.py [--frames 120] [--seed 0] [--free-principal-point]``;
 prints one JSON object.
 """
 
@@ -107,7 +107,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--fix-principal-point", action="store_true")
+    ap.add_argument("--free-principal-point", action="store_true")
     ap.add_argument("--data", help="use this calibration folder (written if missing)")
     args = ap.parse_args()
     cfg = CALIBRATION_SCENARIOS["calibration"]
@@ -129,7 +129,7 @@ def main() -> None:
         finally:
             frames.close()
         detect_s = time.perf_counter() - t0
-        lens = LensModel(fix_principal_point=args.fix_principal_point)
+        lens = LensModel(fix_principal_point=not args.free_principal_point)
         t1 = time.perf_counter()
         cal = calibrate_rig(cams, board, RigCalibrationConfig(lens=lens))
         adjust_s = time.perf_counter() - t1
@@ -141,7 +141,7 @@ def main() -> None:
 
     result = {
         "scenario": "calibration", "seed": args.seed, "frames": args.frames,
-        "cameras": len(true), "fix_principal_point": args.fix_principal_point,
+        "cameras": len(true), "free_principal_point": args.free_principal_point,
         "synth_s": synth_s,
         "bundle_adjustment": {
             "volume_rms_mm": volume_error_mm(true, list(cal.cameras)),
