@@ -29,8 +29,9 @@ the camera and only weakly determined by the data, so it is fixed at the image c
 default (the camera's rotation absorbs the difference; ``fix_principal_point=False``
 estimates it). Measured on the benchmark (3 cameras x 120 frames): fixed, the working volume
 is reconstructed to 0.00055 mm RMS and the focal lengths to 0.17 %; estimated, 0.00059 mm
-and 0.22 %, with the principal point 4 to 19 px off; on 20 frames it wandered over 100 px. What the calibration is judged by is that 3D
-reconstruction (``benchmarks/calibration.py``), not the intrinsics one by one.
+and 0.22 %, with the principal point 4 to 19 px off; on 20 frames it wandered over 100 px.
+What the calibration is judged by is that 3D reconstruction (``benchmarks/calibration.py``),
+not the intrinsics one by one.
 
 **A symmetric checkerboard** (an odd number of squares both ways) looks the same after a
 half turn, so a detector may number its corners from either end, independently in every
@@ -183,13 +184,12 @@ def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
 
 def _consensus(Ts: list[np.ndarray]) -> np.ndarray:
     """The pose most of ``Ts`` agree with (within 2 degrees and 2 % of the distance)."""
-    n = len(Ts)
-    agree = np.zeros((n, n), bool)
-    for i in range(n):
-        for j in range(n):
-            dt = np.linalg.norm(Ts[i][:3, 3] - Ts[j][:3, 3])
-            scale = max(np.linalg.norm(Ts[i][:3, 3]), 1.0)
-            agree[i, j] = _angle_deg(Ts[i][:3, :3], Ts[j][:3, :3]) < 2.0 and dt < 0.02 * scale
+    Rs = np.stack([T[:3, :3] for T in Ts])
+    ts = np.stack([T[:3, 3] for T in Ts])
+    cos = (np.einsum("iab,jab->ij", Rs, Rs) - 1.0) / 2.0  # trace(Ri^T Rj) = sum Ri * Rj
+    dt = np.linalg.norm(ts[:, None] - ts[None], axis=2)
+    scale = np.maximum(np.linalg.norm(ts, axis=1), 1.0)[:, None]
+    agree = (cos > np.cos(np.radians(2.0))) & (dt < 0.02 * scale)
     best = int(np.argmax(agree.sum(axis=1)))
     members = [Ts[j] for j in np.flatnonzero(agree[best])]
     U, _, Vt = np.linalg.svd(sum(T[:3, :3] for T in members))
@@ -499,28 +499,33 @@ def _triangulation_residual(cams: list[CameraCalibration], obs: Observations,
     board's true geometry fitted rigidly to them frame by frame: RMS, mm."""
     cameras = [Camera.from_calibration(c) for c in cams]
     C = len(cams)
-    errors = []
-    frames = 0
+    pixels, board_pts, frame_of = [], [], []
     for k in np.unique(frame_numbers):
         sel = frame_numbers == k
-        ids = np.unique(obs.points_board[sel] @ np.array([1.0, 1e4, 0.0]), return_inverse=True)
-        keys, inverse = ids
+        keys, inverse = np.unique(obs.points_board[sel] @ np.array([1.0, 1e4, 0.0]),
+                                  return_inverse=True)
         pix = np.full((keys.size, C, 2), np.nan)
         pts = np.zeros((keys.size, 3))
         pix[inverse, obs.camera[sel]] = obs.pixels[sel]
         pts[inverse] = obs.points_board[sel]
         multi = np.sum(np.isfinite(pix[:, :, 0]), axis=1) >= 2
-        if multi.sum() < 4:
-            continue
-        X = triangulate(cameras, pix[multi]).points_world
-        R, t = _kabsch(pts[multi], X)
-        errors.append(np.linalg.norm(pts[multi] @ R.T + t - X, axis=1))
-        frames += 1
-    if not errors:
+        if multi.sum() >= 4:
+            pixels.append(pix[multi])
+            board_pts.append(pts[multi])
+            frame_of.append(np.full(int(multi.sum()), k))
+    if not pixels:
         return {"frames": 0, "corners": 0, "rms_mm": None, "max_mm": None}
+    X_all = triangulate(cameras, np.concatenate(pixels)).points_world
+    which = np.concatenate(frame_of)
+    pts_all = np.concatenate(board_pts)
+    errors = []
+    for k in np.unique(which):
+        sel = which == k
+        R, t = _kabsch(pts_all[sel], X_all[sel])
+        errors.append(np.linalg.norm(pts_all[sel] @ R.T + t - X_all[sel], axis=1))
     e = np.concatenate(errors)
-    return {"frames": frames, "corners": int(e.size), "rms_mm": float(np.sqrt(np.mean(e ** 2))),
-            "max_mm": float(e.max())}
+    return {"frames": len(errors), "corners": int(e.size),
+            "rms_mm": float(np.sqrt(np.mean(e ** 2))), "max_mm": float(e.max())}
 
 
 def summary_lines(cal: RigCalibration) -> list[str]:

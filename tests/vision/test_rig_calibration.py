@@ -22,7 +22,6 @@ from core.vision.bundle_adjustment import (
     Observations,
     RigSolution,
     _project,
-    bundle_adjust,
     project_observations,
 )
 from core.vision.rig_calibration import (
@@ -31,7 +30,7 @@ from core.vision.rig_calibration import (
     calibrate_rig,
     detect_views,
 )
-from tests.data.calibration_kit import SMALL, SMALL_BOARD, SMALL_RIG, SEED, write_small
+from tests.data.calibration_kit import SEED, SMALL, SMALL_BOARD, SMALL_RIG, write_small
 
 
 @pytest.fixture(scope="module")
