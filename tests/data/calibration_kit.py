@@ -32,3 +32,12 @@ def board_args(board: BoardSpec = SMALL_BOARD) -> list[str]:
     if board.kind == "charuco":
         out += ["--marker-mm", str(board.marker_mm), "--dictionary", board.dictionary]
     return out
+
+
+def shared_small(tmp_path_factory: object) -> Path:
+    """The 20-frame small set, rendered once per test session (a read-only fixture)."""
+    base = Path(tmp_path_factory.getbasetemp())  # type: ignore[attr-defined]
+    out = base / "calibration_small_set"
+    if not (out / "true_rig.json").exists():
+        write_small(out)
+    return out

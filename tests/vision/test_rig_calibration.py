@@ -30,12 +30,12 @@ from core.vision.rig_calibration import (
     calibrate_rig,
     detect_views,
 )
-from tests.data.calibration_kit import SEED, SMALL, SMALL_BOARD, SMALL_RIG, write_small
+from tests.data.calibration_kit import SEED, SMALL, SMALL_BOARD, SMALL_RIG, shared_small
 
 
 @pytest.fixture(scope="module")
 def small_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_small(tmp_path_factory.mktemp("calib") / "set")
+    return shared_small(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
