@@ -3,6 +3,7 @@ calibration's refusals (never seen, too few views, all views parallel)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -214,11 +215,35 @@ def test_too_few_views_are_refused() -> None:
 
 
 def test_parallel_board_poses_are_degenerate() -> None:
-    import dataclasses
-
     flat = dataclasses.replace(SMALL, max_tilt_deg=0.0)
     rng = np.random.default_rng(1)
     R, t = board_poses(flat, rig_focus(rig_for_seed(SMALL_RIG, SEED)), rng, 12)
     R[:] = R[0]  # not even turned about the vertical: all parallel
     with pytest.raises(VisionError, match="nearly parallel"):
         calibrate_rig(_views_of((R, t)), SMALL_BOARD, RigCalibrationConfig(min_frames=3))
+
+
+def test_checkerboard_corners_are_found_to_subpixel() -> None:
+    from core.data.synth.calibration import BoardRenderer
+    from core.vision.board_detection import BoardDetector
+
+    board = BoardSpec(kind="checkerboard", squares_x=6, squares_y=5, square_mm=8.0)
+    cam = rig_for_seed(SMALL_RIG, SEED)[0]
+    rng = np.random.default_rng(4)
+    R, t = board_poses(dataclasses.replace(SMALL, board=board, volume_mm=(4.0, 4.0, 4.0)),
+                       rig_focus(rig_for_seed(SMALL_RIG, SEED)), rng, 3)
+    renderer = BoardRenderer(cam, board)
+    found = 0
+    for k in range(3):
+        img = renderer.render(R[k], t[k], gain=0.85, offset=15.0, blur_sigma_px=0.5,
+                              noise=rng.normal(0, 1.5, (cam.height, cam.width)).astype(
+                                  np.float32))
+        view = BoardDetector(board).detect(img)
+        if view is None:
+            continue
+        found += 1
+        truth = project(cam, board.corners_board @ R[k].T + t[k])
+        e = np.linalg.norm(view.pixels - truth[view.ids], axis=1)
+        e_flip = np.linalg.norm(view.pixels - truth[board.corner_count - 1 - view.ids], axis=1)
+        assert min(np.median(e), np.median(e_flip)) < 0.15  # either numbering, to subpixel
+    assert found >= 2
