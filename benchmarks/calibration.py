@@ -12,9 +12,15 @@ measures:
   0.5 %);
 - ``calibration_s``: detection plus calibration, wall time (goal <= 60 s);
 - the same figures for plain OpenCV on the same detections: ``cv2.calibrateCamera`` per
-  camera, then ``cv2.stereoCalibrate`` of each camera to camera 0 (intrinsics fixed).
+  camera, then ``cv2.stereoCalibrate`` of each camera to camera 0 (intrinsics fixed);
+- with ``--tracking``: the ``standard`` recording of the same seed (same rig) tracked with
+  an 80-frame total occlusion (100:180), once with its true rig and once with the
+  calibrated one (placed in the recording's world by the true first camera's pose: the
+  calibration's world is its first camera, and the ground truth is in the synthetic
+  world): reconstruction RMS and occlusion-bridging error, and their ratios (goal <= 1.2).
 
-Run: ``python benchmarks/calibration.py [--frames 120] [--seed 0] [--free-principal-point]``;
+Run: ``python benchmarks/calibration.py [--frames 120] [--seed 0] [--free-principal-point]
+[--tracking]``;
 prints one JSON object.
 """
 
@@ -102,6 +108,41 @@ def plain_opencv(cams: list[CameraViews], board: BoardSpec) -> tuple[list[Camera
     return out, rms
 
 
+def tracking_comparison(true: list[CameraCalibration], est: list[CameraCalibration],
+                        seed: int, folder: Path) -> dict[str, float]:
+    """Track the standard recording with the true and with the calibrated rig."""
+    import dataclasses
+
+    from core.data import load_recording
+    from core.data.synth import write_scenario
+    from core.experiments.tracking_run import run_recording
+    from core.tracking.occlusion import FrameRange
+
+    rec_dir = folder / f"standard_seed{seed}"
+    if not (rec_dir / "recording.json").exists():
+        write_scenario(rec_dir, "standard", seed)
+    R0, t0 = true[0].R, true[0].t  # the calibration's world is camera 0: back to the world's
+    placed = [dataclasses.replace(e, R=e.R @ R0, t=e.R @ t0 + e.t, frames=t.frames)
+              for e, t in zip(est, true, strict=True)]
+    out: dict[str, float] = {}
+    for label, cams in (("true_rig", None), ("calibrated_rig", placed)):
+        rec = load_recording(rec_dir)
+        try:
+            if cams is not None:
+                rec.cameras = tuple(cams)
+            m = run_recording(rec, occlusions=[FrameRange.parse("100:180")]).metrics
+        finally:
+            rec.close()
+        assert m is not None
+        out[f"{label}_reconstruction_rms_mm"] = m["reconstruction_error_mm"]["rms"]
+        out[f"{label}_bridging_mean_mm"] = m["occlusion_bridging_error_mm"]["mean"]
+    out["reconstruction_ratio"] = (out["calibrated_rig_reconstruction_rms_mm"]
+                                   / out["true_rig_reconstruction_rms_mm"])
+    out["bridging_ratio"] = (out["calibrated_rig_bridging_mean_mm"]
+                             / out["true_rig_bridging_mean_mm"])
+    return out
+
+
 def main() -> None:
     single_threaded_blas()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -109,6 +150,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--free-principal-point", action="store_true")
     ap.add_argument("--data", help="use this calibration folder (written if missing)")
+    ap.add_argument("--tracking", action="store_true",
+                    help="also track the standard recording with the true and calibrated rig")
     args = ap.parse_args()
     cfg = CALIBRATION_SCENARIOS["calibration"]
     board = cfg.board
@@ -134,6 +177,8 @@ def main() -> None:
         cal = calibrate_rig(cams, board, RigCalibrationConfig(lens=lens))
         adjust_s = time.perf_counter() - t1
         ocv, ocv_rms = plain_opencv(cams, board)
+        tracking = (tracking_comparison(true, list(cal.cameras), args.seed, out.parent)
+                    if args.tracking else None)
 
     def focal_errors(est: list[CameraCalibration]) -> list[float]:
         return [float(100.0 * (np.sqrt(e.K[0, 0] * e.K[1, 1]) / np.sqrt(t.K[0, 0] * t.K[1, 1])
@@ -159,8 +204,10 @@ def main() -> None:
             "reprojection_rms_px": ocv_rms,
             "focal_error_percent": focal_errors(ocv),
         },
+        "tracking": tracking,
         "goals": {"volume_rms_mm": 0.02, "reprojection_rms_px": 0.3,
-                  "focal_error_percent": 0.5, "calibration_s": 60.0},
+                  "focal_error_percent": 0.5, "calibration_s": 60.0,
+                  "tracking_ratio": 1.2},
     }
     print(json.dumps(result, indent=2))
 
