@@ -238,13 +238,10 @@ def _single_camera(cam: CameraViews, board: BoardSpec, cfg: RigCalibrationConfig
     img = [cam.views[k].pixels.astype(np.float32) for k in frames]
     flags = (cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K2
              | cv2.CALIB_FIX_K3)
-    K0 = np.array([[3.0 * cam.width, 0.0, (cam.width - 1) / 2.0],
-                   [0.0, 3.0 * cam.width, (cam.height - 1) / 2.0], [0.0, 0.0, 1.0]])
     try:
-        # start from a long focal length and let Zhang's method refine it
-        _, K, dist, rvecs, tvecs = cv2.calibrateCamera(
-            obj, img, (cam.width, cam.height), K0, np.zeros(5),
-            flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS)
+        # Zhang's start (homographies, the principal point at the centre), then refined
+        _, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, (cam.width, cam.height),
+                                                       None, None, flags=flags)
     except cv2.error as e:
         raise VisionError(f"{cam.source}: OpenCV cannot calibrate this camera from its "
                           f"{len(frames)} views ({e.err})") from None
