@@ -43,7 +43,7 @@ def test_calibrate_writes_rig_json_and_plot(small_set: Path, tmp_path: Path,
     assert "reprojection RMS" in text and "triangulated board corners" in text
     img = cv2.imread(str(plot))
     assert img is not None and img.shape[0] > 3 * 300
-    # a second run refuses to overwrite, and --overwrite replaces
+    # a second run refuses to overwrite the rig
     assert main(["calibrate", *_videos(small_set), *board_args(), "--out", str(out)]) == 2
     assert "exists" in capsys.readouterr().err
 
