@@ -530,9 +530,11 @@ def summary_lines(cal: RigCalibration) -> list[str]:
     lines = []
     for c in cal.report["cameras"]:
         i = c["intrinsics"]
+        dropped = c["outlier_frames_dropped"]
+        shown = ", ".join(map(str, dropped[:8])) + (", ..." if len(dropped) > 8 else "")
         lines.append(f"{c['name']}: reprojection RMS {c['reprojection_rms_px']:.3f} px over "
                      f"{c['frames_used']} frames ({c['corners_used']} corners; "
-                     f"{len(c['outlier_frames_dropped'])} outlier frames dropped); "
+                     f"{len(dropped)} outlier frames dropped{': ' + shown if dropped else ''}); "
                      f"f = {i['fx']:.1f}, {i['fy']:.1f} px, centre ({i['cx']:.1f}, "
                      f"{i['cy']:.1f}) px, k1 = {i['k1']:.4g}; coverage "
                      f"{100 * c['coverage']:.0f} % of the image")
