@@ -15,9 +15,11 @@ measures:
   camera, then ``cv2.stereoCalibrate`` of each camera to camera 0 (intrinsics fixed);
 - with ``--tracking``: the ``standard`` recording of the same seed (same rig) tracked with
   an 80-frame total occlusion (100:180), once with its true rig and once with the
-  calibrated one (placed in the recording's world by the true first camera's pose: the
-  calibration's world is its first camera, and the ground truth is in the synthetic
-  world): reconstruction RMS and occlusion-bridging error, and their ratios (goal <= 1.2).
+  calibrated one (placed in the recording's world by the working volume's rigid alignment:
+  the calibration's world is its first camera, the ground truth is in the synthetic world;
+  the true first camera's pose would not do, as the calibrated first camera's rotation
+  absorbs its principal point's offset, 0.05 degrees, 0.4 mm at the focus):
+  reconstruction RMS and occlusion-bridging error, and their ratios (goal <= 1.2).
 
 Run: ``python benchmarks/calibration.py [--frames 120] [--seed 0] [--free-principal-point]
 [--tracking]``;
@@ -58,8 +60,17 @@ from core.vision.rig_calibration import (  # noqa: E402
 )
 
 
-def volume_error_mm(true: list[CameraCalibration], est: list[CameraCalibration]) -> float:
-    """RMS, mm, of the working-volume grid triangulated with ``est`` after rigid alignment."""
+def volume_alignment(true: list[CameraCalibration], est: list[CameraCalibration]
+                     ) -> tuple[float, np.ndarray, np.ndarray]:
+    """The working-volume grid triangulated with ``est`` and aligned rigidly to the truth.
+
+    Returns
+    -------
+    rms_mm : float
+        RMS distance after the alignment, mm.
+    R, t : (3, 3), (3,) float64
+        The alignment: a point ``Y`` of ``est``'s world is ``R @ Y + t`` in the true world.
+    """
     focus = rig_focus(true)
     g = np.arange(-15.0, 15.01, 2.0)
     gz = np.arange(-5.0, 5.01, 2.0)
@@ -72,7 +83,12 @@ def volume_error_mm(true: list[CameraCalibration], est: list[CameraCalibration])
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
     R = Vt.T @ D @ U.T
     e = np.linalg.norm((Y - ca) @ R.T + cb - X, axis=1)
-    return float(np.sqrt(np.mean(e ** 2)))
+    return float(np.sqrt(np.mean(e ** 2))), R, cb - R @ ca
+
+
+def volume_error_mm(true: list[CameraCalibration], est: list[CameraCalibration]) -> float:
+    """RMS, mm, of the working-volume grid triangulated with ``est`` after rigid alignment."""
+    return volume_alignment(true, est)[0]
 
 
 def plain_opencv(cams: list[CameraViews], board: BoardSpec) -> tuple[list[CameraCalibration],
@@ -121,8 +137,10 @@ def tracking_comparison(true: list[CameraCalibration], est: list[CameraCalibrati
     rec_dir = folder / f"standard_seed{seed}"
     if not (rec_dir / "recording.json").exists():
         write_scenario(rec_dir, "standard", seed)
-    R0, t0 = true[0].R, true[0].t  # the calibration's world is camera 0: back to the world's
-    placed = [dataclasses.replace(e, R=e.R @ R0, t=e.R @ t0 + e.t, frames=t.frames)
+    # the calibration's world is its first camera; the ground truth is in the synthetic world:
+    # the rigid alignment of the working volume (no scale) places the calibrated rig there
+    _, Ra, ta = volume_alignment(true, est)
+    placed = [dataclasses.replace(e, R=e.R @ Ra.T, t=e.t - e.R @ Ra.T @ ta, frames=t.frames)
               for e, t in zip(est, true, strict=True)]
     out: dict[str, float] = {}
     for label, cams in (("true_rig", None), ("calibrated_rig", placed)):
