@@ -52,7 +52,7 @@ class LensModel:
     """Keep ``cx, cy`` at their initial value (the image centre). A shift of the principal
     point is then absorbed by a rotation of the camera; at a 9 degree field of view the two
     differ by less than 1 % of the shift at the image edge. Estimated (False), the principal
-    point is so weakly determined that it wanders: 4 to 19 px off on the benchmark's 120
+    point is so weakly determined that it wanders: 12 to 26 px off on the benchmark's 120
     frames, over 100 px on 20 frames, with no gain in the 3D reconstruction."""
     radial_terms: int = 1
     """How many radial terms are estimated: 0 (none), 1 (``k1``), 2 (``k1, k2``) or 3."""

@@ -28,8 +28,8 @@ the corner) is estimated. The principal point is nearly equivalent to a small ro
 the camera and only weakly determined by the data, so it is fixed at the image centre by
 default (the camera's rotation absorbs the difference; ``fix_principal_point=False``
 estimates it). Measured on the benchmark (3 cameras x 120 frames): fixed, the working volume
-is reconstructed to 0.00055 mm RMS and the focal lengths to 0.17 %; estimated, 0.00059 mm
-and 0.22 %, with the principal point 4 to 19 px off; on 20 frames it wandered over 100 px.
+is reconstructed to 0.00081 mm RMS and the focal lengths to 0.11 %; estimated, 0.00089 mm
+and 0.17 %, with the principal point 12 to 26 px off; on 20 frames it wandered over 100 px.
 What the calibration is judged by is that 3D reconstruction (``benchmarks/calibration.py``),
 not the intrinsics one by one.
 

@@ -65,9 +65,11 @@ class CalibrationScenarioConfig:
     """Frames per camera."""
     fps: float = 30.0
     """Frame rate of the videos, frames/s."""
-    volume_mm: tuple[float, float, float] = (30.0, 30.0, 10.0)
+    volume_mm: tuple[float, float, float] = (50.0, 50.0, 12.0)
     """Extent of the box around the rig's focus in which the board's centre moves, mm
-    (world x, y, z)."""
+    (world x, y, z): a little more than the 30 x 30 x 10 mm working volume, so that the
+    board's corners reach the images' corners (with 30 x 30 x 10 mm two image corners of
+    each camera stayed empty, and ``calibrate`` warned so)."""
     max_tilt_deg: float = 35.0
     """Largest tilt of the board away from facing straight up, degrees."""
     blur_sigma_px: tuple[float, float] = (0.3, 1.0)
