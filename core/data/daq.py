@@ -241,10 +241,13 @@ def resample(daq: DaqSignals, frame_time_s: np.ndarray, *, max_gap_s: float | No
     """
     t = daq.time_s
     lo, hi = float(frame_time_s[0]), float(frame_time_s[-1])
-    tol = 1e-9 * max(1.0, abs(t[0]), abs(t[-1]))
+    # times written to the microsecond (as signals.csv has them) put a frame at the last
+    # sample a fraction of a microsecond past it: that is the sample, not a gap
+    tol = max(1e-9 * max(1.0, abs(t[0]), abs(t[-1])), 1e-6,
+              0.01 * float(np.median(np.diff(t))) if t.size > 1 else 0.0)
     if lo < t[0] - tol or hi > t[-1] + tol:
-        raise RecordingError(where, f"its samples span {t[0]:.6g}..{t[-1]:.6g} s, but the "
-                                    f"frames lie at {lo:.6g}..{hi:.6g} s on its clock; the "
+        raise RecordingError(where, f"its samples span {t[0]:.9g}..{t[-1]:.9g} s, but the "
+                                    f"frames lie at {lo:.9g}..{hi:.9g} s on its clock; the "
                                     "signals must cover every frame (check --offset-s, --fps "
                                     "and --time-unit)")
     gap = 10.0 * float(np.median(np.diff(t))) if max_gap_s is None else float(max_gap_s)

@@ -133,6 +133,22 @@ def test_resample_refuses_frames_outside_the_samples() -> None:
                                [1.0, 2.0, 5.0])
     with pytest.raises(RecordingError, match="cover every frame"):
         resample(daq, np.array([0.5, 2.5]))
+    with pytest.raises(RecordingError, match="cover every frame"):  # 2 % of a sample late
+        resample(daq, np.array([0.5, 2.02]))
+
+
+def test_samples_written_to_the_microsecond_cover_frames_at_their_times() -> None:
+    """A DAQ sampled at the frame times, its clock written with six decimals (as
+    signals.csv is): the last frame, 1/3 us past the last sample, is that sample."""
+    from core.data.assemble import DaqSignals
+
+    frame_t = np.arange(110) / 30.0
+    t = np.round(frame_t, 6)
+    p = 10.0 + np.sin(t)
+    daq = DaqSignals(t, {"pressure_kpa": p}, {"pressure_kpa": "p"})
+    out = resample(daq, frame_t)["pressure_kpa"]
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(out, p, atol=1e-6)
 
 
 @pytest.mark.parametrize(("case", "message", "names"), [
