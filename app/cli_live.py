@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import errno
 import json
+import math
 import socket
 import sys
 import threading
@@ -75,6 +76,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     s.add_argument("--max-queue", type=int, default=3, metavar="N",
                    help="frames waiting to be tracked beyond which tracking skips to the "
                         "newest (default 3; 0: never skip)")
+    s.add_argument("--catch-up-s", type=float, default=5.0, metavar="S",
+                   help="track the initialization's backlog frame by frame for at most S "
+                        "seconds, then skip what still waits to the newest frame (default 5)")
     s.add_argument("--igtl-port", type=_port, default=None, metavar="PORT",
                    help="serve OpenIGTLink on this port (18944 is the usual one)")
     s.add_argument("--igtl-host", default="127.0.0.1", metavar="H",
@@ -131,7 +135,10 @@ def _cmd_live(args: argparse.Namespace) -> int:
     tracking = config_from_args(TrackingConfig, args)
     if args.max_queue < 0:
         raise HeartTrackerError(f"--max-queue {args.max_queue}: 0 (never skip) or more")
-    runner_cfg = RunnerConfig(max_queue=args.max_queue or None)
+    if not (math.isfinite(args.catch_up_s) and args.catch_up_s >= 0):
+        raise HeartTrackerError(f"--catch-up-s {args.catch_up_s}: a number of seconds, 0 "
+                                "or more")
+    runner_cfg = RunnerConfig(max_queue=args.max_queue or None, catch_up_s=args.catch_up_s)
     staged_out = (StagedOutput(Path(args.out), option="--out folder", owned=LIVE_FILES)
                   if args.out else None)
     staged_rec = (StagedOutput(Path(args.record), option="--record folder")

@@ -12,8 +12,9 @@ runner's own):
    frame (the window ``[a, b)`` is then fixed, ``TrackingConfig.init_frames``); on the latent
    load, once the probe of :func:`core.tracking.latent_session.probe_frames` has arrived.
    Frames keep arriving meanwhile and are buffered;
-3. tracking: the backlog of the initialization is caught up frame by frame, then each new
-   frame is tracked as it arrives. When tracking falls behind by more than ``max_queue``
+3. tracking: the backlog of the initialization is caught up frame by frame (for at most
+   ``catch_up_s``; what still waits then is skipped), then each new frame is tracked as it
+   arrives. When tracking falls behind by more than ``max_queue``
    frames it skips to the newest: the frames in between are stepped as predictions only
    (their measurements withheld, as a total occlusion), published to no sink, and counted in
    ``frames_skipped``; latency never grows without bound. ``max_queue=None`` never skips
@@ -75,12 +76,19 @@ class RunnerConfig:
         onset is then settled).
     patch_every_s : float, s
         How often the patch goes to the sinks.
+    catch_up_s : float or None, s
+        The initialization's backlog is tracked frame by frame for at most this long; what
+        still waits then is skipped to the newest frame (``max_queue`` applies from then on).
+        Where tracking is barely faster than the frames arrive (a busy machine, the app
+        served), catching up would otherwise take minutes, every frame that long late (None:
+        no limit; ignored where ``max_queue`` is None).
     """
 
     max_queue: int | None = 3
     keep_frames: int = 90
     init_margin_s: float = 0.5
     patch_every_s: float = 1.0
+    catch_up_s: float | None = 5.0
 
 
 @dataclass
@@ -374,6 +382,8 @@ class LiveRunner:
         assert session is not None
         backlog = rec.arrived - 1 - session.frame
         catching_up = True
+        deadline = (math.inf if cfg.catch_up_s is None
+                    else time.monotonic() + cfg.catch_up_s)
         while not self._stop.is_set():
             k = session.frame + 1
             if k >= rec.frame_count:
@@ -385,6 +395,8 @@ class LiveRunner:
                 continue
             newest = rec.arrived - 1
             lag = newest - k + 1
+            if catching_up and time.monotonic() > deadline:
+                backlog = 0  # the backlog took too long: skip what still waits
             self.stats.queue_depth = lag - 1
             target = frame_to_track(k, newest, cfg.max_queue,
                                     backlog=backlog if catching_up else 0)

@@ -245,3 +245,30 @@ def test_falling_behind_skips_to_the_newest_frame() -> None:
     # after a skip the newest frame is tracked: never more than max_queue frames behind it
     gaps = np.diff(published)
     assert gaps.max() > 3
+
+
+@pytest.mark.slow
+def test_a_backlog_not_caught_up_in_time_is_skipped() -> None:
+    """With no time to catch up the initialization's backlog (``catch_up_s=0``), tracking
+    skips from the window's end to the newest frame: the frames between are predicted and
+    counted as skipped, none of them published."""
+    rec = load_recording(SAMPLE)
+    source = ReplaySource(rec, speed=8.0, stop=90)
+    live = LiveRecording(rec.cameras, rec.fps, 90, markers=rec.markers)
+    sink = Sink()
+    runner = LiveRunner(live, source, ReplayPressure(rec), [sink],
+                        tracking=TrackingConfig(identify_parameters=False,
+                                                carrier_motion=False, init_frames=(0, 30)),
+                        config=RunnerConfig(max_queue=3, catch_up_s=0.0))
+    try:
+        runner.start()
+        assert runner.wait(240.0)
+        runner.finish()
+    finally:
+        rec.close()
+    assert runner.error is None, runner.error
+    published = [f.frame for f in sink.frames]
+    assert published and published[0] > 30 + 3
+    assert runner.stats.frames_skipped >= published[0] - 30
+    est = runner.estimates()
+    assert est.occluded[30:published[0]].all()
