@@ -23,9 +23,8 @@ from core.data.checks import (
     PRESSURE_RANGE_KPA,
     TIME_MAX_S,
     csv_rows,
-    os_reason,
 )
-from core.data.signals import ECG_COLUMN, PRESSURE_COLUMN
+from core.data.signals import ECG_COLUMN, PRESSURE_COLUMN, read_csv_text
 from core.errors import RecordingError
 
 #: the recording's signals that a DAQ column may fill
@@ -105,21 +104,7 @@ def _read_table(path: Path, time_column: str | None, time_unit: str, what: str
                 ) -> tuple[list[str], list[tuple[int, list[str]]], np.ndarray]:
     """A CSV's header, its data rows (with line numbers) and its time column in s, checked:
     every time a number, increasing."""
-    try:
-        if not path.is_file():
-            raise RecordingError(path, f"no such {what}")
-        size = path.stat().st_size
-        if size > _MAX_DAQ_BYTES:
-            raise RecordingError(path, f"is {size} bytes; at most {_MAX_DAQ_BYTES} are read")
-        raw = path.read_bytes()
-    except OSError as e:
-        raise RecordingError(path, f"cannot be read ({os_reason(e)})") from None
-    try:
-        text = raw.decode("utf-16") if raw[:2] in (b"\xff\xfe", b"\xfe\xff") \
-            else raw.decode("utf-8-sig")
-    except UnicodeDecodeError as e:
-        raise RecordingError(path, f"not UTF-8 text (byte {e.start}); save it as UTF-8 "
-                                   "CSV") from None
+    text = read_csv_text(path, _MAX_DAQ_BYTES, f"no such {what}")
     rows = csv_rows(text, path)
     if len(rows) < 3:
         raise RecordingError(path, "needs a header row and at least two rows of numbers")

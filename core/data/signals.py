@@ -140,6 +140,22 @@ def signal_warnings(signals: Signals, path: Path) -> list[str]:
     return out
 
 
+def read_csv_text(path: Path, max_bytes: int, missing: str) -> str:
+    """The text of a CSV file (UTF-8, with or without its BOM, or UTF-16 with its BOM),
+    refused with :class:`RecordingError` (naming ``path``) when it is missing (``missing``
+    says what was expected), larger than ``max_bytes``, unreadable or not text."""
+    try:
+        if not path.is_file():
+            raise RecordingError(path, missing)
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise RecordingError(path, f"is {size} bytes; at most {max_bytes} are read")
+        raw = path.read_bytes()
+    except OSError as e:
+        raise RecordingError(path, f"cannot be read ({os_reason(e)})") from None
+    return _decode(raw, path)
+
+
 def _decode(raw: bytes, path: Path) -> str:
     try:
         if raw.startswith((codecs.BOM_UTF16_LE, codecs.BOM_UTF16_BE)):
@@ -177,17 +193,9 @@ def read_signals(path: Path, frame_count: int) -> Signals:
 def read_signals_and_warnings(path: Path, frame_count: int) -> tuple[Signals, list[str]]:
     """:func:`read_signals`, and what the user should know: missing samples by frame,
     columns that are not part of the format (ignored)."""
-    try:
-        if not path.is_file():
-            raise RecordingError(path, "missing; signals.csv (frame,time_s[,pressure_kpa]"
-                                       "[,ecg_mv]) is required")
-        size = path.stat().st_size
-        if size > MAX_SIGNALS_BYTES:
-            raise RecordingError(path, f"is {size} bytes; at most {MAX_SIGNALS_BYTES} are read")
-        raw = path.read_bytes()
-    except OSError as e:
-        raise RecordingError(path, f"cannot be read ({os_reason(e)})") from None
-    rows = csv_rows(_decode(raw, path), path)
+    rows = csv_rows(read_csv_text(path, MAX_SIGNALS_BYTES,
+                                  "missing; signals.csv (frame,time_s[,pressure_kpa]"
+                                  "[,ecg_mv]) is required"), path)
     if not rows:
         raise RecordingError(path, "empty; expected a header frame,time_s,pressure_kpa")
     header = [x.strip() for x in rows[0][1]]

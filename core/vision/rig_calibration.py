@@ -481,8 +481,18 @@ def _report(cams: list[CameraViews], out_cams: list[CameraCalibration], obs: Obs
     return report, tuple(residuals), warnings
 
 
-def _kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R, t minimizing |R A + t - B| over rows (no scale)."""
+def rigid_alignment(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation and translation that bring points ``A`` closest to ``B`` (least squares,
+    no scale; Kabsch).
+
+    Parameters
+    ----------
+    A, B : (N, 3) float64: corresponding points
+
+    Returns
+    -------
+    R : (3, 3) float64, a rotation; t : (3,) float64, with ``R @ A[i] + t ~ B[i]``
+    """
     ca, cb = A.mean(axis=0), B.mean(axis=0)
     U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
@@ -518,7 +528,7 @@ def _triangulation_residual(cams: list[CameraCalibration], obs: Observations,
     errors = []
     for k in np.unique(which):
         sel = which == k
-        R, t = _kabsch(pts_all[sel], X_all[sel])
+        R, t = rigid_alignment(pts_all[sel], X_all[sel])
         errors.append(np.linalg.norm(pts_all[sel] @ R.T + t - X_all[sel], axis=1))
     e = np.concatenate(errors)
     return {"frames": len(errors), "corners": int(e.size),
@@ -548,4 +558,5 @@ def summary_lines(cal: RigCalibration) -> list[str]:
 
 
 __all__ = ["CameraViews", "FrameReader", "RigCalibration", "RigCalibrationConfig",
+           "rigid_alignment",
            "WORLD_FRAME", "calibrate_rig", "detect_views", "summary_lines"]

@@ -14,15 +14,7 @@ from app.cli import main
 from core.data import load_recording
 from core.data.estimates import read_estimates
 from core.data.rig import load_rig
-
-
-def _rigid(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R, t with ``R a + t`` closest to ``b`` (least squares, no scale): (N, 3) each."""
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, cb - R @ ca
+from core.vision.rig_calibration import rigid_alignment
 
 
 @pytest.mark.slow
@@ -72,7 +64,7 @@ def test_board_videos_to_a_tracked_recording_in_three_commands(
     marker = dist.argmin(axis=1)
     close = dist.min(axis=1) < 2.0
     assert close.sum() >= 20 and np.unique(marker[close]).size == close.sum()
-    R, t = _rigid(mean_true[marker[close]], mean_est[close])
+    R, t = rigid_alignment(mean_true[marker[close]], mean_est[close])
     aligned = truth[tracked][:, marker[close]] @ R.T + t  # (T', L', 3)
     err = np.linalg.norm(est.estimate[tracked][:, close] - aligned, axis=2)
     assert np.nanmean(err) < 0.1  # the true rig's figure: ~0.05 mm

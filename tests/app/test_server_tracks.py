@@ -5,7 +5,6 @@ measurements, metrics."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import SimpleNamespace
@@ -20,17 +19,9 @@ from app.viewer.tracks_scene import MEASURED_RGB, WITHHELD_RGB
 from core.data.tracks import PointTracks, load_tracks, write_tracks_csv
 from core.tracking.config import TrackingConfig
 from core.tracking.tracks_session import PointTrackSession
+from tests.app.browser_kit import wait_until as _wait_until
 
 PHANTOM = SAMPLE_ROOT / "phantom" / "tracks.csv"
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float = 30.0) -> None:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if pred():
-            return
-        time.sleep(0.01)
-    raise AssertionError("timed out")
 
 
 class FakeClient:
@@ -51,6 +42,10 @@ def _flush(app: App) -> None:
     done: list[bool] = []
     app.worker.submit(lambda: done.append(True))
     wait_until(lambda: bool(done))
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float = 30.0) -> None:
+    _wait_until(pred, timeout_s=timeout_s)
 
 
 @pytest.fixture(scope="module")
