@@ -71,14 +71,31 @@ class LiveApp:
     def __init__(self, host: str, port: int, cameras: Sequence[CameraCalibration]) -> None:
         import viser
 
-        from app.viewer.access import disable_share_url
+        from app.viewer import access
 
         if host not in _LOCAL:
             raise HeartTrackerError(f"--host {host}: the live app listens on this machine only "
                                     "(127.0.0.1); use --no-app and --igtl-host to stream to "
                                     "other machines")
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        disable_share_url(self.server)
+        # the recording app's guard (app/viewer/access.py): only the app's own pages may
+        # open its websocket, a page of another origin or a rebound name is refused; in
+        # place before the server accepts its first connection
+        access.check_listen_address(host, port)
+        port = port or access.free_port(host)
+        self._policy = access.AccessPolicy.build(port, listen_host=host)
+        access.register(self._policy)
+        try:
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        except BaseException:
+            access.unregister(port)
+            raise
+        actual = int(self.server.get_port())
+        if actual != port:  # a busy port moved viser: check that one, drop what it took
+            access.unregister(port)
+            self._policy = access.AccessPolicy.build(actual, listen_host=host)
+            access.register(self._policy)
+            self.server._websock_server.disconnect_all_clients()
+        access.disable_share_url(self.server)
         self.server.scene.configure_environment_map(hdri=None)
         from app.viewer.geometry import overview
         from app.viewer.scene import VIEW_FOV_RAD, set_initial_camera
@@ -162,6 +179,9 @@ class LiveApp:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.server.stop()
+        from app.viewer import access
+
+        access.unregister(self._policy.port)
 
     # ------------------------------------------------------------------ the page
 

@@ -31,6 +31,27 @@ def test_the_live_app_listens_on_this_machine_only() -> None:
         rec.close()
 
 
+def test_a_page_of_another_origin_cannot_drive_the_live_app() -> None:
+    """The recording app's guard: a hostile page's websocket (another Origin) and a rebound
+    name are refused; the app's own page opens; closed, the port is no longer guarded."""
+    from app.viewer import access
+    from tests.app.test_access import http_get, refused_status
+
+    rec = load_recording(SAMPLE, check_frames=False)
+    app = LiveApp("127.0.0.1", 0, rec.cameras)
+    port = int(app.server.get_port())
+    try:
+        assert refused_status(port, origin="http://evil.example") == 403
+        assert refused_status(port, origin=f"http://rebind.example:{port}",
+                              host=f"rebind.example:{port}") == 421
+        assert http_get(port, headers={"Host": f"rebind.example:{port}"})[0] == 421
+        assert refused_status(port, origin=f"http://127.0.0.1:{port}") is None
+    finally:
+        app.close()
+        rec.close()
+    assert access.policy_for(port) is None
+
+
 def test_the_page_shows_the_run() -> None:
     rec = load_recording(SAMPLE)
     app = LiveApp("127.0.0.1", 0, rec.cameras)
