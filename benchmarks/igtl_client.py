@@ -233,6 +233,7 @@ def receive(host: str, port: int, seconds: float | None = None) -> list[RawMessa
 def summarize(messages: list[RawMessage]) -> dict[str, np.ndarray]:
     """The arrays the benchmark needs, from the raw messages (decoding and CRC here)."""
     frames, sent, received, pos32, pos64, groups = [], [], [], [], [], []
+    statuses, cameras = [], []
     counts: dict[str, int] = {}
     crc_failures = 0
     for msg in messages:
@@ -254,6 +255,8 @@ def summarize(messages: list[RawMessage]) -> dict[str, np.ndarray]:
         pos64.append(np.array(text.split(","), dtype=np.float64).reshape(-1, 3) if text
                      else np.zeros((0, 3)))
         groups.append([p["group"] for p in points])
+        statuses.append(msg.metadata.get("status", ""))
+        cameras.append(msg.metadata.get("cameras_live", ""))
     L = max((len(p) for p in pos32), default=0)
 
     def pad(rows: list, fill: object, dtype: object) -> np.ndarray:
@@ -270,6 +273,8 @@ def summarize(messages: list[RawMessage]) -> dict[str, np.ndarray]:
         "positions_f32": pad(pos32, np.nan, np.float64),
         "positions_mm": pad(pos64, np.nan, np.float64),
         "groups": pad(groups, "", "<U16"),
+        "status": np.array(statuses, dtype="<U32"),
+        "cameras_live": np.array(cameras, dtype="<U64"),
         "count_keys": np.array(sorted(counts), dtype="<U64"),
         "count_values": np.array([counts[k] for k in sorted(counts)], dtype=np.int64),
         "crc_failures": np.array(crc_failures),

@@ -23,7 +23,7 @@ largest difference between the streamed positions and the estimates (the exact
 ``positions_mm`` metadata, and the POINT fields, float32 by the protocol)::
 
     python benchmarks/live.py --estimates DIR/estimates.npz [--recording REC] [--out F.json]
-    python benchmarks/live.py --runner sample_data/standard [--out F.json]
+    python benchmarks/live.py --runner sample_data/standard [--drop C@A:B] [--out F.json]
 
 Prints one JSON document.
 """
@@ -275,14 +275,17 @@ def evaluate(results: list[dict[str, np.ndarray]], capture: dict[int, float] | N
 
 # -- the whole path: heart-tracker live --------------------------------------------------
 
-def measure_runner(recording: Path, n_clients: int, app: bool, extra: list[str], fps: float
-                   ) -> dict:
+def measure_runner(recording: Path, n_clients: int, app: bool, extra: list[str], fps: float,
+                   drop: tuple[int | None, tuple[float, float]] | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         igtl_port = _free_port()
         app_port = _free_port()
         cmd = [sys.executable, "-m", "app.cli", "live", "--replay", str(recording),
                "--igtl-port", str(igtl_port), "--out", str(out), *extra]
+        if drop is not None:
+            cam = "all" if drop[0] is None else str(drop[0])
+            cmd += ["--drop-camera", f"{cam}@{drop[1][0]:g}:{drop[1][1]:g}"]
         cmd += ["--port", str(app_port)] if app else ["--no-app"]
         procs = start_clients(igtl_port, n_clients, Path(tmp), 1800)
         load = os.getloadavg()[0]
@@ -302,11 +305,74 @@ def measure_runner(recording: Path, n_clients: int, app: bool, extra: list[str],
     # occlusions, never published) are phase 1 too, marked occluded
     tracked = set(np.flatnonzero((est.phase == 1) & ~est.occluded).tolist())
     figures = evaluate(results, None, est, tracked, fps)
+    if drop is not None:
+        figures["drop"] = drop_figures(results, est, recording, drop[0], drop[1], fps)
     figures.update(clients=n_clients, app=app, load_average_1min=round(load, 2),
                    runner={k: summary.get(k) for k in (
                        "frames_arrived", "frames_tracked", "frames_skipped",
                        "latency_ms_median", "latency_ms_p99", "track_ms_median")})
     return figures
+
+
+def drop_figures(results: list[dict[str, np.ndarray]], est: TrackerEstimates,
+                 recording: Path, camera: int | None, span_s: tuple[float, float], fps: float
+                 ) -> dict:
+    """What the stream said while ``camera`` (None: every camera) was dropped over
+    ``span_s`` (s of the replay), and the estimate's error there against the recording's
+    ground truth (a looped replay's frame k is the recording's k mod its frame count),
+    beside the error on the tracked frames outside the drop.
+
+    Figures: the drop's frames, how many the runner tracked and how many the worst client
+    received (a frame lost from the stream is one tracked but not received), the share of
+    those messages whose ``cameras_live`` metadata shows the camera off, the statuses they
+    carried, the share of their points in the group ``estimate`` (measured), and the mean
+    estimate error (mm) in and outside the drop.
+    """
+    from core.data import load_recording
+
+    a, b = int(np.ceil(span_s[0] * fps)), int(np.ceil(span_s[1] * fps))
+    in_drop = set(range(a, min(b, est.phase.size)))
+    tracked = {k for k in in_drop if est.phase[k] == 1 and not est.occluded[k]}
+    received = [tracked & set(r["frame"].tolist()) for r in results]
+    off, statuses, measured, total = 0, set(), 0, 0
+    for r in results[:1]:
+        for i, k in enumerate(r["frame"].tolist()):
+            if k not in in_drop:
+                continue
+            flags = str(r["cameras_live"][i]).split(",")
+            cams = range(len(flags)) if camera is None else [camera]
+            off += all(flags[c] == "0" for c in cams)
+            statuses.add(str(r["status"][i]))
+            g = r["groups"][i]
+            measured += int(np.sum(g == "estimate"))
+            total += int(np.sum(g != ""))
+    n_msgs = sum(1 for k in results[0]["frame"].tolist() if k in in_drop) if results else 0
+    rec = load_recording(recording, check_frames=False)
+    gt = rec.ground_truth
+    rec.close()
+    err_in = err_out = None
+    if gt is not None:
+        T = gt.positions.shape[0]
+        ref = np.nanmean(est.estimate[est.phase == 1], axis=0)  # (L, 3)
+        d = np.linalg.norm(ref[:, None] - gt.positions.mean(axis=0)[None], axis=2)
+        marker = d.argmin(axis=1)
+        ok = d.min(axis=1) < 2.0
+        frames = np.flatnonzero(est.phase == 1)
+        err = np.linalg.norm(est.estimate[frames][:, ok]
+                             - gt.positions[frames % T][:, marker[ok]], axis=2).mean(axis=1)
+        inside = np.isin(frames, sorted(in_drop))
+        err_in = float(np.nanmean(err[inside])) if inside.any() else None
+        err_out = float(np.nanmean(err[~inside])) if (~inside).any() else None
+    return {
+        "camera": "all" if camera is None else camera, "span_s": list(span_s),
+        "frames": len(in_drop), "tracked": len(tracked),
+        "received_worst_client": min((len(x) for x in received), default=0),
+        "messages_saying_camera_off": round(off / n_msgs, 4) if n_msgs else None,
+        "statuses": sorted(statuses),
+        "points_measured_share": round(measured / total, 4) if total else None,
+        "estimate_error_mm_during_drop": err_in,
+        "estimate_error_mm_elsewhere": err_out,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -322,8 +388,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--app", default="off,on", help="without/with the app (off,on)")
     ap.add_argument("--live-args", default="--horizon 3",
                     help="further options for heart-tracker live (default: --horizon 3)")
+    ap.add_argument("--drop", default=None, metavar="C@A:B",
+                    help="--runner: camera C (or all) dropped from second A to B of the "
+                         "replay; the stream and the error during the drop are reported")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = ap.parse_args(argv)
+    drop = None
+    if args.drop is not None:
+        cam, _, span = args.drop.partition("@")
+        a, _, b = span.partition(":")
+        drop = (None if cam == "all" else int(cam), (float(a), float(b)))
     counts = [int(c) for c in args.clients.split(",")]
     apps = [a.strip() == "on" for a in args.app.split(",")]
     runs = []
@@ -334,7 +408,7 @@ def main(argv: list[str] | None = None) -> int:
                 runs.append(measure_feeder(est, n, args.fps, app, args.recording))
             else:
                 runs.append(measure_runner(args.runner, n, app, args.live_args.split(),
-                                           args.fps))
+                                           args.fps, drop))
             print(json.dumps(runs[-1]), file=sys.stderr)
     doc = {"benchmark": "live", "source": "estimates" if args.estimates else "runner",
            "fps": args.fps, "cpus": os.cpu_count(), "runs": runs}

@@ -77,3 +77,43 @@ def test_figures_count_the_worst_client_and_the_latency_once_caught_up():
     fig = lb.evaluate([wrong], None, est, tracked, FPS)
     assert abs(fig["positions_max_abs_diff_mm"]["metadata_positions_mm"] - 1e-3) < 1e-9
     assert fig["delivered_fraction_worst_client"] == 0.25
+
+
+def test_drop_figures_say_what_the_stream_said_and_the_error_against_the_truth() -> None:
+    """A made-up run on the sample's first 12 frames: camera 1 dropped over frames 6-8
+    (0.2-0.3 s); the estimate is the truth plus 0.1 mm on x, 0.3 mm during the drop."""
+    from core.data import load_recording
+
+    sample = Path(__file__).resolve().parents[2] / "sample_data" / "standard"
+    rec = load_recording(sample, check_frames=False)
+    gt = rec.ground_truth
+    rec.close()
+    assert gt is not None
+    T, M = 12, gt.positions.shape[1]
+    truth = gt.positions[:T]
+    est = truth + [0.1, 0.0, 0.0]
+    est[6:9] = truth[6:9] + [0.3, 0.0, 0.0]
+    cov = np.repeat(np.eye(3)[None, None] * 0.01, T, 0).repeat(M, 1)
+    phase = np.ones(T, np.int8)
+    phase[:2] = 0
+    occluded = np.zeros(T, bool)
+    occluded[8] = True  # skipped: stepped, never published
+    e = TrackerEstimates(time_s=np.arange(T) / FPS, landmark_id=np.arange(M, dtype=np.int64),
+                         reference=truth[0], estimate=est, estimate_cov=cov, prediction=est,
+                         measurement=est, phase=phase, occluded=occluded,
+                         ahead_prediction=est[:, None], ahead_cov=cov[:, None])
+    frames = [2, 3, 4, 5, 6, 7, 9, 10, 11]  # the published ones; 7 never reached the client
+    received = [k for k in frames if k != 7]
+    r = _record(e, received, [0.001] * len(received))
+    r["cameras_live"] = np.array(["1,0,1" if 6 <= k < 9 else "1,1,1" for k in received])
+    r["status"] = np.array(["tracking"] * len(received))
+    groups = np.full((len(received), M), "estimate", dtype="<U16")
+    groups[received.index(6), :3] = "predicted"
+    r["groups"] = groups
+    f = lb.drop_figures([r], e, sample, 1, (0.2, 0.3), FPS)
+    assert f["frames"] == 3 and f["tracked"] == 2  # 6 and 7 (8 was skipped)
+    assert f["received_worst_client"] == 1  # 7 was lost from the stream
+    assert f["messages_saying_camera_off"] == 1.0 and f["statuses"] == ["tracking"]
+    assert abs(f["points_measured_share"] - (M - 3) / M) < 1e-4  # frame 6 only
+    assert abs(f["estimate_error_mm_during_drop"] - 0.3) < 1e-9
+    assert abs(f["estimate_error_mm_elsewhere"] - 0.1) < 1e-9
