@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 from scipy.ndimage import gaussian_filter1d, median_filter, uniform_filter1d
 
 from core.errors import TrackingError
+from core.tracking.heartbeats import gap_filled
 
 __all__ = ["ecg_phase", "r_peaks"]
 
@@ -57,16 +58,10 @@ def r_peaks(time_s: ArrayLike, ecg_mv: ArrayLike) -> np.ndarray:
     TrackingError
         When the signal is too short or too sparsely sampled for a QRS to be seen.
     """
-    t = np.asarray(time_s, np.float64)
-    x = np.asarray(ecg_mv, np.float64)
-    if t.ndim != 1 or t.shape != x.shape:
-        raise TrackingError(f"ecg_mv and time_s must have the same length, got {x.shape} and "
-                            f"{t.shape}")
-    ok = np.isfinite(x)
-    if ok.sum() < 8:
+    filled = gap_filled(time_s, ecg_mv, "ecg_mv", min_samples=8)
+    if filled is None:
         return np.zeros(0, np.int64)
-    x = np.interp(t, t[ok], x[ok])
-    dt = float(np.median(np.diff(t)))
+    t, x, dt = filled
     if not 0 < dt <= 0.05:
         raise TrackingError(f"the ECG is sampled every {dt * 1e3:.0f} ms; R-peaks need at "
                             "least 20 samples per second")

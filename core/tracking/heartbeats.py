@@ -21,6 +21,38 @@ MAX_HEART_RATE_BPM = 220.0
 MIN_PULSE_KPA = 0.2
 
 
+def gap_filled(time_s: object, values: object, name: str, *, min_samples: int
+               ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A sampled signal with its missing samples filled in, for finding beats in it.
+
+    Parameters
+    ----------
+    time_s : (T,) float64, s: sample times, increasing
+    values : (T,) float64: the signal, NaN where missing
+    name : str: what the signal is called (for the message)
+    min_samples : int: fewer measured samples give None
+
+    Returns
+    -------
+    (t, x, dt) : the times, the signal linearly interpolated over its gaps, and the median
+        sampling interval (s); None with fewer than ``min_samples`` measured samples
+
+    Raises
+    ------
+    TrackingError
+        When ``time_s`` and ``values`` are not 1-D of the same length.
+    """
+    t = np.asarray(time_s, np.float64)
+    x = np.asarray(values, np.float64)
+    if t.ndim != 1 or t.shape != x.shape:
+        raise TrackingError(f"time_s and {name} must be 1-D of the same length, got "
+                            f"{t.shape} and {x.shape}")
+    ok = np.isfinite(x)
+    if ok.sum() < min_samples:
+        return None
+    return t, np.interp(t, t[ok], x[ok]), float(np.median(np.diff(t)))
+
+
 def beat_onsets(time_s: np.ndarray, pressure_kpa: np.ndarray, *,
                 min_rise_fraction: float = 0.4) -> np.ndarray:
     """Frame indices of systolic upstrokes (the start of each beat).
@@ -39,16 +71,10 @@ def beat_onsets(time_s: np.ndarray, pressure_kpa: np.ndarray, *,
     (B,) int64
         Frame index of each detected upstroke, increasing.
     """
-    t = np.asarray(time_s, np.float64)
-    p = np.asarray(pressure_kpa, np.float64)
-    if t.ndim != 1 or t.shape != p.shape:
-        raise ValueError(f"time_s and pressure_kpa must be 1-D of the same length, got {t.shape}"
-                         f" and {p.shape}")
-    ok = np.isfinite(p)
-    if ok.sum() < 4:
+    filled = gap_filled(time_s, pressure_kpa, "pressure_kpa", min_samples=4)
+    if filled is None:
         return np.zeros(0, np.int64)
-    p = np.interp(t, t[ok], p[ok])
-    dt = float(np.median(np.diff(t)))
+    t, p, dt = filled
     sigma_frames = max(0.5, 0.015 / dt)  # ~15 ms smoothing: keeps the sharp upstroke
     ps = gaussian_filter1d(p, sigma_frames)
     if np.percentile(ps, 99) - np.percentile(ps, 1) < MIN_PULSE_KPA:

@@ -51,3 +51,19 @@ def test_flat_pressure_is_a_clear_error() -> None:
         initialization_window(t, np.full(300, 12.0))
     with pytest.raises(TrackingError, match="needs 2"):
         initialization_window(t[:40], _pressure(30.0, 60.0, 40 / 30, np.random.default_rng(2))[1])
+
+
+def test_a_signal_with_gaps_is_filled_in_and_a_sparse_one_is_none() -> None:
+    from core.tracking.heartbeats import gap_filled
+
+    t = np.arange(6) / 10.0
+    x = np.array([0.0, np.nan, 2.0, 3.0, np.nan, 5.0])
+    filled = gap_filled(t, x, "ecg_mv", min_samples=4)
+    assert filled is not None
+    tt, xx, dt = filled
+    np.testing.assert_allclose(xx, np.arange(6.0))
+    np.testing.assert_array_equal(tt, t)
+    assert dt == pytest.approx(0.1)
+    assert gap_filled(t, x, "ecg_mv", min_samples=5) is None
+    with pytest.raises(TrackingError, match="time_s and ecg_mv"):
+        gap_filled(t, x[:5], "ecg_mv", min_samples=1)
