@@ -124,10 +124,8 @@ is removed. Other files in the folder are never touched."""
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
-    from app.progress import ProgressBar
     from core.data import load_recording
-    from core.data.estimates import write_estimates
-    from core.data.output import StagedOutput, write_json
+    from core.data.output import StagedOutput
     from core.experiments.tracking_run import run_recording
     from core.tracking.config import TrackingConfig
     from core.tracking.occlusion import FrameRange
@@ -152,18 +150,12 @@ def _cmd_track(args: argparse.Namespace) -> int:
             if r.stop > rec.frame_count:
                 raise HeartTrackerError(f"--occlude {r}: the recording has {rec.frame_count} "
                                         f"frames (0..{rec.frame_count - 1})")
-        with staged:
-            bar = ProgressBar("track")
-            print("initializing ...", file=sys.stderr)
-            try:
-                result = run_recording(rec, config, occlusions=occl, progress=bar)
-            finally:
-                bar.close()
-            write_estimates(staged.path("estimates.npz"), result.estimates)
-            write_json(staged.path("initialization.json"), result.report.summary())
-            if result.metrics is not None:
-                write_json(staged.path("metrics.json"), result.metrics)
-            foreign = staged.commit()
+
+        def run(bar: Any) -> tuple[Any, Any, dict[str, Any] | None]:
+            r = run_recording(rec, config, occlusions=occl, progress=bar)
+            return r.estimates, r.report, r.metrics
+
+        foreign, metrics = _track_into(staged, run)
     finally:
         rec.close()
     print(f"wrote {out / 'estimates.npz'}")
@@ -173,10 +165,33 @@ def _cmd_track(args: argparse.Namespace) -> int:
         print(f"note: {out} also holds {len(foreign)} entr{'y' if len(foreign) == 1 else 'ies'} "
               f"that the tracker did not write ({shown}); they were left as they are",
               file=sys.stderr)
-    if result.metrics is not None:
+    if metrics is not None:
         print(f"wrote {out / 'metrics.json'}")
-        _print_metrics(result.metrics)
+        _print_metrics(metrics)
     return 0
+
+
+def _track_into(staged: Any, run: Callable[[Any], tuple[Any, Any, dict[str, Any] | None]]
+                ) -> tuple[list[str], dict[str, Any] | None]:
+    """Run a tracking run (``run(progress_bar)`` -> estimates, initialization report,
+    metrics or None) with a progress bar, and write its files into the staged ``--out``
+    folder; returns the folder's entries the tracker did not write, and the metrics."""
+    from app.progress import ProgressBar
+    from core.data.estimates import write_estimates
+    from core.data.output import write_json
+
+    with staged:
+        bar = ProgressBar("track")
+        print("initializing ...", file=sys.stderr)
+        try:
+            est, report, metrics = run(bar)
+        finally:
+            bar.close()
+        write_estimates(staged.path("estimates.npz"), est)
+        write_json(staged.path("initialization.json"), report.summary())
+        if metrics is not None:
+            write_json(staged.path("metrics.json"), metrics)
+        return list(staged.commit()), metrics
 
 
 def is_tracks_file(path: Path) -> bool:
@@ -186,9 +201,7 @@ def is_tracks_file(path: Path) -> bool:
 
 def _cmd_track_points(args: argparse.Namespace, config: Any, occl: list[Any]) -> int:
     """``track TRACKS.csv|.npz``: the point tracks, estimates.npz and metrics.json."""
-    from app.progress import ProgressBar
-    from core.data.estimates import write_estimates
-    from core.data.output import StagedOutput, write_json
+    from core.data.output import StagedOutput
     from core.data.tracks import load_tracks
     from core.tracking.occlusion import PointOcclusion
     from core.tracking.tracks_session import run_tracks
@@ -205,18 +218,9 @@ def _cmd_track_points(args: argparse.Namespace, config: Any, occl: list[Any]) ->
         if r.stop > tracks.frame_count:
             raise HeartTrackerError(f"{args.recording}: occlusion {r} ends after the last "
                                     f"frame ({tracks.frame_count - 1})")
-    with staged:
-        bar = ProgressBar("track")
-        print("initializing ...", file=sys.stderr)
-        try:
-            est, report, metrics = run_tracks(tracks, config, occlusions=occl,
-                                              point_occlusions=points, progress=bar)
-        finally:
-            bar.close()
-        write_estimates(staged.path("estimates.npz"), est)
-        write_json(staged.path("initialization.json"), report.summary())
-        write_json(staged.path("metrics.json"), metrics)
-        staged.commit()
+    _, metrics = _track_into(staged, lambda bar: run_tracks(
+        tracks, config, occlusions=occl, point_occlusions=points, progress=bar))
+    assert metrics is not None  # against the input's own measurements
     for name in ("estimates.npz", "initialization.json", "metrics.json"):
         print(f"wrote {out / name}")
     b = metrics["bridging_error_mm"]
@@ -248,17 +252,11 @@ def _print_metrics(m: dict[str, Any]) -> None:
 
 def _cmd_paper_sim(args: argparse.Namespace) -> int:
     from app.paper_sim_figure import write_figure
-    from core.data.output import StagedOutput, dumps_json
+    from core.data.output import dumps_json, staged_png
     from core.errors import OutputError, TrackingError
     from core.experiments.paper_sim import PaperSimConfig, run_paper_simulation
 
-    staged = None
-    if args.plot:
-        if Path(args.plot).suffix.lower() != ".png":
-            raise OutputError(args.plot, "--plot writes a PNG; give the file a .png name")
-        staged = StagedOutput(args.plot, option="--plot path", kind="file",
-                              overwrite=args.overwrite)
-        staged.check()
+    staged = staged_png(args.plot, overwrite=args.overwrite) if args.plot else None
     result = run_paper_simulation(PaperSimConfig(), seed=args.seed)
     if args.json:
         print(dumps_json(result.to_json()))

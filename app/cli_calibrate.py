@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from core.errors import ConfigError, HeartTrackerError, OutputError
+from core.errors import ConfigError, HeartTrackerError
 
 
 def add_parser(sub: Any) -> None:
@@ -74,7 +74,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from app.calibration_plot import residual_figure, write_residual_figure
     from app.progress import ProgressBar
     from core.data.calibration_frames import CalibrationFrames
-    from core.data.output import StagedOutput
+    from core.data.output import StagedOutput, staged_png
     from core.data.rig import save_rig
     from core.vision.bundle_adjustment import LensModel
     from core.vision.rig_calibration import (
@@ -93,13 +93,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         raise ConfigError("--min-frames", f"must be at least 3, got {args.min_frames}")
     out = Path(args.out)
     StagedOutput(out, option="--out file", kind="file", overwrite=args.overwrite).check()
-    staged_plot = None
-    if args.plot:
-        if Path(args.plot).suffix.lower() != ".png":
-            raise OutputError(args.plot, "--plot writes a PNG; give the file a .png name")
-        staged_plot = StagedOutput(args.plot, option="--plot path", kind="file",
-                                   overwrite=args.overwrite)
-        staged_plot.check()
+    staged_plot = staged_png(args.plot, overwrite=args.overwrite) if args.plot else None
     names = [n.strip() for n in args.names.split(",")] if args.names else None
     config = RigCalibrationConfig(
         lens=LensModel(fix_principal_point=not args.free_principal_point,

@@ -342,6 +342,17 @@ class StagedOutput:
                               "kept", where) from None
 
 
+def staged_png(path: Path | str, *, overwrite: bool, option: str = "--plot") -> StagedOutput:
+    """A PNG file to write (a ``--plot`` option's), checked before any work: refused with
+    :class:`OutputError` unless its name ends in ``.png``, or when it exists and
+    ``overwrite`` is False."""
+    if Path(path).suffix.lower() != ".png":
+        raise OutputError(path, f"{option} writes a PNG; give the file a .png name")
+    staged = StagedOutput(path, option=f"{option} path", kind="file", overwrite=overwrite)
+    staged.check()
+    return staged
+
+
 def _quiet(fn: Callable[..., Any], *args: Any) -> None:
     try:
         fn(*args)

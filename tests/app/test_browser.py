@@ -18,7 +18,7 @@ import pytest
 from app.server import App
 from tests.app.browser_kit import (
     CHROMIUM,
-    CHROMIUM_ARGS,
+    chromium,
     click_world,
     look_from,
     screen_from_world,
@@ -62,14 +62,8 @@ def served(tmp_path_factory: pytest.TempPathFactory, small_recording: Path
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    sync_api = pytest.importorskip("playwright.sync_api",
-                                   reason="Playwright is not installed (pip install playwright)")
-    sync_playwright = sync_api.sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    with chromium() as b:
         yield b
-        b.close()
 
 
 def open_page(browser: Any, app: App) -> Any:

@@ -19,7 +19,7 @@ import pytest
 from viser import __version__ as VISER_VERSION
 
 from app.server import App
-from tests.app.browser_kit import CHROMIUM, CHROMIUM_ARGS, wait_until
+from tests.app.browser_kit import CHROMIUM, chromium, wait_until
 
 pytestmark = [
     pytest.mark.browser,
@@ -41,14 +41,8 @@ ws.onclose = (e) => { if (document.title !== "open") document.title = "refused "
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
-    sync_api = pytest.importorskip("playwright.sync_api",
-                                   reason="Playwright is not installed (pip install playwright)")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM),
-                              args=[*CHROMIUM_ARGS, f"--host-resolver-rules=MAP {REBOUND} "
-                                                    "127.0.0.1"])
+    with chromium(f"--host-resolver-rules=MAP {REBOUND} 127.0.0.1") as b:
         yield b
-        b.close()
 
 
 class _HostileSite:

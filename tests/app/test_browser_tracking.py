@@ -20,7 +20,7 @@ import pytest
 from app.server import App
 from app.viewer.overlay import project_points
 from core.tracking.config import TrackingConfig
-from tests.app.browser_kit import CHROMIUM, CHROMIUM_ARGS, click_world, shot, wait_until
+from tests.app.browser_kit import CHROMIUM, chromium, click_world, shot, wait_until
 
 VIEWPORT = {"width": 1400, "height": 900}
 # A short initialization (20 frames, prior parameters, no carrier): the controls are under
@@ -47,10 +47,7 @@ def app(tmp_path_factory: pytest.TempPathFactory, standard_recording: Path) -> I
 
 @pytest.fixture(scope="module")
 def page(app: App) -> Iterator[Any]:
-    sync_api = pytest.importorskip("playwright.sync_api",
-                                   reason="Playwright is not installed (pip install playwright)")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    with chromium() as b:
         pg = b.new_page(viewport=VIEWPORT)
         pg.goto(app.url)
         pg.wait_for_function(
@@ -58,7 +55,6 @@ def page(app: App) -> Iterator[Any]:
             timeout=20_000)
         pg.evaluate(WATCH_JS)
         yield pg
-        b.close()
 
 
 WATCH_JS = """() => {

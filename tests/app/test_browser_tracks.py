@@ -21,7 +21,7 @@ from app.server import App
 from app.viewer.paths import SAMPLE_ROOT
 from core.data.tracks import load_tracks, write_tracks_csv
 from core.tracking.config import TrackingConfig
-from tests.app.browser_kit import CHROMIUM, CHROMIUM_ARGS, look_from, screen_from_world, shot
+from tests.app.browser_kit import CHROMIUM, chromium, look_from, screen_from_world, shot
 
 pytestmark = [
     pytest.mark.browser,
@@ -46,14 +46,10 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[App]:
 
 @pytest.fixture(scope="module")
 def page(app: App) -> Iterator[Any]:
-    sync_api = pytest.importorskip("playwright.sync_api",
-                                   reason="Playwright is not installed (pip install playwright)")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    with chromium() as b:
         pg = b.new_page(viewport={"width": 1300, "height": 900})
         pg.goto(app.url)
         yield pg
-        b.close()
 
 
 def _text(page: Any, text: str, timeout_ms: float = 30_000) -> None:

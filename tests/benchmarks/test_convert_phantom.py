@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,13 +9,9 @@ import pytest
 import scipy.io
 
 from core.data.tracks import load_tracks
+from tests.benchmark_kit import load_benchmark
 
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "convert_phantom.py"
-_spec = importlib.util.spec_from_file_location("convert_phantom_bench", _PATH)
-assert _spec is not None and _spec.loader is not None
-cp = importlib.util.module_from_spec(_spec)
-sys.modules["convert_phantom_bench"] = cp
-_spec.loader.exec_module(cp)
+cp = load_benchmark("convert_phantom")
 
 
 def test_rows_are_points_xyz_and_columns_frames(tmp_path: Path):

@@ -3,20 +3,14 @@ on small made-up client records with known answers, and its frames from an estim
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from core.data.estimates import TrackerEstimates
+from tests.benchmark_kit import load_benchmark
 
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "live.py"
-_spec = importlib.util.spec_from_file_location("live_bench", _PATH)
-assert _spec is not None and _spec.loader is not None
-lb = importlib.util.module_from_spec(_spec)
-sys.modules["live_bench"] = lb
-_spec.loader.exec_module(lb)
+lb = load_benchmark("live")
 
 FPS = 30.0
 

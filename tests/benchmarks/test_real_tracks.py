@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -12,13 +10,9 @@ import numpy as np
 import pytest
 
 from core.data.tracks import PointTracks, write_tracks_csv
+from tests.benchmark_kit import load_benchmark
 
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "real_tracks.py"
-_spec = importlib.util.spec_from_file_location("real_tracks_bench", _PATH)
-assert _spec is not None and _spec.loader is not None
-rt = importlib.util.module_from_spec(_spec)
-sys.modules["real_tracks_bench"] = rt
-_spec.loader.exec_module(rt)
+rt = load_benchmark("real_tracks")
 
 FPS = 30.0
 T, TRAIN = 300, (0, 200)

@@ -4,14 +4,11 @@ disconnecting and many clients never block publish() nor cost another client a f
 
 from __future__ import annotations
 
-import importlib.util
 import socket
 import struct
-import sys
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import pyigtl
@@ -21,13 +18,9 @@ from core.errors import HeartTrackerError
 from core.live.igtl import IgtlError, IgtlServer
 from core.live.igtl_messages import landmarks_message, patch_message
 from core.live.messages import LiveFrame
+from tests.benchmark_kit import load_benchmark
 
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "igtl_client.py"
-_spec = importlib.util.spec_from_file_location("igtl_client_bench", _PATH)
-assert _spec is not None and _spec.loader is not None
-raw = importlib.util.module_from_spec(_spec)
-sys.modules["igtl_client_bench"] = raw
-_spec.loader.exec_module(raw)
+raw = load_benchmark("igtl_client")
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float = 10.0, what: str = "") -> None:

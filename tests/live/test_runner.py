@@ -214,18 +214,18 @@ class BurstSource(CameraThreads):
         return self.rec.image(camera, k), k
 
 
-@pytest.mark.slow
-def test_falling_behind_skips_to_the_newest_frame() -> None:
-    rec = load_recording(SAMPLE)
-    steady, burst = 50, 30
-    source = BurstSource(rec, steady, burst)
-    live = LiveRecording(rec.cameras, rec.fps, steady + burst, markers=rec.markers)
-    sink = Sink()
-    runner = LiveRunner(live, source, ReplayPressure(rec), [sink],
-                        tracking=TrackingConfig(identify_parameters=False,
-                                                carrier_motion=False, init_frames=(0, 30)),
-                        config=RunnerConfig(max_queue=3))
-    source.runner = runner
+def _quick_runner(live: LiveRecording, source: CameraThreads, rec: Any, sink: Sink,
+                  config: RunnerConfig) -> LiveRunner:
+    """A runner on the sample's pressure, initialized on frames 0-29 with the prior
+    parameters (what is under test is the runner, not the identification)."""
+    return LiveRunner(live, source, ReplayPressure(rec), [sink],
+                      tracking=TrackingConfig(identify_parameters=False, carrier_motion=False,
+                                              init_frames=(0, 30)),
+                      config=config)
+
+
+def _run_to_end(runner: LiveRunner, rec: Any) -> None:
+    """Run until the source ends, then close the recording; the run must not have failed."""
     try:
         runner.start()
         assert runner.wait(240.0)
@@ -233,6 +233,18 @@ def test_falling_behind_skips_to_the_newest_frame() -> None:
     finally:
         rec.close()
     assert runner.error is None, runner.error
+
+
+@pytest.mark.slow
+def test_falling_behind_skips_to_the_newest_frame() -> None:
+    rec = load_recording(SAMPLE)
+    steady, burst = 50, 30
+    source = BurstSource(rec, steady, burst)
+    live = LiveRecording(rec.cameras, rec.fps, steady + burst, markers=rec.markers)
+    sink = Sink()
+    runner = _quick_runner(live, source, rec, sink, RunnerConfig(max_queue=3))
+    source.runner = runner
+    _run_to_end(runner, rec)
     published = [f.frame for f in sink.frames]
     assert published[0] == 30 and published[-1] == steady + burst - 1
     assert list(range(30, steady)) == published[:steady - 30]  # steady: every frame
@@ -256,17 +268,8 @@ def test_a_backlog_not_caught_up_in_time_is_skipped() -> None:
     source = ReplaySource(rec, speed=8.0, stop=90)
     live = LiveRecording(rec.cameras, rec.fps, 90, markers=rec.markers)
     sink = Sink()
-    runner = LiveRunner(live, source, ReplayPressure(rec), [sink],
-                        tracking=TrackingConfig(identify_parameters=False,
-                                                carrier_motion=False, init_frames=(0, 30)),
-                        config=RunnerConfig(max_queue=3, catch_up_s=0.0))
-    try:
-        runner.start()
-        assert runner.wait(240.0)
-        runner.finish()
-    finally:
-        rec.close()
-    assert runner.error is None, runner.error
+    runner = _quick_runner(live, source, rec, sink, RunnerConfig(max_queue=3, catch_up_s=0.0))
+    _run_to_end(runner, rec)
     published = [f.frame for f in sink.frames]
     assert published and published[0] > 30 + 3
     assert runner.stats.frames_skipped >= published[0] - 30

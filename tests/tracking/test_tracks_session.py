@@ -99,16 +99,9 @@ def test_occluding_points_live_rewinds_and_names_unknown_points(phantom: PointTr
 
 
 def _real_tracks_bench():  # the benchmark script, loaded as a module
-    import importlib.util
-    import sys
+    from tests.benchmark_kit import load_benchmark
 
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "real_tracks.py"
-    spec = importlib.util.spec_from_file_location("real_tracks_bench_tracker", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("real_tracks")
 
 
 @pytest.mark.slow
