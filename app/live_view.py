@@ -82,19 +82,9 @@ class LiveApp:
         # place before the server accepts its first connection
         access.check_listen_address(host, port)
         port = port or access.free_port(host)
-        self._policy = access.AccessPolicy.build(port, listen_host=host)
-        access.register(self._policy)
-        try:
-            self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        except BaseException:
-            access.unregister(port)
-            raise
-        actual = int(self.server.get_port())
-        if actual != port:  # a busy port moved viser: check that one, drop what it took
-            access.unregister(port)
-            self._policy = access.AccessPolicy.build(actual, listen_host=host)
-            access.register(self._policy)
-            self.server._websock_server.disconnect_all_clients()
+        self.server, self._policy = access.open_guarded(
+            lambda p: viser.ViserServer(host=host, port=p, verbose=False),
+            access.AccessPolicy.build(port, listen_host=host))
         access.disable_share_url(self.server)
         self.server.scene.configure_environment_map(hdri=None)
         from app.viewer.geometry import overview

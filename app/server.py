@@ -208,15 +208,14 @@ class App:
         # the first recording (or tracks file) may be opened again
         self.roots = (*self.roots, src.path if isinstance(src, Recording) else first_tracks)
         # the checks are in place before the server accepts its first connection
-        access.register(self._policy)
         try:
-            server = quiet_server(self.host, port, label="Heart surface tracker")
+            server, self._policy = access.open_guarded(
+                lambda p: quiet_server(self.host, p, label="Heart surface tracker"),
+                self._policy)
         except BaseException:
-            access.unregister(port)
             _close(src)
             raise
         self.server = server
-        self._guard_actual_port(server)
         access.disable_share_url(server)
         self.pacer = BrowserPacer(server)
         try:
@@ -255,20 +254,6 @@ class App:
             host = f"[{host}]"
         query = f"/?{access.TOKEN_QUERY}={self.token}" if self.token is not None else ""
         return f"http://{host}:{self.port}{query}"
-
-    def _guard_actual_port(self, server: viser.ViserServer) -> None:
-        """A busy port moves viser to the next one: check that one, and drop any
-        connection it accepted before its check was in place."""
-        assert self._policy is not None
-        actual = int(server.get_port())
-        if actual == self._policy.port:
-            return
-        access.unregister(self._policy.port)
-        self._policy = access.AccessPolicy.build(actual, listen_host=self.host,
-                                                 allowed_origins=self._allow_origins,
-                                                 token=self.token)
-        access.register(self._policy)
-        server._websock_server.disconnect_all_clients()
 
     def _stop_server(self) -> None:
         if self.server is not None:

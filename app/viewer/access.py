@@ -35,8 +35,8 @@ import ipaddress
 import secrets
 import socket
 import threading
-from collections.abc import Iterable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, replace
 from http import HTTPStatus
 from http.cookies import CookieError, SimpleCookie
 from typing import Any
@@ -310,6 +310,28 @@ def _guarded(process_request: Any, policy: AccessPolicy) -> Any:
         return response
 
     return guarded
+
+
+def open_guarded(make_server: Callable[[int], Any], policy: AccessPolicy
+                 ) -> tuple[Any, AccessPolicy]:
+    """Start a viser server (``make_server(port)``) behind ``policy``: the policy is in
+    place before the server accepts its first connection; where a busy port moved viser to
+    another one, that one is checked instead and any connection it accepted before is
+    dropped. Returns the server and the policy in force (unregister its port when the server
+    stops)."""
+    register(policy)
+    try:
+        server = make_server(policy.port)
+    except BaseException:
+        unregister(policy.port)
+        raise
+    actual = int(server.get_port())
+    if actual != policy.port:
+        unregister(policy.port)
+        policy = replace(policy, port=actual)
+        register(policy)
+        server._websock_server.disconnect_all_clients()
+    return server, policy
 
 
 def install() -> None:

@@ -307,3 +307,27 @@ def test_serve_fails_at_once_on_an_unusable_address(args: list[str], message: st
     assert time.monotonic() - t0 < 10
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_a_server_moved_off_a_busy_port_is_guarded_on_the_one_it_took() -> None:
+    """viser takes the next port when the one asked for is busy: the guard moves with it,
+    and what the new port accepted before the guard was there is dropped."""
+    from types import SimpleNamespace
+
+    dropped: list[int] = []
+    moved = SimpleNamespace(get_port=lambda: 40002, _websock_server=SimpleNamespace(
+        disconnect_all_clients=lambda: dropped.append(1)))
+    asked = access.AccessPolicy.build(40001)
+    server, policy = access.open_guarded(lambda port: moved, asked)
+    try:
+        assert server is moved and policy.port == 40002 and dropped == [1]
+        assert access.policy_for(40001) is None and access.policy_for(40002) is policy
+    finally:
+        access.unregister(40002)
+
+    def fails(port: int) -> None:
+        raise OSError("no")
+
+    with pytest.raises(OSError):
+        access.open_guarded(fails, asked)
+    assert access.policy_for(40001) is None  # nothing left guarding a server that never ran
