@@ -346,11 +346,17 @@ def _refine_period(rss: Callable[[float], float], periods: FloatArray,
     return p, f
 
 
-def choose_harmonics(t_s: FloatArray, y: FloatArray, period_s: float, fps: float) -> int:
-    """The harmonic count, 1 .. the frame-rate limit, by BIC summed over the columns."""
+ALIASED_MAX_HARMONICS = 48
+"""The most harmonics of the aliased harmonic fit (BIC chooses fewer on the phantom: 20)."""
+
+
+def choose_harmonics(t_s: FloatArray, y: FloatArray, period_s: float, fps: float,
+                     h_max: int | None = None) -> int:
+    """The harmonic count, 1 .. ``h_max`` (default the frame-rate limit), by BIC summed over
+    the columns."""
     ok = np.isfinite(y)
     n = ok.sum(axis=0)
-    h_max = max(1, _max_harmonics(period_s, fps))
+    h_max = max(1, _max_harmonics(period_s, fps) if h_max is None else int(h_max))
     bic = []
     for h in range(1, h_max + 1):
         rss = np.maximum(_rss(t_s, y, ok, period_s, h), 1e-300)
@@ -365,19 +371,48 @@ class HarmonicPredictor:
     coefficients by least squares on them. A prediction or estimate of frame k is the fit at
     its time ``t_k``: the phase continues with the training period, and test measurements
     are never used.
+
+    ``aliased``: H by BIC up to the harmonics the training frames tell apart once sampled
+    (:func:`core.estimation.quasi_periodic.distinct_harmonics`, at most
+    :data:`ALIASED_MAX_HARMONICS`), above the frame-rate limit too: sampled, harmonic h of
+    a sharp beat is a distinct periodic component at ``h / P`` cycles a frame folded below
+    the limit. The period is then sharpened with the H harmonics (harmonic h's phase drifts
+    h times as fast as the fundamental's) and H chosen again.
     """
 
-    name = "harmonic"
-
-    def __init__(self, harmonics: int | None = None) -> None:
+    def __init__(self, harmonics: int | None = None, *, aliased: bool = False) -> None:
         self.harmonics = harmonics
+        self.aliased = bool(aliased)
+        self.name = "harmonic_aliased" if aliased else "harmonic"
 
     def fit(self, train: PointTracks) -> dict[str, Any]:
+        from scipy.optimize import minimize_scalar
+
+        from core.estimation.quasi_periodic import distinct_harmonics
+
         N, M, _ = train.positions.shape
         y = np.asarray(train.positions).reshape(N, 3 * M)
         time_s, fps = np.asarray(train.time_s), train.fps
         self.period_s = find_period(time_s, y, fps)
-        self.h = self.harmonics or choose_harmonics(time_s, y, self.period_s, fps)
+        if self.aliased and not self.harmonics:
+            ok = np.isfinite(y)
+            for _ in range(2):
+                lim = distinct_harmonics(self.period_s * fps, N, cap=ALIASED_MAX_HARMONICS)
+                self.h = choose_harmonics(time_s, y, self.period_s, fps, lim)
+                h = self.h
+
+                def rss(p: float, h: int = h) -> float:
+                    return float(np.sum(_rss(time_s, y, ok, p, h)))
+
+                # many harmonics make the residual's minima narrow: a grid (0.02 % steps over
+                # +-0.5 %), then a bounded search between the best point's neighbours
+                grid = self.period_s * (1.0 + np.linspace(-0.005, 0.005, 51))
+                i = int(np.argmin([rss(p) for p in grid]))
+                res = minimize_scalar(rss, bounds=(grid[max(i - 1, 0)], grid[min(i + 1, 50)]),
+                                      method="bounded", options={"xatol": 1e-10 * grid[i]})
+                self.period_s = float(res.x)
+        else:
+            self.h = self.harmonics or choose_harmonics(time_s, y, self.period_s, fps)
         X = harmonic_design(time_s, self.period_s, self.h)
         ok = np.isfinite(y)
         self.theta = np.empty((X.shape[1], y.shape[1]))
@@ -386,7 +421,8 @@ class HarmonicPredictor:
         self._m, self._fps = M, fps
         return {"period_s": self.period_s, "period_frames": self.period_s * fps,
                 "rate_bpm": 60.0 / self.period_s, "harmonics": self.h,
-                "harmonics_rule": "given" if self.harmonics else "BIC"}
+                "harmonics_rule": ("given" if self.harmonics else
+                                   "BIC, aliased too" if self.aliased else "BIC")}
 
     def value(self, t_s: FloatArray) -> FloatArray:
         """(n, M, 3) mm: the fit at times ``t_s`` (n,) s."""
@@ -678,6 +714,7 @@ PREDICTORS: dict[str, Callable[[int], Predictor]] = {
     "ar": lambda poi: ArPredictor(order=9),
     "ar_bic": lambda poi: ArPredictor(order="bic", name="ar_bic"),
     "harmonic": lambda poi: HarmonicPredictor(),
+    "harmonic_aliased": lambda poi: HarmonicPredictor(aliased=True),
     "map": lambda poi: MapPredictor(poi),
     "tracker": lambda poi: TrackerPredictor(),
 }

@@ -51,6 +51,8 @@ __all__ = [
     "QuasiPeriodicFilter",
     "QuasiPeriodicLoad",
     "RateTracker",
+    "choose_harmonic_count",
+    "distinct_harmonics",
     "estimate_period",
     "fit_harmonics",
     "harmonic_design",
@@ -441,6 +443,71 @@ def harmonic_design(n_frames: int, period_frames: float, n_harmonics: int
     for h in range(1, n_harmonics + 1):
         cols += [np.cos(h * phi), np.sin(h * phi)]
     return np.stack(cols, axis=1)
+
+
+def distinct_harmonics(period_frames: float, window_frames: int, *, cap: int,
+                       cycles: float = 2.0) -> int:
+    """The most harmonics ``1..H`` of a period that a window of frames tells apart.
+
+    Sampled once a frame, harmonic ``h`` oscillates at ``h / period`` cycles per frame
+    folded into ``[0, 1/2]``: above the frame-rate limit (``h > period / 2``) it is aliased
+    but stays a distinct, periodic component of the sampled motion. A sharp beat has such
+    harmonics (the phantom's motion: 16 harmonics at 16.8 frames a beat explain what 7
+    leave, and its lag-1 anti-correlation). ``H`` is the largest count whose frequencies
+    ``+-h / period`` (mod 1) lie pairwise at least ``cycles / window_frames`` apart on the
+    frequency circle (so no two harmonics, none with its own mirror image at 0 or 1/2,
+    merge over the window), and at most ``cap``.
+    """
+    P = float(period_frames)
+    sep = float(cycles) / max(int(window_frames), 1)
+    freqs: list[float] = []
+    count = 0
+    for h in range(1, int(cap) + 1):
+        f = (h / P) % 1.0
+        new = [f, (-f) % 1.0]
+        pts = freqs + new
+        ok = True
+        for i, a in enumerate(pts):
+            for b in pts[i + 1:]:
+                d = abs(a - b)
+                if min(d, 1.0 - d) < sep:
+                    ok = False
+                    break
+            if not ok:
+                break
+        if not ok:
+            break
+        freqs += new
+        count = h
+    return max(count, 1)
+
+
+def choose_harmonic_count(signal: ArrayLike, period_frames: float, max_harmonics: int
+                          ) -> int:
+    """The harmonic count ``1..max_harmonics`` of a fit at a fixed period by BIC, summed over
+    the channels (``n log(RSS / n) + (1 + 2H) log n`` per channel of ``n`` samples).
+
+    Parameters
+    ----------
+    signal : (T,) or (T, m) float64; channels with a NaN are left out
+    """
+    y = np.asarray(signal, np.float64)
+    y = y[:, None] if y.ndim == 1 else y
+    y = y[:, np.isfinite(y).all(axis=0)]
+    T, m = y.shape
+    if m == 0:
+        return 1
+    best, best_bic = 1, np.inf
+    for h in range(1, int(max_harmonics) + 1):
+        if T <= 2 * h + 2:
+            break
+        D = np.hstack([np.ones((T, 1)), harmonic_design(T, period_frames, h)])
+        c, *_ = np.linalg.lstsq(D, y, rcond=None)
+        rss = np.maximum(np.sum((y - D @ c) ** 2, axis=0), 1e-300)
+        bic = float(np.sum(T * np.log(rss / T)) + m * (1 + 2 * h) * np.log(T))
+        if bic < best_bic:
+            best, best_bic = h, bic
+    return best
 
 
 def fit_harmonics(signal: ArrayLike, period_frames: float, n_harmonics: int

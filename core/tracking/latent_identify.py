@@ -46,6 +46,8 @@ from core.estimation.quasi_periodic import (
     Oscillator,
     QuasiPeriodicFilter,
     QuasiPeriodicLoad,
+    choose_harmonic_count,
+    distinct_harmonics,
     estimate_period,
     fit_harmonics,
     tune_filter_noise,
@@ -65,6 +67,10 @@ class LatentLoadConfig:
         The heart-rate range searched, beats per minute.
     n_harmonics : int
         Harmonics of the heartbeat (fewer where the frame rate allows fewer).
+    max_harmonics : int
+        More harmonics, up to this many, where BIC on the window's motion finds them,
+        aliased ones above the frame-rate limit included (up to the harmonics the window
+        tells apart, :func:`~core.estimation.quasi_periodic.distinct_harmonics`).
     rate_range : float
         The tracked rate is bounded to ``[1 / (1 + r), 1 + r]`` times the identified one
         (and to the physiological range).
@@ -80,6 +86,7 @@ class LatentLoadConfig:
     min_rate_bpm: float = 40.0
     max_rate_bpm: float = 200.0
     n_harmonics: int = 8
+    max_harmonics: int = 24
     rate_range: float = 0.35
     pulse_kpa: float = 10.0
     min_respiration_s: float = 2.0
@@ -231,7 +238,24 @@ def identify_latent_load(positions_mm: ArrayLike, dt_s: float,
     u = card_scores[:, 0]
     period, explained_c = estimate_period(u, max(p_min, 0.8 * period),
                                           min(p_max, 1.25 * period), n_harmonics=n_h)
+    # the harmonic count: as many as the frame rate allows, up to ``n_harmonics``; more where
+    # BIC on the window's coordinates says so, up to the harmonics the window tells apart
+    # (aliased ones above the frame-rate limit included: the phantom's sharp beat)
     n_h = int(max(1, min(config.n_harmonics, np.floor(period / 2.1))))
+    h_lim = distinct_harmonics(period, T, cap=config.max_harmonics)
+    if h_lim > n_h:
+        # harmonic h's phase drifts h times as fast as the fundamental's: the period found
+        # with a few harmonics on one component is sharpened with all of them on every
+        # coordinate (on the phantom 16.7882 -> 16.7866 frames: 0.35 rad of the 20th
+        # harmonic's phase over 600 frames). BIC on a fixed period counts the harmonics of
+        # beats that vary short (one of two at +-15 %), hence only ever more than n_h. A
+        # high-pass first (a running mean over one beat, or a Gaussian of a beat's width)
+        # distorts the harmonics or the window's ends enough to halve the phantom's count;
+        # a breath left in only makes the count smaller.
+        sharp, _ = estimate_period(X, 0.995 * period, 1.005 * period, n_harmonics=h_lim)
+        n_bic = choose_harmonic_count(X, sharp, h_lim)
+        if n_bic > n_h:
+            period, n_h = sharp, n_bic
     coef, mean, _ = fit_harmonics(u, period, n_h)
     ph = np.linspace(0.0, 2 * np.pi, 256, endpoint=False)
     h = np.arange(1, n_h + 1)
@@ -253,7 +277,8 @@ def identify_latent_load(positions_mm: ArrayLike, dt_s: float,
         f_r = 1.0 / (resp_period * dt_s)
         resp = Oscillator(config.respiration_harmonics, f_r, f_r / (1 + r), f_r * (1 + r))
     load = QuasiPeriodicLoad(dt_s, card, resp, mean_kpa=float(np.mean(p_kpa)))
-    tuned, r_var, states_c, rates_c = _cardiac_fit(card, p_kpa, period, dt_s, config)
+    tuned, r_var, states_c, rates_c, states_rule = _cardiac_fit(card, p_kpa, period, dt_s,
+                                                                config, cardiac)
     states, rates = states_c, rates_c
     resp_noise = None
     if resp is not None and resp_signal is not None:
@@ -277,6 +302,8 @@ def identify_latent_load(positions_mm: ArrayLike, dt_s: float,
         "heartbeat_explained": round(explained_c, 3),
         "respiration_period_s": None if resp_period is None else round(resp_period * dt_s, 3),
         "harmonics": n_h,
+        "harmonics_limit": h_lim,
+        "window_states": states_rule,
         "pulse_kpa": config.pulse_kpa,
         "kpa_per_motion_unit": scale,
         "load_noise_kpa2": tuned.cardiac.noise.tolist(),
@@ -287,9 +314,26 @@ def identify_latent_load(positions_mm: ArrayLike, dt_s: float,
 
 
 def _cardiac_fit(card: Oscillator, p_kpa: np.ndarray, period: float, dt_s: float,
-                 config: LatentLoadConfig
-                 ) -> tuple[QuasiPeriodicLoad, float, np.ndarray, np.ndarray]:
-    """The heartbeat's shape, noise, states over the window and final rate, from a load."""
+                 config: LatentLoadConfig, motion: np.ndarray | None = None
+                 ) -> tuple[QuasiPeriodicLoad, float, np.ndarray, np.ndarray, str]:
+    """The heartbeat's shape, noise, states over the window and final rate, from a load.
+
+    The window's states are what the motion's read-out off the oscillators is fitted on
+    (:func:`core.tracking.latent_fit.fit_state_readout`). Two candidates: the load filter's
+    own states (each harmonic's phasor estimated from the one-dimensional load, its rate
+    tracked), or the load's harmonic shape at the fixed period (every harmonic locked to one
+    phase that runs with the window's mean period). A weak harmonic of the load has a noisy
+    filtered phasor, and a read-out fitted on it carries that noise into every point it
+    moves (on the phantom, 15 harmonics of which the load's 4th-20th are small: 0.068 mm
+    one-step error against 0.060 locked); a beat that varies is followed only by the filtered
+    states. Of the two, the one on which a least-squares fit explains more of ``motion``
+    (T, F; the window's cardiac coordinates) is taken; without ``motion``, the filtered.
+
+    Returns
+    -------
+    tuned load, its measurement variance, states (T, 2H), final rates, which states
+    ("filtered" or "locked")
+    """
     coef_p, _, _ = fit_harmonics(p_kpa, period, card.n_harmonics)
     card_only = QuasiPeriodicLoad(dt_s, card, None, mean_kpa=float(np.mean(p_kpa)))
     s0 = card_only.states_from_coefficients([coef_p[0]], [0.0])
@@ -297,7 +341,28 @@ def _cardiac_fit(card: Oscillator, p_kpa: np.ndarray, period: float, dt_s: float
     f = QuasiPeriodicFilter(tuned, r_var, states=s0, gain=config.rate_gain,
                             cov=np.eye(card_only.n_states) * np.var(p_kpa))
     states, rates = _filtered(f, p_kpa)
-    return tuned, r_var, states, rates
+    if motion is None:
+        return tuned, r_var, states, rates, "filtered"
+    phases = 2.0 * np.pi * np.arange(p_kpa.size) / period
+    locked = np.array([card_only.states_from_coefficients([coef_p[0]], [ph]) for ph in phases])
+    if _unexplained(motion, locked) < _unexplained(motion, states):
+        return tuned, r_var, locked, rates, "locked"
+    return tuned, r_var, states, rates, "filtered"
+
+
+def _unexplained(motion: np.ndarray, states: np.ndarray) -> float:
+    """What a least-squares fit of ``motion`` (T, F) on ``states`` (T, n) and a constant
+    leaves, out of sample: fitted on either half of the window, the residual sum of squares
+    on the other (in sample, the filtered states, which follow the load's noise, would
+    always win)."""
+    T = states.shape[0]
+    D = np.hstack([np.ones((T, 1)), states])
+    halves = (slice(0, T // 2), slice(T // 2, T))
+    out = 0.0
+    for fit, test in (halves, halves[::-1]):
+        c, *_ = np.linalg.lstsq(D[fit], motion[fit], rcond=None)
+        out += float(np.sum((motion[test] - D[test] @ c) ** 2))
+    return out
 
 
 def with_pseudo_load(ident: LatentLoadIdentification, pseudo_load_kpa: np.ndarray,
@@ -309,9 +374,9 @@ def with_pseudo_load(ident: LatentLoadIdentification, pseudo_load_kpa: np.ndarra
     from dataclasses import replace
 
     p = np.asarray(pseudo_load_kpa, np.float64)
-    tuned, r_var, states_c, rates_c = _cardiac_fit(ident.load.cardiac, p,
-                                                   ident.period_frames, ident.load.dt_s,
-                                                   config)
+    tuned, r_var, states_c, rates_c, _ = _cardiac_fit(ident.load.cardiac, p,
+                                                      ident.period_frames, ident.load.dt_s,
+                                                      config)
     nc = states_c.shape[1]
     states = np.hstack([states_c, ident.states[:, nc:]])
     rates = np.concatenate([rates_c, ident.rates_hz[1:]])

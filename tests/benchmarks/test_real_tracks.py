@@ -52,6 +52,19 @@ def test_harmonic_fit_recovers_a_pure_periodic_signal(period: float, harmonics: 
             assert stats["max_mm"] < 1e-6
 
 
+def test_aliased_harmonic_fit_recovers_harmonics_above_the_frame_rate_limit():
+    """9.4 frames a beat: 4 harmonics below the frame-rate limit; the 5th-7th are aliased,
+    still periodic: only the aliased fit recovers the motion."""
+    tr = _tracks(_periodic(9.4, 7, 6))
+    res = rt.benchmark(tr, TRAIN, ["harmonic", "harmonic_aliased"], poi_column=3)
+    assert res.fitted["harmonic"]["harmonics"] <= 4
+    assert res.fitted["harmonic_aliased"]["harmonics"] == 7
+    assert res.fitted["harmonic_aliased"]["period_frames"] == pytest.approx(9.4, rel=1e-7)
+    assert _mean(res, "harmonic", "onestep", "5") > 0.01
+    for stats in res.results["harmonic_aliased"]["onestep"]["per_point"].values():
+        assert stats["max_mm"] < 1e-5
+
+
 def test_harmonic_period_uses_the_training_frames_only():
     pos = _periodic(13.7, 2, 3)
     pos[TRAIN[1]:] = _periodic(19.0, 2, 3)[TRAIN[1]:]  # the test frames beat otherwise

@@ -12,6 +12,8 @@ from core.estimation.quasi_periodic import (
     QuasiPeriodicFilter,
     QuasiPeriodicLoad,
     RateTracker,
+    choose_harmonic_count,
+    distinct_harmonics,
     estimate_period,
     fit_harmonics,
     harmonic_design,
@@ -175,6 +177,37 @@ def test_estimate_period_finds_the_fundamental_not_a_multiple() -> None:
     p, explained = estimate_period(y, 8, 120)
     assert abs(p / mean_period_frames(phase) - 1) < 0.02
     assert explained > 0.5
+
+
+def test_distinct_harmonics_stop_where_two_sampled_frequencies_merge() -> None:
+    # an integer period: harmonic h and period - h alias onto one frequency, and P/2 onto
+    # its own mirror image: 4 frames a beat leave one harmonic, 24 leave 11
+    assert distinct_harmonics(4.0, 600, cap=30) == 1
+    assert distinct_harmonics(24.0, 600, cap=30) == 11
+    # a non-integer period keeps the aliased ones apart, as far as the window resolves them
+    assert distinct_harmonics(16.7866, 600, cap=30) == 30
+    assert distinct_harmonics(16.7866, 600, cap=20) == 20
+    short = distinct_harmonics(16.7866, 60, cap=30)
+    assert 8 <= short < 30
+    # every harmonic counted lies at least cycles / window from every other (and mirrors)
+    P, W = 16.7866, 60
+    f = np.array([(h / P) % 1 for h in range(1, short + 1)])
+    pts = np.concatenate([f, (-f) % 1])
+    d = np.abs(pts[:, None] - pts[None])
+    d = np.minimum(d, 1 - d)[~np.eye(pts.size, dtype=bool)]
+    assert d.min() >= 2.0 / W
+
+
+def test_choose_harmonic_count_finds_aliased_harmonics_and_not_noise() -> None:
+    rng = np.random.default_rng(2)
+    P, T = 16.7866, 600
+    D = harmonic_design(T, P, 12)
+    coef = rng.normal(size=(24, 3)) / np.repeat(np.arange(1, 13), 2)[:, None]
+    y = D @ coef + 0.05 * rng.standard_normal((T, 3))
+    assert choose_harmonic_count(y, P, 20) == 12  # 9-12 above the frame-rate limit
+    assert choose_harmonic_count(0.05 * rng.standard_normal((T, 3)), P, 20) == 1
+    y[5, 0] = np.nan  # a channel with a gap is left out
+    assert choose_harmonic_count(y, P, 20) == 12
 
 
 def test_estimate_period_refuses_a_window_too_short() -> None:

@@ -57,6 +57,30 @@ def test_phantom_period_within_two_percent() -> None:
     assert abs(other.period_frames / ident.period_frames - 1) < 1e-3
 
 
+def test_phantom_sharp_beat_gets_its_aliased_harmonics_locked_to_one_phase() -> None:
+    """The phantom's beat is sharp: BIC finds harmonics above the frame-rate limit (16.8
+    frames a beat: 8 below it), and their read-out is fitted on states locked to one phase
+    (each weak harmonic's own filtered phasor is noise); a beat that varies by +-15 % keeps
+    the frame-rate limit's count and the filtered states."""
+    ident = identify_latent_load(phantom_training(), 1.0 / 25.0)
+    assert ident.report["harmonics"] > 16.8 / 2
+    assert ident.load.cardiac.n_harmonics == ident.report["harmonics"]
+    assert ident.report["window_states"] == "locked"
+    # locked: every harmonic turns with the fundamental's phase at the fixed period
+    z = np.array([ident.load.phasors(s) for s in ident.states[:40]])
+    turn = np.angle(z[1:] * np.conj(z[:-1]))
+    h = np.arange(1, z.shape[1] + 1)
+    expected = np.angle(np.exp(2j * np.pi * h / ident.period_frames))
+    assert np.allclose(turn, expected[None], atol=1e-9)
+    few = identify_latent_load(phantom_training(), 1.0 / 25.0,
+                               LatentLoadConfig(max_harmonics=8))
+    assert few.report["harmonics"] <= 8
+    Y, _ = synthetic_motion(np.random.default_rng(0), 450, resp_period_s=None)
+    varying = identify_latent_load(Y, DT)
+    assert varying.report["harmonics"] == 8
+    assert varying.report["window_states"] == "filtered"
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_synthetic_period_and_respiration(seed: int) -> None:
     rng = np.random.default_rng(seed)

@@ -49,9 +49,12 @@ def test_the_measurement_noise_is_the_coordinates_white_part() -> None:
 @pytest.mark.slow
 def test_point_3_is_bridged_from_its_neighbours(phantom: PointTracks) -> None:
     """Point 3 withheld on frames 600-699, points 0-2 measured: its estimate follows it far
-    better than holding it, and at least as well as a same-time affine map from points 0-2
-    to point 3 fitted on the training frames (the neighbours' share, core/tracking/spatial:
-    without it 0.111 mm, the map 0.055 mm)."""
+    better than holding it, and clearly better than a same-time affine map from points 0-2
+    to point 3 fitted on the training frames (the neighbours' share, core/tracking/spatial,
+    and the phantom's aliased harmonics, core/estimation/quasi_periodic.distinct_harmonics:
+    0.031 mm; without both 0.111 mm, without the harmonics 0.052 mm, the map 0.055 mm). Its
+    one-step prediction beats the harmonic fit to the frame-rate limit (0.12 mm on point
+    3)."""
     tracks = _renumbered(phantom, [10, 11, 12, 13])
     est, report, m = run_tracks(tracks, TrackingConfig(init_frames=(0, 600)),
                                 point_occlusions=[PointOcclusion.parse("13@600:700")])
@@ -66,10 +69,11 @@ def test_point_3_is_bridged_from_its_neighbours(phantom: PointTracks) -> None:
     mapped = np.column_stack([Y[600:700, :3].reshape(100, 9), np.ones(100)]) @ W
     map_mean = float(np.linalg.norm(mapped - Y[600:700, 3], axis=1).mean())
     assert 0.04 < map_mean < 0.07
-    assert b["mean"] <= map_mean
+    assert b["mean"] <= 0.7 * map_mean
     assert b["per_point_mean"]["13"] == b["mean"]
     one = m["one_step_prediction_error_mm"]
     assert one["physics_based"]["mean"] < 0.5 * one["hold_last"]["mean"]
+    assert one["physics_based"]["per_point_mean"]["13"] < 0.09
 
 
 def test_the_pressure_load_and_cameras_are_refused(phantom: PointTracks) -> None:
