@@ -27,6 +27,9 @@ The baselines (each fitted on the training frames only, none tuned on test frame
               refined by least squares; the harmonic count by BIC up to the frame-rate limit;
               the phase runs on with that fixed period from the training frames' clock,
               never re-anchored to a test measurement;
+``harmonic_aliased`` the same with harmonics above the frame-rate limit too (sampled, they
+              are distinct periodic components folded below it), the count by BIC up to
+              what the training frames tell apart, the period sharpened with them;
 ``map``       for the point of interest, an affine map from the other points' positions at
               the same frame (least squares on the training frames); it only estimates a
               withheld point whose neighbours are measured (``poi_aps``).
@@ -46,7 +49,8 @@ Usage::
 
     .venv/bin/python benchmarks/real_tracks.py [--tracks PATH] [--fps F] [--train A:B]
         [--poi ID] [--horizon K] [--bridge A:B] [--poi-frames A:B]
-        [--predictors hold,ar,ar_bic,harmonic,map,tracker] [--out results.json] [--markdown]
+        [--predictors hold,ar,ar_bic,harmonic,harmonic_aliased,map,tracker]
+        [--out results.json] [--markdown]
 """
 
 from __future__ import annotations
