@@ -19,7 +19,10 @@ occlusion). There is no pressure, so the model is driven by the latent load
   phantom) every point is such a corner: the patch would be a flat quad whose corners
   hardly move, and the moving least squares fit at a corner has too few nodes around it (it
   failed to build on some of the phantom's windows). Grown, the patch is a larger quad with
-  the four points inside it, its finite elements spread over it. What the model's states do
+  the four points inside it, its finite elements spread over it. Where the model cannot
+  be built even on that (three points close together and one far off: a sliver of a
+  hull), the patch is round, around the points (:func:`build_point_model`; the report's
+  ``patch`` says which). What the model's states do
   not explain of each point's motion, its periodic part, is read off the load's
   oscillators (``build_latent_run(readout=True)``). The carrier motion (the patch moving
   with the whole heart, twelve affine modes) needs :data:`MIN_CARRIER_POINTS` points; with
@@ -34,7 +37,9 @@ occlusion). There is no pressure, so the model is driven by the latent load
 - **The measurement noise** (no images, so no reprojection residuals) is each coordinate's
   variance around its smoothed course over the window, the rig's noise floor
   (:func:`core.tracking.identify.pressure_noise_variance`, the same estimator), unless
-  ``measurement_noise_mm2`` is set.
+  ``measurement_noise_mm2`` is set; the filter's covariance adds the model's error, scaled,
+  on a long window, by what predicts the window's second half best
+  (:meth:`PointTrackSession._choose_measurement_scale`).
 - **The window**: ``init_frames`` where given, else the first beats found in the motion
   (:func:`core.tracking.latent_session.latent_window`); every point must be measured on
   ``min_track_coverage`` of it (:func:`core.data.tracks.check_window`).
@@ -44,15 +49,17 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
 
 from core.data.estimates import TrackerEstimates
 from core.data.tracks import PointTracks, check_window
-from core.errors import TrackingError
+from core.errors import ModelError, TrackingError
 from core.model.state_space import HeartModel
 from core.tracking.config import TrackingConfig
+from core.tracking.history import RunHistory
 from core.tracking.identify import identify_all, pressure_noise_variance
 from core.tracking.initialization import (
     InitializationReport,
@@ -66,14 +73,15 @@ from core.tracking.latent_session import (
     latent_window,
     probe_frames,
 )
-from core.tracking.loop import LoopContext
+from core.tracking.loop import LoopContext, LoopState
 from core.tracking.occlusion import FrameRange, PointOcclusion
 from core.tracking.session import TrackingSession
 from core.tracking.spatial import fit_spatial_residual
 from core.tracking.system import step_inputs
 
-__all__ = ["HULL_GROWTH", "MIN_CARRIER_POINTS", "PointTrackSession", "grown_hull",
-           "normal_hint_from_points", "run_tracks", "tracks_metrics", "tracks_noise_mm2"]
+__all__ = ["HULL_GROWTH", "MIN_CARRIER_POINTS", "PointTrackSession", "build_point_model",
+           "grown_hull", "normal_hint_from_points", "round_patch", "run_tracks", "tracks_metrics",
+           "tracks_noise_mm2"]
 
 HULL_GROWTH = 0.25
 """The patch of point tracks is the hull of the points grown by this share of their distance
@@ -81,6 +89,15 @@ from the centre (see the module docstring)."""
 
 MIN_CARRIER_POINTS = 6
 """Fewest points for the carrier motion's affine modes (core.model.carrier.fit_carrier)."""
+
+
+MEASUREMENT_SCALES = (1.0, 0.3, 0.1, 0.03)
+"""Candidate scales of the identified measurement covariance of point tracks
+(:meth:`PointTrackSession._choose_measurement_scale`)."""
+MIN_SCALE_WINDOW_FRAMES = 200
+"""The scale is chosen on windows of at least this many frames only (half of them judged):
+on the phantom's default window (50 frames) the 25 judged chose 0.03, and the one-step error
+of the frames after it rose from 0.236 to 0.299 mm."""
 
 
 def normal_hint_from_points(points_mm: np.ndarray) -> np.ndarray:
@@ -101,6 +118,59 @@ def grown_hull(points_mm: np.ndarray, growth: float | None = None) -> np.ndarray
     g = HULL_GROWTH if growth is None else float(growth)
     c = points_mm.mean(axis=0)
     return c + (1.0 + g) * (points_mm - c)
+
+
+ROUND_PATCH_VERTICES = 12
+"""Vertices of the round patch (:func:`round_patch`)."""
+
+
+def round_patch(points_mm: np.ndarray, growth: float | None = None) -> np.ndarray:
+    """(V + L, 3) mm: a regular polygon on the points' plane around their centre, of radius
+    ``1 + growth`` times the farthest point's distance in that plane, and the points
+    themselves (for the surface fit): a patch that is as wide every way, whatever the
+    points' layout."""
+    g = HULL_GROWTH if growth is None else float(growth)
+    P = np.asarray(points_mm, np.float64).reshape(-1, 3)
+    c = P.mean(axis=0)
+    _, _, Vt = np.linalg.svd(P - c, full_matrices=True)
+    plane = Vt[:2]
+    q = (P - c) @ plane.T
+    radius = (1.0 + g) * float(np.sqrt((q**2).sum(axis=1)).max())
+    th = 2.0 * np.pi * np.arange(ROUND_PATCH_VERTICES) / ROUND_PATCH_VERTICES
+    ring = c + radius * (np.cos(th)[:, None] * plane[0] + np.sin(th)[:, None] * plane[1])
+    return np.vstack([ring, P])
+
+
+def build_point_model(refs: np.ndarray, cfg: TrackingConfig, dt_s: float, where: object
+                      ) -> tuple[HeartModel, str]:
+    """The model on the points' patch: their grown hull (:func:`grown_hull`), or where the
+    model cannot be built on it, a round patch around them (:func:`round_patch`). Three
+    points close together and one far off make the hull a sliver a few node columns wide,
+    over which the moving least squares fit has nodes in a line and fails; the round patch
+    is as wide every way.
+
+    Returns
+    -------
+    the model, and which patch ("hull" or "round")
+
+    Raises
+    ------
+    TrackingError
+        The model fails on both patches.
+    """
+    normal = normal_hint_from_points(refs)
+    kw = dict(normal_hint=normal, wall_thickness_mm=cfg.wall_thickness_mm,
+              layout=cfg.model_layout, dt_s=dt_s)
+    try:
+        return HeartModel.build(grown_hull(refs), **kw), "hull"
+    except ModelError as first:
+        try:
+            return HeartModel.build(round_patch(refs), **kw), "round"
+        except ModelError as e:
+            raise TrackingError(
+                f"{where}: no model could be built on the points' patch ({first}; on a round "
+                f"patch around them: {e}); check that the points are distinct surface "
+                "points") from None
 
 
 def tracks_noise_mm2(Y: np.ndarray) -> float:
@@ -195,9 +265,7 @@ class PointTrackSession(TrackingSession):
         refs = np.nanmean(Y, axis=0)
         timings: dict[str, float] = {}
         t1 = time.perf_counter()
-        model = HeartModel.build(grown_hull(refs), normal_hint=normal_hint_from_points(refs),
-                                 wall_thickness_mm=cfg.wall_thickness_mm,
-                                 layout=cfg.model_layout, dt_s=self.dt_s)
+        model, patch = build_point_model(refs, cfg, self.dt_s, where)
         timings["model"] = elapsed(t1)
         if progress is not None:
             progress(0.3, "identifying the model parameters")
@@ -218,6 +286,7 @@ class PointTrackSession(TrackingSession):
         self.latent = build_latent_run(load_ident, ident, ident.model, Y, (a, b), None,
                                        cfg.pressure_hold, readout=True)
         ident.report["latent_load"] = self.latent.summary()
+        ident.report["patch"] = patch
         self._context = LoopContext(None, None, None, None, self._measure_cfg, ident.system,
                                     self.input_kpa, self.time_s, None, self.occlusions,
                                     self.history, self._lost_after, self.latent,
@@ -233,11 +302,59 @@ class PointTrackSession(TrackingSession):
             affine_noise_mm2=ident.affine_noise_mm2, timings_s=timings,
         )
         assert report.references_mm.shape == (L, 3)
+        if cfg.measurement_noise_mm2 is None and b - a >= MIN_SCALE_WINDOW_FRAMES:
+            report = self._choose_measurement_scale(report, t0)
         self._begin_tracking(report, t0, None)
         self._learn_neighbours(a, b)
         if progress is not None:
             progress(1.0, "tracking")
         return report
+
+    def _choose_measurement_scale(self, report: InitializationReport, t0: float
+                                  ) -> InitializationReport:
+        """The measurement covariance, scaled by the one of :data:`MEASUREMENT_SCALES` whose
+        filter predicts the window's second half best, one step ahead (each replayed from
+        the window's start on a fresh loop state).
+
+        On windows of :data:`MIN_SCALE_WINDOW_FRAMES` frames or more. The identified
+        covariance holds the model's error before the load's read-out, which
+        then explains most of it: the filter would lean on its oscillators more than the
+        motion warrants (how much more depends on how regular the beat is). Identified on
+        frames 0-599, the phantom's point 3 took 0.1 (one-step error 0.058 -> 0.055 mm,
+        bridge 0.057 -> 0.054 mm).
+        """
+        a, b = report.window
+        Y = self._positions[a:b]
+        half = (b - a) // 2
+        errors = []
+        for scale in MEASUREMENT_SCALES:
+            self._fresh_loop()
+            trial = dataclasses.replace(report,
+                                        measurement_cov_mm2=report.measurement_cov_mm2 * scale)
+            self._begin_tracking(trial, t0, None)
+            est = self.history.to_estimates(frame_count=self.frame_count, times_s=self.time_s)
+            e = np.linalg.norm(est.prediction[a + half:b] - Y[half:], axis=2)
+            errors.append(float(np.nanmean(e)) if np.isfinite(e).any() else np.inf)
+        best = int(np.argmin(errors))
+        report.identification["measurement_scale"] = {
+            "chosen": MEASUREMENT_SCALES[best],
+            "window_one_step_mm": dict(zip(map(str, MEASUREMENT_SCALES),
+                                           (round(x, 5) for x in errors), strict=True))}
+        self._fresh_loop()
+        with self._lock:
+            self.state = "initializing"
+        return dataclasses.replace(
+            report, measurement_cov_mm2=report.measurement_cov_mm2 * MEASUREMENT_SCALES[best])
+
+    def _fresh_loop(self) -> None:
+        """An empty loop state and history (a trial replay of the window is forgotten)."""
+        cfg = self.config
+        self.history = RunHistory(max_frames=self.history.max_frames)
+        self._loop = LoopState(state_means=deque(maxlen=max(cfg.joining_states_kept,
+                                                            cfg.join_after_frames)))
+        self._snapshots.clear()
+        assert self._context is not None
+        self._context = dataclasses.replace(self._context, history=self.history)
 
     def _learn_neighbours(self, a: int, b: int) -> None:
         """The points' joint innovations over the replayed window (after its first tenth,

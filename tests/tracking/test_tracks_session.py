@@ -122,3 +122,64 @@ def test_the_tracker_runs_as_a_benchmark_predictor(phantom: PointTracks) -> None
         tracker, hold = table["tracker"][proto], table["hold"][proto]
         assert tracker is not None and hold is not None
         assert tracker < 0.4 * hold, (proto, tracker, hold)
+
+
+def _sliver_tracks(frames: int = 500) -> PointTracks:
+    """Three points close together and one far off (a sliver of a hull, on which the model
+    cannot be built), beating at 0.75 s +-15 % with a breath, 0.1 mm noise, 25 fps."""
+    rng = np.random.default_rng(5)
+    fps = 25.0
+    t = np.arange(frames) / fps
+    bounds = np.cumsum(np.r_[0.0, 0.75 * (1 + 0.15 * rng.uniform(-1, 1, 80))])
+    k = np.searchsorted(bounds, t, side="right") - 1
+    ph = (t - bounds[k]) / (bounds[k + 1] - bounds[k])
+    beat = np.sin(np.pi * ph) ** 4 + 0.3 * np.sin(2 * np.pi * ph)
+    resp = np.sin(2 * np.pi * t / 4.0)
+    rest = np.array([[2.18, -2.4, 81.6], [15.57, 14.35, 81.5], [3.14, -9.75, 80.4],
+                     [5.21, -10.05, 80.9]])
+    dirs = rng.normal(0, 1, (4, 3)) + np.array([0, 0, 2.0])
+    pos = (rest[None] + beat[:, None, None] * dirs[None]
+           + resp[:, None, None] * np.array([0.2, -0.1, 1.5])[None, None]
+           + 0.1 * rng.standard_normal((frames, 4, 3)))
+    return PointTracks(pos, np.arange(4), t, fps)
+
+
+@pytest.mark.slow
+def test_a_sliver_of_points_gets_a_round_patch_and_a_measurement_scale() -> None:
+    """On a sliver the hull's model fails; the round patch around the points serves, and
+    every point is observed on it. On a long window the measurement covariance's scale is
+    the candidate that predicted the window's second half best; on a short one, or with the
+    noise given, none is chosen."""
+    from core.errors import ModelError
+    from core.model.state_space import HeartModel
+    from core.tracking.tracks_session import (
+        MEASUREMENT_SCALES,
+        build_point_model,
+        grown_hull,
+        round_patch,
+    )
+
+    tracks = _sliver_tracks()
+    refs = np.nanmean(tracks.positions[:300], axis=0)
+    with pytest.raises(ModelError):
+        HeartModel.build(grown_hull(refs), normal_hint=np.array([0, 0, -1.0]),
+                         dt_s=0.04)
+    patch = round_patch(refs)
+    assert patch.shape == (12 + 4, 3)
+    model, kind = build_point_model(refs, TrackingConfig(), 0.04, "sliver.csv")
+    assert kind == "round"
+    est, report, m = run_tracks(tracks, TrackingConfig(init_frames=(0, 300)),
+                                point_occlusions=[PointOcclusion.parse("0@350:400")])
+    assert report.identification["patch"] == "round"
+    scale = report.identification["measurement_scale"]
+    errors = scale["window_one_step_mm"]
+    assert scale["chosen"] in MEASUREMENT_SCALES
+    assert errors[str(scale["chosen"])] == min(errors.values())
+    one = m["one_step_prediction_error_mm"]
+    assert one["physics_based"]["mean"] < 0.85 * one["hold_last"]["mean"]
+    assert m["bridging_error_mm"]["mean"] < 0.5 * m["bridging_hold_last_mm"]["mean"]
+    _, short, _ = run_tracks(tracks.window(0, 200), TrackingConfig(init_frames=(0, 150)))
+    assert "measurement_scale" not in short.identification
+    _, given, _ = run_tracks(tracks.window(0, 320), TrackingConfig(
+        init_frames=(0, 300), measurement_noise_mm2=0.01))
+    assert "measurement_scale" not in given.identification
