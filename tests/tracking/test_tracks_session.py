@@ -52,7 +52,7 @@ def test_point_3_is_bridged_from_its_neighbours(phantom: PointTracks) -> None:
     better than holding it, and clearly better than a same-time affine map from points 0-2
     to point 3 fitted on the training frames (the neighbours' share, core/tracking/spatial,
     and the phantom's aliased harmonics, core/estimation/quasi_periodic.distinct_harmonics:
-    0.031 mm; without both 0.111 mm, without the harmonics 0.052 mm, the map 0.055 mm). Its
+    0.033 mm; without both 0.111 mm, without the harmonics 0.052 mm, the map 0.055 mm). Its
     one-step prediction beats the harmonic fit to the frame-rate limit (0.12 mm on point
     3)."""
     tracks = _renumbered(phantom, [10, 11, 12, 13])
