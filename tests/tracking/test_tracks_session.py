@@ -114,10 +114,12 @@ def test_the_tracker_runs_as_a_benchmark_predictor(phantom: PointTracks) -> None
     its point of interest's error is a fraction of holding's."""
     rt = _real_tracks_bench()
     assert "tracker" in rt.PREDICTORS
-    res = rt.benchmark(phantom.window(0, 450), (0, 300), ["hold", "tracker"], poi_column=3,
-                       bridge=(330, 370), poi_frames=(300, 350))
+    # a training window under MIN_SCALE_WINDOW_FRAMES: each of the five identifications
+    # (the fit's and one per protocol) replays it once, not five times
+    res = rt.benchmark(phantom.window(0, 330), (0, 180), ["hold", "tracker"], poi_column=3,
+                       bridge=(210, 250), poi_frames=(180, 230))
     table = res.poi_table()
-    assert res.fitted["tracker"]["window"] == [0, 300]
+    assert res.fitted["tracker"]["window"] == [0, 180]
     for proto in ("onestep", "tenstep", "bridge", "poi_aps"):
         tracker, hold = table["tracker"][proto], table["hold"][proto]
         assert tracker is not None and hold is not None
@@ -180,6 +182,6 @@ def test_a_sliver_of_points_gets_a_round_patch_and_a_measurement_scale() -> None
     assert m["bridging_error_mm"]["mean"] < 0.5 * m["bridging_hold_last_mm"]["mean"]
     _, short, _ = run_tracks(tracks.window(0, 200), TrackingConfig(init_frames=(0, 150)))
     assert "measurement_scale" not in short.identification
-    _, given, _ = run_tracks(tracks.window(0, 320), TrackingConfig(
+    _, given, _ = run_tracks(tracks.window(0, 310), TrackingConfig(
         init_frames=(0, 300), measurement_noise_mm2=0.01))
     assert "measurement_scale" not in given.identification
