@@ -25,11 +25,17 @@ bank's state at the window's end. Steps:
    ``pulse_kpa`` = 10 kPa (98th percentile), and E absorbs the gain. The sign: the pulse's
    larger excursion from its mean points upwards (a systolic peak is sharper than the
    diastolic trough). Only the motion the model predicts has to be right.
-5. **Harmonic shape and noise.** Harmonic coefficients by least squares at the found period
+5. **Harmonic count.** As many as the frame rate allows (up to ``n_harmonics``), more where
+   BIC on the window's coordinates finds them: harmonics above the frame-rate limit are
+   aliased, but sampled they stay distinct periodic components (the phantom's sharp beat
+   has 20 at 16.8 frames a beat); the period is then sharpened with all of them.
+6. **Harmonic shape and noise.** Harmonic coefficients by least squares at the found period
    start a :class:`~core.estimation.quasi_periodic.QuasiPeriodicFilter`; its process and
    measurement noise come from the innovation likelihood on the window
    (:func:`~core.estimation.quasi_periodic.tune_filter_noise`); run over the window with the
-   rate tracked, it gives the states and rates at the window's end.
+   rate tracked, it gives the states and rates at the window's end. The window's states
+   (what each point's read-out is fitted on) are the filter's, or the harmonic shape
+   locked to the fixed period where that predicts the motion better out of sample.
 """
 
 from __future__ import annotations
@@ -324,10 +330,11 @@ def _cardiac_fit(card: Oscillator, p_kpa: np.ndarray, period: float, dt_s: float
     tracked), or the load's harmonic shape at the fixed period (every harmonic locked to one
     phase that runs with the window's mean period). A weak harmonic of the load has a noisy
     filtered phasor, and a read-out fitted on it carries that noise into every point it
-    moves (on the phantom, 15 harmonics of which the load's 4th-20th are small: 0.068 mm
+    moves (on the phantom, 20 harmonics of which the load's 4th-20th are small: 0.068 mm
     one-step error against 0.060 locked); a beat that varies is followed only by the filtered
     states. Of the two, the one on which a least-squares fit explains more of ``motion``
-    (T, F; the window's cardiac coordinates) is taken; without ``motion``, the filtered.
+    (T, F; the window's cardiac coordinates), out of sample (:func:`_unexplained`), is
+    taken; without ``motion``, the filtered.
 
     Returns
     -------
