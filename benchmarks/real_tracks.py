@@ -390,8 +390,6 @@ class HarmonicPredictor:
         self.name = "harmonic_aliased" if aliased else "harmonic"
 
     def fit(self, train: PointTracks) -> dict[str, Any]:
-        from scipy.optimize import minimize_scalar
-
         from core.estimation.quasi_periodic import distinct_harmonics
 
         N, M, _ = train.positions.shape
@@ -409,12 +407,10 @@ class HarmonicPredictor:
                     return float(np.sum(_rss(time_s, y, ok, p, h)))
 
                 # many harmonics make the residual's minima narrow: a grid (0.02 % steps over
-                # +-0.5 %), then a bounded search between the best point's neighbours
+                # +-0.5 %), then the refinement between the best point's neighbours
                 grid = self.period_s * (1.0 + np.linspace(-0.005, 0.005, 51))
                 i = int(np.argmin([rss(p) for p in grid]))
-                res = minimize_scalar(rss, bounds=(grid[max(i - 1, 0)], grid[min(i + 1, 50)]),
-                                      method="bounded", options={"xatol": 1e-10 * grid[i]})
-                self.period_s = float(res.x)
+                self.period_s, _ = _refine_period(rss, grid, i)
         else:
             self.h = self.harmonics or choose_harmonics(time_s, y, self.period_s, fps)
         X = harmonic_design(time_s, self.period_s, self.h)

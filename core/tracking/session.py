@@ -145,6 +145,12 @@ class TrackingSession:
         self.latent: LatentRun | None = None
         self._init_common(history_frames)
 
+    def _empty_loop_state(self) -> LoopState:
+        """The loop's state before any frame (its joining memory sized by the config)."""
+        cfg = self.config
+        return LoopState(state_means=deque(maxlen=max(cfg.joining_states_kept,
+                                                      cfg.join_after_frames)))
+
     def _init_common(self, history_frames: int | None) -> None:
         """What every session starts with, whatever its input (after ``config``, ``dt_s``)."""
         cfg = self.config
@@ -158,8 +164,7 @@ class TrackingSession:
         self.horizon = int(cfg.horizon)
         self.messages: deque[str] = deque(maxlen=50)
         self._lock = threading.RLock()
-        self._loop = LoopState(state_means=deque(maxlen=max(cfg.joining_states_kept,
-                                                            cfg.join_after_frames)))
+        self._loop = self._empty_loop_state()
         self._measure_cfg = MeasureConfig(window_sigmas=cfg.window_sigmas,
                                           gate_probability=cfg.gate_probability)
         # the loop's state after some processed frames, to go back to (see rewind)

@@ -39,7 +39,7 @@ occlusion). There is no pressure, so the model is driven by the latent load
   (:func:`core.tracking.identify.pressure_noise_variance`, the same estimator), unless
   ``measurement_noise_mm2`` is set; the filter's covariance adds the model's error, scaled,
   on a long window, by what predicts the window's second half best
-  (:meth:`PointTrackSession._choose_measurement_scale`).
+  (:meth:`PointTrackSession._begin_with_best_scale`).
 - **The window**: ``init_frames`` where given, else the first beats found in the motion
   (:func:`core.tracking.latent_session.latent_window`); every point must be measured on
   ``min_track_coverage`` of it (:func:`core.data.tracks.check_window`).
@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
@@ -73,7 +72,7 @@ from core.tracking.latent_session import (
     latent_window,
     probe_frames,
 )
-from core.tracking.loop import LoopContext, LoopState
+from core.tracking.loop import LoopContext
 from core.tracking.occlusion import FrameRange, PointOcclusion
 from core.tracking.session import TrackingSession
 from core.tracking.spatial import fit_spatial_residual
@@ -93,7 +92,7 @@ MIN_CARRIER_POINTS = 6
 
 MEASUREMENT_SCALES = (1.0, 0.3, 0.1, 0.03)
 """Candidate scales of the identified measurement covariance of point tracks
-(:meth:`PointTrackSession._choose_measurement_scale`)."""
+(:meth:`PointTrackSession._begin_with_best_scale`)."""
 MIN_SCALE_WINDOW_FRAMES = 200
 """The scale is chosen on windows of at least this many frames only (half of them judged):
 on the phantom's default window (50 frames) the 25 judged chose 0.03, and the one-step error
@@ -303,18 +302,20 @@ class PointTrackSession(TrackingSession):
         )
         assert report.references_mm.shape == (L, 3)
         if cfg.measurement_noise_mm2 is None and b - a >= MIN_SCALE_WINDOW_FRAMES:
-            report = self._choose_measurement_scale(report, t0)
-        self._begin_tracking(report, t0, None)
+            report = self._begin_with_best_scale(report, t0)
+        else:
+            self._begin_tracking(report, t0, None)
         self._learn_neighbours(a, b)
         if progress is not None:
             progress(1.0, "tracking")
         return report
 
-    def _choose_measurement_scale(self, report: InitializationReport, t0: float
-                                  ) -> InitializationReport:
-        """The measurement covariance, scaled by the one of :data:`MEASUREMENT_SCALES` whose
-        filter predicts the window's second half best, one step ahead (each replayed from
-        the window's start on a fresh loop state).
+    def _begin_with_best_scale(self, report: InitializationReport, t0: float
+                               ) -> InitializationReport:
+        """Begin tracking with the measurement covariance scaled by the one of
+        :data:`MEASUREMENT_SCALES` whose filter predicts the window's second half best, one
+        step ahead (each replayed from the window's start on a fresh loop state; the best
+        replay is kept, not run again). Returns the report begun with.
 
         On windows of :data:`MIN_SCALE_WINDOW_FRAMES` frames or more. The identified
         covariance holds the model's error before the load's read-out, which
@@ -326,7 +327,8 @@ class PointTrackSession(TrackingSession):
         a, b = report.window
         Y = self._positions[a:b]
         half = (b - a) // 2
-        errors = []
+        errors: list[float] = []
+        best: tuple[float, tuple[object, ...]] | None = None
         for scale in MEASUREMENT_SCALES:
             self._fresh_loop()
             trial = dataclasses.replace(report,
@@ -335,23 +337,23 @@ class PointTrackSession(TrackingSession):
             est = self.history.to_estimates(frame_count=self.frame_count, times_s=self.time_s)
             e = np.linalg.norm(est.prediction[a + half:b] - Y[half:], axis=2)
             errors.append(float(np.nanmean(e)) if np.isfinite(e).any() else np.inf)
-        best = int(np.argmin(errors))
-        report.identification["measurement_scale"] = {
-            "chosen": MEASUREMENT_SCALES[best],
+            if best is None or errors[-1] < best[0]:
+                best = (errors[-1], (self._loop, self.history, self._context, self.report,
+                                     self._initial_snapshot))
+        assert best is not None and self.report is not None
+        (self._loop, self.history, self._context, self.report,
+         self._initial_snapshot) = best[1]  # type: ignore[assignment]
+        chosen = MEASUREMENT_SCALES[int(np.argmin(errors))]
+        self.report.identification["measurement_scale"] = {
+            "chosen": chosen,
             "window_one_step_mm": dict(zip(map(str, MEASUREMENT_SCALES),
                                            (round(x, 5) for x in errors), strict=True))}
-        self._fresh_loop()
-        with self._lock:
-            self.state = "initializing"
-        return dataclasses.replace(
-            report, measurement_cov_mm2=report.measurement_cov_mm2 * MEASUREMENT_SCALES[best])
+        return self.report
 
     def _fresh_loop(self) -> None:
         """An empty loop state and history (a trial replay of the window is forgotten)."""
-        cfg = self.config
         self.history = RunHistory(max_frames=self.history.max_frames)
-        self._loop = LoopState(state_means=deque(maxlen=max(cfg.joining_states_kept,
-                                                            cfg.join_after_frames)))
+        self._loop = self._empty_loop_state()
         self._snapshots.clear()
         assert self._context is not None
         self._context = dataclasses.replace(self._context, history=self.history)

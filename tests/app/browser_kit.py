@@ -17,6 +17,11 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
                  "--disable-background-networking", "--disable-component-update",
                  "--disable-sync"]
 SHOTS = Path(__file__).parent / "screenshots"
+NEEDS_CHROMIUM = pytest.mark.skipif(not CHROMIUM.exists(),
+                                    reason="Chromium is not installed at /usr/bin/chromium "
+                                           "(apt-get install chromium)")
+"""The browser tests' skip where Debian's Chromium is missing (with ``pytest.mark.browser``
+in each test module's ``pytestmark``)."""
 
 
 @contextlib.contextmanager
@@ -40,6 +45,12 @@ def wait_until(pred: Callable[[], bool], timeout_s: float = 20.0, what: str = ""
             return
         time.sleep(0.02)
     raise AssertionError(f"timed out waiting for {what or pred}")
+
+
+def wait_for_text(page: Any, text: str, timeout_ms: float = 30_000) -> None:
+    """Wait until the page's text holds ``text``."""
+    page.wait_for_function("t => document.body.innerText.includes(t)", arg=text,
+                           timeout=timeout_ms)
 
 
 def shot(page: Any, name: str) -> Path:

@@ -17,7 +17,7 @@ import pytest
 
 from app.server import App
 from tests.app.browser_kit import (
-    CHROMIUM,
+    NEEDS_CHROMIUM,
     chromium,
     click_world,
     look_from,
@@ -30,9 +30,7 @@ VIEWPORT = {"width": 1400, "height": 860}
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(),
-                       reason="Chromium is not installed at /usr/bin/chromium "
-                              "(apt-get install chromium)"),
+    NEEDS_CHROMIUM,
 ]
 
 # Records, in the page, when any <img> changes its source and when the user last clicked.

@@ -19,13 +19,11 @@ import pytest
 from viser import __version__ as VISER_VERSION
 
 from app.server import App
-from tests.app.browser_kit import CHROMIUM, chromium, wait_until
+from tests.app.browser_kit import NEEDS_CHROMIUM, chromium, wait_until
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(),
-                       reason="Chromium is not installed at /usr/bin/chromium "
-                              "(apt-get install chromium)"),
+    NEEDS_CHROMIUM,
 ]
 
 REBOUND = "rebind.test"

@@ -15,28 +15,24 @@ import pytest
 
 from app.live_view import LiveApp
 from core.data import load_recording
-from core.data.live_groups import FrameGroup
-from core.data.live_pressure import PressureSource
-from core.data.live_recording import LiveRecording
-from core.data.live_sources import ReplaySource
 from core.live import LiveFrame
-from core.live.runner import LiveRunner
-from tests.app.browser_kit import CHROMIUM, chromium, shot, wait_until
+from tests.app.browser_kit import (
+    NEEDS_CHROMIUM,
+    chromium,
+    shot,
+    wait_for_text,
+    wait_until,
+)
+from tests.app.test_live_view import run_with_camera_1_stopped
 
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.slow,
-    pytest.mark.skipif(not CHROMIUM.exists(),
-                       reason="Chromium is not installed at /usr/bin/chromium "
-                              "(apt-get install chromium)"),
+    NEEDS_CHROMIUM,
 ]
 
 SAMPLE = Path(__file__).resolve().parents[2] / "sample_data" / "standard"
 
-
-def _text(page: Any, text: str, timeout_ms: float = 30_000) -> None:
-    page.wait_for_function("t => document.body.innerText.includes(t)", arg=text,
-                           timeout=timeout_ms)
 
 
 def _shown_image(page: Any, index: int) -> np.ndarray:
@@ -50,17 +46,9 @@ def test_the_browser_shows_the_live_run_and_ends_it() -> None:
     rec = load_recording(SAMPLE)
     app = LiveApp("127.0.0.1", 0, rec.cameras)
     try:
-        live = LiveRecording(rec.cameras, rec.fps, 10, markers=rec.markers)
-        images = rec.images(0)
-        live.append(FrameGroup(0, time.time() - 0.05, (images[0], None, images[2])))
-        runner = LiveRunner(live, ReplaySource(rec, stop=10), PressureSource(), [app])
-        app.attach(runner)
+        _, runner, _ = run_with_camera_1_stopped(rec, app)
         truth = rec.ground_truth.positions[0]
         n = truth.shape[0]
-        runner.stats.latencies_ms.extend([4.0, 6.0])
-        runner.stats.frames_tracked, runner.stats.frames_skipped = 2, 1
-        runner.stats.cameras_live = (True, False, True)
-        app.publish_status("tracking", "camera 1 (cam1) stopped delivering")
         app.publish(LiveFrame(0, time.time() - 0.05, np.arange(n), truth, np.ones(n),
                               np.ones(n, bool), None, 0, "tracking", (True, False, True)))
         url = f"http://127.0.0.1:{app.server.get_port()}"
@@ -68,11 +56,11 @@ def test_the_browser_shows_the_live_run_and_ends_it() -> None:
             page = b.new_page(viewport={"width": 1300, "height": 900})
             t0 = time.perf_counter()
             page.goto(url)
-            _text(page, "camera 1 (cam1) stopped delivering")
+            wait_for_text(page, "camera 1 (cam1) stopped delivering")
             dt_status = time.perf_counter() - t0
-            _text(page, "frames tracked / skipped")
-            _text(page, "2 / 1")
-            _text(page, "cam0: live, cam1: stopped, cam2: live")
+            wait_for_text(page, "frames tracked / skipped")
+            wait_for_text(page, "2 / 1")
+            wait_for_text(page, "cam0: live, cam1: stopped, cam2: live")
             page.get_by_role("tab", name="Cameras").click()
             wait_until(lambda: page.locator("img[src^='blob:']").count() == 3,
                        what="the three camera images")

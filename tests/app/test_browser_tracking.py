@@ -20,7 +20,7 @@ import pytest
 from app.server import App
 from app.viewer.overlay import project_points
 from core.tracking.config import TrackingConfig
-from tests.app.browser_kit import CHROMIUM, chromium, click_world, shot, wait_until
+from tests.app.browser_kit import NEEDS_CHROMIUM, chromium, click_world, shot, wait_until
 
 VIEWPORT = {"width": 1400, "height": 900}
 # A short initialization (20 frames, prior parameters, no carrier): the controls are under
@@ -30,9 +30,7 @@ FAST = TrackingConfig(init_frames=(0, 20), identify_parameters=False, state_nois
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not CHROMIUM.exists(),
-                       reason="Chromium is not installed at /usr/bin/chromium "
-                              "(apt-get install chromium)"),
+    NEEDS_CHROMIUM,
 ]
 
 

@@ -21,14 +21,19 @@ from app.server import App
 from app.viewer.paths import SAMPLE_ROOT
 from core.data.tracks import load_tracks, write_tracks_csv
 from core.tracking.config import TrackingConfig
-from tests.app.browser_kit import CHROMIUM, chromium, look_from, screen_from_world, shot
+from tests.app.browser_kit import (
+    NEEDS_CHROMIUM,
+    chromium,
+    look_from,
+    screen_from_world,
+    shot,
+    wait_for_text,
+)
 
 pytestmark = [
     pytest.mark.browser,
     pytest.mark.slow,
-    pytest.mark.skipif(not CHROMIUM.exists(),
-                       reason="Chromium is not installed at /usr/bin/chromium "
-                              "(apt-get install chromium)"),
+    NEEDS_CHROMIUM,
 ]
 
 
@@ -52,10 +57,6 @@ def page(app: App) -> Iterator[Any]:
         yield pg
 
 
-def _text(page: Any, text: str, timeout_ms: float = 30_000) -> None:
-    page.wait_for_function("t => document.body.innerText.includes(t)", arg=text,
-                           timeout=timeout_ms)
-
 
 def _rgb_at(page: Any, x: float, y: float) -> np.ndarray:
     """Mean RGB of the 5x5 page pixels around (x, y)."""
@@ -65,14 +66,14 @@ def _rgb_at(page: Any, x: float, y: float) -> np.ndarray:
 
 
 def test_occluding_point_3_shows_in_3d_and_in_the_plots(app: App, page: Any) -> None:
-    _text(page, "No camera images")
+    wait_for_text(page, "No camera images")
     assert page.locator("img[src^='blob:']").count() == 0  # no camera image anywhere
     page.get_by_role("button", name="Start initialization").click()
-    _text(page, "State: tracking", 120_000)
+    wait_for_text(page, "State: tracking", 120_000)
     s = app.tracking.session
     assert s is not None and s.first_tracked_frame == 100
     app.worker.seek(140)
-    _text(page, "frame 140 (tracking")
+    wait_for_text(page, "frame 140 (tracking")
 
     # look at point 3 from above its plane; read its sphere's colour on the canvas
     assert app.server is not None and app.tracks_view is not None
@@ -92,9 +93,9 @@ def test_occluding_point_3_shows_in_3d_and_in_the_plots(app: App, page: Any) -> 
     box.press("Enter")
     t0 = time.perf_counter()
     page.get_by_role("button", name="Occlude points").click()
-    _text(page, "Occlusions: point 3 120:160")
+    wait_for_text(page, "Occlusions: point 3 120:160")
     app.worker.seek(140)
-    _text(page, "point 3 OCCLUDED")
+    wait_for_text(page, "point 3 OCCLUDED")
     dt = time.perf_counter() - t0
     assert app.tracks_view.shown_withheld.tolist() == [False, False, False, True]
     deadline = time.monotonic() + 10.0
@@ -109,11 +110,11 @@ def test_occluding_point_3_shows_in_3d_and_in_the_plots(app: App, page: Any) -> 
 
     # its plots: the landmark chosen in the Landmarks tab, drawn in the Plots tab
     page.get_by_role("tab", name="Landmarks").click()
-    _text(page, "needs camera images")
+    wait_for_text(page, "needs camera images")
     app.tracking.landmark.value = "3"  # type: ignore[misc]
     page.get_by_role("tab", name="Plots").click()
-    _text(page, "= point 3")
-    _text(page, "error vs the input's measurement (mm)")
+    wait_for_text(page, "= point 3")
+    wait_for_text(page, "error vs the input's measurement (mm)")
     shade = np.asarray(app.tracking.plots[0].data[-1])
     assert np.isfinite(shade).sum() == 21  # frames 120-140 marked withheld
     print(f"\n'Occlude points' -> 'point 3 OCCLUDED' shown: {dt:.1f} s; "

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -52,22 +53,31 @@ def test_a_page_of_another_origin_cannot_drive_the_live_app() -> None:
     assert access.policy_for(port) is None
 
 
+def run_with_camera_1_stopped(rec: Any, app: LiveApp
+                              ) -> tuple[LiveRecording, LiveRunner, list[np.ndarray]]:
+    """A run of the sample attached to the app, not started: frame 0 arrived without camera
+    1, the figures say 2 frames tracked and 1 skipped (latencies 4 and 6 ms), and the status
+    that camera 1 stopped. Returns the live recording, the runner and frame 0's images."""
+    live = LiveRecording(rec.cameras, rec.fps, 10, markers=rec.markers)
+    images = rec.images(0)
+    live.append(FrameGroup(0, time.time() - 0.05, (images[0], None, images[2])))
+    runner = LiveRunner(live, ReplaySource(rec, stop=10), PressureSource(), [app])
+    app.attach(runner)
+    runner.stats.latencies_ms.extend([4.0, 6.0])
+    runner.stats.frames_tracked, runner.stats.frames_skipped = 2, 1
+    runner.stats.cameras_live = (True, False, True)
+    app.publish_status("tracking", "camera 1 (cam1) stopped delivering")
+    return live, runner, images
+
+
 def test_the_page_shows_the_run() -> None:
     rec = load_recording(SAMPLE)
     app = LiveApp("127.0.0.1", 0, rec.cameras)
     try:
-        live = LiveRecording(rec.cameras, rec.fps, 10, markers=rec.markers)
-        images = rec.images(0)
-        live.append(FrameGroup(0, time.time() - 0.05, (images[0], None, images[2])))
-        runner = LiveRunner(live, ReplaySource(rec, stop=10), PressureSource(), [app])
-        app.attach(runner)
+        live, runner, images = run_with_camera_1_stopped(rec, app)
         truth = rec.ground_truth.positions[0]
         n = truth.shape[0]
         valid = np.arange(n) % 2 == 0
-        runner.stats.latencies_ms.extend([4.0, 6.0])
-        runner.stats.frames_tracked, runner.stats.frames_skipped = 2, 1
-        runner.stats.cameras_live = (True, False, True)
-        app.publish_status("tracking", "camera 1 (cam1) stopped delivering")
         app.publish(LiveFrame(0, time.time() - 0.05, np.arange(n), truth, np.ones(n), valid,
                               None, 0, "tracking", (True, False, True)))
         app._refresh()
