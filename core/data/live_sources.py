@@ -198,6 +198,13 @@ class CameraThreads:
         pass
 
 
+DECODE_LEAD_PERIODS = 0.4
+"""A replay decodes a frame this many frame periods before its release: not at once after
+the previous release, where the three cameras' decoding would take the cores from the
+tracking of the frame just released and spread the next release over a millisecond (measured
+on the sample, 30 fps, 2 cores: 1.1 ms between the first and the last camera's stamp)."""
+
+
 class ReplaySource(CameraThreads):
     """A recording's frames released at its frame rate, as if from cameras.
 
@@ -243,11 +250,14 @@ class ReplaySource(CameraThreads):
         if k >= self.stop_frame:
             return None
         self._next[camera] = k + 1
+        due = self.start_time_s + (k - self.first) / self.fps
+        early = due - DECODE_LEAD_PERIODS / self.fps - time.time()
+        if early > 0 and self._stop.wait(early):
+            return None
         if any(d.covers(camera, k / self.recording.fps) for d in self.drops):
             image = None  # not decoded: it is withheld anyway
         else:
             image = self.recording.image(camera, k)
-        due = self.start_time_s + (k - self.first) / self.fps
         wait = due - time.time()
         if wait > 0 and self._stop.wait(wait):
             return None

@@ -35,7 +35,7 @@ class GainEntry:
     log_det_S: float
     W: FloatArray | None = None  # (3m, n) R⁻¹ H, for the NIS when solved in state space
     Z: FloatArray | None = None  # (n, n) (I + P M)⁻¹ P
-    covs_memo: dict[tuple[str, int], FloatArray] = field(default_factory=dict)
+    covs_memo: dict[tuple[object, ...], FloatArray] = field(default_factory=dict)
 
 
 def _frozen(a: FloatArray) -> FloatArray:

@@ -646,12 +646,22 @@ class KalmanFilter:
             u_arr = u_arr[:, None]
         u_arr = as_float_array(u_arr, "u_future", (k, self.n_inputs))
         x, P = self._x, self._P
+        # on a stored steady state the covariances ahead are the same every frame: they are
+        # computed once from the stored posterior and kept with its entry
+        entry = self._gains.current
+        memo = project and entry is not None and P is entry.P_post
+        key = ("ahead", k, self._version)
+        known = entry.covs_memo.get(key) if memo and entry is not None else None
         means, covs = [], []
         for i in range(k):
-            x, P = predict_core(x, P, self._A, self._B @ u_arr[i], self.Q)
+            if known is None:
+                x, P = predict_core(x, P, self._A, self._B @ u_arr[i], self.Q)
+            else:
+                x = self._A @ x + self._B @ u_arr[i]
             if project:
                 means.append((self._H.reshape(-1, self.n) @ x).reshape(-1, 3))
-                covs.append(_project_covs(self._H, P))
+                if known is None:
+                    covs.append(_project_covs(self._H, P))
             elif self._reduction is None:
                 means.append(x)
                 covs.append(P)
@@ -659,7 +669,14 @@ class KalmanFilter:
                 V = self._reduction.V
                 means.append(V @ x)
                 covs.append(V @ P @ V.T)
-        return np.stack(means), np.stack(covs)
+        if known is None:
+            known = np.stack(covs)
+            if memo and entry is not None:
+                known.flags.writeable = False
+                if len(entry.covs_memo) > 4:
+                    entry.covs_memo.clear()
+                entry.covs_memo[key] = known
+        return np.stack(means), known
 
 
 def _project_covs(H: FloatArray, P: FloatArray) -> FloatArray:

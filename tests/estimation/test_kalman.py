@@ -316,6 +316,37 @@ def test_landmarks_added_and_dropped_in_steady_state():
     assert cached.landmark_ids == [0, 2, 3, 10]
 
 
+def test_predict_ahead_on_the_steady_state_kept_and_equal_to_the_full_recursion():
+    s = quasi_static_system(n_nodes=10, n_landmarks=5, seed=13)
+    u = 5 * np.sin(0.3 * np.arange(120))
+    _, Y = simulate(s, u, 1.0, 0.0081, np.zeros(s.n), seed=13)
+    cached = make_filter(s, cw=1.0, cv=0.0081)
+    full = make_filter(s, cw=1.0, cv=0.0081, config=FilterConfig(cache_gains=False))
+    ids = [0, 1, 2, 3, 4]
+    kept = []
+    for k in range(120):
+        if k == 90:  # a landmark leaves: the kept covariances are not those of the old H
+            for kf in (cached, full):
+                kf.drop_landmark(3)
+            ids = [0, 1, 2, 4]
+        for kf in (cached, full):
+            if k:
+                kf.predict(u[k - 1])
+            kf.update(np.array([Y[k][j] for j in ids]), ids)
+        uf = u[k:k + 3] if k + 3 <= u.size else np.zeros(3)
+        m_c, c_c = cached.predict_ahead(3, uf, project=True)
+        m_f, c_f = full.predict_ahead(3, uf, project=True)
+        np.testing.assert_allclose(m_c, m_f, atol=1e-9)
+        np.testing.assert_allclose(c_c, c_f, atol=1e-12)
+        if cached.used_cached_gain:
+            kept.append(c_c)
+            assert not c_c.flags.writeable  # shared between frames: nobody may change it
+    assert len(kept) > 50
+    # one computation per steady state: the same array frame after frame
+    assert kept[-1] is kept[-2] and kept[-1].shape == (3, 4, 3, 3)
+    assert kept[0].shape == (3, 5, 3, 3)
+
+
 def test_run_filter_records_one_step_predictions():
     from core.estimation import run_filter
 
