@@ -30,7 +30,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -45,6 +45,12 @@ if TYPE_CHECKING:
 
 REFRESH_S = 0.2
 """Seconds between two refreshes of the page."""
+IDLE_SHARE = 0.5
+"""A part of a refresh starts only within this share of a frame period after a frame was
+published: in the tracker's idle time. A refresh holds Python's interpreter lock for 14 ms
+(median; p90 32 ms, measured on the sample with one browser): drawn whole at any moment it
+overlapped the tracking of a frame, whose step then waited for the lock (latency p99 53 ms
+against 17 ms without the app)."""
 PLOT_FRAMES = 300
 """Frames in the latency plot."""
 IMAGE_SHRINK = 2
@@ -102,6 +108,9 @@ class LiveApp:
         self._lock = threading.Lock()
         self._drawing = threading.Lock()
         self._stop = threading.Event()
+        self._published = threading.Event()
+        self._published_at = -float("inf")
+        self._period_s = 1.0 / 30.0
         self.refresh_error: str | None = None
         self._recent: deque[LiveFrame] = deque(maxlen=PLOT_FRAMES)
         gui = self.server.gui
@@ -146,6 +155,7 @@ class LiveApp:
     def attach(self, runner: LiveRunner) -> None:
         """The runner whose figures and camera images the page shows."""
         self.runner = runner
+        self._period_s = 1.0 / runner.recording.fps
 
     # ------------------------------------------------------------------ FrameSink
 
@@ -154,6 +164,8 @@ class LiveApp:
             self._frame = frame
             self._recent.append(frame)
             self._latency.append((frame.frame, 1e3 * (time.time() - frame.capture_time_s)))
+            self._published_at = time.monotonic()
+        self._published.set()
 
     def publish_status(self, status: LiveStatus, detail: str = "") -> None:
         with self._lock:
@@ -178,18 +190,40 @@ class LiveApp:
     def _refresh_loop(self) -> None:
         while not self._stop.wait(REFRESH_S):
             try:
-                self._refresh()
+                self._refresh(self._in_idle_time)
             except Exception as e:  # a browser gone mid-update: the next refresh redraws
                 self.refresh_error = f"{type(e).__name__}: {e}"
 
-    def _refresh(self) -> None:
-        """Redraw the page from the newest frame (the app's thread, or the end of the run)."""
-        with self._drawing:
-            self._draw()
-
-    def _draw(self) -> None:
+    def _in_idle_time(self) -> None:
+        """Return once the tracker is idle: within ``IDLE_SHARE`` of a frame period after
+        a publication (waiting for the next one, at most ``REFRESH_S``: a run that publishes
+        nothing, initializing or stopped, is drawn all the same)."""
         with self._lock:
-            frame, status = self._frame, self._status
+            since = time.monotonic() - self._published_at
+        if since <= IDLE_SHARE * self._period_s:
+            return
+        self._published.clear()
+        self._published.wait(REFRESH_S)
+
+    def _refresh(self, before_part: Callable[[], None] | None = None) -> None:
+        """Redraw the page from the newest frame (the app's thread, or the end of the run),
+        part by part; ``before_part`` is called before each part (it waits for the tracker's
+        idle time)."""
+        with self._drawing:
+            with self._lock:
+                frame = self._frame
+            parts: list[Callable[[], None]] = [lambda: self._show_figures(frame),
+                                               lambda: self._show_scene(frame)]
+            parts += [lambda c=c: self._show_image(frame, c) for c in range(len(self.images))]
+            parts.append(self._show_plots)
+            for part in parts:
+                if before_part is not None:
+                    before_part()
+                part()
+
+    def _show_figures(self, frame: LiveFrame | None) -> None:
+        with self._lock:
+            status = self._status
             lat = np.array(self._latency, np.float64).reshape(-1, 2)
         self.status_md.content = f"**{status[0]}**" + (f" · {status[1]}" if status[1] else "")
         self.figures_md.content = self.figures_text(frame)
@@ -198,9 +232,6 @@ class LiveApp:
         r = self.runner
         if r is not None and r.notices:
             self.notices_md.content = "  \n".join(f"· {n}" for n in list(r.notices)[-5:])
-        self._show_scene(frame)
-        self._show_images(frame)
-        self._show_plots()
 
     def _end_run(self) -> None:
         if self.runner is not None:
@@ -311,7 +342,9 @@ class LiveApp:
                 client.camera.position = position
                 client.camera.look_at = look_at
 
-    def _show_images(self, frame: LiveFrame | None) -> None:
+    def _show_image(self, frame: LiveFrame | None, c: int) -> None:
+        """Camera ``c``'s image of ``frame`` with the landmarks projected into it (one camera
+        a part of a refresh: the three together took 11 ms, most of a frame's idle time)."""
         import cv2
 
         from app.viewer.overlay import draw_banner, draw_overlay, landmark_layers, project_points
@@ -320,22 +353,21 @@ class LiveApp:
         if r is None or frame is None:
             return
         try:
-            imgs = r.recording.group_images(frame.frame)
+            img = r.recording.group_images(frame.frame)[c]
         except IndexError:
             return
-        states = self.states_of(frame)
-        f = float(IMAGE_SHRINK)
-        for handle, img, cam in zip(self.images, imgs, self.cameras, strict=True):
-            size = (cam.width // IMAGE_SHRINK, cam.height // IMAGE_SHRINK)
-            if img is None:
-                shown = draw_banner(np.zeros((size[1], size[0], 3), np.uint8),
-                                    f"{cam.name}: no frames")
-            else:  # drawn on the shrunk image (a quarter of the pixels to draw and send)
-                small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
-                px = (project_points(cam, frame.positions_mm) + 0.5) / f - 0.5
-                shown = draw_overlay(small, landmark_layers(
-                    px, None, frame.landmark_ids.tolist(), states))
-            handle.image = np.ascontiguousarray(shown[:, :, ::-1])  # BGR -> RGB
+        cam = self.cameras[c]
+        size = (cam.width // IMAGE_SHRINK, cam.height // IMAGE_SHRINK)
+        if img is None:
+            shown = draw_banner(np.zeros((size[1], size[0], 3), np.uint8),
+                                f"{cam.name}: no frames")
+        else:  # drawn on the shrunk image (a quarter of the pixels to draw and send)
+            f = float(IMAGE_SHRINK)
+            small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+            px = (project_points(cam, frame.positions_mm) + 0.5) / f - 0.5
+            shown = draw_overlay(small, landmark_layers(
+                px, None, frame.landmark_ids.tolist(), self.states_of(frame)))
+        self.images[c].image = np.ascontiguousarray(shown[:, :, ::-1])  # BGR -> RGB
 
     def figures_text(self, frame: LiveFrame | None) -> str:
         """The live figures as a markdown table."""
