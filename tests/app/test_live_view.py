@@ -119,3 +119,37 @@ def test_the_page_shows_the_run() -> None:
     finally:
         app.close()
         rec.close()
+
+
+def test_a_refresh_part_waits_for_the_trackers_idle_time() -> None:
+    """A part of a refresh begins right after a publication, not while a frame may be
+    tracked: long after the last publication it waits for the next one."""
+    import threading
+
+    from app import live_view
+
+    rec = load_recording(SAMPLE, check_frames=False)
+    app = LiveApp("127.0.0.1", 0, rec.cameras)
+    try:
+        n = 3
+        frame = LiveFrame(frame=0, capture_time_s=time.time(), landmark_ids=np.arange(n),
+                          positions_mm=np.zeros((n, 3)), sigma3_mm=np.ones(n),
+                          valid=np.ones(n, bool), ahead_mm=None, horizon_frames=0,
+                          status="tracking", cameras_live=(True, True, True))
+        app._period_s = 60.0  # the idle share of a period is a long time: no race here
+        app.publish(frame)
+        t0 = time.monotonic()
+        app._in_idle_time()  # just published: at once
+        assert time.monotonic() - t0 < 0.5 * live_view.REFRESH_S
+        app._published_at = time.monotonic() - 60.0  # a frame is due: wait for it
+        returned = threading.Event()
+        waiter = threading.Thread(target=lambda: (app._in_idle_time(), returned.set()))
+        app._period_s = 1.0
+        waiter.start()
+        assert not returned.wait(0.5 * live_view.REFRESH_S)
+        app.publish(frame)
+        assert returned.wait(5.0)
+        waiter.join()
+    finally:
+        app.close()
+        rec.close()
