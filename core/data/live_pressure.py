@@ -118,9 +118,9 @@ class StreamPressure(PressureSource):
 
     def stop(self) -> None:
         self._stop.set()
+        if self._thread is not None:  # its reads time out: it sees the stop, then the
+            self._thread.join(timeout=2.0)  # stream is closed (not under a read)
         self._close()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
 
     def check_start(self, timeout_s: float = 2.0, garbage_limit: int = 3) -> None:
         """Wait up to ``timeout_s`` for the stream's first lines (after :meth:`start`):

@@ -168,3 +168,53 @@ def test_a_pressure_stream_of_garbage(capsys: pytest.CaptureFixture[str]) -> Non
                   "'PRESSURE=12.5 kPa')")
     finally:
         stop.set()
+
+
+def test_a_run_on_a_serial_pressure_line(capsys: pytest.CaptureFixture[str],
+                                         tmp_path: Path) -> None:
+    """``--pressure serial:DEVICE`` (a pseudo-terminal here, written as a monitor writes):
+    the run initializes on the line's beats and tracks; every recorded frame's pressure is
+    the line's, not the replayed recording's own; garbage lines are counted, not fatal."""
+    pytest.importorskip("serial")
+    sender, device = os.openpty()
+    port = os.ttyname(device)
+    sample = load_recording(SAMPLE, check_frames=False)
+    t_rec, p_rec = sample.signals.time_s, sample.signals.pressure_kpa
+    sample.close()
+    speed = 10.0
+    stop = threading.Event()
+
+    def monitor() -> None:  # the recording's pressure at its own pace, wall-clock stamped
+        t0 = time.time()
+        while not stop.wait(0.002):
+            now = time.time()
+            p = float(np.interp(((now - t0) * speed) % t_rec[-1], t_rec, p_rec))
+            os.write(sender, f"{now:.6f},{p:.4f}\r\n".encode())
+            if int(4 * (now - t0)) % 2 and int(4 * (now - 0.002 - t0)) % 2 == 0:
+                os.write(sender, b"P=oops\r\n")  # twice a second
+
+    writer = threading.Thread(target=monitor, daemon=True)
+    writer.start()
+    out, rec = tmp_path / "out", tmp_path / "rec"
+    try:
+        code = main(["live", "--replay", str(SAMPLE), "--no-app", "--speed", str(speed),
+                     "--duration", "6", "--init-frames", "0:60", "--no-carrier-motion",
+                     "--no-identify-parameters", "--pressure", f"serial:{port}",
+                     "--out", str(out), "--record", str(rec)])
+    finally:
+        stop.set()
+        writer.join()
+        os.close(sender)
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert f"pressure from serial line {port}" in captured.err
+    summary = json.loads(captured.out.strip().splitlines()[-1])
+    assert summary["frames_tracked"] > 0 and summary["pressure_garbage_lines"] >= 1
+    recorded = load_recording(rec)
+    try:
+        p = recorded.signals.pressure_kpa
+        assert np.isfinite(p).all() and p.min() >= p_rec.min() - 1e-6
+        assert p.max() <= p_rec.max() + 1e-6
+        assert not np.allclose(p, p_rec[:p.size])  # the line's, not the replay's own
+    finally:
+        recorded.close()

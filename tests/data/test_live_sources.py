@@ -17,6 +17,7 @@ from core.data.live_groups import FrameGroup, FrameGrouper
 from core.data.live_pressure import (
     PressureSource,
     ReplayPressure,
+    SerialPressure,
     StreamPressure,
     UdpPressure,
     open_pressure,
@@ -371,6 +372,42 @@ def test_udp_pressure_stream() -> None:
             UdpPressure("127.0.0.1", port)
     finally:
         src.stop()
+
+
+def serial_line() -> tuple[int, str]:
+    """A pseudo-terminal: (the fd a sender writes to, the device a serial reader opens)."""
+    pytest.importorskip("serial")
+    import os
+
+    sender, device = os.openpty()
+    return sender, os.ttyname(device)
+
+
+def test_serial_pressure_line() -> None:
+    """A serial line (a pseudo-terminal here): samples in ``\\r\\n`` and ``\\n`` lines, a
+    line split across two writes, garbage counted; a device that does not open is refused."""
+    import os
+
+    sender, device = serial_line()
+    src = open_pressure(f"serial:{device}@9600")
+    assert isinstance(src, SerialPressure) and device in src.describe()
+    src.start()
+    try:
+        os.write(sender, b"0.0,10.0\r\n0.1,1")
+        time.sleep(0.05)
+        os.write(sender, b"1.0\nPRESSURE=12 kPa\n0.2,12.0\n")
+        deadline = time.monotonic() + 5
+        while (src.samples < 3 or src.garbage_lines < 1) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert src.samples == 3 and src.garbage_lines == 1
+        assert src.last_garbage == "PRESSURE=12 kPa"
+        t0 = src._t[0]  # the sender's clock put on the wall clock at the first sample
+        assert src.value_for(0, t0 + 0.15) == pytest.approx(11.5)
+    finally:
+        src.stop()
+        os.close(sender)
+    with pytest.raises(LiveError, match="does not open"):
+        open_pressure("serial:/dev/no-such-serial-line")
 
 
 def test_open_pressure_forms(sample) -> None:
