@@ -18,10 +18,13 @@ store the newest frame and return at once):
   axis with the 3-sigma band, and its measurements.
 
 Controls: the ellipsoids on or off, the prediction horizon and the measurement noise (the
-session's live settings, within :data:`core.tracking.live.LIVE_BOUNDS`), and a button that
-ends the run (as Ctrl-C does: the outputs are written). The recording app's other controls
-(occlusions, landmark editing, seeking back) are not offered on a live run: a live run
-keeps only its recent frames. The live app listens on this machine only
+session's live settings, within :data:`core.tracking.live.LIVE_BOUNDS`), an occlusion of
+the next frames (every camera's or one camera's,
+:meth:`~core.tracking.TrackingSession.occlude_next`), clearing the occlusions, dropping a
+landmark, and a button that ends the run (as Ctrl-C does: the outputs are written). The
+recording app's other controls (adding a landmark by a click, occluding frames already
+tracked, seeking back) are not offered on a live run: a live run keeps only its recent
+frames, and its camera images are not clickable. The live app listens on this machine only
 (127.0.0.1 or ::1).
 """
 
@@ -42,6 +45,7 @@ if TYPE_CHECKING:
     from app.viewer.tracking_scene import TrackingScene
     from core.data.calibration import CameraCalibration
     from core.live.runner import LiveRunner
+    from core.tracking import TrackingSession
 
 REFRESH_S = 0.2
 """Seconds between two refreshes of the page."""
@@ -56,6 +60,8 @@ PLOT_FRAMES = 300
 IMAGE_SHRINK = 2
 """The camera images are shown at 1 / IMAGE_SHRINK of their size (the page's bandwidth)."""
 _LOCAL = ("127.0.0.1", "localhost", "::1")
+EVERY_CAMERA = "every camera"
+"""The occlusion control's choice that withholds every camera's frames."""
 
 
 class LiveApp:
@@ -142,9 +148,24 @@ class LiveApp:
                                           max=int(hor.high), step=1, initial_value=0)
             self.meas_scale = gui.add_number("Measurement (× R)", 1.0, min=scale.low,
                                              max=scale.high, step=1e-3)
+            occ = LIVE_BOUNDS["occlusion_frames"]
+            self._occ_good = 30
+            self.occ_frames = gui.add_number("Occlude (frames)", self._occ_good,
+                                             min=int(occ.low), max=int(occ.high), step=1)
+            self.occ_which = gui.add_dropdown(
+                "Occlude which", (EVERY_CAMERA, *(f"camera {i} ({c.name})"
+                                                  for i, c in enumerate(self.cameras))),
+                initial_value=EVERY_CAMERA)
+            self.occ_button = gui.add_button("Occlude the next frames")
+            self.occ_clear = gui.add_button("Clear occlusions")
+            self.drop_which = gui.add_dropdown("Landmark to drop", ("-",), initial_value="-")
+            self.drop_button = gui.add_button("Drop landmark")
             self.controls_md = gui.add_markdown("")
             self.stop_button = gui.add_button("End the run")
         self.stop_button.on_click(lambda _: self._end_run())
+        self.occ_button.on_click(lambda _: self._occlude())
+        self.occ_clear.on_click(lambda _: self._clear_occlusions())
+        self.drop_button.on_click(lambda _: self._drop())
         self.horizon.on_update(lambda _: self._set(horizon=int(self.horizon.value)))
         self.meas_scale.on_update(lambda _: self._set(scale=float(self.meas_scale.value)))
         self.scene: TrackingScene | None = None
@@ -256,12 +277,66 @@ class LiveApp:
             scales={"x": {"time": False}}, title=f"{axis} (mm)", legend={"show": False},
             aspect=2.2)
 
-    def _set(self, *, horizon: int | None = None, scale: float | None = None) -> None:
-        """A control changed: the session takes it from its next frame (or refuses it in
-        one line, shown beside the controls)."""
+    def _tracking_session(self) -> TrackingSession | None:
+        """The run's session once it tracks; else None, said beside the controls."""
         session = None if self.runner is None else self.runner.session
         if session is None or session.state != "tracking":
             self.controls_md.content = "The controls act once the initialization is done."
+            return None
+        return session
+
+    def _occlude(self) -> None:
+        """Withhold the next frames (every camera's or one camera's): the model bridges
+        them, the stream says ``occluded`` (or tracks on the other cameras)."""
+        from core.tracking.live import check_live
+
+        session = self._tracking_session()
+        if session is None:
+            return
+        which = str(self.occ_which.value)
+        cams = () if which == EVERY_CAMERA else (list(self.occ_which.options).index(which) - 1,)
+        try:
+            n = int(check_live("occlusion_frames", float(self.occ_frames.value)))
+        except HeartTrackerError as e:
+            self.occ_frames.value = self._occ_good
+            self.controls_md.content = str(e)
+            return
+        self._occ_good = n
+        try:
+            frames = session.occlude_next(n, cams)
+        except HeartTrackerError as e:
+            self.controls_md.content = str(e)
+            return
+        self.controls_md.content = (f"frames {frames.start}..{frames.stop - 1} withheld "
+                                    f"({which}): the model bridges them")
+
+    def _clear_occlusions(self) -> None:
+        session = self._tracking_session()
+        if session is not None:
+            session.clear_occlusions()
+            self.controls_md.content = "occlusions cleared: every measurement from the next frame"
+
+    def _drop(self) -> None:
+        """Drop the chosen landmark from the model (its id is never used again)."""
+        session = self._tracking_session()
+        if session is None:
+            return
+        value = str(self.drop_which.value)
+        try:
+            if not value.isdigit():
+                raise HeartTrackerError("choose the landmark to drop first")
+            session.drop_landmark(int(value))
+        except HeartTrackerError as e:
+            self.controls_md.content = str(e)
+            return
+        self.controls_md.content = f"landmark {value} dropped"
+        self.drop_which.options = tuple(o for o in self.drop_which.options if o != value) or ("-",)
+
+    def _set(self, *, horizon: int | None = None, scale: float | None = None) -> None:
+        """A control changed: the session takes it from its next frame (or refuses it in
+        one line, shown beside the controls)."""
+        session = self._tracking_session()
+        if session is None:
             return
         try:
             if horizon is not None:
@@ -283,6 +358,8 @@ class LiveApp:
         ids = [str(int(i)) for i in recent[-1].landmark_ids]
         if tuple(ids) != tuple(self.landmark.options) and ids:
             self.landmark.options = ids
+        if tuple(ids) != tuple(self.drop_which.options) and ids:
+            self.drop_which.options = ids
         if self.landmark.value not in ids:
             return
         lid = int(self.landmark.value)

@@ -556,6 +556,28 @@ class TrackingSession:
                 self.occlusions.add_total(frames)
             return again
 
+    def occlude_next(self, n: int, cameras: Sequence[int] = ()) -> FrameRange:
+        """Withhold the next ``n`` frames, from the one the next :meth:`step` tracks (of
+        every camera, or only of ``cameras``): an occlusion that never goes back over tracked
+        frames (a live run, whose older frames are gone). Returns the frames withheld.
+
+        Raises
+        ------
+        TrackingError
+            Not tracking, ``n`` below 1, a camera that does not exist, or no frame left.
+        """
+        with self._lock:  # the next frame is fixed while the occlusion is set
+            self._require_tracking()
+            if int(n) < 1:
+                raise TrackingError(f"occlude at least one frame, not {n}")
+            a = self.frame + 1
+            if a >= self.frame_count:
+                raise TrackingError(f"frame {self.frame} is the last one: no next frames to "
+                                    "occlude")
+            frames = FrameRange(a, min(a + int(n), self.frame_count))
+            self.occlude(frames, cameras)
+            return frames
+
     def _go_back_for(self, frames: FrameRange) -> int | None:
         """Before an occlusion of ``frames``: refuse frames that all belong to the
         initialization window; go back to the first of them tracked already (they are

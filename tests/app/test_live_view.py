@@ -18,7 +18,7 @@ from core.data.live_recording import LiveRecording
 from core.data.live_sources import ReplaySource
 from core.errors import HeartTrackerError
 from core.live import LiveFrame
-from core.live.runner import LiveRunner
+from core.live.runner import LiveRunner, RunnerConfig
 
 SAMPLE = Path(__file__).resolve().parents[2] / "sample_data" / "standard"
 
@@ -153,3 +153,66 @@ def test_a_refresh_part_waits_for_the_trackers_idle_time() -> None:
     finally:
         app.close()
         rec.close()
+
+
+def test_occlusions_and_a_dropped_landmark_on_a_live_run() -> None:
+    """The Controls tab on a live run: the next frames occluded (every camera: the stream
+    says ``occluded`` and no point is measured; then one camera: tracking goes on with the
+    other two), a landmark dropped (gone from the next frames); a wrong count or a control
+    used before the initialization is refused in a line beside the controls."""
+    from app.live_view import EVERY_CAMERA
+    from tests.live.test_runner import Sink, _quick_runner
+
+    rec = load_recording(SAMPLE)
+    app = LiveApp("127.0.0.1", 0, rec.cameras)
+    frames = 110
+    live = LiveRecording(rec.cameras, rec.fps, frames, markers=rec.markers)
+    told: dict[str, str] = {}
+    dropped: list[int] = []
+
+    class Controls(Sink):  # presses the controls as the run reaches a frame
+        def publish(self, frame: LiveFrame) -> None:
+            super().publish(frame)
+            if frame.frame == 40:
+                app.occ_frames.value = 0
+                app._occlude()
+                told["zero"] = app.controls_md.content
+                assert app.occ_frames.value == 30  # the previous count stays
+                app.occ_frames.value = 15
+                app._occlude()  # every camera: frames 41..55
+                told["all"] = app.controls_md.content
+            elif frame.frame == 60:
+                app.occ_which.value = app.occ_which.options[2]  # camera 1: frames 61..75
+                app._occlude()
+            elif frame.frame == 80:
+                app.drop_which.options = [str(int(i)) for i in frame.landmark_ids]
+                app.drop_which.value = app.drop_which.options[3]
+                dropped.append(int(app.drop_which.value))
+                app._drop()
+                told["drop"] = app.controls_md.content
+
+    sink = Controls()
+    runner = _quick_runner(live, ReplaySource(rec, speed=4.0, stop=frames), rec, sink,
+                           RunnerConfig(max_queue=None))
+    app.attach(runner)
+    try:
+        app._occlude()  # not initialized yet
+        assert "once the initialization is done" in app.controls_md.content
+        runner.start()
+        assert runner.wait(240.0)
+        runner.finish()
+    finally:
+        app.close()
+        rec.close()
+    assert runner.error is None, runner.error
+    assert told["zero"].startswith("occluded frames must be between 1 and")
+    assert told["all"] == f"frames 41..55 withheld ({EVERY_CAMERA}): the model bridges them"
+    by_frame = {f.frame: f for f in sink.frames}
+    assert all(by_frame[k].status == "occluded" and not by_frame[k].valid.any()
+               for k in range(41, 56))
+    assert by_frame[40].valid.any() and by_frame[56].valid.any()
+    assert all(by_frame[k].status == "tracking" and by_frame[k].valid.any()
+               for k in range(61, 76))  # camera 1 withheld: the other two measure
+    assert told["drop"] == f"landmark {dropped[0]} dropped"
+    assert dropped[0] in by_frame[80].landmark_ids
+    assert all(dropped[0] not in by_frame[k].landmark_ids for k in range(81, frames))

@@ -278,3 +278,22 @@ def test_noise_lives_in_the_filter_and_survives_a_rewind(short_recording: Record
     res = s.step()
     assert res.record.ahead is not None and res.record.ahead.shape[0] == 4
     assert np.all(np.isfinite(res.record.estimate))
+
+
+def test_occlude_next_withholds_the_frames_ahead_only(short_recording: Recording) -> None:
+    """A live run's occlusion: from the frame the next step tracks, never tracked frames
+    again; a count below one and a session at its last frame are refused."""
+    s = _fresh(short_recording, 3)
+    k = s.frame
+    with pytest.raises(TrackingError, match="at least one frame"):
+        s.occlude_next(0)
+    frames = s.occlude_next(4, cameras=[1])
+    assert (frames.start, frames.stop) == (k + 1, k + 5) and s.frame == k  # nothing redone
+    assert s.occlusions.camera_blocked(1, k + 1) and not s.occlusions.camera_blocked(0, k + 1)
+    assert not s.occlusions.camera_blocked(1, k + 5)
+    s.occlude_next(10 ** 6)  # clipped to the recording's end
+    assert s.occlusions.describe()
+    while s.frame + 1 < s.frame_count:
+        s.step()
+    with pytest.raises(TrackingError, match="no next frames"):
+        s.occlude_next(1)
