@@ -2,7 +2,7 @@
 
 ``live --rig rig.json --cameras 0,1,2 | --replay REC [--igtl-port 18944] [--igtl-host H]
 [--record DIR] [--out DIR] [--no-app] [--host H --port P] [--horizon K] [--duration S]
-[--drop-camera C@A:B ...] [--pressure udp:PORT|serial:DEV|none] [--speed X]``
+[--drop-camera C@A:B ...] [--pressure udp:PORT|serial:DEV|none] [--ecg ...] [--speed X]``
 
 Every source and output is checked before anything runs: a camera that does not open, a URL
 that fails, frames of the wrong size for the rig, a port in use or out of range, an output
@@ -66,6 +66,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
                    help="the pressure: udp:PORT, udp:HOST:PORT or serial:DEVICE[@BAUD] "
                         "streaming 'time_s,value' lines (kPa), or none (the latent load). "
                         "Default: a replay's own pressure; none with cameras")
+    s.add_argument("--ecg", default=None, metavar="SOURCE",
+                   help="an ECG lead: udp:PORT, udp:HOST:PORT or serial:DEVICE[@BAUD] "
+                        "streaming 'time_s,value' lines (mV), or none. On the latent load its "
+                        "R-peaks give the beat phase. Default: a replay's own ECG; none with "
+                        "cameras")
     s.add_argument("--drop-camera", action="append", default=[], metavar="C@A:B",
                    help="fault injection: camera C (an index, or 'all') delivers nothing "
                         "from A to B seconds (a replay's recording time, else seconds since "
@@ -179,6 +184,8 @@ def _cmd_live(args: argparse.Namespace) -> int:
             cameras, fps, markers, capacity = rec.cameras, rec.fps, rec.markers, stop
             pressure = (ReplayPressure(rec) if args.pressure is None
                         else open_pressure(args.pressure))
+            ecg = (ReplayPressure(rec, "ECG") if args.ecg is None
+                   else open_pressure(args.ecg, "ECG", 1.0 / rec.fps))
             what = (f"replay of {rec.path} ({stop} frames at {rec.fps:g} fps x {args.speed:g}"
                     + (f", looped {args.loop} times)" if args.loop > 1 else ")"))
         else:
@@ -192,12 +199,17 @@ def _cmd_live(args: argparse.Namespace) -> int:
                                    drops=drops)
             stack.callback(source.stop)
             pressure = open_pressure(args.pressure)
+            ecg = open_pressure(args.ecg, "ECG", 1.0 / fps)
             what = f"{len(specs)} cameras at {fps:g} fps"
         stack.callback(pressure.stop)
-        if isinstance(pressure, StreamPressure):
-            pressure.start()
-            pressure.check_start()
-        recording = LiveRecording(cameras, fps, max(2, capacity), markers=markers)
+        stack.callback(ecg.stop)
+        for stream in (pressure, ecg):
+            if isinstance(stream, StreamPressure):
+                stream.start()
+                stream.check_start()
+        has_ecg = ecg.has_pressure
+        recording = LiveRecording(cameras, fps, max(2, capacity), markers=markers,
+                                  ecg=has_ecg)
         sinks: list[Any] = []
         if args.igtl_port is not None:
             sinks.append(_igtl_server(args.igtl_host, args.igtl_port))
@@ -221,10 +233,12 @@ def _cmd_live(args: argparse.Namespace) -> int:
             print(f"live: {text}", file=sys.stderr, flush=True)
 
         runner = LiveRunner(recording, source, pressure, sinks, tracking=tracking,
-                            config=runner_cfg, recorder=recorder, on_notice=notice)
+                            config=runner_cfg, recorder=recorder, on_notice=notice,
+                            ecg=ecg if has_ecg else None)
         if app is not None:
             app.attach(runner)
-        print(f"live: {what}; pressure: {pressure.describe()}", file=sys.stderr, flush=True)
+        print(f"live: {what}; pressure: {pressure.describe()}"
+              + (f"; ECG: {ecg.describe()}" if has_ecg else ""), file=sys.stderr, flush=True)
         for s in sinks:
             where = getattr(s, "url", None) or (f"OpenIGTLink on {args.igtl_host}:"
                                                 f"{getattr(s, 'port', args.igtl_port)}")

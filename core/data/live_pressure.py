@@ -1,18 +1,22 @@
-"""Live pressure sources: a serial line or a UDP stream of ``time_s,value`` lines, or a
-replayed recording's signal.
+"""Live signal sources, the pressure's and the ECG's: a serial line or a UDP stream of
+``time_s,value`` lines, or a replayed recording's signal.
 
-Each line of a stream is ``time_s,value``: the sample's time in seconds and the pressure in
-kPa (decimal numbers; ``\\r\\n`` or ``\\n``). ``time_s`` is the sender's clock: a value
-above 1e9 is taken as wall-clock time (``time.time()``, the frames' clock); a smaller one as
-seconds of the sender's own clock, put on the wall clock by the arrival time of the first
-sample (the stream's latency is then taken as constant). A line that is not of that form,
-or whose numbers are not finite, is garbage: it is counted (:attr:`garbage_lines`, with the
-last one kept for the message) and skipped; tracking carries on.
+Each line of a stream is ``time_s,value``: the sample's time in seconds and the value, the
+pressure in kPa or the ECG in mV (decimal numbers; ``\\r\\n`` or ``\\n``). ``time_s`` is the
+sender's clock: a value above 1e9 is taken as wall-clock time (``time.time()``, the frames'
+clock); a smaller one as seconds of the sender's own clock, put on the wall clock by the
+arrival time of the first sample (the stream's latency is then taken as constant). A line
+that is not of that form, or whose numbers are not finite, is garbage: it is counted
+(:attr:`garbage_lines`, with the last one kept for the message) and skipped; tracking
+carries on.
 
 A frame's pressure (:meth:`PressureSource.value_for`) is the samples' linear interpolation at
 the frame's capture time, the last sample held after it (a sample that has not arrived yet
 is not waited for), rounded to 6 decimals as ``signals.csv`` keeps it (so that a recorded
-run tracks offline to the same numbers).
+run tracks offline to the same numbers). A frame's ECG is the mean of the samples over the
+frame's interval (the frame period up to its capture time), as the recording format asks
+(a narrow R wave is not missed at camera frame rates); the interpolation where none fell in
+it.
 
 ``pyserial`` is needed for a serial line only, and imported only then.
 """
@@ -51,10 +55,12 @@ def parse_sample(line: str) -> tuple[float, float] | None:
 
 
 class PressureSource:
-    """Base class: no pressure (the tracker then runs on the latent load)."""
+    """Base class: no pressure (the tracker then runs on the latent load); with
+    ``quantity="ECG"``, no ECG."""
 
     kind = "none"
     has_pressure = False
+    quantity = "pressure"
 
     def __init__(self) -> None:
         self.garbage_lines = 0
@@ -73,18 +79,32 @@ class PressureSource:
         return math.nan
 
     def describe(self) -> str:
-        return "no pressure (the latent load)"
+        return "no pressure (the latent load)" if self.quantity == "pressure" else "no ECG"
+
+
+class NoEcg(PressureSource):
+    """No ECG."""
+
+    quantity = "ECG"
 
 
 class ReplayPressure(PressureSource):
-    """A replayed recording's own pressure samples, by frame index."""
+    """A replayed recording's own pressure samples (or, with ``quantity="ECG"``, its ECG
+    samples), by frame index."""
 
     kind = "replay"
 
-    def __init__(self, recording: Recording) -> None:
+    def __init__(self, recording: Recording, quantity: str = "pressure") -> None:
         super().__init__()
-        self._p = np.asarray(recording.signals.pressure_kpa, np.float64)
-        self.has_pressure = recording.signals.has_pressure
+        self.quantity = quantity
+        sig = recording.signals
+        if quantity == "ECG":
+            self._p = (np.full(sig.frame.size, np.nan) if sig.ecg_mv is None
+                       else np.asarray(sig.ecg_mv, np.float64))
+            self.has_pressure = sig.has_ecg
+        else:
+            self._p = np.asarray(sig.pressure_kpa, np.float64)
+            self.has_pressure = sig.has_pressure
 
     def value_for(self, frame: int, capture_time_s: float) -> float:
         if not 0 <= frame < self._p.size:
@@ -92,7 +112,9 @@ class ReplayPressure(PressureSource):
         return float(self._p[frame])
 
     def describe(self) -> str:
-        return "the recording's pressure" if self.has_pressure else "no pressure (the latent load)"
+        if not self.has_pressure:
+            return super().describe()
+        return f"the recording's {self.quantity}"
 
 
 class StreamPressure(PressureSource):
@@ -102,8 +124,12 @@ class StreamPressure(PressureSource):
     kind = "stream"
     has_pressure = True
 
-    def __init__(self) -> None:
+    def __init__(self, quantity: str = "pressure", frame_period_s: float = 0.0) -> None:
+        """``quantity``: "pressure" (kPa; a frame's value interpolated at its capture time)
+        or "ECG" (mV; a frame's value the mean over its ``frame_period_s``)."""
         super().__init__()
+        self.quantity = quantity
+        self.frame_period_s = float(frame_period_s) if quantity == "ECG" else 0.0
         self._t: deque[float] = deque(maxlen=SAMPLES_KEPT)
         self._v: deque[float] = deque(maxlen=SAMPLES_KEPT)
         self._offset_s = math.nan
@@ -139,10 +165,10 @@ class StreamPressure(PressureSource):
             if self.samples:
                 return
             if self.garbage_lines >= garbage_limit:
+                what = "the pressure in kPa" if self.quantity == "pressure" else "the ECG in mV"
                 raise LiveError(f"{self.describe()}: the stream sends lines that are not "
                                 f"'time_s,value' (e.g. {self.last_garbage!r}); send the "
-                                "sample time in seconds and the pressure in kPa, one pair a "
-                                "line")
+                                f"sample time in seconds and {what}, one pair a line")
             time.sleep(0.02)
 
     def feed(self, line: str, arrival_s: float) -> None:
@@ -172,6 +198,10 @@ class StreamPressure(PressureSource):
                 return math.nan
             t = np.fromiter(self._t, np.float64)
             v = np.fromiter(self._v, np.float64)
+        if self.frame_period_s > 0:  # the mean over the frame's interval
+            inside = (t > capture_time_s - self.frame_period_s) & (t <= capture_time_s)
+            if inside.any():
+                return round(float(v[inside].mean()), 6)
         return round(float(np.interp(capture_time_s, t, v)), 6)
 
     def _run(self) -> None:
@@ -189,7 +219,7 @@ class StreamPressure(PressureSource):
         raise NotImplementedError
 
     def describe(self) -> str:
-        return "the pressure stream"
+        return f"the {self.quantity} stream"
 
     def _close(self) -> None:
         pass
@@ -206,16 +236,18 @@ class UdpPressure(StreamPressure):
 
     kind = "udp"
 
-    def __init__(self, host: str, port: int) -> None:
-        super().__init__()
+    def __init__(self, host: str, port: int, quantity: str = "pressure",
+                 frame_period_s: float = 0.0) -> None:
+        super().__init__(quantity, frame_period_s)
+        opt = _option(quantity)
         if not 0 <= port <= 65535:
-            raise LiveError(f"--pressure udp:{host}:{port}: a port lies in 0..65535")
+            raise LiveError(f"{opt} udp:{host}:{port}: a port lies in 0..65535")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((host, port))
         except OSError as e:
             self.sock.close()
-            raise LiveError(f"--pressure udp:{host}:{port}: cannot listen there "
+            raise LiveError(f"{opt} udp:{host}:{port}: cannot listen there "
                             f"({e.strerror})") from None
         self.sock.settimeout(0.2)
         self.address = self.sock.getsockname()
@@ -232,7 +264,7 @@ class UdpPressure(StreamPressure):
         self.sock.close()
 
     def describe(self) -> str:
-        return f"pressure from UDP {self.address[0]}:{self.address[1]}"
+        return f"{self.quantity} from UDP {self.address[0]}:{self.address[1]}"
 
 
 class SerialPressure(StreamPressure):
@@ -246,17 +278,19 @@ class SerialPressure(StreamPressure):
 
     kind = "serial"
 
-    def __init__(self, device: str, baud: int = 115200) -> None:
-        super().__init__()
+    def __init__(self, device: str, baud: int = 115200, quantity: str = "pressure",
+                 frame_period_s: float = 0.0) -> None:
+        super().__init__(quantity, frame_period_s)
+        opt = _option(quantity)
         try:
             import serial  # type: ignore[import-not-found,import-untyped]
         except ImportError:
-            raise LiveError(f"--pressure serial:{device}: reading a serial line needs the "
+            raise LiveError(f"{opt} serial:{device}: reading a serial line needs the "
                             "pyserial package (pip install pyserial)") from None
         try:
             self.port = serial.Serial(device, baud, timeout=0.2)
         except (serial.SerialException, ValueError, OSError) as e:
-            raise LiveError(f"--pressure serial:{device}: does not open ({e})") from None
+            raise LiveError(f"{opt} serial:{device}: does not open ({e})") from None
         self.device = device
 
     def _lines(self) -> Iterator[str]:
@@ -271,34 +305,41 @@ class SerialPressure(StreamPressure):
         self.port.close()
 
     def describe(self) -> str:
-        return f"pressure from serial line {self.device}"
+        return f"{self.quantity} from serial line {self.device}"
 
 
-def open_pressure(spec: str | None) -> PressureSource:
-    """The source ``--pressure`` names: ``udp:PORT``, ``udp:HOST:PORT``,
-    ``serial:DEVICE[@BAUD]``, ``none`` (or None).
+def _option(quantity: str) -> str:
+    return "--ecg" if quantity == "ECG" else "--pressure"
+
+
+def open_pressure(spec: str | None, quantity: str = "pressure", frame_period_s: float = 0.0
+                  ) -> PressureSource:
+    """The source ``--pressure`` (or, with ``quantity="ECG"``, ``--ecg``) names:
+    ``udp:PORT``, ``udp:HOST:PORT``, ``serial:DEVICE[@BAUD]``, ``none`` (or None).
+    ``frame_period_s``: an ECG frame's interval (see the module docstring).
 
     Raises
     ------
     LiveError
         An unknown form, or a source that cannot be opened.
     """
+    opt = _option(quantity)
     if spec is None or spec == "none":
-        return PressureSource()
+        return PressureSource() if quantity == "pressure" else NoEcg()
     kind, _, rest = spec.partition(":")
     if kind == "udp":
         host, _, port = rest.rpartition(":")
         try:
             p = int(port)
         except ValueError:
-            raise LiveError(f"--pressure {spec!r}: write udp:PORT or udp:HOST:PORT") from None
-        return UdpPressure(host or "127.0.0.1", p)
+            raise LiveError(f"{opt} {spec!r}: write udp:PORT or udp:HOST:PORT") from None
+        return UdpPressure(host or "127.0.0.1", p, quantity, frame_period_s)
     if kind == "serial" and rest:
         dev, _, baud = rest.partition("@")
         try:
             b = int(baud) if baud else 115200
         except ValueError:
-            raise LiveError(f"--pressure {spec!r}: the baud rate must be an integer") from None
-        return SerialPressure(dev, b)
-    raise LiveError(f"--pressure {spec!r}: write udp:PORT, udp:HOST:PORT, serial:DEVICE[@BAUD] "
+            raise LiveError(f"{opt} {spec!r}: the baud rate must be an integer") from None
+        return SerialPressure(dev, b, quantity, frame_period_s)
+    raise LiveError(f"{opt} {spec!r}: write udp:PORT, udp:HOST:PORT, serial:DEVICE[@BAUD] "
                     "or none")

@@ -59,15 +59,20 @@ class LiveRecording(Recording):
     markers : MarkerSpec, optional
     label : str
         What the recording is called in messages (its ``path``).
+    ecg : bool
+        The run has an ECG source: the signals get an ``ecg_mv`` column (NaN until a frame
+        arrives with its sample).
     """
 
     def __init__(self, cameras: Sequence[CameraCalibration], fps: float, capacity: int, *,
-                 markers: MarkerSpec | None = None, label: str = "live") -> None:
+                 markers: MarkerSpec | None = None, label: str = "live", ecg: bool = False
+                 ) -> None:
         capacity = int(capacity)
         if capacity < 2:
             raise ValueError(f"capacity must be at least 2 frames, got {capacity}")
         frame = np.arange(capacity, dtype=np.int64)
-        signals = Signals(frame, np.round(frame / float(fps), 6), np.full(capacity, np.nan))
+        signals = Signals(frame, np.round(frame / float(fps), 6), np.full(capacity, np.nan),
+                          np.full(capacity, np.nan) if ecg else None)
         super().__init__(Path(label), fps=float(fps), frame_count=capacity,
                          cameras=tuple(cameras), signals=signals,
                          markers=markers or MarkerSpec(), ground_truth=None, sources=(),
@@ -95,9 +100,11 @@ class LiveRecording(Recording):
     def full(self) -> bool:
         return self._arrived >= self.frame_count
 
-    def append(self, group: FrameGroup, pressure_kpa: float = math.nan) -> bool:
+    def append(self, group: FrameGroup, pressure_kpa: float = math.nan,
+               ecg_mv: float = math.nan) -> bool:
         """Frame ``group.frame`` arrived (it must be the next one), with its pressure (kPa,
-        NaN: none). False when the recording is full (the frame is not kept).
+        NaN: none) and its ECG sample (mV, NaN: none; kept where the recording has an ECG).
+        False when the recording is full (the frame is not kept).
 
         Raises
         ------
@@ -119,6 +126,8 @@ class LiveRecording(Recording):
             self.cameras_live[k] = group.cameras_live
             if math.isfinite(pressure_kpa):
                 self.signals.pressure_kpa[k] = round(float(pressure_kpa), 6)
+            if math.isfinite(ecg_mv) and self.signals.ecg_mv is not None:
+                self.signals.ecg_mv[k] = round(float(ecg_mv), 6)
             self._arrived = k + 1
             self._cond.notify_all()
         return True
@@ -164,11 +173,12 @@ class LiveRecording(Recording):
         imgs = self.group_images(k)
         return [self._black[c] if im is None else im for c, im in enumerate(imgs)]
 
-    def signals_until(self, count: int) -> Signals:
-        """The signals of frames ``0..count-1`` (what a recording of them holds)."""
-        s = self.signals
-        return Signals(s.frame[:count].copy(), s.time_s[:count].copy(),
-                       s.pressure_kpa[:count].copy())
+    def signals_until(self, count: int, start: int = 0) -> Signals:
+        """The signals of frames ``start..count-1`` (from 0: what a recording of them
+        holds)."""
+        s, k = self.signals, slice(start, count)
+        return Signals(s.frame[k].copy(), s.time_s[k].copy(), s.pressure_kpa[k].copy(),
+                       None if s.ecg_mv is None else s.ecg_mv[k].copy())
 
     def close(self) -> None:
         with self._cond:

@@ -59,6 +59,13 @@ from core.tracking import FrameRange, FrameResult, TrackingConfig, TrackingSessi
 from core.tracking.heartbeats import initialization_window
 from core.tracking.latent_session import probe_frames
 
+ECG_REFRESH_FRAMES = 8
+"""With an ECG, its R-peaks are found again every this many tracked frames (a quarter of a
+second at 30 fps): the beat phase of the frames still to track."""
+ECG_WINDOW_S = 20.0
+"""The R-peaks are found over this much of the newest ECG (1.4 ms on this machine at
+30 fps; over the whole run the cost would grow with it)."""
+
 
 @dataclass(frozen=True)
 class RunnerConfig:
@@ -108,6 +115,7 @@ class LiveStats:
     track_ms: deque[float] = dataclasses.field(default_factory=lambda: deque(maxlen=2000))
     cameras_live: tuple[bool, ...] = ()
     pressure_garbage: int = 0
+    ecg_garbage: int = 0
     late_frames: int = 0
 
     def summary(self) -> dict[str, Any]:
@@ -124,6 +132,7 @@ class LiveStats:
                 "track_ms_median": q(trk, 50),
                 "cameras_live": list(self.cameras_live),
                 "pressure_garbage_lines": self.pressure_garbage,
+                "ecg_garbage_lines": self.ecg_garbage,
                 "late_frames": self.late_frames}
 
 
@@ -159,16 +168,25 @@ class LiveRunner:
         Writes every arrived frame; closed by :meth:`finish`.
     on_notice : callable (str) -> None, optional
         A sentence for a person (a camera stopped, garbage on the pressure stream, ...).
+    ecg : PressureSource, optional
+        The ECG stream (``quantity="ECG"``; the recording must have been made with
+        ``ecg=True``): each frame's sample goes into the recording's ``ecg_mv``, and on the
+        latent load its R-peaks give the beat phase as they arrive
+        (:meth:`TrackingSession.refresh_ecg`).
     """
 
     def __init__(self, recording: LiveRecording, source: CameraThreads,
                  pressure: PressureSource, sinks: Sequence[FrameSink] = (), *,
                  tracking: TrackingConfig | None = None, config: RunnerConfig | None = None,
                  recorder: RecordingWriter | None = None,
-                 on_notice: Callable[[str], None] | None = None) -> None:
+                 on_notice: Callable[[str], None] | None = None,
+                 ecg: PressureSource | None = None) -> None:
+        if ecg is not None and recording.signals.ecg_mv is None:
+            raise ValueError("an ECG source needs a LiveRecording made with ecg=True")
         self.recording = recording
         self.source = source
         self.pressure = pressure
+        self.ecg = ecg
         self.sinks = list(sinks)
         self.tracking = tracking or TrackingConfig()
         self.config = config or RunnerConfig()
@@ -191,17 +209,19 @@ class LiveRunner:
         self._writer_thread: threading.Thread | None = None
         self._written = 0
         self._last_patch = -math.inf
-        self._garbage_told = 0
+        self._garbage_told = {"pressure": 0, "ECG": 0}
         self._sink_failed: set[int] = set()
         self._full_told = False
+        self._ecg_refreshed = -ECG_REFRESH_FRAMES
 
     # ------------------------------------------------------------------ control
 
     def start(self) -> None:
         """Start the sources, the grouper, the recorder and the runner's thread."""
         self.grouper.start()
-        if not self.pressure.started:
-            self.pressure.start()
+        for stream in (self.pressure, self.ecg):
+            if stream is not None and not stream.started:
+                stream.start()
         self.source.start(self.grouper.deliver, self._on_source_end)
         if self.recorder is not None:
             self._writer_thread = threading.Thread(target=self._write_loop,
@@ -227,6 +247,8 @@ class LiveRunner:
         self.source.stop()
         self.grouper.stop()
         self.pressure.stop()
+        if self.ecg is not None:
+            self.ecg.stop()
         self._sources_stopped.set()
         self.recording.wake()
         if self._writer_thread is not None:
@@ -266,7 +288,9 @@ class LiveRunner:
                 self._notice(f"the run reached its length of {rec.frame_count} frames")
             return
         p = self.pressure.value_for(group.frame, group.capture_time_s)
-        rec.append(group, p)
+        e = (math.nan if self.ecg is None
+             else self.ecg.value_for(group.frame, group.capture_time_s))
+        rec.append(group, p, e)
         self.stats.frames_arrived = rec.arrived
         self.stats.late_frames = self.grouper.late
         if rec.full:
@@ -403,6 +427,11 @@ class LiveRunner:
             if target > k:
                 self._skip(k, target)
                 k = target
+            if self.ecg is not None and k >= self._ecg_refreshed + ECG_REFRESH_FRAMES:
+                n = rec.arrived
+                session.refresh_ecg(rec.signals_until(n, max(0, n - int(ECG_WINDOW_S
+                                                                        * rec.fps))))
+                self._ecg_refreshed = k
             t0 = time.perf_counter()
             session.set_pressure(k, float(rec.signals.pressure_kpa[k]))
             result = session.step()
@@ -519,13 +548,18 @@ class LiveRunner:
     def _tell_garbage(self) -> None:
         while self.source.notices:  # the cameras' own troubles, said as they come
             self._notice(self.source.notices.popleft())
-        g = self.pressure.garbage_lines
-        self.stats.pressure_garbage = g
-        if g > self._garbage_told and (self._garbage_told == 0 or g >= 2 * self._garbage_told):
-            self._garbage_told = g
-            self._notice(f"the pressure stream sent {g} line(s) that are not 'time_s,value' "
-                         f"(last: {self.pressure.last_garbage!r}); they are skipped and "
-                         "tracking carries on")
+        self.stats.pressure_garbage = self.pressure.garbage_lines
+        if self.ecg is not None:
+            self.stats.ecg_garbage = self.ecg.garbage_lines
+        for stream in (self.pressure, self.ecg):
+            if stream is None:
+                continue
+            g, told = stream.garbage_lines, self._garbage_told[stream.quantity]
+            if g > told and (told == 0 or g >= 2 * told):  # said again as it doubles
+                self._garbage_told[stream.quantity] = g
+                self._notice(f"the {stream.quantity} stream sent {g} line(s) that are not "
+                             f"'time_s,value' (last: {stream.last_garbage!r}); they are "
+                             "skipped and tracking carries on")
 
     # ------------------------------------------------------------------ the recorder
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from core.data.estimates import TrackerEstimates
 from core.data.recording import Recording
-from core.data.signals import NO_PRESSURE
+from core.data.signals import NO_PRESSURE, Signals
 from core.errors import EstimationError, TrackingError
 from core.estimation import KalmanFilter
 from core.model.state_space import HeartModel
@@ -62,6 +62,8 @@ from core.tracking.latent_identify import LatentLoadIdentification
 from core.tracking.latent_session import (
     LatentRun,
     build_latent_run,
+    causal_ecg_phase,
+    ecg_peak_times,
     identify_in,
     latent_window,
     probe_frames,
@@ -755,6 +757,30 @@ class TrackingSession:
                 self.input_kpa[k] = 0.5 * (self.pressure_kpa[k - 1] + p)
             else:
                 self.input_kpa[k] = p
+
+    def refresh_ecg(self, signals: Signals) -> bool:
+        """A live run's ECG so far (``signals``: the recent frames arrived, with ``ecg_mv``
+        and their ``time_s``): its R-peaks are found again, and the frames not yet tracked
+        take their causal beat phase and rate from them
+        (:func:`~core.tracking.latent_session.causal_ecg_phase`: R-peaks at least
+        ``ECG_DELAY_S`` older than the frame; frames that have not arrived yet run on from
+        the last RR interval until the next refresh). Frames tracked keep theirs.
+
+        Returns whether phases were given: False without an ECG in the latent load (none,
+        or too few R-peaks in the initialization window to place it) or without R-peaks.
+        """
+        with self._lock:
+            lat = self.latent
+            if lat is None or lat.ecg_phase_rad is None or lat.ecg_rate_hz is None:
+                return False
+            peaks = ecg_peak_times(signals)
+            a = self.frame + 1
+            if peaks is None or a >= self.frame_count:
+                return False
+            phase, rate = causal_ecg_phase(np.asarray(self.time_s[a:], np.float64), peaks)
+            lat.ecg_phase_rad[a:] = phase
+            lat.ecg_rate_hz[a:] = rate
+            return True
 
     def set_horizon(self, frames: int) -> None:
         """Predict this many frames ahead from the next frame on (0: off)."""

@@ -96,6 +96,9 @@ def test_bad_fault_pressure_and_output_options(capsys: pytest.CaptureFixture[str
     one_error(capsys, [*base, "--drop-camera", "5@1:2"], "there is no camera 5")
     one_error(capsys, [*base, "--drop-camera", "1@x"], "write it as CAMERA@A:B")
     one_error(capsys, [*base, "--pressure", "tcp:9"], "write udp:PORT")
+    one_error(capsys, [*base, "--ecg", "tcp:9"], "--ecg 'tcp:9': write udp:PORT")
+    one_error(capsys, [*base, "--ecg", "serial:/dev/no-such-line"],
+              "--ecg serial:/dev/no-such-line: ")
     one_error(capsys, [*base, "--max-queue", "-1"], "--max-queue -1")
     (tmp_path / "rec").mkdir()
     (tmp_path / "rec" / "keep.txt").write_text("mine")

@@ -475,3 +475,27 @@ def test_frames_of_a_wrong_size_while_running_are_dropped_and_said(tmp_path: Pat
     assert [n for n in src.notices if "sent a 640x480 frame" in n] == [
         "camera URL " + repr(str(tmp_path / "f%03d.png")) + " sent a 640x480 frame, the rig "
         "calibrates it at 64x48: such frames are dropped"]
+
+
+def test_an_ecg_stream_averages_over_the_frame_interval() -> None:
+    """A frame's ECG is the mean of the samples over its frame period up to its capture
+    time (a narrow R wave sampled at 300 Hz is not missed at 30 fps); interpolated where no
+    sample fell in it. Garbage is said to be no ECG sample."""
+    s = StreamPressure("ECG", frame_period_s=1 / 30)
+    t = 1.7e9 + np.arange(30) / 300.0  # wall-clock stamps, 0.1 s of samples
+    v = np.zeros(30)
+    v[13] = 1.2  # an R wave one sample wide
+    for ti, vi in zip(t, v, strict=True):
+        s.feed(f"{ti:.6f},{vi:.3f}", ti)
+    frame_end = t[19] + 1e-6  # the frame (t[9], t[19]]: ten samples, one of them the R wave
+    assert s.value_for(0, frame_end) == pytest.approx(0.12)
+    assert s.value_for(0, t[-1] + 1.0) == 0.0  # after the last sample: held
+    pressure = StreamPressure()  # the pressure is the interpolation at the capture time
+    for ti, vi in zip(t, v, strict=True):
+        pressure.feed(f"{ti:.6f},{vi:.3f}", ti)
+    assert pressure.value_for(0, frame_end) == pytest.approx(0.0, abs=1e-3)
+    bad = StreamPressure("ECG")
+    for _ in range(3):
+        bad.feed("junk", 1.0)
+    with pytest.raises(LiveError, match="the ECG in mV"):
+        bad.check_start(timeout_s=0.1)

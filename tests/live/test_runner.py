@@ -275,3 +275,69 @@ def test_a_backlog_not_caught_up_in_time_is_skipped() -> None:
     assert runner.stats.frames_skipped >= published[0] - 30
     est = runner.estimates()
     assert est.occluded[30:published[0]].all()
+
+
+
+def test_an_ecg_gives_the_live_latent_load_its_beat_phase(tmp_path: Path) -> None:
+    """Without pressure, with an ECG arriving frame by frame (a synthetic recording's lead):
+    the frames tracked take their beat phase from the R-peaks found as the lead arrives
+    (``refresh_ecg``, as the runner calls it every ECG_REFRESH_FRAMES frames): the phases
+    of the whole lead, R-peaks at least ECG_DELAY_S old, as offline. Left at the
+    initialization's R-peaks, the phases run on from the last RR interval and part from the
+    lead's. The runner puts every frame's sample into the live recording."""
+    from core.data.live_groups import FrameGroup
+    from core.data.live_pressure import NoEcg, PressureSource
+    from core.data.synth import write_scenario
+    from core.live.runner import ECG_REFRESH_FRAMES
+    from core.tracking.latent_session import causal_ecg_phase, ecg_peak_times
+    from tests.tracking.conftest import SHORT
+
+    rec = load_recording(write_scenario(tmp_path / "rec", SHORT, seed=3))
+    n, a = rec.frame_count, 75
+    cfg = TrackingConfig(identify_parameters=False, carrier_motion=False, load="latent",
+                         init_frames=(0, a))
+    sessions = []
+    for refresh in (True, False):
+        live = LiveRecording(rec.cameras, rec.fps, n, markers=rec.markers, ecg=True)
+        for k in range(n):
+            live.append(FrameGroup(k, float(k), tuple(rec.images(k))), math.nan,
+                        float(rec.signals.ecg_mv[k]))
+            if k == a:
+                s = TrackingSession(live, cfg, history_frames=None)
+                s.start_initialization()
+            if k > a:
+                if refresh and k % ECG_REFRESH_FRAMES == 0:
+                    assert s.refresh_ecg(live.signals_until(live.arrived))
+                s.step()
+        sessions.append(s)
+    phase, rate = causal_ecg_phase(rec.signals.time_s, ecg_peak_times(rec.signals))
+    tracked = np.arange(a + ECG_REFRESH_FRAMES + 1, n)
+    assert np.isfinite(phase[tracked]).all()
+    fresh, frozen = (s.latent for s in sessions)
+    assert fresh is not None and frozen is not None and fresh.has_ecg
+
+    def off(lat: Any) -> np.ndarray:  # wrapped: the loop aligns the phase modulo 2 pi
+        return np.abs(np.angle(np.exp(1j * (lat.ecg_phase_rad[tracked] - phase[tracked]))))
+
+    at = tracked % ECG_REFRESH_FRAMES == 0  # refreshed with the frame just arrived
+    np.testing.assert_allclose(fresh.ecg_phase_rad[tracked[at]], phase[tracked[at]],
+                               atol=1e-9)
+    np.testing.assert_allclose(fresh.ecg_rate_hz[tracked[at]], rate[tracked[at]])
+    assert off(fresh).max() < 0.4  # between refreshes: from the last RR interval (0.30)
+    assert off(frozen).max() > 2 * off(fresh).max()
+    assert np.median(off(frozen)) > 5 * max(np.median(off(fresh)), 1e-3)
+
+    # the runner: each frame's ECG sample into the live recording, the stream's describe
+    live = LiveRecording(rec.cameras, rec.fps, n, markers=rec.markers, ecg=True)
+    ecg = ReplayPressure(rec, "ECG")
+    assert ecg.has_pressure and ecg.describe() == "the recording's ECG"
+    assert not NoEcg().has_pressure and NoEcg().describe() == "no ECG"
+    runner = LiveRunner(live, ReplaySource(rec, speed=4.0), PressureSource(), [Sink()],
+                        tracking=cfg, config=RunnerConfig(max_queue=None), ecg=ecg)
+    _run_to_end(runner, rec)
+    np.testing.assert_array_equal(live.signals.ecg_mv, np.round(rec.signals.ecg_mv, 6))
+    assert runner.session is not None and runner.session.latent is not None
+    assert runner.session.latent.has_ecg
+    with pytest.raises(ValueError, match="ecg=True"):
+        LiveRunner(LiveRecording(rec.cameras, rec.fps, n), ReplaySource(rec),
+                   PressureSource(), ecg=ecg)
