@@ -3,7 +3,9 @@
 1. predict every landmark from the model (Kalman time update with the measured pressure);
 2. project the predictions into each camera that is not blocked; look for markers only in
    windows around them (the window covers ``window_sigmas`` projected standard deviations
-   plus the radius of the nearest predicted marker, with a margin);
+   plus the radius of the nearest predicted marker, with a margin; where the predictions
+   have been wider than their errors, the standard deviations are scaled down to what the
+   errors showed, :func:`core.tracking.loop.calibrated_spread`);
 3. trinocular correspondence with the prediction gate (:mod:`core.vision.gated`),
    least-squares reconstruction, the two-view fallback for a camera that does not see a
    marker;
@@ -95,6 +97,7 @@ def measure_frame(
     measurement_cov_mm2: np.ndarray,
     blocked: Sequence[bool],
     cfg: MeasureConfig,
+    spread_scale: float = 1.0,
 ) -> StepOutcome:
     """Look for the landmarks around their predictions and gate what was found.
 
@@ -106,6 +109,9 @@ def measure_frame(
     measurement_cov_mm2 : (3, 3) float64, mm^2: the filter's measurement covariance R (the
         gate's, and a three-view measurement's)
     blocked : (C,) bool: cameras whose images are withheld
+    spread_scale : float, at most 1: the prediction's variance scaled by this for the
+        search windows only (the tracker's calibration: see
+        :func:`core.tracking.loop.calibrated_spread`); the gate keeps the full covariance
     """
     t0 = time.perf_counter()
     L = predicted_mm.shape[0]
@@ -127,7 +133,7 @@ def measure_frame(
         # of its outline and the size criterion's allowance, plus the prediction's spread
         r_marker = (float(detector.marker_radius_px(c, z_min[c])) if np.isfinite(z_min[c])
                     else detector.expected_radius_px(c))
-        r = r_marker * cfg.marker_margin + cfg.window_sigmas * sig_max[c]
+        r = r_marker * cfg.marker_margin + cfg.window_sigmas * sig_max[c] * np.sqrt(spread_scale)
         radius = max(radius, min(r, cfg.max_window_px))
         cut = bool(blocked[c]) or images is None
         views.append(CameraView(cut, np.zeros((0, 2)), shown[c], S_all[c], 0.0))

@@ -25,6 +25,7 @@ frame is restoring one copy of it; what it only reads is a :class:`LoopContext`.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -113,6 +114,7 @@ class LoopState:
     load_tracker: LatentLoadTracker | None = None
     frame: int = -1
     last_result: FrameResult | None = None
+    spread_ratio: float = math.nan
 
 
 @dataclass(frozen=True, eq=False)
@@ -384,7 +386,10 @@ def _measure(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray, pred: np.
     images = None if total or all(blocked) else ctx.recording.images(k)
     timings["decode"] = 1e3 * (time.perf_counter() - td)
     outcome = measure_frame(images, ctx.rig, ctx.detector, ctx.corr_config, pred,
-                            pred_cov, kf.R, blocked, ctx.measure_config)
+                            pred_cov, kf.R, blocked, ctx.measure_config,
+                            calibrated_spread(st.spread_ratio))
+    st.spread_ratio = spread_ratio(st.spread_ratio, outcome.gate_distance_sq,
+                                   np.isfinite(outcome.measurement[:, 0]))
     timings.update(outcome.timings_ms)
     return _withhold_landmarks(ctx, k, ids, outcome)
 
@@ -438,6 +443,32 @@ def _follow_load(st: LoopState, lat: LatentRun, k: int) -> None:
     tr.after_update(kf)
     if np.isfinite(phase):
         tr.align_phase(kf, float(phase) + lat.ecg_offset_rad, weight=ECG_WEIGHT)
+
+
+SPREAD_MEMORY = 0.05
+"""Weight of a frame in the running mean of the predictions' squared distances."""
+SPREAD_FLOOR = 0.1
+"""The search windows never shrink below this share of the prediction's variance."""
+
+
+def spread_ratio(ratio: float, gate_d2: np.ndarray, accepted: np.ndarray) -> float:
+    """The running mean of ``d^2 / 3`` (the accepted landmarks' squared Mahalanobis
+    distances to their predictions, 3 degrees of freedom: 1 where the predicted covariance
+    is right), updated with one frame (unchanged where fewer than three were accepted)."""
+    d2 = gate_d2[accepted & np.isfinite(gate_d2)]
+    if d2.size < 3:
+        return ratio
+    r = float(np.mean(d2)) / 3.0
+    return r if not math.isfinite(ratio) else (1.0 - SPREAD_MEMORY) * ratio + SPREAD_MEMORY * r
+
+
+def calibrated_spread(ratio: float) -> float:
+    """The share of the predicted variance the search windows take: the running ratio of
+    :func:`spread_ratio` where the prediction is wider than its errors (at least
+    ``SPREAD_FLOOR``), never more than 1 (a too narrow prediction keeps its own windows)."""
+    if not math.isfinite(ratio):
+        return 1.0
+    return min(1.0, max(SPREAD_FLOOR, ratio))
 
 
 def _predict_ahead(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray,

@@ -169,3 +169,45 @@ def test_track_on_a_recording_without_pressure_writes_estimates(
     err = [ln for ln in capsys.readouterr().err.splitlines() if "error" in ln]
     assert len(err) == 1 and "pressure" in err[0] and "--load latent" in err[0]
     assert not (tmp_path / "p").exists()
+
+
+def test_the_search_windows_follow_the_predictions_own_errors(
+        without_ecg: tuple[Recording, TrackingSession]) -> None:
+    """The latent load's prediction is wider than its errors: the running ratio of the
+    squared distances to their expectation settles below 1, and the windows take that
+    share of the predicted variance: smaller windows, the same markers found in them."""
+    from core.tracking.frame_step import measure_frame
+    from core.tracking.loop import SPREAD_FLOOR, calibrated_spread
+
+    rec, s = without_ecg
+    ratio = s._loop.spread_ratio
+    assert 0.0 < ratio < 0.6
+    scale = calibrated_spread(ratio)
+    assert scale == max(ratio, SPREAD_FLOOR)
+    ctx, kf = s._context, s.kf
+    assert ctx is not None and kf is not None
+    k = s.frame
+    r = s.history.last()
+    assert r is not None and r.frame == k and not r.occluded
+    got = [measure_frame(rec.images(k), ctx.rig, ctx.detector, ctx.corr_config,
+                         r.prediction, r.prediction_cov, kf.R, [False] * ctx.rig.size,
+                         ctx.measure_config, spread) for spread in (1.0, scale)]
+    wide, narrow = (g.views[0].window_radius_px for g in got)
+    assert narrow < 0.9 * wide
+    found = [np.isfinite(g.measurement[:, 0]) for g in got]
+    assert found[1].sum() >= found[0].sum() - 1 and found[1].mean() > 0.9
+
+
+def test_the_spread_ratio_is_a_running_mean_of_the_accepted_distances() -> None:
+    from core.tracking.loop import SPREAD_FLOOR, SPREAD_MEMORY, calibrated_spread, spread_ratio
+
+    d2 = np.array([3.0, 6.0, 0.0, np.nan, 100.0])
+    ok = np.array([True, True, True, True, False])  # the rejected one does not count
+    r = spread_ratio(np.nan, d2, ok)
+    assert r == pytest.approx(1.0)  # the first frame: its own mean of d^2 / 3
+    r2 = spread_ratio(r, np.full(4, 0.3), np.ones(4, bool))
+    assert r2 == pytest.approx((1 - SPREAD_MEMORY) * 1.0 + SPREAD_MEMORY * 0.1)
+    assert spread_ratio(r2, d2[:2], ok[:2]) == r2  # fewer than three: unchanged
+    assert calibrated_spread(np.nan) == 1.0  # nothing measured yet: the full prediction
+    assert calibrated_spread(4.0) == 1.0  # a too narrow prediction keeps its own windows
+    assert calibrated_spread(1e-4) == SPREAD_FLOOR
