@@ -68,9 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     medians = {}
     for load in LOADS:
         stages = runs[0]["times"][load].keys()
-        medians[load] = {st: round(float(np.median(np.concatenate(
-            [r["times"][load][st] for r in runs]))), 3) for st in stages}
-    out["median_ms"] = medians
+        medians[load] = {st: float(np.median(np.concatenate(
+            [r["times"][load][st] for r in runs]))) for st in stages}
+    out["median_ms"] = {load: {st: round(v, 3) for st, v in m.items()}
+                        for load, m in medians.items()}
     out["ratio_total"] = round(medians["latent"]["total"] / medians["pressure"]["total"], 3)
     out["per_run_ratio"] = [round(float(np.median(r["times"]["latent"]["total"])
                                         / np.median(r["times"]["pressure"]["total"])), 3)
