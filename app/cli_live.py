@@ -207,7 +207,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
             if isinstance(stream, StreamPressure):
                 stream.start()
                 stream.check_start()
-        has_ecg = ecg.has_pressure
+        has_ecg = ecg.has_signal
         recording = LiveRecording(cameras, fps, max(2, capacity), markers=markers,
                                   ecg=has_ecg)
         sinks: list[Any] = []

@@ -230,12 +230,15 @@ class LiveApp:
         """Redraw the page from the newest frame (the app's thread, or the end of the run),
         part by part; ``before_part`` is called before each part (it waits for the tracker's
         idle time)."""
-        with self._drawing:
+        def newest() -> LiveFrame | None:  # each part draws the newest frame of its time
             with self._lock:
-                frame = self._frame
-            parts: list[Callable[[], None]] = [lambda: self._show_figures(frame),
-                                               lambda: self._show_scene(frame)]
-            parts += [lambda c=c: self._show_image(frame, c) for c in range(len(self.images))]
+                return self._frame
+
+        with self._drawing:
+            parts: list[Callable[[], None]] = [lambda: self._show_figures(newest()),
+                                               lambda: self._show_scene(newest())]
+            parts += [lambda c=c: self._show_image(newest(), c)
+                      for c in range(len(self.images))]
             parts.append(self._show_plots)
             for part in parts:
                 if before_part is not None:
@@ -466,5 +469,7 @@ class LiveApp:
                 ("queue depth", str(s["queue_depth"])),
                 ("cameras", cams),
                 ("pressure garbage lines", str(s["pressure_garbage_lines"]))]
+        if r.ecg is not None:
+            rows.append(("ECG garbage lines", str(s["ecg_garbage_lines"])))
         return "| live | |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows)
 

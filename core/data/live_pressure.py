@@ -68,6 +68,12 @@ class PressureSource:
         self.samples = 0
         self.started = False
 
+    @property
+    def has_signal(self) -> bool:
+        """Whether the source delivers its quantity: the pressure (``has_pressure``), or,
+        for an ECG source, the ECG."""
+        return self.has_pressure
+
     def start(self) -> None:
         self.started = True
 

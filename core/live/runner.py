@@ -428,9 +428,11 @@ class LiveRunner:
                 self._skip(k, target)
                 k = target
             if self.ecg is not None and k >= self._ecg_refreshed + ECG_REFRESH_FRAMES:
+                # the frames that can come before the next refresh (not a long run's rest)
                 n = rec.arrived
                 session.refresh_ecg(rec.signals_until(n, max(0, n - int(ECG_WINDOW_S
-                                                                        * rec.fps))))
+                                                                        * rec.fps))),
+                                    until=n + 4 * ECG_REFRESH_FRAMES)
                 self._ecg_refreshed = k
             t0 = time.perf_counter()
             session.set_pressure(k, float(rec.signals.pressure_kpa[k]))

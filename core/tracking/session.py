@@ -758,13 +758,14 @@ class TrackingSession:
             else:
                 self.input_kpa[k] = p
 
-    def refresh_ecg(self, signals: Signals) -> bool:
+    def refresh_ecg(self, signals: Signals, until: int | None = None) -> bool:
         """A live run's ECG so far (``signals``: the recent frames arrived, with ``ecg_mv``
         and their ``time_s``): its R-peaks are found again, and the frames not yet tracked
-        take their causal beat phase and rate from them
-        (:func:`~core.tracking.latent_session.causal_ecg_phase`: R-peaks at least
-        ``ECG_DELAY_S`` older than the frame; frames that have not arrived yet run on from
-        the last RR interval until the next refresh). Frames tracked keep theirs.
+        (up to ``until``, exclusive; default: every frame of the run) take their causal beat
+        phase and rate from them (:func:`~core.tracking.latent_session.causal_ecg_phase`:
+        R-peaks at least ``ECG_DELAY_S`` older than the frame; frames that have not arrived
+        yet run on from the last RR interval until the next refresh). Frames tracked keep
+        theirs.
 
         Returns whether phases were given: False without an ECG in the latent load (none,
         or too few R-peaks in the initialization window to place it) or without R-peaks.
@@ -775,11 +776,12 @@ class TrackingSession:
                 return False
             peaks = ecg_peak_times(signals)
             a = self.frame + 1
-            if peaks is None or a >= self.frame_count:
+            b = self.frame_count if until is None else min(int(until), self.frame_count)
+            if peaks is None or a >= b:
                 return False
-            phase, rate = causal_ecg_phase(np.asarray(self.time_s[a:], np.float64), peaks)
-            lat.ecg_phase_rad[a:] = phase
-            lat.ecg_rate_hz[a:] = rate
+            phase, rate = causal_ecg_phase(np.asarray(self.time_s[a:b], np.float64), peaks)
+            lat.ecg_phase_rad[a:b] = phase
+            lat.ecg_rate_hz[a:b] = rate
             return True
 
     def set_horizon(self, frames: int) -> None:

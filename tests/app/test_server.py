@@ -250,7 +250,8 @@ def test_serve_prints_its_url_and_stops_on_ctrl_c(small_recording: Path) -> None
         with urllib.request.urlopen(url, timeout=10) as r:  # the served page answers
             assert r.status == 200
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0
+        # a hang guard, generous: on a loaded 2-core machine the exit once took over 20 s
+        assert proc.wait(timeout=60) == 0
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -47,6 +47,17 @@ def make_filter(system, cw=0.5, cv=0.01, config=None, **kwargs):
     )
 
 
+def cached_and_full(n_nodes: int, n_landmarks: int, amplitude: float, frames: int, seed: int):
+    """A quasi-static system, its simulated measurements, and two filters of it: one that
+    stores steady-state gains and one that runs the full recursion every frame."""
+    s = quasi_static_system(n_nodes=n_nodes, n_landmarks=n_landmarks, seed=seed)
+    u = amplitude * np.sin(0.3 * np.arange(frames))
+    _, Y = simulate(s, u, 1.0, 0.0081, np.zeros(s.n), seed=seed)
+    cached = make_filter(s, cw=1.0, cv=0.0081)
+    full = make_filter(s, cw=1.0, cv=0.0081, config=FilterConfig(cache_gains=False))
+    return s, u, Y, cached, full
+
+
 def test_pure_functions_equal_textbook_reference():
     rng = np.random.default_rng(1)
     s = random_stable_system(7, 3, spectral_radius=0.8, seed=1)
@@ -191,11 +202,7 @@ def test_predict_returns_one_step_landmark_prediction():
 
 
 def test_cached_gain_equals_full_recursion_and_falls_back_on_pattern_change():
-    s = quasi_static_system(n_nodes=15, n_landmarks=8, seed=7)
-    u = 10 * np.sin(0.3 * np.arange(150))
-    _, Y = simulate(s, u, 1.0, 0.0081, np.zeros(s.n), seed=7)
-    cached = make_filter(s, cw=1.0, cv=0.0081)
-    full = make_filter(s, cw=1.0, cv=0.0081, config=FilterConfig(cache_gains=False))
+    s, u, Y, cached, full = cached_and_full(15, 8, 10.0, 150, seed=7)
     ids = np.arange(8)
     used = []
     for k in range(150):
@@ -287,12 +294,8 @@ def test_per_measurement_covariances_equal_reference():
 
 
 def test_landmarks_added_and_dropped_in_steady_state():
-    s = quasi_static_system(n_nodes=10, n_landmarks=5, seed=13)
-    u = 5 * np.sin(0.3 * np.arange(120))
-    _, Y = simulate(s, u, 1.0, 0.0081, np.zeros(s.n), seed=13)
+    s, u, Y, cached, full = cached_and_full(10, 5, 5.0, 120, seed=13)
     rows = s.rows_by_id()
-    cached = make_filter(s, cw=1.0, cv=0.0081)
-    full = make_filter(s, cw=1.0, cv=0.0081, config=FilterConfig(cache_gains=False))
     for kf in (cached, full):
         kf.drop_landmark(4)
     ids = [0, 1, 2, 3]
@@ -317,11 +320,7 @@ def test_landmarks_added_and_dropped_in_steady_state():
 
 
 def test_predict_ahead_on_the_steady_state_kept_and_equal_to_the_full_recursion():
-    s = quasi_static_system(n_nodes=10, n_landmarks=5, seed=13)
-    u = 5 * np.sin(0.3 * np.arange(120))
-    _, Y = simulate(s, u, 1.0, 0.0081, np.zeros(s.n), seed=13)
-    cached = make_filter(s, cw=1.0, cv=0.0081)
-    full = make_filter(s, cw=1.0, cv=0.0081, config=FilterConfig(cache_gains=False))
+    _, u, Y, cached, full = cached_and_full(10, 5, 5.0, 120, seed=13)
     ids = [0, 1, 2, 3, 4]
     kept = []
     for k in range(120):

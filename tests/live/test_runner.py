@@ -330,8 +330,8 @@ def test_an_ecg_gives_the_live_latent_load_its_beat_phase(tmp_path: Path) -> Non
     # the runner: each frame's ECG sample into the live recording, the stream's describe
     live = LiveRecording(rec.cameras, rec.fps, n, markers=rec.markers, ecg=True)
     ecg = ReplayPressure(rec, "ECG")
-    assert ecg.has_pressure and ecg.describe() == "the recording's ECG"
-    assert not NoEcg().has_pressure and NoEcg().describe() == "no ECG"
+    assert ecg.has_signal and ecg.describe() == "the recording's ECG"
+    assert not NoEcg().has_signal and NoEcg().describe() == "no ECG"
     runner = LiveRunner(live, ReplaySource(rec, speed=4.0), PressureSource(), [Sink()],
                         tracking=cfg, config=RunnerConfig(max_queue=None), ecg=ecg)
     _run_to_end(runner, rec)
