@@ -208,6 +208,7 @@ def test_a_run_on_a_serial_pressure_line(capsys: pytest.CaptureFixture[str],
         stop.set()
         writer.join()
         os.close(sender)
+        os.close(device)
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert f"pressure from serial line {port}" in captured.err

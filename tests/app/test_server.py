@@ -235,27 +235,40 @@ def test_serve_prints_its_url_and_stops_on_ctrl_c(small_recording: Path) -> None
     import signal
     import subprocess
     import sys
+    import tempfile
     import urllib.request
 
     repo = Path(server_module.__file__).resolve().parents[1]
     code = ("import sys; from pathlib import Path; from app.server import serve; "
             "serve(Path(sys.argv[1]), port=0)")
-    proc = subprocess.Popen([sys.executable, "-c", code, str(small_recording)], cwd=repo,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert "open http://127.0.0.1:" in line
-        url = line.split("open ", 1)[1].split()[0]
-        with urllib.request.urlopen(url, timeout=10) as r:  # the served page answers
-            assert r.status == 200
-        proc.send_signal(signal.SIGINT)
-        # a hang guard, generous: on a loaded 2-core machine the exit once took over 20 s
-        assert proc.wait(timeout=60) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    # stderr to a file, never an unread pipe (a full pipe would stop the server mid-exit);
+    # faulthandler: a server that does not stop says where it hangs (SIGABRT dumps its
+    # threads into that file, shown in the failure)
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-c", code,
+                                 str(small_recording)], cwd=repo, stdout=subprocess.PIPE,
+                                stderr=err, text=True)
+        try:
+            assert proc.stdout is not None
+            line = proc.stdout.readline()
+            assert "open http://127.0.0.1:" in line
+            url = line.split("open ", 1)[1].split()[0]
+            with urllib.request.urlopen(url, timeout=10) as r:  # the served page answers
+                assert r.status == 200
+            proc.send_signal(signal.SIGINT)
+            try:
+                code_ = proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGABRT)
+                proc.wait(timeout=10)
+                err.seek(0)
+                pytest.fail("the server did not stop within 60 s of Ctrl-C:\n" + err.read())
+            err.seek(0)
+            assert code_ == 0, err.read()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
 
 
 def test_serve_is_the_default_command() -> None:

@@ -374,13 +374,14 @@ def test_udp_pressure_stream() -> None:
         src.stop()
 
 
-def serial_line() -> tuple[int, str]:
-    """A pseudo-terminal: (the fd a sender writes to, the device a serial reader opens)."""
+def serial_line() -> tuple[int, int, str]:
+    """A pseudo-terminal: the fd a sender writes to, the other end's fd (to close) and its
+    device (what a serial reader opens)."""
     pytest.importorskip("serial")
     import os
 
     sender, device = os.openpty()
-    return sender, os.ttyname(device)
+    return sender, device, os.ttyname(device)
 
 
 def test_serial_pressure_line() -> None:
@@ -388,7 +389,7 @@ def test_serial_pressure_line() -> None:
     line split across two writes, garbage counted; a device that does not open is refused."""
     import os
 
-    sender, device = serial_line()
+    sender, other_end, device = serial_line()
     src = open_pressure(f"serial:{device}@9600")
     assert isinstance(src, SerialPressure) and device in src.describe()
     src.start()
@@ -406,6 +407,7 @@ def test_serial_pressure_line() -> None:
     finally:
         src.stop()
         os.close(sender)
+        os.close(other_end)
     with pytest.raises(LiveError, match="does not open"):
         open_pressure("serial:/dev/no-such-serial-line")
 
