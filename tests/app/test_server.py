@@ -239,7 +239,11 @@ def test_serve_prints_its_url_and_stops_on_ctrl_c(small_recording: Path) -> None
     import urllib.request
 
     repo = Path(server_module.__file__).resolve().parents[1]
-    code = ("import sys; from pathlib import Path; from app.server import serve; "
+    # Ctrl-C as a terminal delivers it: a test run started in the background of a
+    # non-interactive shell has SIGINT ignored, and a child inherits that (the server never
+    # saw the Ctrl-C; faulthandler showed it still asleep in serve)
+    code = ("import signal, sys; from pathlib import Path; from app.server import serve; "
+            "signal.signal(signal.SIGINT, signal.default_int_handler); "
             "serve(Path(sys.argv[1]), port=0)")
     # stderr to a file, never an unread pipe (a full pipe would stop the server mid-exit);
     # faulthandler: a server that does not stop says where it hangs (SIGABRT dumps its
@@ -257,12 +261,12 @@ def test_serve_prints_its_url_and_stops_on_ctrl_c(small_recording: Path) -> None
                 assert r.status == 200
             proc.send_signal(signal.SIGINT)
             try:
-                code_ = proc.wait(timeout=60)
+                code_ = proc.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 proc.send_signal(signal.SIGABRT)
                 proc.wait(timeout=10)
                 err.seek(0)
-                pytest.fail("the server did not stop within 60 s of Ctrl-C:\n" + err.read())
+                pytest.fail("the server did not stop within 20 s of Ctrl-C:\n" + err.read())
             err.seek(0)
             assert code_ == 0, err.read()
         finally:
