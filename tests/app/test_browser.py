@@ -122,6 +122,11 @@ def test_play_advances_frames(page: Any, served: tuple[App, Path]) -> None:
 
 def test_slider_scrubs(page: Any, served: tuple[App, Path]) -> None:
     app, _ = served
+    # from frame 0, whatever the tests before left on the page (the slider's keys move
+    # from the value the page shows)
+    app.worker.seek(0)
+    wait_until(lambda: app.current_frame == 0, what="frame 0")
+    page.get_by_text("Frame 0 ", exact=False).first.wait_for()
     slider = page.get_by_role("slider").first
     slider.focus()
     for _ in range(5):
