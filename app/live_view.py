@@ -17,15 +17,21 @@ store the newest frame and return at once):
 - the plots of the recording app for one landmark (a dropdown): its recent estimate per
   axis with the 3-sigma band, and its measurements.
 
+The 3D view also holds the rig: each camera's frustum with its newest image (as in the
+recording app), and the view moves between the whole rig and the patch.
+
 Controls: the ellipsoids on or off, the prediction horizon and the measurement noise (the
 session's live settings, within :data:`core.tracking.live.LIVE_BOUNDS`), an occlusion of
 the next frames (every camera's or one camera's,
-:meth:`~core.tracking.TrackingSession.occlude_next`), clearing the occlusions, dropping a
-landmark, and a button that ends the run (as Ctrl-C does: the outputs are written). The
-recording app's other controls (adding a landmark by a click, occluding frames already
-tracked, seeking back) are not offered on a live run: a live run keeps only its recent
-frames, and its camera images are not clickable. The live app listens on this machine only
-(127.0.0.1 or ::1).
+:meth:`~core.tracking.TrackingSession.occlude_next`), clearing the occlusions, dropping the
+selected landmark, what a click on a camera's image in the 3D view does (read the pixel,
+add the marker there as a landmark, or replace the selected landmark by it), and a button
+that ends the run (as Ctrl-C does: the outputs are written). A click is taken on the frame
+whose image was clicked: the run has tracked on meanwhile, so the marker is found on that
+frame and followed on to the newest (:meth:`~core.tracking.TrackingSession.
+add_landmark_from_pixel` with ``frame``). The recording app's other controls (occluding
+frames already tracked, seeking back) are not offered on a live run: a live run keeps only
+its recent frames. The live app listens on this machine only (127.0.0.1 or ::1).
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ from core.errors import HeartTrackerError
 from core.live.messages import LiveFrame, LiveStatus
 
 if TYPE_CHECKING:
+    from app.viewer.scene import RecordingScene
     from app.viewer.tracking_scene import TrackingScene
     from core.data.calibration import CameraCalibration
     from core.live.runner import LiveRunner
@@ -62,6 +69,9 @@ IMAGE_SHRINK = 2
 _LOCAL = ("127.0.0.1", "localhost", "::1")
 EVERY_CAMERA = "every camera"
 """The occlusion control's choice that withholds every camera's frames."""
+WHOLE_RIG, PATCH = "Whole rig", "Patch"
+"""The 3D view's two places (the recording app's)."""
+NO_LANDMARK = "-"
 
 
 class LiveApp:
@@ -121,6 +131,7 @@ class LiveApp:
         self._recent: deque[LiveFrame] = deque(maxlen=PLOT_FRAMES)
         gui = self.server.gui
         self.status_md = gui.add_markdown("**initializing**")
+        self.view_buttons = gui.add_button_group("Camera", (WHOLE_RIG, PATCH))
         tabs = gui.add_tab_group()
         with tabs.add_tab("Live", viser.Icon.ACTIVITY):
             self.figures_md = gui.add_markdown("")
@@ -158,25 +169,40 @@ class LiveApp:
                 initial_value=EVERY_CAMERA)
             self.occ_button = gui.add_button("Occlude the next frames")
             self.occ_clear = gui.add_button("Clear occlusions")
-            self.drop_which = gui.add_dropdown("Landmark to drop", ("-",), initial_value="-")
+            self.drop_which = gui.add_dropdown("Selected landmark", (NO_LANDMARK,),
+                                               initial_value=NO_LANDMARK)
             self.drop_button = gui.add_button("Drop landmark")
+            from app.viewer.tracking_panel import CLICK_ADD, CLICK_READ, CLICK_REPLACE
+
+            self.click_mode = gui.add_dropdown(
+                "Camera click", (CLICK_READ, CLICK_ADD, CLICK_REPLACE),
+                initial_value=CLICK_READ,
+                hint="What a click on a camera's image in the 3D view (Camera: Whole rig) does")
             self.controls_md = gui.add_markdown("")
             self.stop_button = gui.add_button("End the run")
         self.stop_button.on_click(lambda _: self._end_run())
         self.occ_button.on_click(lambda _: self._occlude())
         self.occ_clear.on_click(lambda _: self._clear_occlusions())
         self.drop_button.on_click(lambda _: self._drop())
+        self.view_buttons.on_click(lambda ev: self._move_view(str(ev.target.value), ev.client))
         self.horizon.on_update(lambda _: self._set(horizon=int(self.horizon.value)))
         self.meas_scale.on_update(lambda _: self._set(scale=float(self.meas_scale.value)))
         self.scene: TrackingScene | None = None
+        self.rig: RecordingScene | None = None
+        self._frustum_frames: list[int | None] = [None] * len(self.cameras)
         self._thread = threading.Thread(target=self._refresh_loop, name="live-app",
                                         daemon=True)
         self._thread.start()
 
     def attach(self, runner: LiveRunner) -> None:
         """The runner whose figures and camera images the page shows."""
+        from app.viewer.scene import RecordingScene
+
         self.runner = runner
         self._period_s = 1.0 / runner.recording.fps
+        if self.rig is None:
+            self.rig = RecordingScene(self.server.scene, runner.recording,
+                                      on_frustum_click=self._on_frustum_click)
 
     # ------------------------------------------------------------------ FrameSink
 
@@ -327,13 +353,92 @@ class LiveApp:
         value = str(self.drop_which.value)
         try:
             if not value.isdigit():
-                raise HeartTrackerError("choose the landmark to drop first")
+                raise HeartTrackerError("choose the landmark to drop first (Selected landmark)")
             session.drop_landmark(int(value))
         except HeartTrackerError as e:
             self.controls_md.content = str(e)
             return
         self.controls_md.content = f"landmark {value} dropped"
-        self.drop_which.options = tuple(o for o in self.drop_which.options if o != value) or ("-",)
+        self.drop_which.options = (tuple(o for o in self.drop_which.options if o != value)
+                                   or (NO_LANDMARK,))
+
+    # ------------------------------------------------------------------ clicks, the view
+
+    def _on_frustum_click(self, camera: int, event: Any) -> None:
+        """A click on a camera's image in the 3D view: its pixel, on the frame shown there."""
+        from app.viewer.geometry import pixel_from_ray
+
+        rig = self.rig
+        if rig is None:
+            return
+        cam = self.cameras[camera]
+        px = pixel_from_ray(np.asarray(event.ray_origin), np.asarray(event.ray_direction),
+                            cam.R, cam.t, rig.planes[camera])
+        if px is None:
+            return
+        with self._lock:
+            shown = self._frustum_frames[camera]
+        rig.show_click(camera, px)
+        self.on_pixel(camera, px, shown, event.client)
+
+    def on_pixel(self, camera: int, pixel: np.ndarray, frame: int | None,
+                 client: Any = None) -> None:
+        """What the "Camera click" control says a click on ``pixel`` of ``camera``'s image
+        of ``frame`` does; the outcome beside the controls and to the clicking browser."""
+        from app.viewer.scene import notify
+        from app.viewer.tracking_panel import CLICK_ADD, CLICK_READ
+
+        cam = self.cameras[camera]
+        where = (f"{cam.name}, pixel ({pixel[0]:.1f}, {pixel[1]:.1f})"
+                 + ("" if frame is None else f", frame {frame}"))
+        mode = str(self.click_mode.value)
+        if mode == CLICK_READ:
+            self.controls_md.content = f"clicked {where}"
+            notify(self.server, client, "Clicked", where, seconds=4.0)
+            return
+        session = self._tracking_session()
+        if session is None:
+            notify(self.server, client, "Not yet", self.controls_md.content, error=True)
+            return
+        try:
+            if frame is None:
+                raise HeartTrackerError(f"no image of {cam.name} is shown yet")
+            if mode == CLICK_ADD:
+                lid = session.add_landmark_from_pixel(camera, pixel, frame=frame)
+                title, text = "Landmark added", f"landmark {lid} ({where})"
+            else:
+                old = str(self.drop_which.value)
+                if not old.isdigit():
+                    raise HeartTrackerError("choose the landmark to replace first "
+                                            "(Selected landmark)")
+                lid = session.replace_landmark(int(old), camera, pixel, frame=frame)
+                self.click_mode.value = CLICK_READ
+                title, text = "Landmark replaced", f"landmark {old} -> {lid} ({where})"
+        except HeartTrackerError as e:
+            self.controls_md.content = str(e)
+            notify(self.server, client, "Not possible", str(e), error=True)
+            return
+        self.controls_md.content = text
+        notify(self.server, client, title, text)
+
+    def _move_view(self, where: str, client: Any) -> None:
+        """Move the clicking browser's camera to the whole rig or to the patch (each
+        browser keeps its own view)."""
+        from app.viewer.geometry import close_view
+        from app.viewer.scene import VIEW_FOV_RAD
+
+        with self._lock:
+            frame = self._frame
+        if client is None:
+            return
+        if where == PATCH and frame is not None and frame.positions_mm.size:
+            position, look_at = close_view(self.view, frame.positions_mm, fov_rad=VIEW_FOV_RAD)
+        else:
+            position, look_at = self.view.position, self.view.look_at
+        with client.atomic():
+            client.camera.up_direction = self.view.up
+            client.camera.position = position
+            client.camera.look_at = look_at
 
     def _set(self, *, horizon: int | None = None, scale: float | None = None) -> None:
         """A control changed: the session takes it from its next frame (or refuses it in
@@ -447,7 +552,12 @@ class LiveApp:
             px = (project_points(cam, frame.positions_mm) + 0.5) / f - 0.5
             shown = draw_overlay(small, landmark_layers(
                 px, None, frame.landmark_ids.tolist(), self.states_of(frame)))
-        self.images[c].image = np.ascontiguousarray(shown[:, :, ::-1])  # BGR -> RGB
+        rgb = np.ascontiguousarray(shown[:, :, ::-1])  # BGR -> RGB
+        self.images[c].image = rgb
+        if self.rig is not None:  # the same picture on the camera's frustum, to click on
+            self.rig.set_image(c, rgb)
+            with self._lock:
+                self._frustum_frames[c] = frame.frame
 
     def figures_text(self, frame: LiveFrame | None) -> str:
         """The live figures as a markdown table."""

@@ -61,6 +61,7 @@ from app.viewer.playback import SPEEDS, PlaybackState, PlaybackWorker
 from app.viewer.scene import (
     VIEW_FOV_RAD,
     RecordingScene,
+    notify,
     plain_lighting,
     quiet_server,
     set_initial_camera,
@@ -403,13 +404,7 @@ class App:
                 error: bool = False, seconds: float | None = 6.0) -> None:
         """Tell one browser (or all, for ``client=None``)."""
         assert self.server is not None
-        clients = [client] if client is not None else list(self.server.get_clients().values())
-        for c in clients:
-            try:
-                c.add_notification(title, body, color="red" if error else "blue",
-                                   auto_close_seconds=None if error else seconds)
-            except Exception:  # a browser that just left cannot be told
-                pass
+        notify(self.server, client, title, body, error=error, seconds=seconds)
 
     # ------------------------------------------------------------------ callbacks (viser)
 

@@ -72,6 +72,18 @@ def stop_quietly(server: viser.ViserServer) -> None:
         server.stop()
 
 
+def notify(server: viser.ViserServer, client: viser.ClientHandle | None, title: str,
+           body: str, *, error: bool = False, seconds: float | None = 6.0) -> None:
+    """Tell one browser (or every one, for ``client=None``); an error stays until closed."""
+    clients = [client] if client is not None else list(server.get_clients().values())
+    for c in clients:
+        try:
+            c.add_notification(title, body, color="red" if error else "blue",
+                               auto_close_seconds=None if error else seconds)
+        except Exception:  # a browser that just left cannot be told
+            pass
+
+
 def set_initial_camera(server: viser.ViserServer, view: Overview) -> None:
     """Make ``view`` the pose new browsers (and "reset view") start from."""
     ic = server.initial_camera
@@ -206,8 +218,15 @@ class RecordingScene:
         Images wider than :data:`FRUSTUM_TEXTURE_WIDTH` are shrunk first: they are small on
         screen, and every byte is sent to every browser (or into an export) each frame.
         """
-        for h, img in zip(self.frusta, images_rgb, strict=True):
-            h.image = _fit_width(img, FRUSTUM_TEXTURE_WIDTH)
+        if len(images_rgb) != len(self.frusta):
+            raise ValueError(f"{len(images_rgb)} images for {len(self.frusta)} cameras")
+        for c, img in enumerate(images_rgb):
+            self.set_image(c, img)
+
+    def set_image(self, camera: int, image_rgb: np.ndarray) -> None:
+        """Show one camera's (H, W, 3) uint8 RGB image on its frustum (shrunk as in
+        :meth:`set_images`)."""
+        self.frusta[camera].image = _fit_width(image_rgb, FRUSTUM_TEXTURE_WIDTH)
 
     def clear_images(self) -> None:
         """Take the images off the frusta (wireframes stay)."""

@@ -1,8 +1,10 @@
 """The marker a person points at: near a pixel of one camera view, or near a 3D point.
 
-A landmark added by hand starts from one reconstructed marker on the current frame; its
-reference then needs its positions on a few recent frames, found by following it back in
-small windows (:func:`recent_measurements`). Everything here raises :class:`TrackingError`
+A landmark added by hand starts from one reconstructed marker on the frame clicked (the
+current one, or on a live run the recent one whose image was shown); its reference then needs
+its positions on a few frames around it, found by following it from frame to frame in small
+windows (:func:`recent_measurements`: back over earlier frames, and on to the frames tracked
+since the one clicked). Everything here raises :class:`TrackingError`
 with what to do instead when there is no such marker.
 """
 
@@ -21,9 +23,9 @@ from core.vision.rig import Rig
 PICK_RADII = 1.5
 """A click picks the nearest marker within this many expected marker radii, px."""
 FOLLOW_WINDOW_RADII = 2.5
-"""Following a marker back: window half side in expected marker radii, px."""
+"""Following a marker: window half side in expected marker radii, px."""
 FOLLOW_STEP_DIAMETERS = 0.3
-"""Following a marker back: it moves less than this share of a diameter per frame."""
+"""Following a marker: it moves less than this share of a diameter per frame."""
 
 
 def marker_at_pixel(recording: Recording, rig: Rig, detector: MarkerDetector,
@@ -87,8 +89,11 @@ def marker_near_point(recording: Recording, rig: Rig, detector: MarkerDetector,
 
 def recent_measurements(recording: Recording, rig: Rig, detector: MarkerDetector,
                         corr_config: CorrespondenceConfig, X: np.ndarray, frame: int,
-                        earlier_frames: Sequence[int]) -> list[tuple[int, np.ndarray]]:
-    """The marker at ``X`` (mm, world) on ``frame``, followed back over ``earlier_frames``.
+                        earlier_frames: Sequence[int], later_frames: Sequence[int] = ()
+                        ) -> list[tuple[int, np.ndarray]]:
+    """The marker at ``X`` (mm, world) on ``frame``, followed back over ``earlier_frames``
+    and on over ``later_frames`` (frame to frame from ``frame``; a frame where it is not
+    found is left out, and the next step starts from where it was last found).
 
     Returns
     -------
@@ -96,8 +101,19 @@ def recent_measurements(recording: Recording, rig: Rig, detector: MarkerDetector
         Its measured positions, ``frame`` included, in frame order.
     """
     out = [(frame, X)]
+    out += _follow(recording, rig, detector, corr_config, X, sorted(earlier_frames,
+                                                                   reverse=True))
+    out += _follow(recording, rig, detector, corr_config, X, sorted(later_frames))
+    return sorted(out, key=lambda t: t[0])
+
+
+def _follow(recording: Recording, rig: Rig, detector: MarkerDetector,
+            corr_config: CorrespondenceConfig, X: np.ndarray, frames: Sequence[int]
+            ) -> list[tuple[int, np.ndarray]]:
+    """The marker from ``X`` over ``frames`` in their order: where it was found."""
+    out: list[tuple[int, np.ndarray]] = []
     last = X
-    for f in reversed(list(earlier_frames)):
+    for f in frames:
         dets = detector.detect_windows(
             recording.images(f), [cam.project(last[None]) for cam in rig.cameras],
             detector.expected_radius_px(0) * FOLLOW_WINDOW_RADII)
@@ -109,4 +125,4 @@ def recent_measurements(recording: Recording, rig: Rig, detector: MarkerDetector
         if dist[j] < FOLLOW_STEP_DIAMETERS * recording.markers.diameter_mm:
             last = corr.points_world[j]
             out.append((f, last))
-    return sorted(out, key=lambda t: t[0])
+    return out

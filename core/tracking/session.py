@@ -603,23 +603,54 @@ class TrackingSession:
     # ------------------------------------------------------------------ landmarks live
 
     def add_landmark_from_pixel(self, camera: int, pixel_xy: np.ndarray | tuple[float, float],
-                                *, source: LandmarkSource = "user") -> int:
-        """Add the marker near a pixel of one camera view (current frame) as a landmark.
+                                *, frame: int | None = None,
+                                source: LandmarkSource = "user") -> int:
+        """Add the marker near a pixel of one camera view as a landmark.
 
         The marker near the pixel is found, matched in the other views, reconstructed, checked
-        to lie inside the patch, and given a reference from the recent frames.
+        to lie inside the patch, and given a reference from the frames around it.
+
+        Parameters
+        ----------
+        camera : int
+        pixel_xy : (2,) float64, px
+        frame : int, optional
+            The frame whose image was clicked; default the current one. An earlier frame
+            (a live run tracks on while its image is shown and clicked) must be tracked and
+            its images kept (a live run keeps its recent frames); the marker is found there
+            and followed on to the current frame.
 
         Raises
         ------
         TrackingError
             No marker near the pixel, a marker seen by one camera only, one that is a
-            landmark already, or one outside the modelled patch. Nothing changes then.
+            landmark already, one outside the modelled patch, or a frame not tracked or no
+            longer kept. Nothing changes then.
         """
         with self._lock:
             self._require_tracking()
-            X = marker_at_pixel(self.recording, self.rig, self.detector, self.corr_config,
-                                camera, pixel_xy, self.frame)
-            return self._add_point(X, self.frame, source)
+            k = self._clicked_frame(frame)
+            try:
+                X = marker_at_pixel(self.recording, self.rig, self.detector,
+                                    self.corr_config, camera, pixel_xy, k)
+                return self._add_point(X, k, source)
+            except IndexError as e:  # a live run let go of a frame meanwhile
+                raise TrackingError(f"{e}: click a newer image") from e
+
+    def _clicked_frame(self, frame: int | None) -> int:
+        """The frame a click was made on: a tracked frame whose images are kept."""
+        if frame is None:
+            return self.frame
+        k = int(frame)
+        if not self.first_tracked_frame <= k <= self.frame or self.history.at(k) is None:
+            raise TrackingError(f"frame {k} is not a tracked frame (frames "
+                                f"{self.first_tracked_frame}..{self.frame} are): click an "
+                                "image of a tracked frame")
+        try:
+            self.recording.images(k)
+        except IndexError as e:
+            raise TrackingError(f"{e}: click a newer image") from e
+        return k
 
     def add_landmark_from_point(self, point_mm: np.ndarray, *,
                                 source: LandmarkSource = "user") -> int:
@@ -631,8 +662,8 @@ class TrackingSession:
             return self._add_point(X, self.frame, source)
 
     def _add_point(self, X: np.ndarray, k: int, source: LandmarkSource) -> int:
-        # a marker that is a landmark already?
-        rec = self.history.last()
+        # a marker that is a landmark already (on the frame it was found on)?
+        rec = self.history.at(k) or self.history.last()
         if rec is not None and rec.landmark_id.size:
             current = np.isin(rec.landmark_id, self.landmarks.ids)
             dd = np.where(current, np.linalg.norm(rec.estimate - X, axis=1), np.inf)
@@ -640,11 +671,16 @@ class TrackingSession:
             if dd[near] < 0.5 * self.recording.markers.diameter_mm:
                 raise TrackingError(f"this marker is landmark {int(rec.landmark_id[near])} "
                                     "already")
-        earlier = [f for f, _, _ in self._loop.state_means if f < k]
+        tracked = [f for f, _, _ in self._loop.state_means]
+        earlier = [f for f in tracked if f < k]
         series = recent_measurements(self.recording, self.rig, self.detector,
                                      self.corr_config, X, k,
-                                     earlier[-self.config.join_after_frames:])
-        return self.join_landmark(series, source=source)
+                                     earlier[-self.config.join_after_frames:],
+                                     [f for f in tracked if k < f <= self.frame])
+        lid = self.join_landmark(series, source=source)
+        if k != self.frame:
+            self.messages[-1] += f", clicked on frame {k}"
+        return lid
 
     def join_landmark(self, series: list[tuple[int, np.ndarray]], *,
                       source: LandmarkSource) -> int:
@@ -688,12 +724,14 @@ class TrackingSession:
             self._remember()
 
     def replace_landmark(self, landmark_id: int, camera: int,
-                         pixel_xy: np.ndarray | tuple[float, float]) -> int:
-        """Replace a landmark by the marker at a pixel; nothing changes if that fails."""
+                         pixel_xy: np.ndarray | tuple[float, float], *,
+                         frame: int | None = None) -> int:
+        """Replace a landmark by the marker at a pixel (of ``frame``, as
+        :meth:`add_landmark_from_pixel`); nothing changes if that fails."""
         with self._lock:
             if landmark_id not in self.landmarks:
                 raise TrackingError(f"there is no landmark {landmark_id}")
-            new = self.add_landmark_from_pixel(camera, pixel_xy)
+            new = self.add_landmark_from_pixel(camera, pixel_xy, frame=frame)
             self.drop_landmark(landmark_id)
             return new
 

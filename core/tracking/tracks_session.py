@@ -441,7 +441,7 @@ class PointTrackSession(TrackingSession):
     # ------------------------------------------------------------------ no images
 
     def add_landmark_from_pixel(self, camera: int, pixel_xy: object, *,
-                                source: str = "user") -> int:
+                                frame: int | None = None, source: str = "user") -> int:
         raise TrackingError("point tracks have no images: their landmarks are the input's "
                             "points")
 

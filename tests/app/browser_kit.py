@@ -91,3 +91,13 @@ def click_world(page: Any, client: Any, eye: np.ndarray, target: np.ndarray,
     canvas = look_from(page, client, eye, target, up)
     sx, sy = screen_from_world(client.camera, target, canvas["width"], canvas["height"])
     page.mouse.click(canvas["x"] + sx, canvas["y"] + sy)
+
+
+def click_frustum_pixel(page: Any, client: Any, cam: Any, plane: Any, pixel: np.ndarray
+                        ) -> None:
+    """Look at a camera's frustum image (``plane``, drawn by the app) from just in front,
+    and click ``pixel`` of it."""
+    target = cam.R.T @ (plane.local_from_pixel(pixel[None])[0] - cam.t)
+    eye = cam.center_world + 0.55 * plane.depth_mm * cam.R[2]
+    eye = eye + (target - (cam.R.T @ (np.array([0.0, 0.0, plane.depth_mm]) - cam.t)))
+    click_world(page, client, eye, target, -cam.R[1])

@@ -1,6 +1,7 @@
 """The live app in a real browser (Playwright, Debian's Chromium): the status line, the live
-figures, the three camera images (the stopped one with its banner), and "End the run",
-clicked in the browser, ending the run. Times are printed, never asserted; a screenshot
+figures, the three camera images (the stopped one with its banner), a click on a camera's
+image in the 3D view (read as a pixel of the frame shown), and "End the run", clicked in the
+browser, ending the run. Times are printed, never asserted; a screenshot
 goes to ``tests/app/screenshots/``."""
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from core.live import LiveFrame
 from tests.app.browser_kit import (
     NEEDS_CHROMIUM,
     chromium,
+    click_frustum_pixel,
     shot,
     wait_for_text,
     wait_until,
@@ -70,6 +72,16 @@ def test_the_browser_shows_the_live_run_and_ends_it() -> None:
             assert live_img.mean() > 3 * stopped_img.mean() > 0
             shot(page, "live_app_cameras")
             page.get_by_role("tab", name="Controls").click()
+            # camera 0's frame-0 image on its frustum, clicked in the 3D view
+            client = next(iter(app.server.get_clients().values()))
+            pixel = np.array([321.0, 200.0])
+            click_frustum_pixel(page, client, rec.cameras[0], app.rig.planes[0], pixel)
+            wait_for_text(page, "clicked cam0, pixel (321")
+            assert app.controls_md.content.endswith(", frame 0")
+            u, v = (float(x) for x in app.controls_md.content.split("(")[1].split(")")[0]
+                    .split(","))
+            assert abs(u - pixel[0]) < 3 and abs(v - pixel[1]) < 3  # a click lands on a px
+            shot(page, "live_app_clicked")
             t1 = time.perf_counter()
             page.get_by_role("button", name="End the run").click()
             wait_until(runner._stop.is_set, what="the run to be told to end")

@@ -20,7 +20,13 @@ import pytest
 from app.server import App
 from app.viewer.overlay import project_points
 from core.tracking.config import TrackingConfig
-from tests.app.browser_kit import NEEDS_CHROMIUM, chromium, click_world, shot, wait_until
+from tests.app.browser_kit import (
+    NEEDS_CHROMIUM,
+    chromium,
+    click_frustum_pixel,
+    shot,
+    wait_until,
+)
 
 VIEWPORT = {"width": 1400, "height": 900}
 # A short initialization (20 frames, prior parameters, no carrier): the controls are under
@@ -130,11 +136,8 @@ def _click_image_pixel(app: App, page: Any, camera: int, pixel: np.ndarray) -> N
     """Look at ``camera``'s frustum image from just in front, click ``pixel`` of it."""
     assert app.server is not None and app.view is not None and app.recording is not None
     client = next(iter(app.server.get_clients().values()))
-    cam, plane = app.recording.cameras[camera], app.view.planes[camera]
-    target = cam.R.T @ (plane.local_from_pixel(pixel[None])[0] - cam.t)
-    eye = cam.center_world + 0.55 * plane.depth_mm * cam.R[2]
-    eye = eye + (target - (cam.R.T @ (np.array([0.0, 0.0, plane.depth_mm]) - cam.t)))
-    click_world(page, client, eye, target, -cam.R[1])
+    click_frustum_pixel(page, client, app.recording.cameras[camera], app.view.planes[camera],
+                        pixel)
 
 
 def test_drop_a_landmark_and_add_it_back_by_clicking_its_marker(

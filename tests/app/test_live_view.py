@@ -3,8 +3,10 @@ projected into them (a banner where a camera stopped), and the end-of-run button
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -124,7 +126,6 @@ def test_the_page_shows_the_run() -> None:
 def test_a_refresh_part_waits_for_the_trackers_idle_time() -> None:
     """A part of a refresh begins right after a publication, not while a frame may be
     tracked: long after the last publication it waits for the next one."""
-    import threading
 
     from app import live_view
 
@@ -155,12 +156,24 @@ def test_a_refresh_part_waits_for_the_trackers_idle_time() -> None:
         rec.close()
 
 
-def test_occlusions_and_a_dropped_landmark_on_a_live_run() -> None:
+def _ray_to(cam: Any, plane: Any, pixel: np.ndarray) -> SimpleNamespace:
+    """A click event whose ray from the camera's centre hits ``pixel`` of its drawn image."""
+    world = cam.R.T @ (plane.local_from_pixel(pixel[None])[0] - cam.t)
+    return SimpleNamespace(ray_origin=tuple(cam.center_world),
+                           ray_direction=tuple(world - cam.center_world), client=None)
+
+
+def test_occlusions_and_landmarks_on_a_live_run() -> None:
     """The Controls tab on a live run: the next frames occluded (every camera: the stream
     says ``occluded`` and no point is measured; then one camera: tracking goes on with the
-    other two), a landmark dropped (gone from the next frames); a wrong count or a control
-    used before the initialization is refused in a line beside the controls."""
+    other two), a landmark dropped (gone from the next frames), and the same marker added
+    again by a click on its image on a camera's frustum in the 3D view (found on the frame
+    shown there while the run tracked on, then measured on every frame); a wrong count, a
+    click on no marker, on a frame no longer kept, or a control used before the
+    initialization is refused in a line beside the controls."""
     from app.live_view import EVERY_CAMERA
+    from app.viewer.overlay import project_points
+    from app.viewer.tracking_panel import CLICK_ADD, CLICK_READ
     from tests.live.test_runner import Sink, _quick_runner
 
     rec = load_recording(SAMPLE)
@@ -169,6 +182,9 @@ def test_occlusions_and_a_dropped_landmark_on_a_live_run() -> None:
     live = LiveRecording(rec.cameras, rec.fps, frames, markers=rec.markers)
     told: dict[str, str] = {}
     dropped: list[int] = []
+    marker: list[int] = []  # the dropped landmark's marker (the truth's index)
+    rec_truth = rec.ground_truth.positions
+    added_at: list[int] = []  # the session's frame when the click's landmark was added
 
     class Controls(Sink):  # presses the controls as the run reaches a frame
         def publish(self, frame: LiveFrame) -> None:
@@ -188,9 +204,36 @@ def test_occlusions_and_a_dropped_landmark_on_a_live_run() -> None:
                 app.drop_which.options = [str(int(i)) for i in frame.landmark_ids]
                 app.drop_which.value = app.drop_which.options[3]
                 dropped.append(int(app.drop_which.value))
+                j = int(np.flatnonzero(frame.landmark_ids == dropped[0])[0])
+                truth = rec.ground_truth.positions[frame.frame]
+                marker.append(int(np.nanargmin(np.linalg.norm(truth - frame.positions_mm[j],
+                                                              axis=1))))
                 app._drop()
                 told["drop"] = app.controls_md.content
+            elif frame.frame == 90:
+                app.publish(frame)
+                app._refresh()  # the frusta show frame 90; the clicks come while it tracks on
+                clicker.start()
 
+    def click() -> None:  # a person, a few frames later
+        session = runner.session
+        while session.frame < 94 and not runner._stop.is_set():
+            time.sleep(0.002)
+        cam, plane = rec.cameras[0], app.rig.planes[0]
+        pixel = project_points(cam, rec_truth[90][marker[0]][None])[0]
+        app._on_frustum_click(0, _ray_to(cam, plane, pixel))
+        told["read"] = app.controls_md.content
+        app.click_mode.value = CLICK_ADD
+        app._on_frustum_click(0, _ray_to(cam, plane, np.array([3.0, 3.0])))
+        told["nothing"] = app.controls_md.content
+        app.on_pixel(0, pixel, 2)
+        told["gone"] = app.controls_md.content
+        app._on_frustum_click(0, _ray_to(cam, plane, pixel))
+        told["add"] = app.controls_md.content
+        added_at.append(session.frame)
+        app.click_mode.value = CLICK_READ
+
+    clicker = threading.Thread(target=click)
     sink = Controls()
     runner = _quick_runner(live, ReplaySource(rec, speed=4.0, stop=frames), rec, sink,
                            RunnerConfig(max_queue=None))
@@ -201,6 +244,7 @@ def test_occlusions_and_a_dropped_landmark_on_a_live_run() -> None:
         runner.start()
         assert runner.wait(240.0)
         runner.finish()
+        clicker.join(10.0)
     finally:
         app.close()
         rec.close()
@@ -216,3 +260,21 @@ def test_occlusions_and_a_dropped_landmark_on_a_live_run() -> None:
     assert told["drop"] == f"landmark {dropped[0]} dropped"
     assert dropped[0] in by_frame[80].landmark_ids
     assert all(dropped[0] not in by_frame[k].landmark_ids for k in range(81, frames))
+    assert told["read"].startswith("clicked cam0, pixel (") and told["read"].endswith(
+        ", frame 90")
+    assert told["nothing"].startswith("no marker near pixel (3, 3) in camera cam0 at frame 90")
+    assert told["gone"].startswith("frame 2 is no longer kept") or \
+        told["gone"].startswith("frame 2 is not a tracked frame"), told["gone"]
+    added = told["add"]
+    assert added.startswith("landmark ") and added.endswith(", frame 90)"), added
+    new = int(added.split()[1])
+    assert new > dropped[0]
+    assert added_at[0] >= 94  # the run had tracked on past the frame shown
+    later = [by_frame[k] for k in range(added_at[0] + 1, frames) if k in by_frame]
+    assert later and all(new in f.landmark_ids for f in later)
+    for f in later[-5:]:  # measured, on the marker that was dropped, as well as the others
+        j = int(np.flatnonzero(f.landmark_ids == new)[0])
+        assert f.valid[j]
+        d = np.linalg.norm(f.positions_mm[:, None] - rec_truth[f.frame][None], axis=2)
+        assert np.nanargmin(d[j]) == marker[0]
+        assert np.nanmin(d[j]) <= 1.5 * np.median(np.nanmin(d, axis=1))

@@ -297,3 +297,48 @@ def test_occlude_next_withholds_the_frames_ahead_only(short_recording: Recording
         s.step()
     with pytest.raises(TrackingError, match="no next frames"):
         s.occlude_next(1)
+
+
+def test_a_click_on_an_earlier_frames_image_adds_that_marker(
+        short_recording: Recording, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A live run tracks on while an image is shown and clicked: the marker is found on the
+    frame clicked and followed from there back and on to the current frame."""
+    from core.tracking import session as session_module
+
+    s = _fresh(short_recording, 12)
+    lm, cam = 5, s.rig.cameras[0]
+    shown = s.frame - 6
+    rec = s.history.at(shown)
+    assert rec is not None
+    pixel = cam.project(rec.estimate[int(np.flatnonzero(rec.landmark_id == lm)[0])][None])[0]
+    picked: list[int] = []
+    series: list[list[int]] = []
+    at_pixel, measurements = session_module.marker_at_pixel, session_module.recent_measurements
+
+    def spy_pick(*args: object) -> np.ndarray:
+        picked.append(int(args[-1]))  # type: ignore[call-overload]
+        return at_pixel(*args)  # type: ignore[arg-type]
+
+    def spy_follow(*args: object) -> list[tuple[int, np.ndarray]]:
+        out = measurements(*args)  # type: ignore[arg-type]
+        series.append([f for f, _ in out])
+        return out
+
+    monkeypatch.setattr(session_module, "marker_at_pixel", spy_pick)
+    monkeypatch.setattr(session_module, "recent_measurements", spy_follow)
+    s.drop_landmark(lm)
+    with pytest.raises(TrackingError, match="not a tracked frame"):
+        s.add_landmark_from_pixel(0, pixel, frame=s.frame + 1)
+    with pytest.raises(TrackingError, match="not a tracked frame"):
+        s.add_landmark_from_pixel(0, pixel, frame=s.first_tracked_frame - 1)
+    new = s.add_landmark_from_pixel(0, pixel, frame=shown)
+    assert picked == [shown]
+    # measured on the frame clicked, the frames before it and every frame tracked since
+    assert set(range(shown - 3, s.frame + 1)) <= set(series[0])
+    assert s.messages[-1] == f"landmark {new} joined (user) at frame {s.frame}, clicked on " \
+                             f"frame {shown}"
+    res = s.step()
+    j = int(np.flatnonzero(res.record.landmark_id == new)[0])
+    assert np.isfinite(res.record.measurement[j]).all()
+    # the same marker as the dropped landmark: its reference is the old one's
+    np.testing.assert_allclose(s.history.references[new], s.history.references[lm], atol=0.3)
