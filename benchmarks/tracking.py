@@ -14,14 +14,18 @@ noise, time), then physics-based tracking with an 80-frame total occlusion, and
   motion, ``TrackingConfig(load="latent")``; the ECG gives its phase); ``--load both``: the
   pressure-driven run, and beside it (``"latent"``) the run without pressure, in the same
   process. The ARX(9) baseline keeps the recording's pressure.
+- with ``--init-frames A:B``: both loads identified on frames A..B-1 (default: each its own
+  first beats). A respiration is found only in a window of two breaths or more (``breathing``:
+  ``--init-frames 0:250 --occlude 260:340``).
 
 Usage::
 
     python benchmarks/tracking.py [--scenarios standard,hard,...] [--occlude 100:180]
                                   [--ablation] [--load pressure|latent|both]
-                                  [--out results.json]
+                                  [--init-frames A:B] [--seed N] [--out results.json]
 
-Scenarios other than the bundled sample are generated (seed 0) into a temporary folder.
+Scenarios other than the bundled sample are generated (seed 0, or ``--seed``) into a
+temporary folder.
 """
 
 from __future__ import annotations
@@ -100,30 +104,43 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--load", choices=("pressure", "latent", "both"), default="pressure",
                     help="the load driving the model: the measured pressure, the latent load "
                          "(no pressure), or both runs side by side")
+    ap.add_argument("--init-frames", default=None, metavar="A:B",
+                    help="the initialization window of both loads, frames A..B-1 (default: "
+                         "each load's own first beats)")
+    ap.add_argument("--seed", type=int, default=0, help="the synthetic scenarios' seed")
     ap.add_argument("--out", help="also write the JSON to this file")
     args = ap.parse_args(argv)
     occl = FrameRange.parse(args.occlude)
-    out: dict[str, Any] = {"occlusion": str(occl), "scenarios": {}}
+    window = None
+    if args.init_frames is not None:
+        w = FrameRange.parse(args.init_frames)
+        if w.stop > occl.start:
+            ap.error(f"--init-frames {args.init_frames} overlaps the occlusion {args.occlude}")
+        window = (w.start, w.stop)
+    out: dict[str, Any] = {"occlusion": str(occl), "init_frames": args.init_frames,
+                           "seed": args.seed, "scenarios": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.scenarios.split(","):
             t0 = time.perf_counter()
             if name == "sample":
                 path = SAMPLE
             else:
-                path = write_scenario(Path(tmp) / name, name, seed=0)
+                path = write_scenario(Path(tmp) / name, name, seed=args.seed)
             synth_s = time.perf_counter() - t0
             if args.load == "latent":
-                row = run_one(path, occl, TrackingConfig(load="latent"))
+                row = run_one(path, occl, TrackingConfig(load="latent", init_frames=window))
             else:
-                row = run_one(path, occl, TrackingConfig(load="pressure"))
+                row = run_one(path, occl, TrackingConfig(load="pressure", init_frames=window))
                 if args.load == "both":
-                    row["latent"] = run_one(path, occl, TrackingConfig(load="latent"))
+                    row["latent"] = run_one(path, occl, TrackingConfig(load="latent",
+                                                                       init_frames=window))
             row["synth_s"] = round(synth_s, 2)
             if args.ablation:
                 row["paper_model_only"] = run_one(
-                    path, occl, TrackingConfig(carrier_motion=False, pressure_hold="end"))
-                row["pressure_at_step_end"] = run_one(path, occl,
-                                                      TrackingConfig(pressure_hold="end"))
+                    path, occl, TrackingConfig(carrier_motion=False, pressure_hold="end",
+                                               init_frames=window))
+                row["pressure_at_step_end"] = run_one(
+                    path, occl, TrackingConfig(pressure_hold="end", init_frames=window))
             out["scenarios"][name] = row
             print(f"{name}: bridging {row['occlusion_bridging_mean_mm']:.3f} mm, "
                   f"{row['time_per_frame_ms']['total']['median']:.2f} ms/frame",

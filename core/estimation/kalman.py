@@ -216,6 +216,9 @@ class KalmanFilter:
             self._x, self._P = reduction.reduce_state(x0_arr, P0_arr)
         self.n = self._A.shape[0]
         self.A = self._A
+        # the mean's transition: the covariance's (``_A``) unless a subclass moves it alone
+        # (:meth:`core.estimation.varying.VaryingKalmanFilter.set_transition`)
+        self._A_mean = self._A
         self._set_noise_matrices(process_cov, measurement_cov, state_noise_mm2)
         # landmarks
         self._ids: list[int] = []
@@ -458,10 +461,14 @@ class KalmanFilter:
         entry = self._gains.current
         if entry is not None:
             # steady state: x⁻ = A x + B u, P⁻ stored
-            self._x = self._A @ self._x + Bu
+            self._x = self._A_mean @ self._x + Bu
             self._P = entry.P_prior
-        else:
+        elif self._A_mean is self._A:
             self._x, self._P = predict_core(self._x, self._P, self._A, Bu, self.Q)
+        else:
+            x = self._x
+            _, self._P = predict_core(x, self._P, self._A, None, self.Q)
+            self._x = self._A_mean @ x + Bu
         self._phase = "prior"
         self._x_prior, self._P_prior = self._x, self._P
         return self.landmark_means()
@@ -655,9 +662,8 @@ class KalmanFilter:
         means, covs = [], []
         for i in range(k):
             if known is None:
-                x, P = predict_core(x, P, self._A, self._B @ u_arr[i], self.Q)
-            else:
-                x = self._A @ x + self._B @ u_arr[i]
+                _, P = predict_core(x, P, self._A, None, self.Q)
+            x = self._A_mean @ x + self._B @ u_arr[i]
             if project:
                 means.append((self._H.reshape(-1, self.n) @ x).reshape(-1, 3))
                 if known is None:

@@ -37,9 +37,13 @@ coupling ``b c^T M`` (in the reduced coordinates ``W^T b c^T M``, a rank-one blo
 :meth:`LatentSystem.reduced_transition` rebuilds the reduced transition from them in
 microseconds, and :class:`~core.estimation.varying.VaryingKalmanFilter` propagates the
 covariance with it (the time-varying Riccati recursion: the reduced model is small, ~40
-states). :class:`LatentLoadTracker` re-sets the transition only when a rate moved by more
-than ``min_relative_change`` (default 2e-4, a phase error of 0.01 rad per 10 beats), so
-between changes the stored steady-state gains still serve.
+states). :class:`LatentLoadTracker` re-sets the mean's transition when a rate moved by more
+than ``min_relative_change`` (default 2e-4, a phase error of 0.01 rad per 10 beats), and the
+covariance's only when it moved by more than :data:`COVARIANCE_RATE_CHANGE` (3 %) from the
+rate the covariance runs at: the gains hardly change with the rate, and each change of the
+covariance's transition drops the stored steady-state gains (the rate moves by 2e-4 on two
+frames in three: the full recursion ran on nearly every frame). The latent filter's
+steady-state tolerance is :data:`LATENT_CONVERGENCE_TOL`.
 """
 
 from __future__ import annotations
@@ -51,6 +55,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from core.errors import EstimationError, TrackingError
 from core.estimation import ReducedModel
+from core.estimation.kalman import FilterConfig
 from core.estimation.quasi_periodic import QuasiPeriodicLoad, RateTracker
 from core.estimation.varying import VaryingKalmanFilter
 from core.model.carrier import PressureResponses, affine_basis
@@ -58,6 +63,8 @@ from core.model.state_space import HeartModel
 from core.tracking.system import TrackingSystem
 
 __all__ = [
+    "COVARIANCE_RATE_CHANGE",
+    "LATENT_CONVERGENCE_TOL",
     "LatentLoadTracker",
     "LatentStateSpace",
     "LatentSystem",
@@ -66,6 +73,14 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+COVARIANCE_RATE_CHANGE = 3e-2
+"""A rate change (relative) below which the filter's covariance keeps its transition (and
+its stored gains); the mean always follows the rate (see :class:`LatentLoadTracker`)."""
+LATENT_CONVERGENCE_TOL = 1e-6
+"""The latent filter's steady-state tolerance (relative change of the covariance per frame;
+the pressure-driven filter's is 1e-10): its oscillators are undamped, so its covariance
+converges slowly, by 1e-8 to 3e-9 a frame, and would never reach 1e-10 between two changes."""
 
 
 def _coupling(load: QuasiPeriodicLoad, rates_hz: ArrayLike | None, hold: str
@@ -351,7 +366,8 @@ class LatentSystem:
         return VaryingKalmanFilter(
             self.A, self.B, self.process_cov(pressure_noise_kpa2, affine_noise_mm2),
             measurement_cov_mm2, x0, P0, state_noise_mask=self.displacement_mask(),
-            state_noise_mm2=state_noise_mm2, reduction=self.reduction)
+            state_noise_mm2=state_noise_mm2, reduction=self.reduction,
+            config=FilterConfig(convergence_tol=LATENT_CONVERGENCE_TOL))
 
 
 def augment_system(system: TrackingSystem, load: QuasiPeriodicLoad, *, hold: str = "mean",
@@ -433,25 +449,34 @@ class LatentLoadTracker:
 
     def __init__(self, latent: LatentSystem | LatentStateSpace,
                  rates_hz: ArrayLike | None = None, *, gain: float = 0.04,
-                 min_relative_change: float = 2e-4) -> None:
+                 min_relative_change: float = 2e-4,
+                 covariance_relative_change: float = COVARIANCE_RATE_CHANGE) -> None:
         self.latent = latent
         self.rates = RateTracker(latent.load, gain=gain)
         if rates_hz is not None:
             self.rates.rates_hz = np.asarray(rates_hz, np.float64).copy()
         self.min_relative_change = float(min_relative_change)
+        self.covariance_relative_change = float(covariance_relative_change)
         self._applied = np.full_like(self.rates.rates_hz, np.nan)
+        self._applied_cov = np.full_like(self.rates.rates_hz, np.nan)
 
     @property
     def rates_hz(self) -> FloatArray:
         return self.rates.rates_hz.copy()
 
     def apply(self, kf: VaryingKalmanFilter, *, force: bool = False) -> bool:
-        """Give the filter the transition at the current rates if they moved enough."""
+        """Give the filter the transition at the current rates if they moved enough: the
+        mean's beyond ``min_relative_change``, the covariance's (and with it the stored
+        gains) only beyond ``covariance_relative_change``."""
         r = self.rates.rates_hz
         if not force and np.all(np.abs(r - self._applied) <= self.min_relative_change * r):
             return False
-        kf.set_transition(self.latent.reduced_transition(r))
+        cov = force or not np.all(np.abs(r - self._applied_cov)
+                                  <= self.covariance_relative_change * r)
+        kf.set_transition(self.latent.reduced_transition(r), covariance=bool(cov))
         self._applied = r.copy()
+        if cov:
+            self._applied_cov = r.copy()
         return True
 
     def after_update(self, kf: VaryingKalmanFilter) -> FloatArray:

@@ -161,9 +161,16 @@ def test_tracker_sets_the_transition_only_when_the_rate_moved() -> None:
     tr = LatentLoadTracker(lat, [1.2])
     assert tr.apply(kf)
     assert not tr.apply(kf)
+    first = lat.transition([1.2])
+    # a small move: the mean follows it, the covariance keeps its transition
     tr.rates.rates_hz[0] = 1.2 * (1 + 1e-3)
     assert tr.apply(kf)
-    assert np.allclose(kf.A, lat.transition(tr.rates_hz))
+    assert np.allclose(kf.mean_transition, lat.transition(tr.rates_hz))
+    assert np.allclose(kf.A, first) and not np.allclose(kf.A, kf.mean_transition)
+    # beyond covariance_relative_change (from the covariance's rate): both
+    tr.rates.rates_hz[0] = 1.2 * (1 + 1.5 * tr.covariance_relative_change)
+    assert tr.apply(kf)
+    assert np.allclose(kf.A, lat.transition(tr.rates_hz)) and kf.A is kf.mean_transition
     # the ECG's phase: the fundamental turns to it, harmonic h turns h times as far
     kf.reset(np.concatenate([[0.0], load.states_from_coefficients(
         [np.array([[1.0, 0.0], [0.5, 0.0], [0.2, 0.0]])], [0.0])]), np.eye(lat.n_states))
@@ -171,6 +178,41 @@ def test_tracker_sets_the_transition_only_when_the_rate_moved() -> None:
     assert np.isclose(delta, 0.4)
     z = load.phasors(kf.x[lat.load_slice])
     assert np.allclose(np.angle(z), [0.4, 0.8, 1.2])
+
+
+def test_a_mean_only_transition_keeps_the_stored_gains() -> None:
+    """``set_transition(covariance=False)``: the mean is predicted with the new transition,
+    the covariance recursion and the stored steady state go on as before (bit for bit)."""
+    load = _load()
+    A, B = np.eye(1) * 0.5, np.ones((1, 1))
+    lat = LatentStateSpace.build(A, B, load)
+    rows = {0: np.ones((3, lat.n_states)) * 0.1}
+
+    def make() -> VaryingKalmanFilter:
+        return VaryingKalmanFilter(lat.A, lat.B, lat.process_cov(np.zeros((1, 1))), 0.01,
+                                   np.zeros(lat.n_states), np.eye(lat.n_states),
+                                   landmark_rows=rows)
+
+    kf, ref = make(), make()
+    y = np.array([[0.3, -0.2, 0.1]])
+    for _ in range(400):  # to a stored steady state
+        for f in (kf, ref):
+            f.predict(lat.inputs())
+            f.update(y, [0])
+    assert kf.used_cached_gain
+    A_new = lat.transition([1.2 * 1.01])
+    x0 = kf.x.copy()
+    kf.set_transition(A_new, covariance=False)
+    kf.predict(lat.inputs())
+    ref.predict(lat.inputs())
+    np.testing.assert_allclose(kf.x, A_new @ x0 + lat.B @ lat.inputs())
+    assert np.array_equal(kf.P, ref.P)  # the covariance's own transition
+    kf.update(y, [0])
+    assert kf.used_cached_gain  # still on the stored gains
+    kf.set_transition(A_new)  # the covariance too: the stored gains go
+    kf.predict(lat.inputs())
+    kf.update(y, [0])
+    assert not kf.used_cached_gain
 
 
 # --------------------------------------------------------------------------------------
