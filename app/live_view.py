@@ -386,12 +386,18 @@ class LiveApp:
         """What the "Camera click" control says a click on ``pixel`` of ``camera``'s image
         of ``frame`` does; the outcome beside the controls and to the clicking browser."""
         from app.viewer.scene import notify
-        from app.viewer.tracking_panel import CLICK_ADD, CLICK_READ
+        from app.viewer.tracking_panel import CLICK_ADD, CLICK_READ, CLICK_REPLACE
 
         cam = self.cameras[camera]
         where = (f"{cam.name}, pixel ({pixel[0]:.1f}, {pixel[1]:.1f})"
                  + ("" if frame is None else f", frame {frame}"))
         mode = str(self.click_mode.value)
+        if mode not in (CLICK_READ, CLICK_ADD, CLICK_REPLACE):  # a browser sent another
+            self.click_mode.value = CLICK_READ
+            self.controls_md.content = (f"camera click: {mode[:40]!r} is not one of "
+                                        f"{CLICK_READ!r}, {CLICK_ADD!r}, {CLICK_REPLACE!r}")
+            notify(self.server, client, "Refused", self.controls_md.content, error=True)
+            return
         if mode == CLICK_READ:
             self.controls_md.content = f"clicked {where}"
             notify(self.server, client, "Clicked", where, seconds=4.0)

@@ -278,3 +278,44 @@ def test_occlusions_and_landmarks_on_a_live_run() -> None:
         d = np.linalg.norm(f.positions_mm[:, None] - rec_truth[f.frame][None], axis=2)
         assert np.nanargmin(d[j]) == marker[0]
         assert np.nanmin(d[j]) <= 1.5 * np.median(np.nanmin(d, axis=1))
+
+
+def test_the_view_moves_between_the_rig_and_the_patch_and_a_bad_click_mode_is_refused(
+        ) -> None:
+    """"Camera: Whole rig / Patch" moves the clicking browser's camera (the overview, or
+    close to the newest frame's landmarks); a click mode a browser made up is refused and
+    the mode goes back to reading the pixel."""
+    import contextlib
+
+    from app.live_view import PATCH, WHOLE_RIG
+    from app.viewer.geometry import close_view
+    from app.viewer.scene import VIEW_FOV_RAD
+    from app.viewer.tracking_panel import CLICK_READ
+
+    rec = load_recording(SAMPLE, check_frames=False)
+    app = LiveApp("127.0.0.1", 0, rec.cameras)
+    try:
+        client = SimpleNamespace(camera=SimpleNamespace(), atomic=contextlib.nullcontext,
+                                 add_notification=lambda *a, **k: None)
+        app._move_view(PATCH, client)  # no frame yet: the overview
+        np.testing.assert_allclose(client.camera.position, app.view.position)
+        pts = rec.ground_truth.positions[0]
+        n = pts.shape[0]
+        app.publish(LiveFrame(0, time.time(), np.arange(n), pts, np.ones(n),
+                              np.ones(n, bool), None, 0, "tracking", (True, True, True)))
+        app._move_view(PATCH, client)
+        position, look_at = close_view(app.view, pts, fov_rad=VIEW_FOV_RAD)
+        np.testing.assert_allclose(client.camera.position, position)
+        np.testing.assert_allclose(client.camera.look_at, look_at)
+        assert np.linalg.norm(position - look_at) < np.linalg.norm(
+            app.view.position - app.view.look_at)  # closer than the whole rig
+        app._move_view(WHOLE_RIG, client)
+        np.testing.assert_allclose(client.camera.position, app.view.position)
+        np.testing.assert_allclose(client.camera.up_direction, app.view.up)
+        app.click_mode.value = "deletes everything"
+        app.on_pixel(0, np.array([10.0, 10.0]), 0, client)
+        assert app.click_mode.value == CLICK_READ
+        assert app.controls_md.content.startswith("camera click: 'deletes everything' is not")
+    finally:
+        app.close()
+        rec.close()
