@@ -243,6 +243,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
             where = getattr(s, "url", None) or (f"OpenIGTLink on {args.igtl_host}:"
                                                 f"{getattr(s, 'port', args.igtl_port)}")
             print(f"live: serving {where}", file=sys.stderr, flush=True)
+        _compile_first(len(cameras))
         interrupted = False
         runner.start()
         try:
@@ -272,6 +273,27 @@ def _cmd_live(args: argparse.Namespace) -> int:
             _write_out(staged_out, est, runner, summary)
         print(json.dumps({k: v for k, v in summary.items() if k != "notices"}))
     return 0 if runner.error is None else EXIT_RUN_FAILED
+
+
+COMPILE_NOTICE_S = 1.0
+"""After this long compiling the kernels, the run says why it has not started yet."""
+
+
+def _compile_first(n_cameras: int) -> None:
+    """Compile the tracker's kernels before the cameras start. The first run on a machine
+    compiles them for about half a minute; inside the initialization that held the first
+    frames back so long that a 48 s replay was never caught up (every frame 42 s late)."""
+    from core.tracking import warm_up
+
+    told = threading.Timer(COMPILE_NOTICE_S, lambda: print(
+        "live: compiling the tracker's kernels (the first run on a machine: about half a "
+        "minute); the cameras start after", file=sys.stderr, flush=True))
+    told.daemon = True
+    told.start()
+    try:
+        warm_up(n_cameras)
+    finally:
+        told.cancel()
 
 
 def _write_out(staged: Any, est: Any, runner: Any, summary: dict[str, Any]) -> None:

@@ -117,6 +117,32 @@ def test_a_run_that_ends_before_the_initialization(capsys: pytest.CaptureFixture
     assert not out.exists() and not (tmp_path / "rec").exists()  # nothing written
 
 
+def test_the_kernels_are_compiled_before_the_cameras_start(
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """The first run on a machine compiles for about half a minute: before the sources
+    start (not inside the initialization, holding the first frames back), saying so when
+    it takes a while."""
+    import core.tracking
+    from app import cli_live
+    from core.data.live_sources import ReplaySource
+
+    order: list[str] = []
+
+    def slow_warm_up(n_cameras: int) -> None:
+        order.append(f"warm_up({n_cameras})")
+        time.sleep(cli_live.COMPILE_NOTICE_S + 0.5)
+
+    start = ReplaySource.start
+    monkeypatch.setattr(core.tracking, "warm_up", slow_warm_up)
+    monkeypatch.setattr(ReplaySource, "start",
+                        lambda self, *a: (order.append("cameras"), start(self, *a))[1])
+    code, err = run_cli(["--replay", str(SAMPLE), "--no-app", "--duration", "1", "--speed",
+                         "10"], capsys)
+    assert code == 2  # the replay ends before the initialization: beside the point here
+    assert order == ["warm_up(3)", "cameras"]
+    assert any(e.startswith("live: compiling the tracker's kernels") for e in err), err
+
+
 @pytest.mark.slow
 def test_sigterm_ends_the_run_and_writes_its_outputs(capsys: pytest.CaptureFixture[str],
                                                      tmp_path: Path) -> None:
