@@ -46,6 +46,7 @@ single_threaded_blas()
 
 from core.data import load_recording  # noqa: E402
 from core.data.synth import write_scenario  # noqa: E402
+from core.errors import HeartTrackerError  # noqa: E402
 from core.experiments.tracking_run import run_recording  # noqa: E402
 from core.tracking.config import TrackingConfig  # noqa: E402
 from core.tracking.occlusion import FrameRange  # noqa: E402
@@ -110,10 +111,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="the synthetic scenarios' seed")
     ap.add_argument("--out", help="also write the JSON to this file")
     args = ap.parse_args(argv)
-    occl = FrameRange.parse(args.occlude)
+    try:
+        occl = FrameRange.parse(args.occlude)
+        w = None if args.init_frames is None else FrameRange.parse(args.init_frames)
+    except HeartTrackerError as e:
+        ap.error(str(e))
     window = None
-    if args.init_frames is not None:
-        w = FrameRange.parse(args.init_frames)
+    if w is not None:
         if w.stop > occl.start:
             ap.error(f"--init-frames {args.init_frames} overlaps the occlusion {args.occlude}")
         window = (w.start, w.stop)

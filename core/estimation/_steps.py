@@ -64,10 +64,15 @@ def predict_core(
 ) -> tuple[FloatArray, FloatArray]:
     # x⁻ = A x + B u
     x_prior = A @ x if Bu is None else A @ x + Bu
+    return x_prior, predict_cov_core(P, A, Q)
+
+
+def predict_cov_core(P: FloatArray, A: FloatArray, Q: FloatArray) -> FloatArray:
+    """The covariance's time update alone (a mean predicted with another transition)."""
     # P⁻ = A P Aᵀ + Q
     P_prior = (A @ P) @ A.T
     P_prior += Q
-    return x_prior, 0.5 * (P_prior + P_prior.T)
+    return 0.5 * (P_prior + P_prior.T)
 
 
 def update_core(

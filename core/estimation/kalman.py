@@ -52,6 +52,7 @@ from core.estimation._steps import (
     as_input_matrix,
     predict,
     predict_core,
+    predict_cov_core,
     update,
     update_core,
     update_core_information,
@@ -466,9 +467,8 @@ class KalmanFilter:
         elif self._A_mean is self._A:
             self._x, self._P = predict_core(self._x, self._P, self._A, Bu, self.Q)
         else:
-            x = self._x
-            _, self._P = predict_core(x, self._P, self._A, None, self.Q)
-            self._x = self._A_mean @ x + Bu
+            self._P = predict_cov_core(self._P, self._A, self.Q)
+            self._x = self._A_mean @ self._x + Bu
         self._phase = "prior"
         self._x_prior, self._P_prior = self._x, self._P
         return self.landmark_means()
@@ -662,7 +662,7 @@ class KalmanFilter:
         means, covs = [], []
         for i in range(k):
             if known is None:
-                _, P = predict_core(x, P, self._A, None, self.Q)
+                P = predict_cov_core(P, self._A, self.Q)
             x = self._A_mean @ x + self._B @ u_arr[i]
             if project:
                 means.append((self._H.reshape(-1, self.n) @ x).reshape(-1, 3))

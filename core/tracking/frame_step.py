@@ -127,13 +127,14 @@ def measure_frame(
     S_all = projected_covs(J_all, np.ascontiguousarray(predicted_cov_mm2, np.float64))
     depth = rig.stack.depth(predicted_mm)  # (C, L)
     shown, sig_max, z_min = window_extents(mu_all, S_all, depth)
+    spread_sigma = np.sqrt(spread_scale)  # the windows' share of the predicted sigma
     radius = 0.0
     for c in range(rig.size):
         # the largest predicted marker (at its predicted depth) with a margin for the blur
         # of its outline and the size criterion's allowance, plus the prediction's spread
         r_marker = (float(detector.marker_radius_px(c, z_min[c])) if np.isfinite(z_min[c])
                     else detector.expected_radius_px(c))
-        r = r_marker * cfg.marker_margin + cfg.window_sigmas * sig_max[c] * np.sqrt(spread_scale)
+        r = r_marker * cfg.marker_margin + cfg.window_sigmas * sig_max[c] * spread_sigma
         radius = max(radius, min(r, cfg.max_window_px))
         cut = bool(blocked[c]) or images is None
         views.append(CameraView(cut, np.zeros((0, 2)), shown[c], S_all[c], 0.0))

@@ -638,7 +638,7 @@ class TrackingSession:
                 raise TrackingError(f"{e}: click a newer image") from e
 
     def _clicked_frame(self, frame: int | None) -> int:
-        """The frame a click was made on: a tracked frame whose images are kept."""
+        """The frame a click was made on: a tracked frame."""
         if frame is None:
             return self.frame
         k = int(frame)
@@ -646,11 +646,7 @@ class TrackingSession:
             raise TrackingError(f"frame {k} is not a tracked frame (frames "
                                 f"{self.first_tracked_frame}..{self.frame} are): click an "
                                 "image of a tracked frame")
-        try:
-            self.recording.images(k)
-        except IndexError as e:
-            raise TrackingError(f"{e}: click a newer image") from e
-        return k
+        return k  # images no longer kept: the picking's IndexError, said by the caller
 
     def add_landmark_from_point(self, point_mm: np.ndarray, *,
                                 source: LandmarkSource = "user") -> int:
