@@ -130,8 +130,8 @@ def check_port_free(host: str, port: int, option: str) -> None:
 
 def _cmd_live(args: argparse.Namespace) -> int:
     from app.cli import config_from_args
-    from core.data.live_pressure import ReplayPressure, StreamPressure, open_pressure
     from core.data.live_recording import DEFAULT_CAPACITY_S, LiveRecording
+    from core.data.live_signals import ReplaySignal, StreamSignal, open_signal
     from core.data.live_sources import CameraDrop, OpenCVCameras, ReplaySource
     from core.data.output import StagedOutput
     from core.live.runner import LiveRunner, RunnerConfig
@@ -182,10 +182,10 @@ def _cmd_live(args: argparse.Namespace) -> int:
                 stop = max(2, min(stop, int(round(args.duration * rec.fps))))
             source: Any = ReplaySource(rec, speed=args.speed, drops=drops, stop=stop)
             cameras, fps, markers, capacity = rec.cameras, rec.fps, rec.markers, stop
-            pressure = (ReplayPressure(rec) if args.pressure is None
-                        else open_pressure(args.pressure))
-            ecg = (ReplayPressure(rec, "ECG") if args.ecg is None
-                   else open_pressure(args.ecg, "ECG", 1.0 / rec.fps))
+            pressure = (ReplaySignal(rec) if args.pressure is None
+                        else open_signal(args.pressure))
+            ecg = (ReplaySignal(rec, "ECG") if args.ecg is None
+                   else open_signal(args.ecg, "ECG", 1.0 / rec.fps))
             what = (f"replay of {rec.path} ({stop} frames at {rec.fps:g} fps x {args.speed:g}"
                     + (f", looped {args.loop} times)" if args.loop > 1 else ")"))
         else:
@@ -198,13 +198,13 @@ def _cmd_live(args: argparse.Namespace) -> int:
             source = OpenCVCameras(specs, [(c.width, c.height) for c in cameras], fps,
                                    drops=drops)
             stack.callback(source.stop)
-            pressure = open_pressure(args.pressure)
-            ecg = open_pressure(args.ecg, "ECG", 1.0 / fps)
+            pressure = open_signal(args.pressure)
+            ecg = open_signal(args.ecg, "ECG", 1.0 / fps)
             what = f"{len(specs)} cameras at {fps:g} fps"
         stack.callback(pressure.stop)
         stack.callback(ecg.stop)
         for stream in (pressure, ecg):
-            if isinstance(stream, StreamPressure):
+            if isinstance(stream, StreamSignal):
                 stream.start()
                 stream.check_start()
         has_ecg = ecg.has_signal

@@ -5,7 +5,7 @@ runner's own):
 
 1. the cameras' frames are grouped by time (:class:`core.data.live_groups.FrameGrouper`)
    and appended to a growing recording (:class:`core.data.live_recording.LiveRecording`),
-   each with its pressure sample (:mod:`core.data.live_pressure`); the tracking session
+   each with its pressure sample (:mod:`core.data.live_signals`); the tracking session
    reads that recording as it reads a recording folder, so its code is the offline code;
 2. initialization on the first beats as they arrive: with a pressure, as soon as the
    pressure shows ``init_beats`` whole beats that end ``init_margin_s`` before the newest
@@ -49,8 +49,8 @@ import numpy as np
 
 from core.data.estimates import TrackerEstimates
 from core.data.live_groups import FrameGroup, FrameGrouper
-from core.data.live_pressure import PressureSource
 from core.data.live_recording import LiveRecording
+from core.data.live_signals import SignalSource
 from core.data.live_sources import CameraThreads
 from core.data.recording import RecordingWriter
 from core.errors import HeartTrackerError, TrackingError
@@ -158,7 +158,7 @@ class LiveRunner:
         Where the frames go (its cameras are the rig, its capacity the longest run).
     source : CameraThreads
         The cameras (or a replay); started by :meth:`start`.
-    pressure : PressureSource
+    pressure : SignalSource
         The pressure stream (or none: the latent load).
     sinks : sequence of FrameSink
     tracking : TrackingConfig
@@ -168,7 +168,7 @@ class LiveRunner:
         Writes every arrived frame; closed by :meth:`finish`.
     on_notice : callable (str) -> None, optional
         A sentence for a person (a camera stopped, garbage on the pressure stream, ...).
-    ecg : PressureSource, optional
+    ecg : SignalSource, optional
         The ECG stream (``quantity="ECG"``; the recording must have been made with
         ``ecg=True``): each frame's sample goes into the recording's ``ecg_mv``, and on the
         latent load its R-peaks give the beat phase as they arrive
@@ -176,11 +176,11 @@ class LiveRunner:
     """
 
     def __init__(self, recording: LiveRecording, source: CameraThreads,
-                 pressure: PressureSource, sinks: Sequence[FrameSink] = (), *,
+                 pressure: SignalSource, sinks: Sequence[FrameSink] = (), *,
                  tracking: TrackingConfig | None = None, config: RunnerConfig | None = None,
                  recorder: RecordingWriter | None = None,
                  on_notice: Callable[[str], None] | None = None,
-                 ecg: PressureSource | None = None) -> None:
+                 ecg: SignalSource | None = None) -> None:
         if ecg is not None and recording.signals.ecg_mv is None:
             raise ValueError("an ECG source needs a LiveRecording made with ecg=True")
         self.recording = recording
@@ -336,8 +336,8 @@ class LiveRunner:
         """Wait for the first beats, then initialize; False when the run ended first."""
         rec, cfg = self.recording, self.tracking
         use_latent = cfg.load == "latent" or (cfg.load == "auto"
-                                              and not self.pressure.has_pressure)
-        if cfg.load == "pressure" and not self.pressure.has_pressure:
+                                              and not self.pressure.has_signal)
+        if cfg.load == "pressure" and not self.pressure.has_signal:
             raise TrackingError("the load 'pressure' was asked for, but the live run has no "
                                 "pressure source; name one (--pressure) or track with the "
                                 "latent load")

@@ -15,8 +15,8 @@ import pytest
 from app.live_view import IMAGE_SHRINK, LiveApp
 from core.data import load_recording
 from core.data.live_groups import FrameGroup
-from core.data.live_pressure import PressureSource
 from core.data.live_recording import LiveRecording
+from core.data.live_signals import SignalSource
 from core.data.live_sources import ReplaySource
 from core.errors import HeartTrackerError
 from core.live import LiveFrame
@@ -63,7 +63,7 @@ def run_with_camera_1_stopped(rec: Any, app: LiveApp
     live = LiveRecording(rec.cameras, rec.fps, 10, markers=rec.markers)
     images = rec.images(0)
     live.append(FrameGroup(0, time.time() - 0.05, (images[0], None, images[2])))
-    runner = LiveRunner(live, ReplaySource(rec, stop=10), PressureSource(), [app])
+    runner = LiveRunner(live, ReplaySource(rec, stop=10), SignalSource(), [app])
     app.attach(runner)
     runner.stats.latencies_ms.extend([4.0, 6.0])
     runner.stats.frames_tracked, runner.stats.frames_skipped = 2, 1

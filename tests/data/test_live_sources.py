@@ -14,16 +14,16 @@ import pytest
 
 from core.data import load_recording
 from core.data.live_groups import FrameGroup, FrameGrouper
-from core.data.live_pressure import (
-    PressureSource,
-    ReplayPressure,
-    SerialPressure,
-    StreamPressure,
-    UdpPressure,
-    open_pressure,
+from core.data.live_recording import LiveRecording
+from core.data.live_signals import (
+    ReplaySignal,
+    SerialSignal,
+    SignalSource,
+    StreamSignal,
+    UdpSignal,
+    open_signal,
     parse_sample,
 )
-from core.data.live_recording import LiveRecording
 from core.data.live_sources import (
     CameraDrop,
     OpenCVCameras,
@@ -340,7 +340,7 @@ def test_parse_sample() -> None:
 
 
 def test_stream_counts_garbage_and_interpolates() -> None:
-    s = StreamPressure()
+    s = StreamSignal()
     s.feed("10.0,1.0", 5000.0)  # sender's clock: +4990 s to the wall clock
     s.feed("garbage!", 5000.1)
     s.feed("10.5,2.0", 5000.5)
@@ -350,14 +350,14 @@ def test_stream_counts_garbage_and_interpolates() -> None:
     assert s.value_for(0, 5000.25) == pytest.approx(1.5)
     assert s.value_for(0, 5009.0) == 2.0  # the last sample held
     assert s.value_for(0, 4000.0) == 1.0
-    wall = StreamPressure()
+    wall = StreamSignal()
     wall.feed(f"{1.7e9:.3f},3.0", 1.7e9 + 10)  # wall-clock times are taken as they are
     assert wall.value_for(0, 1.7e9) == 3.0
-    assert math.isnan(StreamPressure().value_for(0, 1.0))
+    assert math.isnan(StreamSignal().value_for(0, 1.0))
 
 
 def test_udp_pressure_stream() -> None:
-    src = UdpPressure("127.0.0.1", 0)
+    src = UdpSignal("127.0.0.1", 0)
     src.start()
     try:
         host, port = src.address
@@ -369,7 +369,7 @@ def test_udp_pressure_stream() -> None:
             time.sleep(0.01)
         assert src.samples == 2 and src.garbage_lines == 1
         with pytest.raises(LiveError, match="cannot listen there"):
-            UdpPressure("127.0.0.1", port)
+            UdpSignal("127.0.0.1", port)
     finally:
         src.stop()
 
@@ -390,8 +390,8 @@ def test_serial_pressure_line() -> None:
     import os
 
     sender, other_end, device = serial_line()
-    src = open_pressure(f"serial:{device}@9600")
-    assert isinstance(src, SerialPressure) and device in src.describe()
+    src = open_signal(f"serial:{device}@9600")
+    assert isinstance(src, SerialSignal) and device in src.describe()
     src.start()
     try:
         os.write(sender, b"0.0,10.0\r\n0.1,1")
@@ -409,32 +409,36 @@ def test_serial_pressure_line() -> None:
         os.close(sender)
         os.close(other_end)
     with pytest.raises(LiveError, match="does not open"):
-        open_pressure("serial:/dev/no-such-serial-line")
+        open_signal("serial:/dev/no-such-serial-line")
 
 
-def test_open_pressure_forms(sample) -> None:
-    assert type(open_pressure(None)) is PressureSource
-    assert not open_pressure("none").has_pressure
+def test_open_signal_forms(sample) -> None:
+    assert type(open_signal(None)) is SignalSource
+    assert not open_signal("none").has_signal
+    no_ecg = open_signal("none", "ECG")
+    assert no_ecg.quantity == "ECG" and not no_ecg.has_signal
+    with pytest.raises(ValueError, match="quantity must be one of"):
+        SignalSource("ecg")
     for bad, match in (("tcp:1", "write udp:PORT"), ("udp:x", "write udp:PORT"),
                        ("udp:70000", "0..65535"), ("serial:/dev/x@fast", "baud")):
         with pytest.raises(LiveError, match=match):
-            open_pressure(bad)
-    rp = ReplayPressure(sample)
-    assert rp.has_pressure and rp.value_for(3, 0.0) == sample.signals.pressure_kpa[3]
+            open_signal(bad)
+    rp = ReplaySignal(sample)
+    assert rp.has_signal and rp.value_for(3, 0.0) == sample.signals.pressure_kpa[3]
     assert math.isnan(rp.value_for(10_000, 0.0))
 
 
 def test_stream_check_start() -> None:
-    s = StreamPressure()
+    s = StreamSignal()
     for _ in range(3):
         s.feed("$GPGGA,garbage", 1.0)
     with pytest.raises(LiveError, match="not 'time_s,value'"):
         s.check_start(timeout_s=0.1)
-    ok = StreamPressure()
+    ok = StreamSignal()
     ok.feed("junk", 1.0)
     ok.feed("0.0,1.0", 1.0)
     ok.check_start(timeout_s=0.1)  # one sample is enough
-    StreamPressure().check_start(timeout_s=0.05)  # a silent stream passes
+    StreamSignal().check_start(timeout_s=0.05)  # a silent stream passes
 
 
 def test_a_camera_that_fails_is_opened_again(tmp_path: Path) -> None:
@@ -483,7 +487,7 @@ def test_an_ecg_stream_averages_over_the_frame_interval() -> None:
     """A frame's ECG is the mean of the samples over its frame period up to its capture
     time (a narrow R wave sampled at 300 Hz is not missed at 30 fps); interpolated where no
     sample fell in it. Garbage is said to be no ECG sample."""
-    s = StreamPressure("ECG", frame_period_s=1 / 30)
+    s = StreamSignal("ECG", frame_period_s=1 / 30)
     t = 1.7e9 + np.arange(30) / 300.0  # wall-clock stamps, 0.1 s of samples
     v = np.zeros(30)
     v[13] = 1.2  # an R wave one sample wide
@@ -492,11 +496,11 @@ def test_an_ecg_stream_averages_over_the_frame_interval() -> None:
     frame_end = t[19] + 1e-6  # the frame (t[9], t[19]]: ten samples, one of them the R wave
     assert s.value_for(0, frame_end) == pytest.approx(0.12)
     assert s.value_for(0, t[-1] + 1.0) == 0.0  # after the last sample: held
-    pressure = StreamPressure()  # the pressure is the interpolation at the capture time
+    pressure = StreamSignal()  # the pressure is the interpolation at the capture time
     for ti, vi in zip(t, v, strict=True):
         pressure.feed(f"{ti:.6f},{vi:.3f}", ti)
     assert pressure.value_for(0, frame_end) == pytest.approx(0.0, abs=1e-3)
-    bad = StreamPressure("ECG")
+    bad = StreamSignal("ECG")
     for _ in range(3):
         bad.feed("junk", 1.0)
     with pytest.raises(LiveError, match="the ECG in mV"):

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from core.data import load_recording
-from core.data.live_pressure import ReplayPressure
 from core.data.live_recording import LiveRecording
+from core.data.live_signals import ReplaySignal
 from core.data.live_sources import CameraDrop, CameraThreads, ReplaySource
 from core.data.recording import RecordingWriter
 from core.live import LiveFrame
@@ -71,7 +71,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     source = ReplaySource(rec, speed=4.0, drops=DROPS, stop=FRAMES)
     sink, failing = Sink(), FailingSink()
     notices: list[str] = []
-    runner = LiveRunner(live, source, ReplayPressure(rec), [failing, sink], tracking=CONFIG,
+    runner = LiveRunner(live, source, ReplaySignal(rec), [failing, sink], tracking=CONFIG,
                         config=RunnerConfig(max_queue=None), recorder=writer,
                         on_notice=notices.append)
     runner.start()
@@ -218,7 +218,7 @@ def _quick_runner(live: LiveRecording, source: CameraThreads, rec: Any, sink: Si
                   config: RunnerConfig) -> LiveRunner:
     """A runner on the sample's pressure, initialized on frames 0-29 with the prior
     parameters (what is under test is the runner, not the identification)."""
-    return LiveRunner(live, source, ReplayPressure(rec), [sink],
+    return LiveRunner(live, source, ReplaySignal(rec), [sink],
                       tracking=TrackingConfig(identify_parameters=False, carrier_motion=False,
                                               init_frames=(0, 30)),
                       config=config)
@@ -286,7 +286,7 @@ def test_an_ecg_gives_the_live_latent_load_its_beat_phase(tmp_path: Path) -> Non
     initialization's R-peaks, the phases run on from the last RR interval and part from the
     lead's. The runner puts every frame's sample into the live recording."""
     from core.data.live_groups import FrameGroup
-    from core.data.live_pressure import NoEcg, PressureSource
+    from core.data.live_signals import SignalSource
     from core.data.synth import write_scenario
     from core.live.runner import ECG_REFRESH_FRAMES
     from core.tracking.latent_session import causal_ecg_phase, ecg_peak_times
@@ -329,10 +329,10 @@ def test_an_ecg_gives_the_live_latent_load_its_beat_phase(tmp_path: Path) -> Non
 
     # the runner: each frame's ECG sample into the live recording, the stream's describe
     live = LiveRecording(rec.cameras, rec.fps, n, markers=rec.markers, ecg=True)
-    ecg = ReplayPressure(rec, "ECG")
+    ecg = ReplaySignal(rec, "ECG")
     assert ecg.has_signal and ecg.describe() == "the recording's ECG"
-    assert not NoEcg().has_signal and NoEcg().describe() == "no ECG"
-    runner = LiveRunner(live, ReplaySource(rec, speed=4.0), PressureSource(), [Sink()],
+    assert not SignalSource("ECG").has_signal and SignalSource("ECG").describe() == "no ECG"
+    runner = LiveRunner(live, ReplaySource(rec, speed=4.0), SignalSource(), [Sink()],
                         tracking=cfg, config=RunnerConfig(max_queue=None), ecg=ecg)
     _run_to_end(runner, rec)
     np.testing.assert_array_equal(live.signals.ecg_mv, np.round(rec.signals.ecg_mv, 6))
@@ -340,4 +340,4 @@ def test_an_ecg_gives_the_live_latent_load_its_beat_phase(tmp_path: Path) -> Non
     assert runner.session.latent.has_ecg
     with pytest.raises(ValueError, match="ecg=True"):
         LiveRunner(LiveRecording(rec.cameras, rec.fps, n), ReplaySource(rec),
-                   PressureSource(), ecg=ecg)
+                   SignalSource(), ecg=ecg)

@@ -10,7 +10,7 @@ that is not of that form, or whose numbers are not finite, is garbage: it is cou
 (:attr:`garbage_lines`, with the last one kept for the message) and skipped; tracking
 carries on.
 
-A frame's pressure (:meth:`PressureSource.value_for`) is the samples' linear interpolation at
+A frame's pressure (:meth:`SignalSource.value_for`) is the samples' linear interpolation at
 the frame's capture time, the last sample held after it (a sample that has not arrived yet
 is not waited for), rounded to 6 decimals as ``signals.csv`` keeps it (so that a recorded
 run tracks offline to the same numbers). A frame's ECG is the mean of the samples over the
@@ -35,6 +35,8 @@ import numpy as np
 from core.data.recording import Recording
 from core.errors import LiveError
 
+QUANTITIES = ("pressure", "ECG")
+"""What a source delivers: the pressure in kPa or the ECG in mV."""
 WALL_CLOCK_AFTER_S = 1e9
 """A sample time above this is wall-clock time (s since the epoch), else the sender's own."""
 SAMPLES_KEPT = 4096
@@ -54,25 +56,23 @@ def parse_sample(line: str) -> tuple[float, float] | None:
     return t, v
 
 
-class PressureSource:
-    """Base class: no pressure (the tracker then runs on the latent load); with
-    ``quantity="ECG"``, no ECG."""
+class SignalSource:
+    """Base class: no signal. Without a pressure the tracker runs on the latent load;
+    without an ECG the latent load finds the beat in the motion alone."""
 
     kind = "none"
-    has_pressure = False
-    quantity = "pressure"
+    has_signal = False
+    """Whether the source delivers its quantity (a replayed recording may lack it)."""
 
-    def __init__(self) -> None:
+    def __init__(self, quantity: str = "pressure") -> None:
+        """``quantity``: "pressure" (kPa) or "ECG" (mV)."""
+        if quantity not in QUANTITIES:
+            raise ValueError(f"quantity must be one of {QUANTITIES}, got {quantity!r}")
+        self.quantity = quantity
         self.garbage_lines = 0
         self.last_garbage = ""
         self.samples = 0
         self.started = False
-
-    @property
-    def has_signal(self) -> bool:
-        """Whether the source delivers its quantity: the pressure (``has_pressure``), or,
-        for an ECG source, the ECG."""
-        return self.has_pressure
 
     def start(self) -> None:
         self.started = True
@@ -81,36 +81,29 @@ class PressureSource:
         pass
 
     def value_for(self, frame: int, capture_time_s: float) -> float:
-        """The pressure of one frame, kPa (NaN: none)."""
+        """The signal's value for one frame, kPa or mV (NaN: none)."""
         return math.nan
 
     def describe(self) -> str:
         return "no pressure (the latent load)" if self.quantity == "pressure" else "no ECG"
 
 
-class NoEcg(PressureSource):
-    """No ECG."""
-
-    quantity = "ECG"
-
-
-class ReplayPressure(PressureSource):
+class ReplaySignal(SignalSource):
     """A replayed recording's own pressure samples (or, with ``quantity="ECG"``, its ECG
     samples), by frame index."""
 
     kind = "replay"
 
     def __init__(self, recording: Recording, quantity: str = "pressure") -> None:
-        super().__init__()
-        self.quantity = quantity
+        super().__init__(quantity)
         sig = recording.signals
         if quantity == "ECG":
             self._p = (np.full(sig.frame.size, np.nan) if sig.ecg_mv is None
                        else np.asarray(sig.ecg_mv, np.float64))
-            self.has_pressure = sig.has_ecg
+            self.has_signal = sig.has_ecg
         else:
             self._p = np.asarray(sig.pressure_kpa, np.float64)
-            self.has_pressure = sig.has_pressure
+            self.has_signal = sig.has_pressure
 
     def value_for(self, frame: int, capture_time_s: float) -> float:
         if not 0 <= frame < self._p.size:
@@ -118,23 +111,22 @@ class ReplayPressure(PressureSource):
         return float(self._p[frame])
 
     def describe(self) -> str:
-        if not self.has_pressure:
+        if not self.has_signal:
             return super().describe()
         return f"the recording's {self.quantity}"
 
 
-class StreamPressure(PressureSource):
+class StreamSignal(SignalSource):
     """``time_s,value`` lines read in a thread (see the module docstring); a subclass opens
     the stream (:meth:`_lines`)."""
 
     kind = "stream"
-    has_pressure = True
+    has_signal = True
 
     def __init__(self, quantity: str = "pressure", frame_period_s: float = 0.0) -> None:
         """``quantity``: "pressure" (kPa; a frame's value interpolated at its capture time)
         or "ECG" (mV; a frame's value the mean over its ``frame_period_s``)."""
-        super().__init__()
-        self.quantity = quantity
+        super().__init__(quantity)
         self.frame_period_s = float(frame_period_s) if quantity == "ECG" else 0.0
         self._t: deque[float] = deque(maxlen=SAMPLES_KEPT)
         self._v: deque[float] = deque(maxlen=SAMPLES_KEPT)
@@ -145,7 +137,7 @@ class StreamPressure(PressureSource):
 
     def start(self) -> None:
         self.started = True
-        self._thread = threading.Thread(target=self._run, name="live-pressure", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=f"live-{self.quantity}", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
@@ -231,7 +223,7 @@ class StreamPressure(PressureSource):
         pass
 
 
-class UdpPressure(StreamPressure):
+class UdpSignal(StreamSignal):
     """``time_s,value`` lines in UDP datagrams (one or more lines each) on ``host:port``.
 
     Raises
@@ -273,7 +265,7 @@ class UdpPressure(StreamPressure):
         return f"{self.quantity} from UDP {self.address[0]}:{self.address[1]}"
 
 
-class SerialPressure(StreamPressure):
+class SerialSignal(StreamSignal):
     """``time_s,value`` lines on a serial line (``pyserial``).
 
     Raises
@@ -318,8 +310,8 @@ def _option(quantity: str) -> str:
     return "--ecg" if quantity == "ECG" else "--pressure"
 
 
-def open_pressure(spec: str | None, quantity: str = "pressure", frame_period_s: float = 0.0
-                  ) -> PressureSource:
+def open_signal(spec: str | None, quantity: str = "pressure", frame_period_s: float = 0.0
+                  ) -> SignalSource:
     """The source ``--pressure`` (or, with ``quantity="ECG"``, ``--ecg``) names:
     ``udp:PORT``, ``udp:HOST:PORT``, ``serial:DEVICE[@BAUD]``, ``none`` (or None).
     ``frame_period_s``: an ECG frame's interval (see the module docstring).
@@ -331,7 +323,7 @@ def open_pressure(spec: str | None, quantity: str = "pressure", frame_period_s: 
     """
     opt = _option(quantity)
     if spec is None or spec == "none":
-        return PressureSource() if quantity == "pressure" else NoEcg()
+        return SignalSource(quantity)
     kind, _, rest = spec.partition(":")
     if kind == "udp":
         host, _, port = rest.rpartition(":")
@@ -339,13 +331,13 @@ def open_pressure(spec: str | None, quantity: str = "pressure", frame_period_s: 
             p = int(port)
         except ValueError:
             raise LiveError(f"{opt} {spec!r}: write udp:PORT or udp:HOST:PORT") from None
-        return UdpPressure(host or "127.0.0.1", p, quantity, frame_period_s)
+        return UdpSignal(host or "127.0.0.1", p, quantity, frame_period_s)
     if kind == "serial" and rest:
         dev, _, baud = rest.partition("@")
         try:
             b = int(baud) if baud else 115200
         except ValueError:
             raise LiveError(f"{opt} {spec!r}: the baud rate must be an integer") from None
-        return SerialPressure(dev, b, quantity, frame_period_s)
+        return SerialSignal(dev, b, quantity, frame_period_s)
     raise LiveError(f"{opt} {spec!r}: write udp:PORT, udp:HOST:PORT, serial:DEVICE[@BAUD] "
                     "or none")
