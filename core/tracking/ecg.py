@@ -31,7 +31,7 @@ from scipy.ndimage import gaussian_filter1d, median_filter, uniform_filter1d
 from core.errors import TrackingError
 from core.tracking.heartbeats import gap_filled
 
-__all__ = ["ecg_phase", "r_peaks"]
+__all__ = ["ecg_phase", "r_peaks", "subsample_peak_times"]
 
 REFRACTORY_S = 0.2
 #: where between the noise and the signal peaks' levels the threshold lies
@@ -65,8 +65,7 @@ def r_peaks(time_s: ArrayLike, ecg_mv: ArrayLike) -> np.ndarray:
     if not 0 < dt <= 0.05:
         raise TrackingError(f"the ECG is sampled every {dt * 1e3:.0f} ms; R-peaks need at "
                             "least 20 samples per second")
-    base = median_filter(x, size=max(3, int(round(0.6 / dt)) | 1), mode="nearest")
-    xb = x - base
+    xb = _baseline_free(x, dt)
     d = np.gradient(gaussian_filter1d(xb, max(0.5, 0.01 / dt)) if dt < 0.01 else xb, t)
     energy = uniform_filter1d(d * d, max(1, int(round(0.1 / dt))), mode="nearest")
     refractory = max(1, int(round(REFRACTORY_S / dt)))
@@ -111,6 +110,43 @@ def r_peaks(time_s: ArrayLike, ecg_mv: ArrayLike) -> np.ndarray:
             noise_level = 0.875 * noise_level + 0.125 * float(energy[k])
         seen.append(int(k))
     return np.unique(np.asarray(peaks, np.int64))
+
+
+def _baseline_free(x: np.ndarray, dt: float) -> np.ndarray:
+    """The ECG less its baseline (a running median over 0.6 s)."""
+    return x - median_filter(x, size=max(3, int(round(0.6 / dt)) | 1), mode="nearest")
+
+
+def subsample_peak_times(time_s: ArrayLike, ecg_mv: ArrayLike, peaks: ArrayLike
+                         ) -> np.ndarray:
+    """(B,) s: each R-peak's time between samples, from the peak's sample and its two
+    neighbours.
+
+    :func:`r_peaks` puts an R-peak on a sample. An ECG sampled once a frame (the recording
+    format's, each sample the mean over its frame's interval) is then off by up to half a
+    frame (17 ms at 30 fps), which is much on a pressure that rises within 50 ms. The R wave
+    spreads over the neighbouring samples by where in the frame it fell: the centroid of the
+    three baseline-free samples ``(a, b, c)`` around the peak, ``t_peak + dt (c - a) / (a +
+    b + c)`` (bounded to half a sample; on the synthetic ECG about 3 ms early, spread 3 ms,
+    against a spread of 7 ms on the sample), finds it. A peak on the first or last sample,
+    or whose three samples do not add up to a positive wave, keeps its sample's time.
+    """
+    filled = gap_filled(time_s, ecg_mv, "ecg_mv", min_samples=8)
+    pk = np.asarray(peaks, np.int64).ravel()
+    if filled is None or pk.size == 0:
+        return np.asarray(time_s, np.float64)[pk] if pk.size else np.zeros(0)
+    t, x, dt = filled
+    xb = _baseline_free(x, dt)
+    out = t[pk].astype(np.float64)
+    inner = (pk >= 1) & (pk <= t.size - 2)
+    k = pk[inner]
+    sign = np.sign(xb[k])
+    a, b, c = sign * xb[k - 1], sign * xb[k], sign * xb[k + 1]
+    total = a + b + c
+    ok = total > 0.5 * b
+    shift = np.where(ok, (c - a) / np.where(ok, total, 1.0), 0.0)
+    out[inner] += dt * np.clip(shift, -0.5, 0.5)
+    return out
 
 
 def ecg_phase(time_s: ArrayLike, peak_times_s: ArrayLike

@@ -26,7 +26,12 @@ from core.data.recording import CameraCalibration, GroundTruth, Signals
 from core.data.synth.config import ScenarioConfig
 from core.data.synth.instrument import covered_fraction, disk_samples, instrument_pose
 from core.data.synth.motion import HeartMotion, marker_sites
-from core.data.synth.pressure import measure_pressure, simulate_pressure, synthetic_ecg
+from core.data.synth.pressure import (
+    PressureTrace,
+    measure_pressure,
+    simulate_pressure,
+    synthetic_ecg,
+)
 from core.data.synth.render import MIN_FACING_COS, FrameState
 from core.data.synth.rig import make_rig, project
 
@@ -51,6 +56,8 @@ class World:
     axis: np.ndarray
     instrument_present: np.ndarray
     rngs: dict[str, np.random.Generator]
+    pressure: PressureTrace
+    """The true pressure on its fine grid, with the beats' onsets."""
 
     @property
     def frame_count(self) -> int:
@@ -119,7 +126,7 @@ def build_world(cfg: ScenarioConfig, seed: int, frame_count: int) -> World:
     })
     return World(cfg=cfg, cameras=cameras, motion=motion, time_s=t, signals=signals,
                  ground_truth=gt, marker_normals=nrm, marker_bgr=marker_bgr, params=params,
-                 tips=tips, axis=axis, instrument_present=present, rngs=rngs)
+                 tips=tips, axis=axis, instrument_present=present, rngs=rngs, pressure=trace)
 
 
 def _visibility(cameras: tuple[CameraCalibration, ...], pos: np.ndarray, nrm: np.ndarray,
