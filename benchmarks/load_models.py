@@ -24,7 +24,9 @@ seed 0; its true pressure and beat onsets are known):
   marker positions over the window): what a tracker without any pressure can fit;
 - ``kernel_ecg_motion_causal``: the same, each R-peak known from the frame that holds it on;
   ``kernel_ecg_motion_causal1``: known one frame later (the next beat expected one RR
-  interval after the last known one until then);
+  interval after the last known one until then); ``kernel_ecg_motion_delayed``: known
+  ``ECG_DELAY_S`` (0.1 s) later, as the latent tracker takes its R-peaks (the detector
+  looks ahead);
 - ``latent``: the latent tracker itself (no pressure at all), for comparison.
 
 Each row: the bridging error (mean 3D error over the withheld frames), its ratio to
@@ -67,11 +69,12 @@ from core.tracking.beat_kernel import beat_kernel_features, fit_beat_kernel  # n
 from core.tracking.config import TrackingConfig  # noqa: E402
 from core.tracking.ecg import r_peaks, subsample_peak_times  # noqa: E402
 from core.tracking.latent_identify import identify_latent_load  # noqa: E402
+from core.tracking.latent_session import ECG_DELAY_S  # noqa: E402
 from core.tracking.occlusion import FrameRange  # noqa: E402
 
 MODELS = ("measured", "true", "phase_harmonics", "kernel_true", "kernel_ecg",
           "kernel_ecg_on_sample", "kernel_ecg_motion", "kernel_ecg_motion_causal",
-          "kernel_ecg_motion_causal1", "latent")
+          "kernel_ecg_motion_causal1", "kernel_ecg_motion_delayed", "latent")
 PHASE_HARMONICS = 6
 
 
@@ -170,6 +173,8 @@ def build_loads(sc: Scenario, window: FrameRange, models: list[str]
                 known = sc.peak_sample_s
             elif m == "kernel_ecg_motion_causal1":
                 known = sc.peak_sample_s + 1.0 / sc.fps
+            elif m == "kernel_ecg_motion_delayed":
+                known = sc.peak_sample_s + ECG_DELAY_S
             F = beat_kernel_features(t, sc.peak_s, known_s=known)
             out[m] = (to_pulse(fitted(F, pseudo, first_in(sc.peak_s))), False)
         elif m != "latent":

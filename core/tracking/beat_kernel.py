@@ -35,6 +35,9 @@ __all__ = ["beat_kernel_features", "fit_beat_kernel", "kernel_knots"]
 STEP_S = 0.05
 SPAN_S = 0.7
 TAIL_S = 0.8
+REACH_TAILS = 12.0
+"""A beat counts until ``span_s + REACH_TAILS * tail_s`` after its onset (its tail is then
+below 1e-5 of its start): a long run costs what a short one does per frame."""
 
 
 def kernel_knots(step_s: float = STEP_S, span_s: float = SPAN_S) -> np.ndarray:
@@ -83,21 +86,22 @@ def beat_kernel_features(time_s: ArrayLike, onsets_s: ArrayLike, *,
     knots = kernel_knots(step_s, span_s)
     out = np.zeros((t.size, knots.size + 2))
     out[:, 0] = 1.0
+    reach = span_s + REACH_TAILS * tail_s
     if known_s is None:
         for o in on:
-            m = t >= o
+            m = (t >= o) & (t < o + reach)
             out[m, 1:] += _curve_columns(t[m] - o, knots, step_s, span_s, tail_s)
         return out
     known = np.asarray(known_s, np.float64).ravel()
     if known.shape != on.shape:
         raise TrackingError(f"known_s has {known.size} times for {on.size} onsets")
     for k, tk in enumerate(t):
-        beats = on[known <= tk]
+        beats = on[(known <= tk) & (on > tk - reach - 60.0)]  # (60 s: any RR interval)
         if beats.size >= 2:
             rr = beats[-1] - beats[-2]
             ahead = beats[-1] + rr * np.arange(1, int((tk - beats[-1]) // rr) + 1)
             beats = np.concatenate([beats, ahead])
-        beats = beats[beats <= tk]
+        beats = beats[(beats <= tk) & (beats > tk - reach)]
         if beats.size:
             out[k, 1:] = _curve_columns(tk - beats, knots, step_s, span_s, tail_s).sum(0)
     return out
