@@ -121,11 +121,6 @@ class TrackingConfig:
     the motion alone, where an ECG's R-peaks give its phase (see
     core/tracking/latent_session.py); ``"auto"``, the pressure where the recording has one,
     else the latent load."""
-    ecg_beat: Literal["template", "phase"] = "phase"
-    """With the latent load and an ECG: ``"template"``, each R-peak starts a beat template
-    fitted on the window, a known input (the heartbeat's oscillators carry what it leaves;
-    see core/tracking/ecg_template.py); ``"phase"``, the R-peaks only turn the oscillators'
-    phase."""
 
     def __post_init__(self) -> None:
         check_fields(self)  # the type and range of every field, from its setting above

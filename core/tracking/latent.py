@@ -320,11 +320,10 @@ class LatentSystem:
         mask[:self.n_base] = self.system.displacement_mask()
         return mask
 
-    def initial_state(self, load_states: ArrayLike, extra_kpa: float = 0.0) -> FloatArray:
-        """(n,) the static state under the load's present value, with the given oscillators
-        (and ``extra_kpa``, a known input beside the load's mean)."""
+    def initial_state(self, load_states: ArrayLike) -> FloatArray:
+        """(n,) the static state under the load's present value, with the given oscillators."""
         s = np.asarray(load_states, np.float64)
-        p0 = float(self.load.mean_kpa + extra_kpa + self.load.readout() @ s)
+        p0 = float(self.load.mean_kpa + self.load.readout() @ s)
         x = np.zeros(self.n_states)
         x[:self.n_base] = self.system.initial_state(p0)
         if self.n_lags:

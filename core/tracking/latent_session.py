@@ -44,7 +44,6 @@ from core.errors import IdentificationError, TrackingError
 from core.model.carrier import affine_basis
 from core.model.state_space import HeartModel
 from core.tracking.ecg import ecg_phase, r_peaks
-from core.tracking.ecg_template import EcgTemplate, fit_ecg_template
 from core.tracking.identify import IdentifiedSystem, positions_over_window
 from core.tracking.latent import LatentLoadTracker, LatentSystem, augment_system
 from core.tracking.latent_fit import ecg_phase_offset, fit_mode_gains, fit_state_readout
@@ -52,7 +51,6 @@ from core.tracking.latent_identify import (
     LatentLoadConfig,
     LatentLoadIdentification,
     identify_latent_load,
-    with_pseudo_load,
 )
 from core.tracking.spatial import SpatialResidual
 from core.tracking.system import step_inputs
@@ -104,25 +102,6 @@ class LatentRun:
     ecg_offset_rad: float
     readout_mm: np.ndarray | None = None
     spatial: SpatialResidual | None = None
-    template: EcgTemplate | None = None
-    template_kpa: np.ndarray | None = None
-    hold: str = "mean"
-
-    def inputs_at(self, k: int) -> np.ndarray:
-        """(p,) frame ``k``'s inputs: the constant ones, plus the ECG's beat template on
-        the pressure's column where it drives the heartbeat."""
-        if self.template_kpa is None:
-            return self.inputs
-        u = self.inputs.copy()
-        u[0] += self.template_kpa[k]
-        return u
-
-    def ahead_inputs(self, time_s: np.ndarray, k: int, horizon: int) -> np.ndarray:
-        """(H, p): the inputs of frames ``k+1 .. k+H`` as known at frame ``k``."""
-        u = np.tile(self.inputs, (horizon, 1))
-        if self.template is not None:
-            u[:, 0] += self.template.ahead(time_s, k, horizon, self.hold)
-        return u
 
     def landmark_rows(self, j: int, reference_mm: np.ndarray) -> np.ndarray:
         """(3, n) rows of H of initial landmark ``j``: the system's, plus its read-out."""
@@ -136,10 +115,9 @@ class LatentRun:
     def has_ecg(self) -> bool:
         return self.ecg_phase_rad is not None
 
-    def initial_state(self, first_frame: int) -> np.ndarray:
+    def initial_state(self) -> np.ndarray:
         """(n,) the state at the window's first frame (static under the load there)."""
-        extra = 0.0 if self.template_kpa is None else float(self.template_kpa[first_frame])
-        return self.system.initial_state(self.identification.states[0], extra_kpa=extra)
+        return self.system.initial_state(self.identification.states[0])
 
     def initial_cov(self, cov_mm2: float) -> np.ndarray:
         """(n, n) diagonal prior: ``cov_mm2`` on the model's states, the pseudo-load's
@@ -164,9 +142,6 @@ class LatentRun:
                 "respiration_on_carrier": self.system.respiration_gains is not None,
                 "ecg": self.has_ecg,
                 "ecg_phase_offset_rad": self.ecg_offset_rad if self.has_ecg else None,
-                "ecg_beat_template": self.template is not None,
-                "ecg_template_window_rms_kpa": (None if self.template is None
-                                                else self.template.window_rms_kpa),
                 **{k: v for k, v in ident.report.items()
                    if isinstance(v, (int, float, str, bool))}}
 
@@ -239,22 +214,10 @@ def window_ecg_phase(time_s: np.ndarray, peak_times_s: np.ndarray) -> np.ndarray
                      right=np.nan)
 
 
-def ecg_template_for(ident_load: LatentLoadIdentification, signals: Signals | None,
-                     window: tuple[int, int], ecg_beat: str) -> EcgTemplate | None:
-    """The ECG's beat template fitted to the window's pseudo-load, where ``ecg_beat`` asks
-    for one and the ECG shows enough R-peaks (else None)."""
-    if ecg_beat not in ("template", "phase"):
-        raise TrackingError(f"ecg_beat must be 'template' or 'phase', got {ecg_beat!r}")
-    if ecg_beat != "template" or signals is None or not signals.has_ecg:
-        return None
-    return fit_ecg_template(np.asarray(signals.time_s, np.float64), signals.ecg_mv, window,
-                            ident_load.pseudo_load_kpa)
-
-
 def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSystem,
                      model: HeartModel, Y: np.ndarray, window: tuple[int, int],
-                     signals: Signals | None, hold: str, *, readout: bool = False,
-                     template: EcgTemplate | None = None) -> LatentRun:
+                     signals: Signals | None, hold: str, *, readout: bool = False
+                     ) -> LatentRun:
     """The augmented system and what the loop needs of it (steps 3.-5. of the module).
 
     Parameters
@@ -270,21 +233,13 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
         Read each landmark's motion that the model leaves unexplained off the load's
         oscillators (:func:`~core.tracking.latent_fit.fit_state_readout` on the window's
         residual): the periodic part of the model error, with the load's phase and rate.
-    template : EcgTemplate, optional
-        The ECG's beat template (:func:`ecg_template_for`): a known input, the
-        oscillators carry what it leaves of the pseudo-load.
     """
-    full_load = ident_load.pseudo_load_kpa
-    if template is not None and signals is not None:
-        a, b = window
-        t_win = np.asarray(signals.time_s, np.float64)[a:b]
-        ident_load = with_pseudo_load(ident_load, full_load - template.values(t_win))
     load = ident_load.load
     system = ident.system
     carrier = system.carrier
     gains = None
     if carrier is not None and load.respiration is not None:
-        u = step_inputs(full_load, hold)
+        u = step_inputs(ident_load.pseudo_load_kpa, hold)
         refs = np.nanmean(Y, axis=0)
         resid = Y - positions_over_window(model, carrier, u, refs) - ident.rest_mm[None]
         sl = load.component_slice(1)
@@ -294,7 +249,7 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
     latent = augment_system(system, load, hold=hold, respiration_gains=gains)
     readout_mm = None
     if readout:
-        u = step_inputs(full_load, hold)
+        u = step_inputs(ident_load.pseudo_load_kpa, hold)
         refs = np.nanmean(Y, axis=0)
         resid = Y - positions_over_window(model, carrier, u, refs) - ident.rest_mm[None]
         W, L, _ = resid.shape
@@ -310,9 +265,6 @@ def build_latent_run(ident_load: LatentLoadIdentification, ident: IdentifiedSyst
         if np.isfinite(ph).sum() >= 3:  # else too few R-peaks to place them in the cycle
             offset = ecg_phase_offset(ident_load.states, load, ph)
             ecg = causal_ecg_phase(t, peaks)
-    template_kpa = (None if template is None or signals is None
-                    else template.step_series(np.asarray(signals.time_s, np.float64), hold))
     return LatentRun(latent, ident_load, latent.inputs(), latent.known_lag_outputs(),
                      None if ecg is None else ecg[0], None if ecg is None else ecg[1],
-                     float(offset), readout_mm, template=template, template_kpa=template_kpa,
-                     hold=hold)
+                     float(offset), readout_mm)

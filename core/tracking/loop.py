@@ -201,7 +201,7 @@ def start_state(st: LoopState, ctx: LoopContext, report: InitializationReport,
     else:
         lat = ctx.latent
         kf = st.kf = lat.system.make_filter(
-            lat.initial_state(first_frame), lat.initial_cov(config.initial_cov_mm2),
+            lat.initial_state(), lat.initial_cov(config.initial_cov_mm2),
             report.measurement_cov_mm2, pressure_noise_kpa2=report.process_noise_kpa2,
             affine_noise_mm2=affine_noise_mm2, state_noise_mm2=report.state_noise_mm2)
         st.load_tracker = lat.tracker()
@@ -286,9 +286,9 @@ def track_frame(st: LoopState, ctx: LoopContext, k: int, *, phase: int, horizon:
             st.lags_frame = k
         rest = lms.offsets(system.lag_outputs(st.lags))
         disp = kf.predict(system.inputs(float(ctx.input_kpa[k])))
-    else:  # constant offsets: the load is in the state (the ECG's template an input)
+    else:  # constant inputs and offsets: the load is in the state
         rest = lms.offsets(lat.known_lags)
-        disp = kf.predict(lat.inputs_at(k))
+        disp = kf.predict(lat.inputs)
     if not ids.size:
         disp = np.zeros((0, 3))
     # the true position's uncertainty: the state's, plus what no state explains, plus the
@@ -483,8 +483,7 @@ def _predict_ahead(st: LoopState, ctx: LoopContext, k: int, ids: np.ndarray,
         return None, None
     if ctx.latent is not None:  # the filter's own forecast of the load
         lat = ctx.latent
-        m, c = kf.predict_ahead(horizon, lat.ahead_inputs(ctx.time_s, k, horizon),
-                                project=True)
+        m, c = kf.predict_ahead(horizon, np.tile(lat.inputs, (horizon, 1)), project=True)
         ahead = m + st.landmarks.offsets(lat.known_lags)[None]
         ahead_cov = c + model_err
         return _ahead_residuals(res, ahead, ahead_cov, horizon)

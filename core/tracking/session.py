@@ -64,7 +64,6 @@ from core.tracking.latent_session import (
     build_latent_run,
     causal_ecg_phase,
     ecg_peak_times,
-    ecg_template_for,
     identify_in,
     latent_window,
     probe_frames,
@@ -312,7 +311,6 @@ class TrackingSession:
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         load_ident: LatentLoadIdentification | None = None
-        template = None
         if self.load == "latent" and cfg.init_frames is None:
             # no pressure to count beats in: the beat period from a probe's motion
             probe = probe_frames(cfg.init_beats, self.dt_s, self.frame_count)
@@ -341,14 +339,8 @@ class TrackingSession:
         if self.load == "latent":
             if load_ident is None:
                 load_ident = identify_in(Y, self.dt_s, self.recording.path)
-            # the pseudo-load stands in for the pressure (E absorbs its scale); with the
-            # ECG's beat template, the template does
-            template = ecg_template_for(load_ident, self.recording.signals, (a, b),
-                                        cfg.ecg_beat)
-            q = load_ident.pseudo_load_kpa
-            if template is not None:
-                q = float(np.mean(q)) + template.values(self.time_s[a:b])
-            inputs = step_inputs(q, cfg.pressure_hold)
+            # the pseudo-load stands in for the pressure (E absorbs its scale)
+            inputs = step_inputs(load_ident.pseudo_load_kpa, cfg.pressure_hold)
         else:
             inputs = self.input_kpa[a:b]
         ident = identify_all(model, inputs, Y, col, cfg, self.rig)
@@ -358,8 +350,7 @@ class TrackingSession:
         self.system = ident.system
         if load_ident is not None:
             self.latent = build_latent_run(load_ident, ident, ident.model, Y, (a, b),
-                                           self.recording.signals, cfg.pressure_hold,
-                                           template=template)
+                                           self.recording.signals, cfg.pressure_hold)
             ident.report["latent_load"] = self.latent.summary()
         self._context = LoopContext(self.recording, self.rig, self.detector, self.corr_config,
                                     self._measure_cfg, ident.system, self.input_kpa,
