@@ -202,7 +202,7 @@ def track_with(sc: Scenario, load_kpa: np.ndarray | None, window: FrameRange,
         rec.close()
     assert res.metrics is not None
     lo, hi = res.metrics["initialization"]["window_frames"]
-    if hi > window.stop:
+    if load_kpa is not None and hi > window.stop:
         raise HeartTrackerError(f"the tracker identified on frames {lo}:{hi}, past the "
                                 f"loads' window {window}: give a longer --window")
     return {"bridging_mean_mm": res.metrics["occlusion_bridging_error_mm"]["mean"],
