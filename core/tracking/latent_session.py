@@ -91,8 +91,6 @@ class LatentRun:
     spatial : SpatialResidual or None: the landmarks' joint innovations over the replayed
         window (:mod:`core.tracking.spatial`): an unseen landmark's share of its measured
         neighbours' innovations (point tracks, :mod:`core.tracking.tracks_session`)
-    rate_gain : float: how fast the heart rate follows the filter's corrections
-        (:class:`~core.tracking.latent.LatentLoadTracker`; 0: held at the window's rate)
     """
 
     system: LatentSystem
@@ -104,7 +102,6 @@ class LatentRun:
     ecg_offset_rad: float
     readout_mm: np.ndarray | None = None
     spatial: SpatialResidual | None = None
-    rate_gain: float = LatentLoadConfig().rate_gain
 
     def landmark_rows(self, j: int, reference_mm: np.ndarray) -> np.ndarray:
         """(3, n) rows of H of initial landmark ``j``: the system's, plus its read-out."""
@@ -133,7 +130,8 @@ class LatentRun:
     def tracker(self) -> LatentLoadTracker:
         """The rates' tracker at the window's start (the load's mean rates)."""
         load = self.system.load
-        return LatentLoadTracker(self.system, load.nominal_rates_hz, gain=self.rate_gain)
+        return LatentLoadTracker(self.system, load.nominal_rates_hz,
+                                 gain=LatentLoadConfig().rate_gain)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready: what the load identification found."""

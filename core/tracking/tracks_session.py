@@ -66,7 +66,6 @@ from core.tracking.initialization import (
     TrackCollection,
     elapsed,
 )
-from core.tracking.latent_identify import LatentLoadConfig
 from core.tracking.latent_session import (
     build_latent_run,
     identify_in,
@@ -94,11 +93,6 @@ MIN_CARRIER_POINTS = 6
 MEASUREMENT_SCALES = (1.0, 0.3, 0.1, 0.03)
 """Candidate scales of the identified measurement covariance of point tracks
 (:meth:`PointTrackSession._begin_with_best_scale`)."""
-RATE_GAINS = (LatentLoadConfig().rate_gain, 0.0)
-"""The heart rate tracked (the identification's gain) or held at the window's rate, as the
-window's second half judges (:meth:`PointTrackSession._begin_with_best_scale`). On the
-phantom (0.2 % beat-to-beat variation) the held rate wins: point 3's one-step error 0.0546
-against 0.0557 mm, poi_aps 0.029 against 0.033 mm."""
 MIN_SCALE_WINDOW_FRAMES = 200
 """The scale is chosen on windows of at least this many frames only (half of them judged):
 on the phantom's default window (50 frames) the 25 judged chose 0.03, and the one-step error
@@ -318,57 +312,42 @@ class PointTrackSession(TrackingSession):
 
     def _begin_with_best_scale(self, report: InitializationReport, t0: float
                                ) -> InitializationReport:
-        """Begin tracking with the measurement covariance scaled by one of
-        :data:`MEASUREMENT_SCALES` and the heart rate tracked or held (:data:`RATE_GAINS`):
-        the pair whose filter predicts the window's second half best, one step ahead (each
-        replayed from the window's start on a fresh loop state; the best replay is kept, not
-        run again). Returns the report begun with.
+        """Begin tracking with the measurement covariance scaled by the one of
+        :data:`MEASUREMENT_SCALES` whose filter predicts the window's second half best, one
+        step ahead (each replayed from the window's start on a fresh loop state; the best
+        replay is kept, not run again). Returns the report begun with.
 
         On windows of :data:`MIN_SCALE_WINDOW_FRAMES` frames or more. The identified
         covariance holds the model's error before the load's read-out, which
         then explains most of it: the filter would lean on its oscillators more than the
         motion warrants (how much more depends on how regular the beat is). Identified on
         frames 0-599, the phantom's point 3 took 0.1 (one-step error 0.058 -> 0.055 mm,
-        bridge 0.057 -> 0.054 mm). A rate tracked follows a beat that varies, and on a beat
-        that does not, it follows the noise: the window tells which.
+        bridge 0.057 -> 0.054 mm).
         """
         a, b = report.window
         Y = self._positions[a:b]
         half = (b - a) // 2
-        assert self.latent is not None
-        tracked = self.latent
-        errors: dict[tuple[float, float], float] = {}
+        errors: list[float] = []
         best: tuple[float, tuple[object, ...]] | None = None
-        for gain in RATE_GAINS:
-            for scale in MEASUREMENT_SCALES:
-                self.latent = dataclasses.replace(tracked, rate_gain=gain)
-                assert self._context is not None
-                self._context = dataclasses.replace(self._context, latent=self.latent)
-                self._fresh_loop()
-                trial = dataclasses.replace(
-                    report, measurement_cov_mm2=report.measurement_cov_mm2 * scale)
-                self._begin_tracking(trial, t0, None)
-                est = self.history.to_estimates(frame_count=self.frame_count,
-                                                times_s=self.time_s)
-                e = np.linalg.norm(est.prediction[a + half:b] - Y[half:], axis=2)
-                err = float(np.nanmean(e)) if np.isfinite(e).any() else np.inf
-                errors[(gain, scale)] = err
-                if best is None or err < best[0]:
-                    best = (err, (self._loop, self.history, self._context, self.report,
-                                  self._initial_snapshot, self.latent))
+        for scale in MEASUREMENT_SCALES:
+            self._fresh_loop()
+            trial = dataclasses.replace(report,
+                                        measurement_cov_mm2=report.measurement_cov_mm2 * scale)
+            self._begin_tracking(trial, t0, None)
+            est = self.history.to_estimates(frame_count=self.frame_count, times_s=self.time_s)
+            e = np.linalg.norm(est.prediction[a + half:b] - Y[half:], axis=2)
+            errors.append(float(np.nanmean(e)) if np.isfinite(e).any() else np.inf)
+            if best is None or errors[-1] < best[0]:
+                best = (errors[-1], (self._loop, self.history, self._context, self.report,
+                                     self._initial_snapshot))
         assert best is not None and self.report is not None
-        (self._loop, self.history, self._context, self.report, self._initial_snapshot,
-         self.latent) = best[1]  # type: ignore[assignment]
-        gain, scale = min(errors, key=errors.__getitem__)
+        (self._loop, self.history, self._context, self.report,
+         self._initial_snapshot) = best[1]  # type: ignore[assignment]
+        chosen = MEASUREMENT_SCALES[int(np.argmin(errors))]
         self.report.identification["measurement_scale"] = {
-            "chosen": scale,
-            "window_one_step_mm": {str(s): round(errors[(gain, s)], 5)
-                                   for s in MEASUREMENT_SCALES}}
-        self.report.identification["rate"] = {
-            "chosen": "held" if gain == 0.0 else "tracked", "gain": gain,
-            "window_one_step_mm": {("held" if g == 0.0 else "tracked"):
-                                   round(min(errors[(g, s)] for s in MEASUREMENT_SCALES), 5)
-                                   for g in RATE_GAINS}}
+            "chosen": chosen,
+            "window_one_step_mm": dict(zip(map(str, MEASUREMENT_SCALES),
+                                           (round(x, 5) for x in errors), strict=True))}
         return self.report
 
     def _fresh_loop(self) -> None:

@@ -178,15 +178,6 @@ def test_tracker_sets_the_transition_only_when_the_rate_moved() -> None:
     assert np.isclose(delta, 0.4)
     z = load.phasors(kf.x[lat.load_slice])
     assert np.allclose(np.angle(z), [0.4, 0.8, 1.2])
-    # a rate held (gain 0, point tracks whose window says so): a phase error moves it not
-    ls = lat.load_slice
-    prior = kf.x[ls].copy()
-    post = load.states_from_coefficients([np.array([[1.0, 0.0], [0.5, 0.0], [0.2, 0.0]])],
-                                         [0.6])
-    held, tracked = LatentLoadTracker(lat, [1.2], gain=0.0), LatentLoadTracker(lat, [1.2])
-    held.rates.update(prior, post)
-    tracked.rates.update(prior, post)
-    assert held.rates_hz[0] == 1.2 and tracked.rates_hz[0] != 1.2
 
 
 def test_a_mean_only_transition_keeps_the_stored_gains() -> None:

@@ -52,10 +52,9 @@ def test_point_3_is_bridged_from_its_neighbours(phantom: PointTracks) -> None:
     better than holding it, and clearly better than a same-time affine map from points 0-2
     to point 3 fitted on the training frames (the neighbours' share, core/tracking/spatial,
     and the phantom's aliased harmonics, core/estimation/quasi_periodic.distinct_harmonics:
-    0.029 mm; with the heart rate tracked 0.033 mm, without both 0.111 mm, without the
-    harmonics 0.052 mm, the map 0.055 mm). Its one-step prediction beats the harmonic fit to
-    the frame-rate limit (0.12 mm on point 3). The window's second half holds the rate of
-    the phantom's regular beat (0.2 % variation)."""
+    0.033 mm; without both 0.111 mm, without the harmonics 0.052 mm, the map 0.055 mm). Its
+    one-step prediction beats the harmonic fit to the frame-rate limit (0.12 mm on point
+    3)."""
     tracks = _renumbered(phantom, [10, 11, 12, 13])
     est, report, m = run_tracks(tracks, TrackingConfig(init_frames=(0, 600)),
                                 point_occlusions=[PointOcclusion.parse("13@600:700")])
@@ -72,9 +71,6 @@ def test_point_3_is_bridged_from_its_neighbours(phantom: PointTracks) -> None:
     assert 0.04 < map_mean < 0.07
     assert b["mean"] <= 0.7 * map_mean
     assert b["per_point_mean"]["13"] == b["mean"]
-    rate = report.identification["rate"]
-    assert rate["chosen"] == "held" and rate["gain"] == 0.0
-    assert rate["window_one_step_mm"]["held"] < rate["window_one_step_mm"]["tracked"]
     one = m["one_step_prediction_error_mm"]
     assert one["physics_based"]["mean"] < 0.5 * one["hold_last"]["mean"]
     assert one["physics_based"]["per_point_mean"]["13"] < 0.09
@@ -181,17 +177,11 @@ def test_a_sliver_of_points_gets_a_round_patch_and_a_measurement_scale() -> None
     errors = scale["window_one_step_mm"]
     assert scale["chosen"] in MEASUREMENT_SCALES
     assert errors[str(scale["chosen"])] == min(errors.values())
-    # the rate tracked or held, chosen on the same replays: the scale's errors are the
-    # chosen rate's
-    rate = report.identification["rate"]
-    assert rate["chosen"] in ("held", "tracked")
-    assert rate["window_one_step_mm"][rate["chosen"]] == min(rate["window_one_step_mm"].values())
-    assert min(errors.values()) == rate["window_one_step_mm"][rate["chosen"]]
     one = m["one_step_prediction_error_mm"]
     assert one["physics_based"]["mean"] < 0.85 * one["hold_last"]["mean"]
     assert m["bridging_error_mm"]["mean"] < 0.5 * m["bridging_hold_last_mm"]["mean"]
     _, short, _ = run_tracks(tracks.window(0, 200), TrackingConfig(init_frames=(0, 150)))
-    assert "measurement_scale" not in short.identification and "rate" not in short.identification
+    assert "measurement_scale" not in short.identification
     _, given, _ = run_tracks(tracks.window(0, 310), TrackingConfig(
         init_frames=(0, 300), measurement_noise_mm2=0.01))
     assert "measurement_scale" not in given.identification
