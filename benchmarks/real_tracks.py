@@ -42,12 +42,18 @@ phantom source's metric; the mean of the x, y, z MSEs, each also given).
               heartbeat whose rate is tracked) and the patch model of the points, identified
               on the training frames, run through the same loop as a recording's.
 
+``--synthetic NAME[:SEED]`` runs the same on point tracks of a synthetic scenario instead
+(:func:`synthetic_tracks`: its true marker motion, beats that vary by 3.5 % and, in
+``breathing``, respiration, with white measurement noise): the nearest thing here to the
+in-vivo motion the phantom's regular beat is not.
+
 Adding a predictor: a class with ``name``, ``fit`` and ``start`` (see
 :class:`Predictor` and :class:`OnlineRun`), registered in :data:`PREDICTORS`.
 
 Usage::
 
-    .venv/bin/python benchmarks/real_tracks.py [--tracks PATH] [--fps F] [--train A:B]
+    .venv/bin/python benchmarks/real_tracks.py [--tracks PATH | --synthetic NAME[:SEED]]
+        [--fps F] [--train A:B]
         [--poi ID] [--horizon K] [--bridge A:B] [--poi-frames A:B]
         [--predictors hold,ar,ar_bic,harmonic,harmonic_aliased,map,tracker]
         [--out results.json] [--markdown]
@@ -805,6 +811,37 @@ def markdown_table(result: BenchResult) -> str:
     return "\n".join(lines)
 
 
+SYNTHETIC_FRAMES = 750
+SYNTHETIC_POINTS = 6
+SYNTHETIC_NOISE_MM = 0.05
+
+
+def synthetic_tracks(spec: str, frames: int = SYNTHETIC_FRAMES,
+                     points: int = SYNTHETIC_POINTS, noise_mm: float = SYNTHETIC_NOISE_MM
+                     ) -> PointTracks:
+    """Point tracks of synthetic scenario ``NAME[:SEED]`` (seed 0 by default): the true
+    motion of its first ``points`` markers present on every frame, at the scenario's frame
+    rate, plus white noise of ``noise_mm`` per coordinate (its own seeded stream)."""
+    from core.data.synth.scenarios import SCENARIOS
+    from core.data.synth.world import build_world
+
+    name, _, seed_text = spec.partition(":")
+    if name not in SCENARIOS:
+        raise RecordingError(None, f"--synthetic {spec}: no scenario {name!r}; the "
+                                   f"scenarios: {', '.join(SCENARIOS)}")
+    try:
+        seed = int(seed_text) if seed_text else 0
+    except ValueError:
+        raise RecordingError(None, f"--synthetic {spec}: the seed must be an integer") from None
+    cfg = SCENARIOS[name]
+    world = build_world(cfg, seed, frames)
+    pos = world.ground_truth.positions
+    whole = np.flatnonzero(np.all(np.isfinite(pos[:, :, 0]), axis=0))[:points]
+    rng = np.random.default_rng([seed, 7])
+    noisy = pos[:, whole] + rng.normal(0.0, noise_mm, (frames, whole.size, 3))
+    return PointTracks(noisy, np.arange(whole.size), world.time_s.copy(), float(cfg.fps))
+
+
 def _range(text: str) -> tuple[int, int]:
     parts = text.split(":")
     try:
@@ -820,6 +857,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tracks", type=Path, default=DEFAULT_TRACKS,
                         help="tracks file (CSV or NPZ); default: the bundled phantom")
+    parser.add_argument("--synthetic", default=None, metavar="NAME[:SEED]",
+                        help="point tracks of a synthetic scenario instead (its true marker "
+                             "motion plus noise; beats that vary)")
     parser.add_argument("--fps", type=float, default=None,
                         help=f"frame rate (needed without time_s; the phantom: "
                              f"{PHANTOM_FPS:g} assumed)")
@@ -843,7 +883,12 @@ def main(argv: list[str] | None = None) -> int:
         fps = args.fps
         if fps is None and args.tracks == DEFAULT_TRACKS:
             fps = PHANTOM_FPS
-        tracks = load_tracks(args.tracks, fps=fps)
+        if args.synthetic is not None:
+            if args.tracks != DEFAULT_TRACKS:
+                raise RecordingError(None, "give --tracks or --synthetic, not both")
+            tracks = synthetic_tracks(args.synthetic)
+        else:
+            tracks = load_tracks(args.tracks, fps=fps)
         poi = None
         if args.poi is not None:
             tracks.require_points([args.poi], what=f"--poi {args.poi}")

@@ -241,3 +241,31 @@ def test_command_line_on_any_tracks_file(tmp_path: Path, capsys: pytest.CaptureF
         assert rt.main(["--tracks", str(path), *extra, *bad]) == 2
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1
+
+
+def test_synthetic_tracks_are_a_scenarios_true_motion_with_noise() -> None:
+    from core.data.synth.scenarios import SCENARIOS
+    from core.data.synth.world import build_world
+
+    tracks = rt.synthetic_tracks("standard:2", frames=120, points=5, noise_mm=0.05)
+    assert tracks.positions.shape == (120, 5, 3) and tracks.fps == SCENARIOS["standard"].fps
+    assert tracks.point_id.tolist() == [0, 1, 2, 3, 4]
+    truth = build_world(SCENARIOS["standard"], 2, 120).ground_truth.positions
+    whole = np.flatnonzero(np.all(np.isfinite(truth[:, :, 0]), axis=0))[:5]
+    noise = tracks.positions - truth[:, whole]
+    assert abs(noise.std() - 0.05) < 0.005 and abs(noise.mean()) < 0.01
+    again = rt.synthetic_tracks("standard:2", frames=120, points=5, noise_mm=0.05)
+    np.testing.assert_array_equal(again.positions, tracks.positions)  # seeded
+    other = rt.synthetic_tracks("standard", frames=120, points=5, noise_mm=0.05)  # seed 0
+    assert not np.allclose(other.positions, tracks.positions)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--synthetic", "cardiac"], "no scenario 'cardiac'"),
+    (["--synthetic", "standard:x"], "the seed must be an integer"),
+    (["--synthetic", "standard", "--tracks", "x.csv"], "not both"),
+])
+def test_bad_synthetic_specs_are_one_line(argv, match, capsys) -> None:
+    assert rt.main(argv) == 2
+    err = capsys.readouterr().err
+    assert match in err and err.count("\n") == 1
