@@ -21,6 +21,9 @@ Where the onsets come from an ECG (its R-peaks, :func:`core.tracking.ecg.r_peaks
 :func:`core.tracking.ecg.subsample_peak_times`), a tracker knows a beat only once its peak
 was seen: ``known_s`` gives that time for each onset; until then the next beat is expected
 one RR interval (the last) after the last known one (:func:`beat_kernel_features`).
+
+``benchmarks/load_models.py`` measures what such a load gives the tracker; the tracker does
+not use it yet (the README says where it wins and where it loses).
 """
 
 from __future__ import annotations
