@@ -44,6 +44,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import tempfile
@@ -193,9 +194,7 @@ def track_with(sc: Scenario, load_kpa: np.ndarray | None, window: FrameRange,
         if load_kpa is None:
             config = TrackingConfig(load="latent")
         else:
-            rec.signals = Signals(frame=rec.signals.frame, time_s=rec.signals.time_s,
-                                  pressure_kpa=np.round(load_kpa, 6),
-                                  ecg_mv=rec.signals.ecg_mv)
+            rec.signals = dataclasses.replace(rec.signals, pressure_kpa=np.round(load_kpa, 6))
             config = TrackingConfig(load="pressure", init_frames=init)
         res = run_recording(rec, config, occlusions=[occlusion])
     finally:
