@@ -32,6 +32,12 @@ from core.errors import HeartTrackerError
 LIVE_FILES = ("estimates.npz", "initialization.json", "live.json")
 """The files ``live`` writes into ``--out``."""
 EXIT_RUN_FAILED = 1
+DEFAULT_RT_PRIORITY = 10
+"""The live threads' ``SCHED_FIFO`` priority unless ``--rt-priority`` says otherwise: above
+every normal program, below the kernel's own real-time threads (50 and more)."""
+BACKGROUND_RT_PRIORITY = 1
+"""The ``SCHED_FIFO`` priority of the live process's other threads (the app's, the
+recorder's) with ``--rt-priority`` above 0 (:func:`core.live.realtime.process_realtime`)."""
 """Exit status of a run that stopped on an error after tracking began (its outputs are
 written)."""
 
@@ -84,6 +90,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     s.add_argument("--catch-up-s", type=float, default=5.0, metavar="S",
                    help="track the initialization's backlog frame by frame for at most S "
                         "seconds, then skip what still waits to the newest frame (default 5)")
+    s.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY, metavar="N",
+                   help="run the cameras' threads and the tracking at real-time priority N "
+                        "(Linux SCHED_FIFO, 1-99) where the system grants it: frames are then "
+                        "tracked when they arrive, not when a browser or another program "
+                        f"lets them (default {DEFAULT_RT_PRIORITY}; 0: normal priority)")
     s.add_argument("--igtl-port", type=_port, default=None, metavar="PORT",
                    help="serve OpenIGTLink on this port (18944 is the usual one)")
     s.add_argument("--igtl-host", default="127.0.0.1", metavar="H",
@@ -134,6 +145,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
     from core.data.live_signals import ReplaySignal, StreamSignal, open_signal
     from core.data.live_sources import CameraDrop, OpenCVCameras, ReplaySource
     from core.data.output import StagedOutput
+    from core.live.realtime import MAX_PRIORITY, process_realtime
     from core.live.runner import LiveRunner, RunnerConfig
     from core.tracking.config import TrackingConfig
 
@@ -143,7 +155,14 @@ def _cmd_live(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.catch_up_s) and args.catch_up_s >= 0):
         raise HeartTrackerError(f"--catch-up-s {args.catch_up_s}: a number of seconds, 0 "
                                 "or more")
-    runner_cfg = RunnerConfig(max_queue=args.max_queue or None, catch_up_s=args.catch_up_s)
+    if not (0 <= args.rt_priority <= MAX_PRIORITY
+            and (args.rt_priority == 0 or args.rt_priority > BACKGROUND_RT_PRIORITY)):
+        raise HeartTrackerError(f"--rt-priority {args.rt_priority}: "
+                                f"{BACKGROUND_RT_PRIORITY + 1} to {MAX_PRIORITY} "
+                                "(SCHED_FIFO's priorities above the app's), or 0 for normal "
+                                "priority")
+    runner_cfg = RunnerConfig(max_queue=args.max_queue or None, catch_up_s=args.catch_up_s,
+                              rt_priority=args.rt_priority)
     staged_out = (StagedOutput(Path(args.out), option="--out folder", owned=LIVE_FILES)
                   if args.out else None)
     staged_rec = (StagedOutput(Path(args.record), option="--record folder")
@@ -230,7 +249,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
                                        markers=markers, fourcc="HFYU")
 
         def notice(text: str) -> None:
-            print(f"live: {text}", file=sys.stderr, flush=True)
+            _say(f"live: {text}")
 
         runner = LiveRunner(recording, source, pressure, sinks, tracking=tracking,
                             config=runner_cfg, recorder=recorder, on_notice=notice,
@@ -245,7 +264,12 @@ def _cmd_live(args: argparse.Namespace) -> int:
             print(f"live: serving {where}", file=sys.stderr, flush=True)
         _compile_first(len(cameras))
         interrupted = False
+        # the process's other threads (the app's, the recorder) just above normal programs,
+        # the live path's (started by the runner) above them
+        stack.enter_context(process_realtime(BACKGROUND_RT_PRIORITY if args.rt_priority
+                                             else 0))
         runner.start()
+        _say(f"live: the cameras and the tracker run at {runner.realtime.describe()}")
         try:
             while not runner.wait(0.5):
                 pass
@@ -265,7 +289,8 @@ def _cmd_live(args: argparse.Namespace) -> int:
         if runner.error is not None:  # the outputs of what was tracked are still written
             print(f"heart-tracker: error: {runner.error}", file=sys.stderr)
         summary = {"interrupted": interrupted, "init_frames": list(runner.init_window or ()),
-                   **runner.stats.summary(), "notices": list(runner.notices)[-20:]}
+                   **runner.stats.summary(), "realtime": runner.realtime.as_json(),
+                   "notices": list(runner.notices)[-20:]}
         if staged_rec is not None:
             staged_rec.commit()
             print(f"wrote {staged_rec.target} ({runner.frames_written} frames)")
@@ -273,6 +298,13 @@ def _cmd_live(args: argparse.Namespace) -> int:
             _write_out(staged_out, est, runner, summary)
         print(json.dumps({k: v for k, v in summary.items() if k != "notices"}))
     return 0 if runner.error is None else EXIT_RUN_FAILED
+
+
+def _say(line: str) -> None:
+    """One line on stderr in one write: the runner's threads tell their notices while the
+    main thread tells its own, and ``print`` writes a line's text and its end apart."""
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
 
 
 COMPILE_NOTICE_S = 1.0

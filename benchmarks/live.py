@@ -12,7 +12,10 @@ Two sources of frames:
 - ``--runner REC`` (the whole path): ``heart-tracker live --replay REC --igtl-port P --out
   DIR`` runs the tracker live; the latency is the frame's capture time (the header's
   timestamp) -> receipt, so it includes the tracking of the frame; the positions are
-  compared with the ``estimates.npz`` that same run writes.
+  compared with the ``estimates.npz`` that same run writes. The run's threads take
+  ``live``'s default real-time priority where the system grants it (``runner.realtime``
+  in the figures says what they got); ``--live-args "... --rt-priority 0"`` measures at
+  normal priority.
 
 Each is measured with 1 and 10 clients, without and with the app served and one headless
 Chromium (Playwright, /usr/bin/chromium) connected and playing the recording beside it
@@ -310,7 +313,8 @@ def measure_runner(recording: Path, n_clients: int, app: bool, extra: list[str],
     figures.update(clients=n_clients, app=app, load_average_1min=round(load, 2),
                    runner={k: summary.get(k) for k in (
                        "frames_arrived", "frames_tracked", "frames_skipped",
-                       "latency_ms_median", "latency_ms_p99", "track_ms_median")})
+                       "latency_ms_median", "latency_ms_p99", "track_ms_median",
+                       "realtime")})
     return figures
 
 

@@ -173,7 +173,7 @@ class CameraThreads:
                 if got is None:
                     break
                 image, index = got
-                t = time.time()
+                t = self._capture_time(index)
                 if any(d.covers(camera, self._drop_time(index, t)) for d in self.drops):
                     with self._count_lock:
                         self.dropped_frames += 1
@@ -190,6 +190,10 @@ class CameraThreads:
 
     def _drop_time(self, index: int | None, t: float) -> float:
         return t - self.start_time_s
+
+    def _capture_time(self, index: int | None) -> float:
+        """The capture time (wall clock, s) of the frame just read: when it was read."""
+        return time.time()
 
     def _read(self, camera: int) -> tuple[np.ndarray, int | None] | None:
         raise NotImplementedError
@@ -208,7 +212,8 @@ on the sample, 30 fps, 2 cores: 1.1 ms between the first and the last camera's s
 class ReplaySource(CameraThreads):
     """A recording's frames released at its frame rate, as if from cameras.
 
-    Frame ``k`` of every camera is released at ``start + (k - first) / (fps * speed)``.
+    Frame ``k`` of every camera is released at ``start + (k - first) / (fps * speed)``, and
+    stamped with that instant as its capture time.
 
     Parameters
     ----------
@@ -268,6 +273,13 @@ class ReplaySource(CameraThreads):
     def _drop_time(self, index: int | None, t: float) -> float:
         assert index is not None
         return index / self.recording.fps
+
+    def _capture_time(self, index: int | None) -> float:
+        """Frame ``index``'s release instant, the moment a camera would have exposed it (the
+        frame is never handed over before it): a thread that wakes late, on a busy machine,
+        does not hide its delay from the latency measured from this time."""
+        assert index is not None
+        return self.start_time_s + (index - self.first) / self.fps
 
 
 def parse_camera_specs(tokens: Sequence[str]) -> list[int | str]:

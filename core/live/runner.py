@@ -55,6 +55,7 @@ from core.data.live_sources import CameraThreads
 from core.data.recording import RecordingWriter
 from core.errors import HeartTrackerError, TrackingError
 from core.live.messages import FrameSink, LiveFrame, LiveStatus
+from core.live.realtime import Realtime, realtime_threads
 from core.tracking import FrameRange, FrameResult, TrackingConfig, TrackingSession
 from core.tracking.heartbeats import initialization_window
 from core.tracking.latent_session import probe_frames
@@ -89,6 +90,11 @@ class RunnerConfig:
         Where tracking is barely faster than the frames arrive (a busy machine, the app
         served), catching up would otherwise take minutes, every frame that long late (None:
         no limit; ignored where ``max_queue`` is None).
+    rt_priority : int
+        The ``SCHED_FIFO`` priority of the cameras' threads, the grouper's, the signal
+        streams' and the runner's own (:mod:`core.live.realtime`; 0: normal priority).
+        Where the system does not grant it they run at normal priority, and
+        :attr:`LiveRunner.realtime` says why.
     """
 
     max_queue: int | None = 3
@@ -96,6 +102,7 @@ class RunnerConfig:
     init_margin_s: float = 0.5
     patch_every_s: float = 1.0
     catch_up_s: float | None = 5.0
+    rt_priority: int = 0
 
 
 @dataclass
@@ -213,22 +220,27 @@ class LiveRunner:
         self._sink_failed: set[int] = set()
         self._full_told = False
         self._ecg_refreshed = -ECG_REFRESH_FRAMES
+        self.realtime = Realtime(self.config.rt_priority, False, "not started")
 
     # ------------------------------------------------------------------ control
 
     def start(self) -> None:
-        """Start the sources, the grouper, the recorder and the runner's thread."""
-        self.grouper.start()
-        for stream in (self.pressure, self.ecg):
-            if stream is not None and not stream.started:
-                stream.start()
-        self.source.start(self.grouper.deliver, self._on_source_end)
-        if self.recorder is not None:
+        """Start the sources, the grouper, the recorder and the runner's thread (all but
+        the recorder's at :attr:`RunnerConfig.rt_priority`)."""
+        with realtime_threads(self.config.rt_priority) as realtime:
+            self.realtime = realtime
+            self.grouper.start()
+            for stream in (self.pressure, self.ecg):
+                if stream is not None and not stream.started:
+                    stream.start()
+            self.source.start(self.grouper.deliver, self._on_source_end)
+            self._thread = threading.Thread(target=self._run, name="live-runner",
+                                            daemon=True)
+            self._thread.start()
+        if self.recorder is not None:  # writing to disk can wait
             self._writer_thread = threading.Thread(target=self._write_loop,
                                                    name="live-recorder", daemon=True)
             self._writer_thread.start()
-        self._thread = threading.Thread(target=self._run, name="live-runner", daemon=True)
-        self._thread.start()
 
     def stop(self) -> None:
         """Ask the run to end (Ctrl-C, --duration): tracking stops after the current frame."""

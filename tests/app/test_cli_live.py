@@ -100,6 +100,10 @@ def test_bad_fault_pressure_and_output_options(capsys: pytest.CaptureFixture[str
     one_error(capsys, [*base, "--ecg", "serial:/dev/no-such-line"],
               "--ecg serial:/dev/no-such-line: ")
     one_error(capsys, [*base, "--max-queue", "-1"], "--max-queue -1")
+    one_error(capsys, [*base, "--rt-priority", "100"],
+              "--rt-priority 100: 2 to 99 (SCHED_FIFO's priorities above the app's), or 0 "
+              "for normal priority")
+    one_error(capsys, [*base, "--rt-priority", "1"], "--rt-priority 1: 2 to 99")
     (tmp_path / "rec").mkdir()
     (tmp_path / "rec" / "keep.txt").write_text("mine")
     one_error(capsys, [*base, "--record", str(tmp_path / "rec")], "the folder is not empty")
@@ -175,7 +179,17 @@ def test_sigterm_ends_the_run_and_writes_its_outputs(capsys: pytest.CaptureFixtu
         recorded.close()
     tracked = np.isfinite(est.estimate[:, 0, 0])
     assert tracked[30:30 + summary["frames_tracked"]].all()
-    assert json.loads((out / "live.json").read_text())["init_frames"] == [0, 30]
+    written = json.loads((out / "live.json").read_text())
+    assert written["init_frames"] == [0, 30]
+    # the live threads asked for real-time priority 10 (the default); granted or not, the
+    # run says which
+    assert written["realtime"]["priority"] == 10
+    told = [e for e in captured.err.splitlines() if e.startswith("live: the cameras and the "
+                                                                 "tracker run at ")]
+    assert len(told) == 1
+    assert ("real-time priority 10" in told[0]) == written["realtime"]["granted"]
+    # and this process's threads have their own policy back
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
 
 
 def test_a_pressure_stream_of_garbage(capsys: pytest.CaptureFixture[str]) -> None:

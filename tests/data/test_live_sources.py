@@ -151,7 +151,11 @@ def test_replay_releases_every_frame_with_its_index(sample) -> None:
     for c in range(3):
         mine = [f for f in got if f.camera == c]
         assert [f.index for f in mine] == list(range(20))
-        assert np.all(np.diff([f.capture_time_s for f in mine]) >= 0)
+        # stamped with its release instant (as a camera stamps its exposure), not with
+        # when the thread woke
+        np.testing.assert_allclose([f.capture_time_s for f in mine],
+                                   src.start_time_s + np.arange(20) / src.fps, rtol=0,
+                                   atol=1e-9)
         np.testing.assert_array_equal(mine[7].image, sample.image(c, 7))
 
 

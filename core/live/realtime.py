@@ -1,0 +1,168 @@
+"""Real-time scheduling for the live path's threads (Linux ``SCHED_FIFO``).
+
+A control loop that a robot follows has to run when its frame arrives, not when the rest of
+the machine lets it. On the 2-core machine of ``benchmarks/live.py`` a browser drawing the
+app (software WebGL) takes both cores in bursts, and the frames that arrive during one wait
+for it: with the app and one headless Chromium the 99th percentile of the latency from
+capture to a client's receipt was 37-43 ms at normal priority, 11-19 ms with the process
+under ``SCHED_FIFO`` as below (README, "Streaming to a robot").
+
+:func:`realtime_threads` gives the threads started inside it the policy: on Linux a new
+thread inherits its creator's scheduling policy, so the calling thread takes it for the
+duration of the block and gets its own back at the end. The live runner starts the cameras'
+threads, the grouper, the signal streams and its own thread inside it; the app's threads,
+the recorder and the OpenIGTLink server's backlog thread do not take its priority (they can
+wait).
+
+:func:`process_realtime` puts every other thread of the process under ``SCHED_FIFO`` too, at a
+lower priority (``heart-tracker live``: 1): the live threads still take the cores first,
+and no program at normal priority can take the core from a thread of the process that holds
+the interpreter lock the live threads wait for (with only the live threads at real-time
+priority, the p99 with the app and a browser was 15-52 ms over three runs; README).
+
+The policy needs the right to it (root, ``CAP_SYS_NICE``, or an ``rtprio`` limit such as
+``@surgery - rtprio 20`` in ``/etc/security/limits.d/``); without it the threads run at
+normal priority and :class:`Realtime` says why. ``SCHED_FIFO`` threads are bounded by the
+kernel's real-time throttling (by default they get at most 95 % of each second), so a
+runaway thread cannot take a core for good.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+__all__ = ["MAX_PRIORITY", "Realtime", "process_realtime", "realtime_threads",
+           "thread_policy"]
+
+MAX_PRIORITY = 99
+"""The highest ``SCHED_FIFO`` priority on Linux (1 is the lowest)."""
+
+
+@dataclass(frozen=True)
+class Realtime:
+    """What the live threads were given.
+
+    Attributes
+    ----------
+    priority : int: the ``SCHED_FIFO`` priority asked for (0: none asked)
+    granted : bool: the threads run under it
+    reason : str: why not, for a person ("" when granted or not asked)
+    """
+
+    priority: int
+    granted: bool
+    reason: str = ""
+
+    def describe(self) -> str:
+        if self.priority == 0:
+            return "normal priority (--rt-priority 0)"
+        if self.granted:
+            return f"real-time priority {self.priority} (SCHED_FIFO)"
+        return (f"normal priority: real-time scheduling was not granted ({self.reason}); "
+                "give the user an rtprio limit or CAP_SYS_NICE, or run with --rt-priority 0 "
+                "to not ask")
+
+    def as_json(self) -> dict[str, object]:
+        return {"priority": self.priority, "granted": self.granted, "reason": self.reason}
+
+
+def thread_policy() -> tuple[int, int]:
+    """The calling thread's scheduling policy and priority (Linux: per thread)."""
+    return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+
+
+@contextlib.contextmanager
+def realtime_threads(priority: int) -> Iterator[Realtime]:
+    """Threads started inside the block run under ``SCHED_FIFO`` at ``priority`` where the
+    system grants it (module docstring); the calling thread's own policy is restored at the
+    end. ``priority`` 0 asks for nothing.
+
+    Raises
+    ------
+    ValueError
+        A priority outside 0..:data:`MAX_PRIORITY`.
+    """
+    if not 0 <= int(priority) <= MAX_PRIORITY:
+        raise ValueError(f"a real-time priority lies in 1..{MAX_PRIORITY} (0: none), got "
+                         f"{priority}")
+    priority = int(priority)
+    if priority == 0:
+        yield Realtime(0, False)
+        return
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        yield Realtime(priority, False, "this system has no SCHED_FIFO")
+        return
+    before = thread_policy()
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as e:
+        yield Realtime(priority, False, e.strerror or str(e))
+        return
+    try:
+        yield Realtime(priority, True)
+    finally:
+        # the caller (the main thread: signals, the app's startup) goes back to its own
+        os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
+
+
+@contextlib.contextmanager
+def process_realtime(priority: int) -> Iterator[Realtime]:
+    """Every thread of this process, and every thread it starts inside the block, under
+    ``SCHED_FIFO`` at ``priority`` where the system grants it (0: nothing changes); at the
+    end each thread that was there before gets its own policy back.
+
+    For the threads that are not the live path's (the app's server, the recorder) at a
+    priority below theirs: the live path waits for the interpreter lock whenever one of
+    these holds it, and at normal priority a browser drawing on the same cores could take
+    the core from the holder right then, and the frame would wait as long as the browser
+    drew. Under ``SCHED_FIFO`` nothing at normal priority takes its core from them.
+    """
+    if not 0 <= int(priority) <= MAX_PRIORITY:
+        raise ValueError(f"a real-time priority lies in 1..{MAX_PRIORITY} (0: none), got "
+                         f"{priority}")
+    priority = int(priority)
+    if priority == 0:
+        yield Realtime(0, False)
+        return
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        yield Realtime(priority, False, "this system has no SCHED_FIFO")
+        return
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    before: dict[int, tuple[int, int]] = {}
+    for tid in tids:
+        try:
+            before[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+        except OSError:  # a thread that ended meanwhile
+            pass
+    me = threading.get_native_id()
+    mine = before.get(me, thread_policy())
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as e:
+        yield Realtime(priority, False, e.strerror or str(e))
+        return
+    changed = [me]
+    for tid in before:
+        if tid == me:
+            continue
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            changed.append(tid)
+        except OSError:
+            pass
+    try:
+        yield Realtime(priority, True)
+    finally:
+        for tid in changed:
+            policy, prio = mine if tid == me else before[tid]
+            try:
+                os.sched_setscheduler(0 if tid == me else tid, policy, os.sched_param(prio))
+            except OSError:
+                pass
