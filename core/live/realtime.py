@@ -75,6 +75,20 @@ def thread_policy() -> tuple[int, int]:
     return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
 
 
+def _asked(priority: int) -> tuple[int, Realtime | None]:
+    """The priority asked for, checked, and what to answer where nothing is to be done (0
+    asked, or no ``SCHED_FIFO`` here); None where it is to be tried."""
+    if not 0 <= int(priority) <= MAX_PRIORITY:
+        raise ValueError(f"a real-time priority lies in 1..{MAX_PRIORITY} (0: none), got "
+                         f"{priority}")
+    priority = int(priority)
+    if priority == 0:
+        return 0, Realtime(0, False)
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        return priority, Realtime(priority, False, "this system has no SCHED_FIFO")
+    return priority, None
+
+
 @contextlib.contextmanager
 def realtime_threads(priority: int) -> Iterator[Realtime]:
     """Threads started inside the block run under ``SCHED_FIFO`` at ``priority`` where the
@@ -86,15 +100,9 @@ def realtime_threads(priority: int) -> Iterator[Realtime]:
     ValueError
         A priority outside 0..:data:`MAX_PRIORITY`.
     """
-    if not 0 <= int(priority) <= MAX_PRIORITY:
-        raise ValueError(f"a real-time priority lies in 1..{MAX_PRIORITY} (0: none), got "
-                         f"{priority}")
-    priority = int(priority)
-    if priority == 0:
-        yield Realtime(0, False)
-        return
-    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
-        yield Realtime(priority, False, "this system has no SCHED_FIFO")
+    priority, nothing = _asked(priority)
+    if nothing is not None:
+        yield nothing
         return
     before = thread_policy()
     try:
@@ -121,15 +129,9 @@ def process_realtime(priority: int) -> Iterator[Realtime]:
     the core from the holder right then, and the frame would wait as long as the browser
     drew. Under ``SCHED_FIFO`` nothing at normal priority takes its core from them.
     """
-    if not 0 <= int(priority) <= MAX_PRIORITY:
-        raise ValueError(f"a real-time priority lies in 1..{MAX_PRIORITY} (0: none), got "
-                         f"{priority}")
-    priority = int(priority)
-    if priority == 0:
-        yield Realtime(0, False)
-        return
-    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
-        yield Realtime(priority, False, "this system has no SCHED_FIFO")
+    priority, nothing = _asked(priority)
+    if nothing is not None:
+        yield nothing
         return
     try:
         tids = [int(t) for t in os.listdir("/proc/self/task")]
