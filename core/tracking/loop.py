@@ -416,21 +416,12 @@ def _neighbours_share(spatial: SpatialResidual, ids: np.ndarray, measurement: np
                       est_cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """An unseen landmark's estimate: its prediction plus its share of the measured ones'
     innovations (:mod:`core.tracking.spatial`); its covariance, the prediction's less what
-    they tell, where that stays positive definite (else the filter's). Where it alone is
-    unseen and its :class:`~core.tracking.spatial.AloneGain` was learnt: the filter's
-    estimate plus that gain's correction, with the gain's covariance."""
+    they tell, where that stays positive definite (else the filter's)."""
     ok = np.isfinite(measurement[:, 0])
     if ok.all() or not ok.any():
         return est, est_cov
-    innovation = np.where(ok[:, None], measurement - pred, 0.0)
-    alone = spatial.alone_share(ids, ok, innovation)
+    delta, drop = spatial.condition(ids, ok, np.where(ok[:, None], measurement - pred, 0.0))
     est, est_cov = est.copy(), est_cov.copy()
-    if alone is not None:  # one landmark unseen: the gain learnt for just that
-        j, correction, cov = alone
-        est[j] = est[j] + correction
-        est_cov[j] = cov
-        return est, est_cov
-    delta, drop = spatial.condition(ids, ok, innovation)
     for j in np.flatnonzero(~ok):
         if not np.any(delta[j]):  # an id the fit does not know
             continue

@@ -28,13 +28,12 @@ is noise.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["AloneGain", "MIN_FRAMES_PER_COORDINATE", "SpatialResidual", "fit_alone_gain",
-           "fit_spatial_residual"]
+__all__ = ["MIN_FRAMES_PER_COORDINATE", "SpatialResidual", "fit_spatial_residual"]
 
 FloatArray = NDArray[np.float64]
 
@@ -47,33 +46,6 @@ diagonal by the share its sampling noise asks for gave 0.131 mm there, and 0.056
 
 
 @dataclass(frozen=True, eq=False)
-class AloneGain:
-    """One landmark unseen while every other is measured: its estimate's error as the
-    others' innovations tell it, learnt where that happened.
-
-    The joint covariance of :class:`SpatialResidual` is that of the one-step innovations of
-    a window on which every landmark was measured. Once a landmark goes unseen the filter's
-    state is no longer held by it, and its error grows in ways the measured landmarks'
-    innovations show differently: on 600 frames of six points of the synthetic standard
-    scenario, its share of their innovations left 0.050 mm of error against the truth where
-    the same-time map from the other points' positions left 0.031 mm. So the window is
-    replayed once more with the landmark withheld (:meth:`PointTrackSession
-    ._learn_neighbours`), and its error there (measurement minus the filter's estimate) is
-    regressed on the others' innovations on the same frame.
-
-    Attributes
-    ----------
-    gain : (3, 3(L-1)) float64: the error from the others' innovations, in
-        :attr:`SpatialResidual.ids`' order without this landmark
-    cov_mm2 : (3, 3) float64, mm^2: what the regression leaves, over the window (against
-        the measurement, so its noise included: conservative)
-    """
-
-    gain: np.ndarray
-    cov_mm2: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
 class SpatialResidual:
     """The landmarks' joint model-error covariance.
 
@@ -81,37 +53,10 @@ class SpatialResidual:
     ----------
     ids : (L,) int64: the landmark ids the covariance's blocks belong to, in its order
     cov_mm2 : (3L, 3L) float64, mm^2: landmark ``i``'s coordinates are rows ``3i..3i+2``
-    alone : dict of int to AloneGain: per landmark id, the gain for frames where it alone is
-        unseen (:meth:`alone_share`); empty where not learnt
     """
 
     ids: np.ndarray
     cov_mm2: np.ndarray
-    alone: dict[int, AloneGain] = field(default_factory=dict)
-
-    def alone_share(self, ids: ArrayLike, measured: ArrayLike, innovation_mm: ArrayLike
-                    ) -> tuple[int, FloatArray, FloatArray] | None:
-        """On a frame where exactly one landmark the fit knows is unseen, every other it
-        knows measured, and that landmark has an :class:`AloneGain`: its row in ``ids``,
-        the correction to add to the filter's estimate (3,) mm and that estimate's
-        covariance (3, 3) mm^2. Otherwise None.
-        """
-        ids = np.asarray(ids, np.int64)
-        ok = np.asarray(measured, bool)
-        col = {int(j): i for i, j in enumerate(ids)}
-        rows = [col.get(int(j), -1) for j in self.ids]
-        if min(rows) < 0:
-            return None
-        unseen = [r for r in rows if not ok[r]]
-        if len(unseen) != 1:
-            return None
-        u = unseen[0]
-        g = self.alone.get(int(ids[u]))
-        if g is None:
-            return None
-        nu = np.asarray(innovation_mm, np.float64)
-        others = [r for r in rows if r != u]
-        return u, g.gain @ nu[others].ravel(), g.cov_mm2.copy()
 
     def correlation(self) -> FloatArray:
         """(3L, 3L) float64: the covariance as correlations."""
@@ -193,32 +138,3 @@ def fit_spatial_residual(ids: ArrayLike, residual_mm: ArrayLike) -> SpatialResid
     except np.linalg.LinAlgError:
         return None
     return SpatialResidual(ids.copy(), C)
-
-
-def fit_alone_gain(error_mm: ArrayLike, others_innovation_mm: ArrayLike) -> AloneGain | None:
-    """The :class:`AloneGain` of one landmark from a replay with it withheld.
-
-    Parameters
-    ----------
-    error_mm : (W, 3) float64, mm: its measurement minus the filter's estimate
-    others_innovation_mm : (W, L-1, 3) float64, mm: the others' measurements minus their
-        predictions, in :attr:`SpatialResidual.ids`' order without it
-
-    Returns
-    -------
-    AloneGain (least squares over the frames where everything is finite, no intercept: the
-    innovations are zero-mean), or None with fewer than
-    :data:`MIN_FRAMES_PER_COORDINATE` frames per regressor.
-    """
-    e = np.asarray(error_mm, np.float64)
-    nu = np.asarray(others_innovation_mm, np.float64)
-    W = e.shape[0]
-    X = nu.reshape(W, -1)
-    ok = np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(e), axis=1)
-    if X.shape[1] == 0 or ok.sum() < MIN_FRAMES_PER_COORDINATE * X.shape[1]:
-        return None
-    coef, *_ = np.linalg.lstsq(X[ok], e[ok], rcond=None)
-    left = e[ok] - X[ok] @ coef
-    cov = left.T @ left / max(1, int(ok.sum()) - X.shape[1])
-    cov = 0.5 * (cov + cov.T)
-    return AloneGain(coef.T.copy(), cov)

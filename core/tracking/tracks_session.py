@@ -75,7 +75,7 @@ from core.tracking.latent_session import (
 from core.tracking.loop import LoopContext
 from core.tracking.occlusion import FrameRange, PointOcclusion
 from core.tracking.session import TrackingSession
-from core.tracking.spatial import AloneGain, fit_alone_gain, fit_spatial_residual
+from core.tracking.spatial import fit_spatial_residual
 from core.tracking.system import step_inputs
 
 __all__ = ["HULL_GROWTH", "MIN_CARRIER_POINTS", "PointTrackSession", "build_point_model",
@@ -93,10 +93,6 @@ MIN_CARRIER_POINTS = 6
 MEASUREMENT_SCALES = (1.0, 0.3, 0.1, 0.03)
 """Candidate scales of the identified measurement covariance of point tracks
 (:meth:`PointTrackSession._begin_with_best_scale`)."""
-MAX_ALONE_POINTS = 12
-"""Point tracks of at most this many points learn each point's gain for when it alone is
-unseen (:meth:`PointTrackSession._learn_neighbours`): one more replay of the window per
-point."""
 MIN_SCALE_WINDOW_FRAMES = 200
 """The scale is chosen on windows of at least this many frames only (half of them judged):
 on the phantom's default window (50 frames) the 25 judged chose 0.03, and the one-step error
@@ -365,48 +361,14 @@ class PointTrackSession(TrackingSession):
     def _learn_neighbours(self, a: int, b: int) -> None:
         """The points' joint innovations over the replayed window (after its first tenth,
         the filter settling): what a measured point's innovation tells of an unseen one's
-        (:mod:`core.tracking.spatial`), from the next frame on. With at most
-        :data:`MAX_ALONE_POINTS` points, the window is replayed once more per point with that
-        point withheld, for its :class:`~core.tracking.spatial.AloneGain`; the replay begun
-        with is kept."""
+        (:mod:`core.tracking.spatial`), from the next frame on."""
         assert self.latent is not None and self._context is not None
         est = self.history.to_estimates(frame_count=self.frame_count, times_s=self.time_s)
-        settle = (b - a) // 10
         innovations = self._positions[a:b] - est.prediction[a:b]
-        L = self._positions.shape[1]
-        spatial = fit_spatial_residual(np.arange(L), innovations[settle:])
-        if spatial is not None and L <= MAX_ALONE_POINTS:
-            spatial = dataclasses.replace(spatial, alone=self._alone_gains(a, b, settle))
+        spatial = fit_spatial_residual(np.arange(self._positions.shape[1]),
+                                       innovations[(b - a) // 10:])
         self.latent = dataclasses.replace(self.latent, spatial=spatial)
         self._context = dataclasses.replace(self._context, latent=self.latent)
-
-    def _alone_gains(self, a: int, b: int, settle: int) -> dict[int, AloneGain]:
-        """Each point's :class:`~core.tracking.spatial.AloneGain`: the window replayed with it
-        withheld (on a fresh loop state, without any neighbours' share), its error there
-        against the others' innovations; then the replay begun with is put back."""
-        assert self.report is not None
-        kept = (self._loop, self.history, self._context, self.report, self._initial_snapshot)
-        Y = self.report.measurements_mm
-        gains: dict[int, AloneGain] = {}
-        try:
-            for u in range(Y.shape[1]):
-                withheld = Y.copy()
-                withheld[:, u] = np.nan
-                self._fresh_loop()
-                self._begin_tracking(dataclasses.replace(kept[3], measurements_mm=withheld),
-                                     time.perf_counter(), None)
-                est = self.history.to_estimates(frame_count=self.frame_count,
-                                                times_s=self.time_s)
-                others = [m for m in range(Y.shape[1]) if m != u]
-                error = Y[settle:, u] - est.estimate[a + settle:b, u]
-                nu = Y[settle:, others] - est.prediction[a + settle:b, others]
-                g = fit_alone_gain(error, nu)
-                if g is not None:
-                    gains[u] = g
-        finally:
-            (self._loop, self.history, self._context, self.report,
-             self._initial_snapshot) = kept  # type: ignore[assignment]
-        return gains
 
     # ------------------------------------------------------------------ the input online
 
