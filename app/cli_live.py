@@ -92,9 +92,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
                         "seconds, then skip what still waits to the newest frame (default 5)")
     s.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY, metavar="N",
                    help="run the cameras' threads and the tracking at real-time priority N "
-                        "(Linux SCHED_FIFO, 1-99) where the system grants it: frames are then "
-                        "tracked when they arrive, not when a browser or another program "
-                        f"lets them (default {DEFAULT_RT_PRIORITY}; 0: normal priority)")
+                        "(Linux SCHED_FIFO, 2-99; the run's other threads, the app's, at 1) "
+                        "where the system grants it: frames are then tracked when they "
+                        "arrive, not when a browser or another program lets them (default "
+                        f"{DEFAULT_RT_PRIORITY}; 0: normal priority)")
     s.add_argument("--igtl-port", type=_port, default=None, metavar="PORT",
                    help="serve OpenIGTLink on this port (18944 is the usual one)")
     s.add_argument("--igtl-host", default="127.0.0.1", metavar="H",
