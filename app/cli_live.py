@@ -32,14 +32,15 @@ from core.errors import HeartTrackerError
 LIVE_FILES = ("estimates.npz", "initialization.json", "live.json")
 """The files ``live`` writes into ``--out``."""
 EXIT_RUN_FAILED = 1
+"""Exit status of a run that stopped on an error after tracking began (its outputs are
+written)."""
 DEFAULT_RT_PRIORITY = 10
 """The live threads' ``SCHED_FIFO`` priority unless ``--rt-priority`` says otherwise: above
 every normal program, below the kernel's own real-time threads (50 and more)."""
 BACKGROUND_RT_PRIORITY = 1
 """The ``SCHED_FIFO`` priority of the live process's other threads (the app's, the
-recorder's) with ``--rt-priority`` above 0 (:func:`core.live.realtime.process_realtime`)."""
-"""Exit status of a run that stopped on an error after tracking began (its outputs are
-written)."""
+recorder's, a pressure or ECG stream's reader) with ``--rt-priority`` above 0
+(:func:`core.live.realtime.process_realtime`)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

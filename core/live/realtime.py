@@ -10,15 +10,16 @@ under ``SCHED_FIFO`` as below (README, "Streaming to a robot").
 :func:`realtime_threads` gives the threads started inside it the policy: on Linux a new
 thread inherits its creator's scheduling policy, so the calling thread takes it for the
 duration of the block and gets its own back at the end. The live runner starts the cameras'
-threads, the grouper, the signal streams and its own thread inside it; the app's threads,
-the recorder and the OpenIGTLink server's backlog thread do not take its priority (they can
-wait).
+threads, the grouper, the signal streams it starts (a replay's) and its own thread inside
+it; the app's threads, the recorder, the OpenIGTLink server's backlog thread and a pressure
+or ECG stream started before (``heart-tracker live`` checks a UDP or serial stream first)
+do not take its priority (they can wait: a sample is matched to its frame by its time).
 
 :func:`process_realtime` puts every other thread of the process under ``SCHED_FIFO`` too, at a
 lower priority (``heart-tracker live``: 1): the live threads still take the cores first,
 and no program at normal priority can take the core from a thread of the process that holds
 the interpreter lock the live threads wait for (with only the live threads at real-time
-priority, the p99 with the app and a browser was 15-52 ms over three runs; README).
+priority, the p99 with the app and a browser was 15-50 ms in two runs; README).
 
 The policy needs the right to it (root, ``CAP_SYS_NICE``, or an ``rtprio`` limit such as
 ``@surgery - rtprio 20`` in ``/etc/security/limits.d/``); without it the threads run at

@@ -92,7 +92,7 @@ class RunnerConfig:
         no limit; ignored where ``max_queue`` is None).
     rt_priority : int
         The ``SCHED_FIFO`` priority of the cameras' threads, the grouper's, the signal
-        streams' and the runner's own (:mod:`core.live.realtime`; 0: normal priority).
+        streams' it starts and the runner's own (:mod:`core.live.realtime`; 0: normal priority).
         Where the system does not grant it they run at normal priority, and
         :attr:`LiveRunner.realtime` says why.
     """
