@@ -21,6 +21,9 @@ and no program at normal priority can take the core from a thread of the process
 the interpreter lock the live threads wait for (with only the live threads at real-time
 priority, the p99 with the app and a browser was 15-50 ms in two runs; README).
 
+:func:`normal_priority` takes a real-time thread back to normal priority for a block: the
+runner's initialization, seconds of work that no frame waits on.
+
 The policy needs the right to it (root, ``CAP_SYS_NICE``, or an ``rtprio`` limit such as
 ``@surgery - rtprio 20`` in ``/etc/security/limits.d/``); without it the threads run at
 normal priority and :class:`Realtime` says why. ``SCHED_FIFO`` threads are bounded by the
@@ -36,8 +39,8 @@ import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-__all__ = ["MAX_PRIORITY", "Realtime", "process_realtime", "realtime_threads",
-           "thread_policy"]
+__all__ = ["MAX_PRIORITY", "Realtime", "normal_priority", "process_realtime",
+           "realtime_threads", "thread_policy"]
 
 MAX_PRIORITY = 99
 """The highest ``SCHED_FIFO`` priority on Linux (1 is the lowest)."""
@@ -74,6 +77,30 @@ class Realtime:
 def thread_policy() -> tuple[int, int]:
     """The calling thread's scheduling policy and priority (Linux: per thread)."""
     return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+
+
+@contextlib.contextmanager
+def normal_priority() -> Iterator[None]:
+    """The calling thread at normal priority for the block where it runs under a real-time
+    policy, its own policy back at the end: for seconds of work that no frame waits on (the
+    live run's initialization), which at real-time priority would hold a core from every
+    normal program for as long (on one core, the whole desktop)."""
+    if not hasattr(os, "sched_setscheduler"):
+        yield
+        return
+    before = thread_policy()
+    if before[0] == os.SCHED_OTHER:
+        yield
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
 
 
 def _asked(priority: int) -> tuple[int, Realtime | None]:

@@ -55,7 +55,7 @@ from core.data.live_sources import CameraThreads
 from core.data.recording import RecordingWriter
 from core.errors import HeartTrackerError, TrackingError
 from core.live.messages import FrameSink, LiveFrame, LiveStatus
-from core.live.realtime import Realtime, realtime_threads
+from core.live.realtime import Realtime, normal_priority, realtime_threads
 from core.tracking import FrameRange, FrameResult, TrackingConfig, TrackingSession
 from core.tracking.heartbeats import initialization_window
 from core.tracking.latent_session import probe_frames
@@ -92,7 +92,8 @@ class RunnerConfig:
         no limit; ignored where ``max_queue`` is None).
     rt_priority : int
         The ``SCHED_FIFO`` priority of the cameras' threads, the grouper's, the signal
-        streams' it starts and the runner's own (:mod:`core.live.realtime`; 0: normal priority).
+        streams' it starts and the runner's own, except while it initializes
+        (:mod:`core.live.realtime`; 0: normal priority).
         Where the system does not grant it they run at normal priority, and
         :attr:`LiveRunner.realtime` says why.
     """
@@ -329,7 +330,9 @@ class LiveRunner:
             cfg = self.tracking
             self._set_status("initializing", f"waiting for {cfg.init_beats} heartbeats "
                              "to initialize on")
-            if self._initialize():
+            with normal_priority():  # seconds of work that no frame waits on
+                initialized = self._initialize()
+            if initialized:
                 self._track()
         except HeartTrackerError as e:
             self.error = e

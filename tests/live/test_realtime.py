@@ -17,7 +17,13 @@ from core.data.live_recording import LiveRecording
 from core.data.live_signals import ReplaySignal
 from core.data.live_sources import ReplaySource
 from core.data.recording import RecordingWriter
-from core.live.realtime import Realtime, process_realtime, realtime_threads, thread_policy
+from core.live.realtime import (
+    Realtime,
+    normal_priority,
+    process_realtime,
+    realtime_threads,
+    thread_policy,
+)
 from core.live.runner import LiveRunner, RunnerConfig
 from core.tracking import TrackingConfig
 
@@ -166,8 +172,8 @@ def test_the_runner_s_live_threads_run_at_its_priority_the_recorder_s_not(
         try:
             assert runner.realtime == Realtime(7, True)
             threads = {t.name: t for t in threading.enumerate()}
-            live_threads = ["live-runner", "live-grouper", "live-camera-0", "live-camera-1",
-                            "live-camera-2"]
+            # (the runner's own thread initializes at normal priority first: the test below)
+            live_threads = ["live-grouper", "live-camera-0", "live-camera-1", "live-camera-2"]
             for name in live_threads:
                 tid = threads[name].native_id
                 assert tid is not None
@@ -181,3 +187,58 @@ def test_the_runner_s_live_threads_run_at_its_priority_the_recorder_s_not(
             runner.finish()
     finally:
         rec.close()
+
+
+@needs_fifo
+def test_normal_priority_for_a_block_of_a_real_time_thread() -> None:
+    got: list[tuple[int, int]] = []
+
+    def work() -> None:
+        got.append(thread_policy())
+        with normal_priority():
+            got.append(thread_policy())
+        got.append(thread_policy())
+
+    with realtime_threads(6):
+        t = threading.Thread(target=work)
+        t.start()
+    t.join()
+    assert got == [(os.SCHED_FIFO, 6), (os.SCHED_OTHER, 0), (os.SCHED_FIFO, 6)]
+    before = thread_policy()
+    with normal_priority():  # a thread at normal priority: nothing changes
+        assert thread_policy() == before
+
+
+@needs_fifo
+def test_the_runner_initializes_at_normal_priority_and_tracks_at_its_own(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The initialization (seconds of identification) would hold a core from every normal
+    program at real-time priority; no frame waits on it, so it runs at normal priority."""
+    seen: dict[str, tuple[int, int]] = {}
+    initialize, track = LiveRunner._initialize, LiveRunner._track
+
+    def spy_initialize(self: LiveRunner) -> bool:
+        seen["initialize"] = thread_policy()
+        return initialize(self)
+
+    def spy_track(self: LiveRunner) -> None:
+        seen["track"] = thread_policy()
+        track(self)
+
+    monkeypatch.setattr(LiveRunner, "_initialize", spy_initialize)
+    monkeypatch.setattr(LiveRunner, "_track", spy_track)
+    rec = load_recording(SAMPLE)
+    try:
+        live = LiveRecording(rec.cameras, rec.fps, 120, markers=rec.markers)
+        runner = LiveRunner(live, ReplaySource(rec, speed=4.0, stop=120), ReplaySignal(rec),
+                            tracking=TrackingConfig(identify_parameters=False,
+                                                    carrier_motion=False,
+                                                    init_frames=(0, 30)),
+                            config=RunnerConfig(rt_priority=8))
+        runner.start()
+        assert runner.wait(240.0)
+        runner.finish()
+    finally:
+        rec.close()
+    assert runner.error is None, runner.error
+    assert seen == {"initialize": (os.SCHED_OTHER, 0), "track": (os.SCHED_FIFO, 8)}
