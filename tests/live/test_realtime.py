@@ -26,6 +26,7 @@ from core.live.realtime import (
 )
 from core.live.runner import LiveRunner, RunnerConfig
 from core.tracking import TrackingConfig
+from tests.live.test_runner import Sink, _quick_runner, _run_to_end
 
 SAMPLE = Path(__file__).resolve().parents[2] / "sample_data" / "standard"
 
@@ -228,17 +229,8 @@ def test_the_runner_initializes_at_normal_priority_and_tracks_at_its_own(
     monkeypatch.setattr(LiveRunner, "_initialize", spy_initialize)
     monkeypatch.setattr(LiveRunner, "_track", spy_track)
     rec = load_recording(SAMPLE)
-    try:
-        live = LiveRecording(rec.cameras, rec.fps, 120, markers=rec.markers)
-        runner = LiveRunner(live, ReplaySource(rec, speed=4.0, stop=120), ReplaySignal(rec),
-                            tracking=TrackingConfig(identify_parameters=False,
-                                                    carrier_motion=False,
-                                                    init_frames=(0, 30)),
-                            config=RunnerConfig(rt_priority=8))
-        runner.start()
-        assert runner.wait(240.0)
-        runner.finish()
-    finally:
-        rec.close()
-    assert runner.error is None, runner.error
+    live = LiveRecording(rec.cameras, rec.fps, 120, markers=rec.markers)
+    runner = _quick_runner(live, ReplaySource(rec, speed=4.0, stop=120), rec, Sink(),
+                           RunnerConfig(rt_priority=8))
+    _run_to_end(runner, rec)
     assert seen == {"initialize": (os.SCHED_OTHER, 0), "track": (os.SCHED_FIFO, 8)}
