@@ -72,3 +72,19 @@ def test_synth_writes_an_ecg_column_and_no_pressure_on_request(tmp_path: Path) -
                                   with_p.ground_truth.extras["pressure_true_kpa"])
     with_p.close()
     no_p.close()
+
+
+def test_the_irregular_scenario_s_beats_vary_as_a_living_heart_s() -> None:
+    """``irregular``: the RR interval's beat-to-beat spread is 15 % of its mean (against
+    3.5 % in ``standard``), with respiration; its mean rate is the others'."""
+    spreads = {}
+    for name in ("standard", "irregular"):
+        cfg = SCENARIOS[name]
+        trace = simulate_pressure(cfg.pressure, 300.0, np.random.default_rng(3))
+        rr = np.diff(trace.beat_onset_s)
+        spreads[name] = float(np.std(rr) / np.mean(rr))
+        assert 60.0 / np.mean(rr) == pytest.approx(72.0, rel=0.05)
+    assert 0.12 < spreads["irregular"] < 0.18
+    assert 0.025 < spreads["standard"] < 0.05
+    assert SCENARIOS["irregular"].heart.respiration_mm == SCENARIOS["breathing"].heart \
+        .respiration_mm

@@ -63,6 +63,9 @@ SCENARIOS: dict[str, ScenarioConfig] = {
     "stereo": ScenarioConfig(name="stereo", rig=RigConfig(camera_count=2, calibration="P")),
     "fast": ScenarioConfig(name="fast", fps=90.0,
                            pressure=PressureConfig(heart_rate_bpm=110.0)),
+    "irregular": ScenarioConfig(
+        name="irregular", pressure=PressureConfig(rate_variability=0.15),
+        heart=HeartConfig(respiration_mm=(1.5, 3.0, 2.0))),
 }
 """The bundled scenarios by name.
 
@@ -72,6 +75,10 @@ SCENARIOS: dict[str, ScenarioConfig] = {
   two markers attached at 5.0 s and 5.8 s (28 in all), sensor noise 4.5 grey levels.
 - ``stereo``: 2 cameras, calibration written as 3x4 P matrices (no distortion).
 - ``fast``: 90 fps and 110 bpm.
+- ``irregular``: beats as irregular as a living heart's (the RR interval's beat-to-beat
+  standard deviation 15 % of its mean, against 3.5 % elsewhere) and ``breathing``'s
+  respiration: the nearest thing here to in-vivo motion (``benchmarks/real_tracks.py
+  --synthetic irregular``).
 """
 
 
