@@ -258,12 +258,12 @@ def _cmd_live(args: argparse.Namespace) -> int:
                             ecg=ecg if has_ecg else None)
         if app is not None:
             app.attach(runner)
-        print(f"live: {what}; pressure: {pressure.describe()}"
-              + (f"; ECG: {ecg.describe()}" if has_ecg else ""), file=sys.stderr, flush=True)
+        _say(f"live: {what}; pressure: {pressure.describe()}"
+             + (f"; ECG: {ecg.describe()}" if has_ecg else ""))
         for s in sinks:
             where = getattr(s, "url", None) or (f"OpenIGTLink on {args.igtl_host}:"
                                                 f"{getattr(s, 'port', args.igtl_port)}")
-            print(f"live: serving {where}", file=sys.stderr, flush=True)
+            _say(f"live: serving {where}")
         _compile_first(len(cameras))
         interrupted = False
         # the process's other threads (the app's, the recorder) just above normal programs,
@@ -277,7 +277,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
                 pass
         except KeyboardInterrupt:
             interrupted = True
-            print("live: interrupted; finishing the outputs", file=sys.stderr, flush=True)
+            _say("live: interrupted; finishing the outputs")
         finally:
             if threading.current_thread() is threading.main_thread():
                 runner.stop()

@@ -43,9 +43,9 @@ phantom source's metric; the mean of the x, y, z MSEs, each also given).
               on the training frames, run through the same loop as a recording's.
 
 ``--synthetic NAME[:SEED]`` runs the same on point tracks of a synthetic scenario instead
-(:func:`synthetic_tracks`: its true marker motion, beats that vary by 3.5 % and, in
-``breathing``, respiration, with white measurement noise): the nearest thing here to the
-in-vivo motion the phantom's regular beat is not.
+(:func:`synthetic_tracks`: its true marker motion, beats that vary by 3.5 % (15 % in
+``irregular``) and, in ``breathing`` and ``irregular``, respiration, with white measurement
+noise): the nearest thing here to the in-vivo motion the phantom's regular beat is not.
 
 Adding a predictor: a class with ``name``, ``fit`` and ``start`` (see
 :class:`Predictor` and :class:`OnlineRun`), registered in :data:`PREDICTORS`.

@@ -74,9 +74,29 @@ class Realtime:
         return {"priority": self.priority, "granted": self.granted, "reason": self.reason}
 
 
-def thread_policy() -> tuple[int, int]:
-    """The calling thread's scheduling policy and priority (Linux: per thread)."""
-    return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+def thread_policy(tid: int = 0) -> tuple[int, int]:
+    """A thread's scheduling policy and priority (Linux: per thread; 0: the calling one)."""
+    return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+
+
+def _set_policy(tid: int, policy: tuple[int, int]) -> None:
+    os.sched_setscheduler(tid, policy[0], os.sched_param(policy[1]))
+
+
+@contextlib.contextmanager
+def _calling_thread(policy: tuple[int, int]) -> Iterator[str]:
+    """The calling thread under ``policy`` for the block, its own back at the end; yields
+    "" where it was set, else why not (nothing changed then)."""
+    before = thread_policy()
+    try:
+        _set_policy(0, policy)
+    except OSError as e:
+        yield e.strerror or str(e)
+        return
+    try:
+        yield ""
+    finally:
+        _set_policy(0, before)
 
 
 @contextlib.contextmanager
@@ -85,22 +105,11 @@ def normal_priority() -> Iterator[None]:
     policy, its own policy back at the end: for seconds of work that no frame waits on (the
     live run's initialization), which at real-time priority would hold a core from every
     normal program for as long (on one core, the whole desktop)."""
-    if not hasattr(os, "sched_setscheduler"):
+    if not hasattr(os, "sched_setscheduler") or thread_policy()[0] == os.SCHED_OTHER:
         yield
         return
-    before = thread_policy()
-    if before[0] == os.SCHED_OTHER:
+    with _calling_thread((os.SCHED_OTHER, 0)):
         yield
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except OSError:
-        yield
-        return
-    try:
-        yield
-    finally:
-        os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
 
 
 def _asked(priority: int) -> tuple[int, Realtime | None]:
@@ -132,17 +141,9 @@ def realtime_threads(priority: int) -> Iterator[Realtime]:
     if nothing is not None:
         yield nothing
         return
-    before = thread_policy()
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError as e:
-        yield Realtime(priority, False, e.strerror or str(e))
-        return
-    try:
-        yield Realtime(priority, True)
-    finally:
-        # the caller (the main thread: signals, the app's startup) goes back to its own
-        os.sched_setscheduler(0, before[0], os.sched_param(before[1]))
+    # the caller (the main thread: signals, the app's startup) goes back to its own after
+    with _calling_thread((os.SCHED_FIFO, priority)) as refused:
+        yield Realtime(priority, not refused, refused)
 
 
 @contextlib.contextmanager
@@ -161,38 +162,31 @@ def process_realtime(priority: int) -> Iterator[Realtime]:
     if nothing is not None:
         yield nothing
         return
-    try:
-        tids = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tids = [0]
-    before: dict[int, tuple[int, int]] = {}
-    for tid in tids:
+    fifo = (os.SCHED_FIFO, priority)
+    with _calling_thread(fifo) as refused:
+        if refused:
+            yield Realtime(priority, False, refused)
+            return
+        me = threading.get_native_id()
+        others: dict[int, tuple[int, int]] = {}
         try:
-            before[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
-        except OSError:  # a thread that ended meanwhile
-            pass
-    me = threading.get_native_id()
-    mine = before.get(me, thread_policy())
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError as e:
-        yield Realtime(priority, False, e.strerror or str(e))
-        return
-    changed = [me]
-    for tid in before:
-        if tid == me:
-            continue
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            changed.append(tid)
+            tids = [int(t) for t in os.listdir("/proc/self/task")]
         except OSError:
-            pass
-    try:
-        yield Realtime(priority, True)
-    finally:
-        for tid in changed:
-            policy, prio = mine if tid == me else before[tid]
+            tids = []
+        for tid in tids:
+            if tid == me:
+                continue
             try:
-                os.sched_setscheduler(0 if tid == me else tid, policy, os.sched_param(prio))
-            except OSError:
+                before = thread_policy(tid)
+                _set_policy(tid, fifo)
+                others[tid] = before
+            except OSError:  # a thread that ended meanwhile
                 pass
+        try:
+            yield Realtime(priority, True)
+        finally:
+            for tid, before in others.items():
+                try:
+                    _set_policy(tid, before)
+                except OSError:
+                    pass
